@@ -1,0 +1,64 @@
+"""Motion helpers shared by the workcell tests (the real planner lives in policy/)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from workcell.controller import Setpoint
+from workcell.spatial import Pose
+from workcell.task_geometry import TaskKind
+from workcell.workcell import Workcell
+
+K_STIFF = np.array([3000.0, 3000.0, 3000.0, 80.0, 80.0, 80.0])
+B_CONTACT = np.array([1000.0, 1000.0, 1000.0, 5.0, 5.0, 5.0])
+
+
+def smoothstep_to(w: Workcell, goal: Pose, duration: float, K=K_STIFF, settle: float = 0.5) -> None:
+    """Move the TCP to ``goal`` along a straight smoothstep path, then hold for ``settle`` s."""
+    start, t0 = w.tcp_pose(), w.time
+
+    def setpoint(t: float) -> Setpoint:
+        s = min(1.0, (t - t0) / duration)
+        s = s * s * (3.0 - 2.0 * s)
+        return Setpoint(Pose(start.p + (goal.p - start.p) * s, goal.R), K=K)
+
+    w.step(setpoint, ticks=round(120 * (duration + settle)))
+
+
+def plate_face(w: Workcell) -> Pose:
+    """The frame of the fit at the plate's top face (hole entrance, or foot of the shaft)."""
+    entry, seat = w.fit_frames()
+    return entry if w.cfg.scene.task is TaskKind.PEG else seat
+
+
+def object_above(frame: Pose, height: float, lateral=(0.0, 0.0)) -> Pose:
+    """Object frame ``height`` above ``frame``, shifted laterally in the board frame."""
+    return frame @ Pose(np.array([lateral[0], lateral[1], height]), np.eye(3))
+
+
+def go_above_entry(w: Workcell, height: float = 0.005, lateral=(0.0, 0.0), frame: Pose | None = None) -> None:
+    """Teleport near the entry (or ``frame``), then servo precisely onto the aligned pose."""
+    frame = frame or w.fit_frames()[0]
+    target = object_above(frame, height, lateral)
+    w.teleport_tcp(w.tcp_for_object(object_above(frame, height + 0.03, lateral)))
+    smoothstep_to(w, w.tcp_for_object(target), duration=1.0)
+    # Close the remaining tracking error against the measured object position.
+    for _ in range(3):
+        w.step(Setpoint(w.tcp_for_object(target), K=K_STIFF), ticks=60)
+
+
+def push_down(w: Workcell, force: float, K_lateral: float, seconds: float, K_rot: float = 3.0) -> None:
+    """Push along −z of the board with ``force`` (force control in z, springs elsewhere)."""
+    X0 = w.tcp_pose()
+    sp = Setpoint(
+        X0,
+        F_d=np.array([0.0, 0.0, force, 0.0, 0.0, 0.0]),
+        K=np.array([K_lateral, K_lateral, 0.0, K_rot, K_rot, K_rot]),
+        B=B_CONTACT,
+    )
+    w.step(sp, ticks=round(120 * seconds))
+
+
+def depth_below_entry(w: Workcell) -> float:
+    entry, _ = w.fit_frames()
+    return float(entry.p[2] - w.object_pose().p[2])

@@ -1,0 +1,134 @@
+"""The workcell's physics is credible: the 0.1 mm gap is real, stiffness is what was asked,
+the wrist sensor tells the truth. These run the real simulator for a few seconds each."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from helpers import B_CONTACT, K_STIFF, depth_below_entry, go_above_entry, plate_face, push_down
+from workcell.controller import Setpoint
+from workcell.scene import BoardMode, SceneConfig
+from workcell.spatial import Pose
+from workcell.task_geometry import TaskKind
+from workcell.workcell import Workcell, WorkcellConfig
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module", params=[TaskKind.PEG, TaskKind.GEAR], ids=str)
+def cell(request) -> Workcell:
+    cfg = WorkcellConfig(scene=SceneConfig(task=request.param, board_mode=BoardMode.FIXTURED))
+    with Workcell(cfg) as w:
+        yield w
+
+
+def object_board_penetration(w: Workcell) -> float:
+    """Deepest interpenetration (m) between the held object and the board."""
+    m, d = w.model, w.data
+    obj, board = m.body("object").id, m.body("board").id
+    depths = [
+        -c.dist
+        for c in d.contact[: d.ncon]
+        if {m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]} == {obj, board}
+    ]
+    return max(depths, default=0.0)
+
+
+def test_misaligned_object_does_not_enter(cell: Workcell) -> None:
+    """Held off-axis by the whole lead-in (both chamfers + clearance) plus 0.5 mm, pushed
+    down with 10 N: it rests on the face around the fit and does not go in."""
+    cell.reset()
+    offset = cell.cfg.scene.slave.fit.lead_in + 0.0005
+    go_above_entry(cell, 0.003, (offset, 0.0))
+    # Held stiffly: a 5 N chamfer push would move it 0.25 mm, a 20th of the extra offset.
+    push_down(cell, 10.0, K_lateral=20000.0, seconds=2.0, K_rot=60.0)
+    assert cell.wrench()[2] == pytest.approx(10.0, abs=0.5)
+    assert depth_below_entry(cell) < 0.0002
+    assert object_board_penetration(cell) < 1e-5
+
+
+def test_aligned_object_enters_full_depth(cell: Workcell) -> None:
+    """Aligned within 0.03 mm and compliant laterally, 10 N push: seated at full depth."""
+    cell.reset()
+    go_above_entry(cell, 0.003, (0.00003, 0.0))
+    push_down(cell, 10.0, K_lateral=300.0, seconds=4.0)
+    _, seat = cell.fit_frames()
+    assert abs(cell.object_pose().p[2] - seat.p[2]) < 0.0001
+    assert cell.slip().in_hand
+    fit = cell.cfg.scene.slave.fit
+    assert depth_below_entry(cell) >= fit.depth
+
+
+@pytest.mark.parametrize("K", [500.0, 2000.0])
+def test_static_contact_stiffness_and_sensor_truth(cell: Workcell, K: float) -> None:
+    """Pressing on the board's face: F = K·Δx within 10 %; the zeroed wrist sensor equals
+    MuJoCo's contact forces within 5 %; penetration under the load < 0.01 mm."""
+    cell.reset()
+    go_above_entry(cell, 0.003, (0.035, 0.0), frame=plate_face(cell))  # beside the fit
+    X0 = cell.tcp_pose()
+    Xd = Pose(X0.p - np.array([0.0, 0.0, 0.003 + 10.0 / K]), X0.R)
+    cell.step(Setpoint(Xd, K=np.array([3000.0, 3000.0, K, 80.0, 80.0, 80.0]), B=B_CONTACT), 360)
+    F = cell.wrench()
+    dx = cell.tcp_pose().p[2] - Xd.p[2]
+    assert F[2] > 5.0
+    assert F[2] == pytest.approx(K * dx, rel=0.10)
+    truth = cell.contact_force_on_tool()
+    assert np.linalg.norm(F[:3] - truth) <= 0.05 * np.linalg.norm(truth)
+    assert object_board_penetration(cell) < 1e-5
+
+
+@pytest.mark.parametrize("K", [800.0, 3000.0])
+def test_free_space_step_without_overshoot(cell: Workcell, K: float) -> None:
+    """A 20 mm step in X_d is tracked, overshooting by less than 5 %."""
+    cell.reset()
+    X0 = cell.tcp_pose()
+    step = 0.02
+    sp = Setpoint(Pose(X0.p + np.array([step, 0.0, 0.0]), X0.R), K=np.array([K] * 3 + [80.0] * 3))
+    xs = []
+    for _ in range(360):
+        cell.step(sp)
+        xs.append(cell.tcp_pose().p[0] - X0.p[0])
+    xs = np.array(xs)
+    assert xs[-1] == pytest.approx(step, abs=0.0005)
+    assert xs.max() <= step * 1.05
+
+
+def test_sensor_reads_near_zero_in_free_motion(cell: Workcell) -> None:
+    """After zeroing, a 150 mm free-space move reads < 0.2 N throughout."""
+    cell.reset()
+    X0 = cell.tcp_pose()
+    peak = 0.0
+    goal = Pose(X0.p + np.array([0.12, 0.08, -0.05]), X0.R)
+    t0 = cell.time
+    for _ in range(3 * 120 + 60):
+        s = min(1.0, (cell.time - t0) / 3.0)
+        s = s * s * (3 - 2 * s)
+        cell.step(Setpoint(Pose(X0.p + (goal.p - X0.p) * s, X0.R), K=K_STIFF))
+        peak = max(peak, float(np.linalg.norm(cell.wrench()[:3])))
+    assert peak < 0.2
+
+
+def test_slip_out_is_detected(cell: Workcell) -> None:
+    cell.reset()
+    assert cell.slip().in_hand and cell.slip().offset < 1e-4
+    cell.set_gripper(closed=False)
+    cell.step(Setpoint(cell.tcp_pose(), K=K_STIFF), ticks=120)
+    assert cell.slip().slipped_out
+    assert cell.slip().offset > 0.01
+
+
+def test_free_board_slides_under_lateral_push() -> None:
+    """The free board (2 kg, μ 0.5) holds below ~10 N of lateral push and slides above it."""
+    cfg = WorkcellConfig(scene=SceneConfig(task=TaskKind.PEG, board_mode=BoardMode.FREE))
+    with Workcell(cfg) as w:
+        board = w.model.body("board").id
+        start = w.board_pose().p.copy()
+        w.data.xfrc_applied[board, :3] = [0.7 * w.cfg.scene.board.sliding_force, 0.0, 0.0]
+        w.step(Setpoint(w.tcp_pose(), K=K_STIFF), ticks=60)
+        held = np.linalg.norm(w.board_pose().p - start)
+        w.data.xfrc_applied[board, :3] = [1.3 * w.cfg.scene.board.sliding_force, 0.0, 0.0]
+        w.step(Setpoint(w.tcp_pose(), K=K_STIFF), ticks=60)
+        moved = np.linalg.norm(w.board_pose().p - start)
+    assert held < 0.0005
+    assert moved > 0.01

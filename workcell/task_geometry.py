@@ -1,0 +1,240 @@
+"""Task geometry of the two insertion tasks, built from collision primitives.
+
+MuJoCo collides a mesh as its convex hull, so a round hole cannot be one mesh. A bore is built
+here as a ring of boxes: ``n`` boxes whose inner faces lie at distance ``r`` from the axis form a
+regular n-gon with inscribed radius ``r`` (the intersection of their half-spaces), so the
+clearance to a cylinder of radius ``ρ`` is ``r − ρ`` at the flats and ``r/cos(π/n) − ρ`` at the
+corners. Boxes are made wide enough to overlap, so there is no gap behind the inner face either.
+A chamfer is a second ring of boxes tilted by 45°.
+
+Everything here is pure geometry (dataclasses and lists of primitives); ``scene.py`` turns the
+primitives into MjSpec geoms.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from workcell.errors import ConfigError
+
+
+class TaskKind(StrEnum):
+    """The two built-in insertion tasks."""
+
+    PEG = "peg"
+    GEAR = "gear"
+
+
+@dataclass(frozen=True)
+class Box:
+    """A box primitive: centre, orientation (MuJoCo quaternion w, x, y, z) and half extents."""
+
+    pos: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
+    half: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class FitGeometry:
+    """The clearance fit shared by both tasks (Factory-class: 8.1 mm hole, 7.986 mm peg)."""
+
+    hole_diameter: float = 0.0081
+    peg_diameter: float = 0.007986
+    chamfer: float = 0.0008
+    tip_chamfer: float = 0.0004
+    depth: float = 0.020
+    facets: int = 24
+
+    def __post_init__(self) -> None:
+        if self.peg_diameter >= self.hole_diameter:
+            raise ConfigError("peg_diameter must be smaller than hole_diameter")
+        if not 0.0 < self.chamfer <= 0.001 or not 0.0 < self.tip_chamfer <= 0.001:
+            raise ConfigError("chamfers must be in (0, 1] mm")
+        if self.depth < 0.015:
+            raise ConfigError("insertion depth must be at least 15 mm")
+        if self.facets < 12:
+            raise ConfigError("a bore needs at least 12 facets to be round enough")
+
+    @property
+    def gap(self) -> float:
+        """Diametral clearance (hole diameter minus peg diameter)."""
+        return self.hole_diameter - self.peg_diameter
+
+    @property
+    def lead_in(self) -> float:
+        """Largest lateral misalignment the chamfers can still guide in: both 45° chamfers (on
+        the hole or bore, and on the tip of the peg or shaft) plus the radial clearance."""
+        return self.chamfer + self.tip_chamfer + (self.hole_radius - self.peg_radius)
+
+    @property
+    def hole_radius(self) -> float:
+        return self.hole_diameter / 2.0
+
+    @property
+    def peg_radius(self) -> float:
+        return self.peg_diameter / 2.0
+
+    @property
+    def corner_clearance(self) -> float:
+        """Radial clearance at the corners of the facetted bore (worst case)."""
+        return self.hole_radius / math.cos(math.pi / self.facets) - self.peg_radius
+
+
+def _quat_z(angle: float) -> np.ndarray:
+    return np.array([math.cos(angle / 2), 0.0, 0.0, math.sin(angle / 2)])
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
+
+
+def _tuple(v: np.ndarray) -> tuple[float, ...]:
+    return tuple(float(x) for x in v)
+
+
+def ring_boxes(
+    r_inner: float, r_outer: float, z_low: float, z_high: float, facets: int
+) -> list[Box]:
+    """Boxes whose inner faces form a regular ``facets``-gon of inscribed radius ``r_inner``.
+
+    The ring spans radii ``[r_inner, r_outer]`` and heights ``[z_low, z_high]`` in the frame of
+    the structure (axis = z). Each box is as wide as the n-gon's side at ``r_outer``, so the
+    boxes overlap and leave no gap at any radius.
+    """
+    if not 0.0 < r_inner < r_outer or not z_low < z_high:
+        raise ConfigError("ring needs 0 < r_inner < r_outer and z_low < z_high")
+    half_radial = (r_outer - r_inner) / 2.0
+    half_tangential = r_outer * math.tan(math.pi / facets)
+    half_height = (z_high - z_low) / 2.0
+    r_mid = r_inner + half_radial
+    boxes = []
+    for k in range(facets):
+        a = 2.0 * math.pi * k / facets
+        pos = (r_mid * math.cos(a), r_mid * math.sin(a), z_low + half_height)
+        boxes.append(Box(_tuple(pos), _tuple(_quat_z(a)), (half_radial, half_tangential, half_height)))
+    return boxes
+
+
+def chamfer_boxes(r_inner: float, chamfer: float, z_edge: float, facets: int, opens_up: bool) -> list[Box]:
+    """A 45° chamfer ring: the cone from radius ``r_inner`` at ``z_edge`` to ``r_inner + chamfer``.
+
+    ``opens_up`` puts the wide end above ``z_edge`` (a hole entrance on a top face); otherwise
+    the wide end is below (the entrance of a bore at the bottom of a gear). The boxes lie outside
+    the cone, never inside ``r_inner`` and never beyond the face they chamfer.
+    """
+    if chamfer <= 0.0:
+        raise ConfigError("chamfer must be positive")
+    face_half = chamfer * math.sqrt(2.0) / 2.0
+    thick_half = chamfer / 2.0
+    s = 1.0 if opens_up else -1.0
+    # In the (r, z) plane the face runs from (r_inner, z_edge) to (r_inner + c, z_edge + s c);
+    # the material is on the side of the outward normal (1, -s)/√2.
+    face_mid = np.array([r_inner + chamfer / 2.0, z_edge + s * chamfer / 2.0])
+    normal = np.array([1.0, -s]) / math.sqrt(2.0)
+    centre_rz = face_mid + normal * thick_half
+    tilt = s * math.pi / 4.0  # about the tangential (local y) axis: local x → normal
+    q_tilt = np.array([math.cos(tilt / 2), 0.0, math.sin(tilt / 2), 0.0])
+    half_tangential = (r_inner + 2.0 * chamfer) * math.tan(math.pi / facets)
+    boxes = []
+    for k in range(facets):
+        a = 2.0 * math.pi * k / facets
+        pos = (centre_rz[0] * math.cos(a), centre_rz[0] * math.sin(a), centre_rz[1])
+        quat = _quat_mul(_quat_z(a), q_tilt)
+        boxes.append(Box(_tuple(pos), _tuple(quat), (thick_half, half_tangential, face_half)))
+    return boxes
+
+
+def bore(fit: FitGeometry, r_outer: float, z_entry: float, length: float, entry_up: bool) -> list[Box]:
+    """A chamfered round bore of ``length`` whose entrance face is at height ``z_entry``.
+
+    ``entry_up``: the bore goes down from a top face (a hole in a board); otherwise it goes up
+    from a bottom face (the bore of a gear).
+    """
+    r, c, n = fit.hole_radius, fit.chamfer, fit.facets
+    s = 1.0 if entry_up else -1.0
+    z_chamfer_end = z_entry - s * c
+    z_far = z_entry - s * length
+    lo_wall, hi_wall = sorted((z_chamfer_end, z_far))
+    lo_top, hi_top = sorted((z_entry, z_chamfer_end))
+    return (
+        ring_boxes(r, r_outer, lo_wall, hi_wall, n)
+        + ring_boxes(r + c, r_outer, lo_top, hi_top, n)
+        + chamfer_boxes(r, c, z_chamfer_end, n, opens_up=entry_up)
+    )
+
+
+def frustum_vertices(r_top: float, r_bottom: float, z_top: float, z_bottom: float, n: int = 32) -> np.ndarray:
+    """Vertices of a truncated cone (a convex mesh: MuJoCo's hull collision is exact for it)."""
+    a = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+    top = np.stack([r_top * np.cos(a), r_top * np.sin(a), np.full(n, z_top)], axis=1)
+    bottom = np.stack([r_bottom * np.cos(a), r_bottom * np.sin(a), np.full(n, z_bottom)], axis=1)
+    return np.concatenate([top, bottom])
+
+
+@dataclass(frozen=True)
+class BoardGeometry:
+    """The task board, in the board frame O (origin at the handle's grasp point, x along the board).
+
+    The plate lies on the table; the handle is a bar grasped across its thickness (y); two
+    distinct feature structures at ``±feature_offset`` along x give rz by eq. 4; the insertion
+    structure (hole or shaft) sits at ``insertion_xy``.
+    """
+
+    plate_half: tuple[float, float, float] = (0.09, 0.065, 0.0125)
+    plate_centre_xy: tuple[float, float] = (0.0, 0.03)
+    handle_half: tuple[float, float, float] = (0.02, 0.006, 0.015)
+    grasp_height: float = 0.02  # grasp point above the plate top (handle is 30 mm tall)
+    feature_offset: float = 0.07
+    feature_y: float = 0.03
+    insertion_xy: tuple[float, float] = (0.0, 0.05)
+    mass: float = 2.0
+    friction: float = 0.5
+
+    @property
+    def plate_top(self) -> float:
+        """Height of the plate's top face above the table."""
+        return 2.0 * self.plate_half[2]
+
+    @property
+    def z_con(self) -> float:
+        """Constrained height of the board frame origin above the table (eq. 4's ``z_con``)."""
+        return self.plate_top + self.grasp_height
+
+    @property
+    def sliding_force(self) -> float:
+        """Lateral force (N) at which the free board starts to slide: Coulomb ``μ m g``."""
+        return self.friction * self.mass * 9.81
+
+
+@dataclass(frozen=True)
+class SlaveGeometry:
+    """The grasped object: a peg (cylinder) or a gear (hub + toothed disk around a bore)."""
+
+    kind: TaskKind
+    fit: FitGeometry = field(default_factory=FitGeometry)
+    peg_length: float = 0.06
+    gear_hub_radius: float = 0.010
+    gear_hub_height: float = 0.018
+    gear_disk_radius: float = 0.024
+    gear_disk_height: float = 0.008
+    gear_teeth: int = 20
+    mass: float = 0.03
+
+    @property
+    def length(self) -> float:
+        if self.kind is TaskKind.PEG:
+            return self.peg_length
+        return self.gear_hub_height + self.gear_disk_height
