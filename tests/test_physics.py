@@ -6,8 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from helpers import B_CONTACT, K_STIFF, depth_below_entry, go_above_entry, plate_face, push_down
 from workcell.controller import Setpoint
+from workcell.probes import (
+    B_CONTACT,
+    K_STIFF,
+    depth_below_entry,
+    go_above_entry,
+    plate_face,
+    push_down,
+)
 from workcell.scene import BoardMode, SceneConfig
 from workcell.spatial import Pose
 from workcell.task_geometry import TaskKind

@@ -21,7 +21,7 @@ _MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
 
 @dataclass(frozen=True)
 class CameraModel:
-    """A pinhole camera: resolution, vertical field of view and its pose in the world (OpenCV axes)."""
+    """A pinhole camera: resolution, vertical field of view, pose in the world (OpenCV axes)."""
 
     name: str
     width: int
@@ -60,7 +60,9 @@ class CameraModel:
         )
 
 
-def camera_model(model: mujoco.MjModel, data: mujoco.MjData, name: str, width: int, height: int) -> CameraModel:
+def camera_model(
+    model: mujoco.MjModel, data: mujoco.MjData, name: str, width: int, height: int
+) -> CameraModel:
     """The camera's model at the current state (eye-in-hand cameras move with the arm)."""
     cam = model.camera(name)
     R_mj = data.cam_xmat[cam.id].reshape(3, 3)
@@ -78,10 +80,11 @@ class CameraRenderer:
         flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
         flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
         self._options = mujoco.MjvOption()
-        self._options.geomgroup[:] = [1, 1, 1, 0, 0, 0]  # visual geoms only, no collision hulls
         self._options.sitegroup[:] = 0
 
-    def render(self, data: mujoco.MjData, camera: str) -> np.ndarray:
+    def render(self, data: mujoco.MjData, camera: str, geom_groups: tuple[int, ...]) -> np.ndarray:
+        """Render ``camera`` showing only ``geom_groups`` (visual groups, never collision hulls)."""
+        self._options.geomgroup[:] = [int(i in geom_groups) for i in range(6)]
         self._renderer.update_scene(data, camera=camera, scene_option=self._options)
         return self._renderer.render()
 

@@ -57,7 +57,9 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         if not 10.0 <= self.rate_hz <= 2000.0:
             raise ConfigError("controller rate must be in [10, 2000] Hz")
-        if np.any(_vec6(self.mass, "mass") <= 0) or np.any(_vec6(self.min_damping, "min_damping") <= 0):
+        if np.any(_vec6(self.mass, "mass") <= 0) or np.any(
+            _vec6(self.min_damping, "min_damping") <= 0
+        ):
             raise ConfigError("admittance mass and minimum damping must be positive")
         if self.damping_ratio < 0.5:
             raise ConfigError("damping_ratio below 0.5 oscillates; use ≥ 0.5")
@@ -96,7 +98,9 @@ def admittance_damping(sp: Setpoint, cfg: ControllerConfig) -> np.ndarray:
     """The setpoint's B if given, else ``B = max(2 ζ √(K M), B_min)`` per axis (diagonal)."""
     if sp.B is not None:
         return sp.B
-    return np.maximum(2.0 * cfg.damping_ratio * np.sqrt(sp.K * np.asarray(cfg.mass)), cfg.min_damping)
+    return np.maximum(
+        2.0 * cfg.damping_ratio * np.sqrt(sp.K * np.asarray(cfg.mass)), cfg.min_damping
+    )
 
 
 def admittance_input(X: Pose, F: np.ndarray, sp: Setpoint) -> np.ndarray:
@@ -104,14 +108,16 @@ def admittance_input(X: Pose, F: np.ndarray, sp: Setpoint) -> np.ndarray:
     return sp.K * X.error_to(sp.X_d) - (sp.F_d - F)
 
 
-def admittance_update(v: np.ndarray, u: np.ndarray, B: np.ndarray, cfg: ControllerConfig) -> np.ndarray:
+def admittance_update(
+    v: np.ndarray, u: np.ndarray, B: np.ndarray, cfg: ControllerConfig
+) -> np.ndarray:
     """Exact zero-order-hold step of ``M v̇ + B v = u`` over one controller period."""
     a = np.exp(-cfg.dt * B / np.asarray(cfg.mass))
     return a * v + (1.0 - a) * u / B
 
 
 def damped_pinv_solve(J: np.ndarray, v: np.ndarray, damping: float) -> np.ndarray:
-    """Damped least squares ``q̇ = Jᵀ (J Jᵀ + λ² I)⁻¹ v``: ``J⁻¹`` that stays bounded near singularities."""
+    """Damped least squares ``q̇ = Jᵀ (J Jᵀ + λ² I)⁻¹ v``: a ``J⁻¹`` bounded at singularities."""
     JJt = J @ J.T
     return J.T @ np.linalg.solve(JJt + damping**2 * np.eye(JJt.shape[0]), v)
 

@@ -14,7 +14,9 @@ def site_pose(data: mujoco.MjData, site_id: int) -> Pose:
     return Pose(data.site_xpos[site_id].copy(), data.site_xmat[site_id].reshape(3, 3).copy())
 
 
-def site_jacobian(model: mujoco.MjModel, data: mujoco.MjData, site_id: int, dofs: np.ndarray) -> np.ndarray:
+def site_jacobian(
+    model: mujoco.MjModel, data: mujoco.MjData, site_id: int, dofs: np.ndarray
+) -> np.ndarray:
     """The 6×n geometric Jacobian ``[linear; angular]`` of a site, in the world frame."""
     jacp = np.zeros((3, model.nv))
     jacr = np.zeros((3, model.nv))

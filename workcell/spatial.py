@@ -19,6 +19,13 @@ def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a × b`` for 3-vectors (``np.cross`` costs ten times more on the 120 Hz path)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
 def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
     """Rodrigues' formula: rotation by ``|w|`` about ``w / |w|``."""
     w = np.asarray(w, dtype=float)
@@ -94,9 +101,7 @@ def matrix_to_rpy(R: np.ndarray) -> np.ndarray:
     ry = float(np.arcsin(np.clip(-R[2, 0], -1.0, 1.0)))
     if abs(np.cos(ry)) < 1e-9:
         return np.array([0.0, ry, float(np.arctan2(-R[0, 1], R[1, 1]))])
-    return np.array(
-        [float(np.arctan2(R[2, 1], R[2, 2])), ry, float(np.arctan2(R[1, 0], R[0, 0]))]
-    )
+    return np.array([float(np.arctan2(R[2, 1], R[2, 2])), ry, float(np.arctan2(R[1, 0], R[0, 0]))])
 
 
 def wrap_angle(a: float) -> float:

@@ -124,11 +124,15 @@ def ring_boxes(
     for k in range(facets):
         a = 2.0 * math.pi * k / facets
         pos = (r_mid * math.cos(a), r_mid * math.sin(a), z_low + half_height)
-        boxes.append(Box(_tuple(pos), _tuple(_quat_z(a)), (half_radial, half_tangential, half_height)))
+        boxes.append(
+            Box(_tuple(pos), _tuple(_quat_z(a)), (half_radial, half_tangential, half_height))
+        )
     return boxes
 
 
-def chamfer_boxes(r_inner: float, chamfer: float, z_edge: float, facets: int, opens_up: bool) -> list[Box]:
+def chamfer_boxes(
+    r_inner: float, chamfer: float, z_edge: float, facets: int, opens_up: bool
+) -> list[Box]:
     """A 45° chamfer ring: the cone from radius ``r_inner`` at ``z_edge`` to ``r_inner + chamfer``.
 
     ``opens_up`` puts the wide end above ``z_edge`` (a hole entrance on a top face); otherwise
@@ -157,7 +161,9 @@ def chamfer_boxes(r_inner: float, chamfer: float, z_edge: float, facets: int, op
     return boxes
 
 
-def bore(fit: FitGeometry, r_outer: float, z_entry: float, length: float, entry_up: bool) -> list[Box]:
+def bore(
+    fit: FitGeometry, r_outer: float, z_entry: float, length: float, entry_up: bool
+) -> list[Box]:
     """A chamfered round bore of ``length`` whose entrance face is at height ``z_entry``.
 
     ``entry_up``: the bore goes down from a top face (a hole in a board); otherwise it goes up
@@ -176,7 +182,9 @@ def bore(fit: FitGeometry, r_outer: float, z_entry: float, length: float, entry_
     )
 
 
-def frustum_vertices(r_top: float, r_bottom: float, z_top: float, z_bottom: float, n: int = 32) -> np.ndarray:
+def frustum_vertices(
+    r_top: float, r_bottom: float, z_top: float, z_bottom: float, n: int = 32
+) -> np.ndarray:
     """Vertices of a truncated cone (a convex mesh: MuJoCo's hull collision is exact for it)."""
     a = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
     top = np.stack([r_top * np.cos(a), r_top * np.sin(a), np.full(n, z_top)], axis=1)

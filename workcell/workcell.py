@@ -24,6 +24,7 @@ from workcell.task_geometry import TaskKind
 from workcell.wrench import Payload, WrenchZero, shift_to_point
 
 SetpointSource = Setpoint | Callable[[float], Setpoint]
+TickObserver = Callable[["Workcell", Setpoint], None]
 
 #: Tool pointing straight down (TCP z along −world z), fingers closing along world y.
 TOOL_DOWN = rpy_to_matrix(np.pi, 0.0, np.pi / 2)
@@ -116,11 +117,18 @@ class Workcell:
         self._pad_bodies = {m.body(sc.GRIPPER_PREFIX + f"{s}_pad").id for s in ("left", "right")}
         self._gripper_bodies = self._subtree(m.body(sc.GRIPPER_PREFIX + "base_mount").id)
         self._renderers: dict[tuple[int, int], CameraRenderer] = {}
+        #: Called after every controller tick with the setpoint that was tracked: viewers,
+        #: recorders and real-time pacing subscribe here.
+        self.observers: list[TickObserver] = []
         self._raw_wrench = np.zeros(6)
         self._zero: WrenchZero | None = None
         self._home_q = solve_ik(
-            m, self._tcp, self.cfg.home_pose, np.array([0.0, -1.9, 1.9, -1.57, -1.57, 0.0]),
-            self._arm_qpos, self._arm_dofs,
+            m,
+            self._tcp,
+            self.cfg.home_pose,
+            np.array([0.0, -1.9, 1.9, -1.57, -1.57, 0.0]),
+            self._arm_qpos,
+            self._arm_dofs,
         )
         self._grasp = self._settle_grasp()
         self.reset()
@@ -150,7 +158,9 @@ class Workcell:
 
     def _hold_still(self, seconds: float) -> None:
         self.data.ctrl[self._act_servo] = 0.0
-        mujoco.mj_step(self.model, self.data, nstep=max(1, round(seconds / self.model.opt.timestep)))
+        mujoco.mj_step(
+            self.model, self.data, nstep=max(1, round(seconds / self.model.opt.timestep))
+        )
 
     def _settle_grasp(self) -> dict[str, np.ndarray]:
         """Close the real gripper on the object once (gravity off while the fingers close),
@@ -175,9 +185,7 @@ class Workcell:
 
     def _gripper_qpos_indices(self) -> list[int]:
         m = self.model
-        return [
-            m.jnt_qposadr[j] for j in range(m.njnt) if m.jnt_bodyid[j] in self._gripper_bodies
-        ]
+        return [m.jnt_qposadr[j] for j in range(m.njnt) if m.jnt_bodyid[j] in self._gripper_bodies]
 
     # ------------------------------------------------------------------ episode control
     def reset(self, board_xyrz: tuple[float, float, float] | None = None) -> None:
@@ -217,8 +225,8 @@ class Workcell:
     def time(self) -> float:
         return float(self.data.time)
 
-    def _read_raw(self) -> np.ndarray:
-        s = self.data.sensordata
+    def _read_raw(self, sensordata: np.ndarray | None = None) -> np.ndarray:
+        s = self.data.sensordata if sensordata is None else sensordata
         return np.concatenate([s[self._f_adr : self._f_adr + 3], s[self._t_adr : self._t_adr + 3]])
 
     def step(self, setpoint: SetpointSource, ticks: int = 1) -> None:
@@ -230,11 +238,13 @@ class Workcell:
             J = site_jacobian(self.model, self.data, self._tcp, self._arm_dofs)
             qdot = self.controller.step(self.tcp_pose(), J, self.wrench(), sp)
             self.data.ctrl[self._act_servo] = qdot
-            acc = np.zeros(6)
+            acc = np.zeros(self.model.nsensordata)
             for _ in range(n):
                 mujoco.mj_step(self.model, self.data)
-                acc += self._read_raw()
-            self._raw_wrench = acc / n
+                acc += self.data.sensordata
+            self._raw_wrench = self._read_raw(acc / n)
+            for observer in self.observers:
+                observer(self, sp)
 
     def step_policy(self, setpoint: SetpointSource) -> None:
         """One policy step (5 Hz): the controller runs underneath at 120 Hz."""
@@ -268,7 +278,9 @@ class Workcell:
         """Put the arm (and the object in its hand) at a TCP pose by IK, at rest. For setting up
         scenes and snapshots in free space; motion that matters goes through :meth:`step`."""
         grasp = self.tcp_pose().inverse() @ self.object_pose()
-        q = solve_ik(self.model, self._tcp, pose, self.joint_positions(), self._arm_qpos, self._arm_dofs)
+        q = solve_ik(
+            self.model, self._tcp, pose, self.joint_positions(), self._arm_qpos, self._arm_dofs
+        )
         self._set_arm(q)
         mujoco.mj_forward(self.model, self.data)
         self._set_object_pose(self.tcp_pose() @ grasp)
@@ -347,7 +359,7 @@ class Workcell:
         size = (width or cam.width, height or cam.height)
         if size not in self._renderers:
             self._renderers[size] = CameraRenderer(self.model, *size)
-        return self._renderers[size].render(self.data, name)
+        return self._renderers[size].render(self.data, name, sc.CAMERA_GEOM_GROUPS[name])
 
     def close(self) -> None:
         for r in self._renderers.values():

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from workcell.spatial import cross3
+
 GRAVITY = np.array([0.0, 0.0, -9.81])
 
 
@@ -30,13 +32,15 @@ def payload_reading(payload: Payload, R_sensor: np.ndarray) -> np.ndarray:
     At rest the parent holds the payload up: force ``−m g`` and its moment about the sensor.
     """
     f = -R_sensor.T @ (payload.mass * GRAVITY)
-    return np.concatenate([f, np.cross(payload.com, f)])
+    return np.concatenate([f, cross3(payload.com, f)])
 
 
-def shift_to_point(wrench: np.ndarray, R_sensor: np.ndarray, p_sensor: np.ndarray, p_point: np.ndarray) -> np.ndarray:
+def shift_to_point(
+    wrench: np.ndarray, R_sensor: np.ndarray, p_sensor: np.ndarray, p_point: np.ndarray
+) -> np.ndarray:
     """Express a site-frame wrench in the base frame, with the moment taken about ``p_point``."""
     f = R_sensor @ wrench[:3]
-    tau = R_sensor @ wrench[3:] + np.cross(p_sensor - p_point, f)
+    tau = R_sensor @ wrench[3:] + cross3(p_sensor - p_point, f)
     return np.concatenate([f, tau])
 
 
@@ -49,7 +53,7 @@ class WrenchZero:
 
     @staticmethod
     def tare(raw: np.ndarray, payload: Payload, R_sensor: np.ndarray) -> WrenchZero:
-        """Zero the sensor now (free space, at rest): whatever the payload model misses goes here."""
+        """Zero the sensor now (free space, at rest); what the payload model misses goes here."""
         return WrenchZero(payload, raw - payload_reading(payload, R_sensor))
 
     def external(self, raw: np.ndarray, R_sensor: np.ndarray) -> np.ndarray:

@@ -1,4 +1,6 @@
-"""Motion helpers shared by the workcell tests (the real planner lives in policy/)."""
+"""Scripted probing motions for measuring the cell (tests and bench/): straight smoothstep moves,
+force-controlled pushes, depth readings. Not a planner: the coarse-operation planner of eq. 6-7
+lives in policy/."""
 
 from __future__ import annotations
 
@@ -36,7 +38,9 @@ def object_above(frame: Pose, height: float, lateral=(0.0, 0.0)) -> Pose:
     return frame @ Pose(np.array([lateral[0], lateral[1], height]), np.eye(3))
 
 
-def go_above_entry(w: Workcell, height: float = 0.005, lateral=(0.0, 0.0), frame: Pose | None = None) -> None:
+def go_above_entry(
+    w: Workcell, height: float = 0.005, lateral=(0.0, 0.0), frame: Pose | None = None
+) -> None:
     """Teleport near the entry (or ``frame``), then servo precisely onto the aligned pose."""
     frame = frame or w.fit_frames()[0]
     target = object_above(frame, height, lateral)
@@ -47,7 +51,9 @@ def go_above_entry(w: Workcell, height: float = 0.005, lateral=(0.0, 0.0), frame
         w.step(Setpoint(w.tcp_for_object(target), K=K_STIFF), ticks=60)
 
 
-def push_down(w: Workcell, force: float, K_lateral: float, seconds: float, K_rot: float = 3.0) -> None:
+def push_down(
+    w: Workcell, force: float, K_lateral: float, seconds: float, K_rot: float = 3.0
+) -> None:
     """Push along −z of the board with ``force`` (force control in z, springs elsewhere)."""
     X0 = w.tcp_pose()
     sp = Setpoint(

@@ -1,0 +1,177 @@
+"""A live 3D view of the simulated workcell in the browser (viser).
+
+The simulation runs in its own thread at real time (or ``speed`` × real time), paced by a
+tick observer; poses are streamed to viser at 30 Hz. The dashboard issue moves the simulation
+into its own process; this view is the seed it grows from.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+import viser
+
+from workcell.controller import Setpoint
+from workcell.meshes import body_meshes
+from workcell.probes import depth_below_entry, go_above_entry, push_down
+from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, BoardMode, SceneConfig
+from workcell.task_geometry import TaskKind
+from workcell.workcell import Workcell, WorkcellConfig
+
+STREAM_HZ = 30.0
+
+
+class LiveView:
+    """Viser server + the workcell thread. Use as a context manager; ``stop()`` frees the port."""
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        task: TaskKind = TaskKind.PEG,
+        speed: float = 1.0,
+    ) -> None:
+        self.speed = speed
+        self.cell = Workcell(
+            WorkcellConfig(scene=SceneConfig(task=task, board_mode=BoardMode.FREE))
+        )
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self._commands: queue.Queue[Callable[[], None]] = queue.Queue()
+        self._stop = threading.Event()
+        self._wall0 = time.perf_counter()
+        self._sim0 = self.cell.time
+        self._last_publish = -1.0
+        self._rng = np.random.default_rng(0)
+        self._build_gui()
+        self._build_scene()
+        self.cell.observers.append(self._on_tick)
+        self._thread = threading.Thread(target=self._run, name="workcell", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ scene
+    def _build_scene(self) -> None:
+        scene, m = self.server.scene, self.cell.model
+        scene.set_up_direction("+z")
+        self._frames = {}
+        for i, bm in enumerate(body_meshes(m)):
+            if bm.body not in self._frames:
+                self._frames[bm.body] = scene.add_frame(f"/cell/{bm.body_name}", show_axes=False)
+            color = tuple(int(255 * c) for c in bm.rgba[:3])
+            scene.add_mesh_simple(
+                f"/cell/{bm.body_name}/mesh_{i}",
+                bm.vertices,
+                bm.faces,
+                color=color,
+                opacity=None if bm.rgba[3] >= 1 else bm.rgba[3],
+                flat_shading=True,
+            )
+        self._cams = {
+            name: scene.add_camera_frustum(
+                f"/cameras/{name}",
+                fov=np.radians(m.camera(name).fovy[0]),
+                aspect=cfg.width / cfg.height,
+                scale=0.05 if name == EYE_IN_HAND else 0.15,
+                color=(240, 180, 40),
+            )
+            for name, cfg in (
+                (EYE_TO_HAND, self.cell.cfg.scene.eye_to_hand),
+                (EYE_IN_HAND, self.cell.cfg.scene.eye_in_hand),
+            )
+        }
+        self._publish()
+
+    def _publish(self) -> None:
+        d = self.cell.data
+        with self.server.atomic():
+            for body, frame in self._frames.items():
+                frame.position = d.xpos[body]
+                frame.wxyz = d.xquat[body]
+            for name, handle in self._cams.items():
+                cam = self.cell.camera(name)
+                handle.position = cam.world_from_camera.p
+                handle.wxyz = cam.world_from_camera.quat
+        w = self.cell.wrench()
+        self._status.content = (
+            f"**sim time** {self.cell.time:7.2f} s · "
+            f"**force** [{w[0]:+.2f}, {w[1]:+.2f}, {w[2]:+.2f}] N  \n"
+            f"**object depth** {1000 * depth_below_entry(self.cell):+.2f} mm · "
+            f"in hand: {self.cell.slip().in_hand}"
+        )
+
+    # ------------------------------------------------------------------ gui
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        gui.add_markdown("### cm4rasse workcell")
+        self._status = gui.add_markdown("")
+        gui.add_button("Place board at random").on_click(
+            lambda _: self._commands.put(self._random_board)
+        )
+        gui.add_button("Probe insertion (aligned)").on_click(
+            lambda _: self._commands.put(self._probe_insert)
+        )
+        gui.add_button("Reset").on_click(lambda _: self._commands.put(self.cell.reset))
+
+    def _random_board(self) -> None:
+        ws = self.cell.cfg.scene.workspace
+        h = ws.size / 2
+        x, y = ws.centre[0] + self._rng.uniform(-h, h), ws.centre[1] + self._rng.uniform(-h, h)
+        self.cell.reset((x, y, self._rng.uniform(-np.pi / 4, np.pi / 4)))
+
+    def _probe_insert(self) -> None:
+        go_above_entry(self.cell, 0.005)
+        push_down(self.cell, 10.0, K_lateral=300.0, seconds=4.0)
+
+    # ------------------------------------------------------------------ loop
+    def _on_tick(self, cell: Workcell, _sp: Setpoint) -> None:
+        if cell.time - self._last_publish >= 1.0 / STREAM_HZ:
+            self._last_publish = cell.time
+            self._publish()
+        ahead = (cell.time - self._sim0) / self.speed - (time.perf_counter() - self._wall0)
+        if ahead > 0:
+            time.sleep(ahead)
+        if self._stop.is_set():
+            raise _Stopped
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                try:
+                    self._commands.get(timeout=0.0)()
+                    self._resync()
+                except queue.Empty:
+                    self.cell.step(Setpoint(self.cell.tcp_pose()), ticks=12)
+        except _Stopped:
+            pass
+
+    def _resync(self) -> None:
+        self._wall0, self._sim0 = time.perf_counter(), self.cell.time
+        self._last_publish = -1.0
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.server.stop()
+        self.cell.close()
+
+    def __enter__(self) -> LiveView:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+class _Stopped(Exception):
+    """Raised inside the simulation thread to unwind a long command when the view stops."""
+
+
+def serve(host: str, port: int, task: TaskKind, speed: float) -> None:
+    with LiveView(host, port, task, speed) as view:
+        print(f"cm4rasse live view on http://{host}:{view.server.get_port()}  (Ctrl-C to stop)")
+        try:
+            threading.Event().wait()
+        except KeyboardInterrupt:
+            pass

@@ -1,0 +1,80 @@
+"""The Workcell API a driver would offer: kinematics, reset, commands, snapshots, CLI."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from server.cli import main
+from workcell.controller import ControllerConfig
+from workcell.errors import ConfigError
+from workcell.scene import PhysicsConfig, SceneConfig
+from workcell.spatial import Pose, rotvec_to_matrix
+from workcell.workcell import Workcell, WorkcellConfig
+
+
+@pytest.fixture(scope="module")
+def cell() -> Workcell:
+    with Workcell() as w:
+        yield w
+
+
+def test_jacobian_matches_finite_differences(cell: Workcell) -> None:
+    import mujoco
+
+    cell.reset()
+    m, d = cell.model, cell.data
+    mujoco.mj_forward(m, d)  # after mj_step, kinematics lag qpos by one step
+    q0 = cell.joint_positions()
+    J = cell.arm_jacobian()
+    X0 = cell.tcp_pose()
+    eps = 1e-6
+    for i in range(6):
+        q = q0.copy()
+        q[i] += eps
+        d.qpos[cell._arm_qpos] = q
+        mujoco.mj_kinematics(m, d)
+        np.testing.assert_allclose(X0.error_to(cell.tcp_pose()) / eps, J[:, i], atol=1e-4)
+    d.qpos[cell._arm_qpos] = q0
+    mujoco.mj_forward(m, d)
+
+
+def test_teleport_reaches_pose_and_reset_is_reproducible(cell: Workcell) -> None:
+    cell.reset((0.45, 0.05, 0.2))
+    target = Pose(np.array([0.45, 0.0, 0.15]), cell.tcp_pose().R @ rotvec_to_matrix([0, 0, 0.3]))
+    cell.teleport_tcp(target)
+    dp, dr = cell.tcp_pose().distance(target)
+    assert dp < 1e-6 and dr < 1e-6
+    cell.reset((0.45, 0.05, 0.2))
+    a = cell.data.qpos.copy()
+    cell.reset((0.45, 0.05, 0.2))
+    np.testing.assert_array_equal(a, cell.data.qpos)
+    board = cell.board_pose()
+    assert np.allclose(board.p[:2], [0.45, 0.05], atol=1e-4)
+
+
+def test_configs_reject_inconsistent_rates() -> None:
+    with pytest.raises(ConfigError, match="integer multiple"):
+        WorkcellConfig(controller=ControllerConfig(rate_hz=125.0))
+    with pytest.raises(ConfigError, match="500 Hz"):
+        PhysicsConfig(timestep=0.004)
+    with pytest.raises(ValueError):
+        SceneConfig(task="screw")
+
+
+@pytest.mark.slow
+def test_snapshot_command_writes_both_cameras(tmp_path) -> None:
+    assert main(["snapshot", "--out", str(tmp_path), "--task", "peg"]) == 0
+    names = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert names == sorted(
+        f"peg_{pose}_{cam}.png"
+        for pose in ("home", "bottleneck")
+        for cam in ("eye_to_hand", "eye_in_hand")
+    )
+    assert Image.open(tmp_path / "peg_home_eye_to_hand.png").size == (640, 480)
+
+
+def test_serve_refuses_public_bind_without_token(capsys) -> None:
+    assert main(["serve", "--host", "0.0.0.0"]) == 2
+    assert "--token" in capsys.readouterr().err
