@@ -56,6 +56,8 @@ class LiveView:
     def _build_scene(self) -> None:
         scene, m = self.server.scene, self.cell.model
         scene.set_up_direction("+z")
+        self.server.initial_camera.position = (1.25, -0.95, 0.75)
+        self.server.initial_camera.look_at = (0.4, 0.0, 0.1)
         self._frames = {}
         for i, bm in enumerate(body_meshes(m)):
             if bm.body not in self._frames:
