@@ -14,22 +14,18 @@ import json
 import numpy as np
 
 from workcell.controller import Setpoint
-from workcell.probes import B_CONTACT, depth_below_entry, go_above_entry, plate_face, push_down
+from workcell.probes import (
+    B_CONTACT,
+    depth_below_entry,
+    go_above_entry,
+    object_board_penetration,
+    plate_face,
+    push_down,
+)
 from workcell.scene import BoardMode, SceneConfig
 from workcell.spatial import Pose
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig
-
-
-def penetration(w: Workcell) -> float:
-    m, d = w.model, w.data
-    pair = {m.body("object").id, m.body("board").id}
-    hits = [
-        -c.dist
-        for c in d.contact[: d.ncon]
-        if {m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]} == pair
-    ]
-    return max(hits, default=0.0)
 
 
 def measure(task: TaskKind) -> list[dict]:
@@ -53,7 +49,7 @@ def measure(task: TaskKind) -> list[dict]:
                     "sensor_error_pct": float(
                         100 * np.linalg.norm(F[:3] - truth) / np.linalg.norm(truth)
                     ),
-                    "penetration_mm": 1000 * penetration(w),
+                    "penetration_mm": 1000 * object_board_penetration(w),
                 }
             )
         w.reset()
@@ -65,7 +61,7 @@ def measure(task: TaskKind) -> list[dict]:
                 "case": "misaligned lead-in + 0.5 mm, 10 N",
                 "force_N": float(w.wrench()[2]),
                 "depth_mm": 1000 * depth_below_entry(w),
-                "penetration_mm": 1000 * penetration(w),
+                "penetration_mm": 1000 * object_board_penetration(w),
             }
         )
     return rows

@@ -12,6 +12,7 @@ from workcell.probes import (
     K_STIFF,
     depth_below_entry,
     go_above_entry,
+    object_board_penetration,
     plate_face,
     push_down,
 )
@@ -28,18 +29,6 @@ def cell(request) -> Workcell:
     cfg = WorkcellConfig(scene=SceneConfig(task=request.param, board_mode=BoardMode.FIXTURED))
     with Workcell(cfg) as w:
         yield w
-
-
-def object_board_penetration(w: Workcell) -> float:
-    """Deepest interpenetration (m) between the held object and the board."""
-    m, d = w.model, w.data
-    obj, board = m.body("object").id, m.body("board").id
-    depths = [
-        -c.dist
-        for c in d.contact[: d.ncon]
-        if {m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]} == {obj, board}
-    ]
-    return max(depths, default=0.0)
 
 
 def test_misaligned_object_does_not_enter(cell: Workcell) -> None:

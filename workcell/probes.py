@@ -68,3 +68,15 @@ def push_down(
 def depth_below_entry(w: Workcell) -> float:
     entry, _ = w.fit_frames()
     return float(entry.p[2] - w.object_pose().p[2])
+
+
+def object_board_penetration(w: Workcell) -> float:
+    """Deepest interpenetration (m) of the held object into the board (MuJoCo contacts)."""
+    m, d = w.model, w.data
+    pair = {m.body("object").id, m.body("board").id}
+    depths = [
+        -c.dist
+        for c in d.contact[: d.ncon]
+        if {m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]} == pair
+    ]
+    return max(depths, default=0.0)
