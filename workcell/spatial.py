@@ -104,11 +104,6 @@ def matrix_to_rpy(R: np.ndarray) -> np.ndarray:
     return np.array([float(np.arctan2(R[2, 1], R[2, 2])), ry, float(np.arctan2(R[1, 0], R[0, 0]))])
 
 
-def wrap_angle(a: float) -> float:
-    """An angle in ``(-π, π]``."""
-    return float(np.pi - (np.pi - a) % (2.0 * np.pi))
-
-
 @dataclass(frozen=True)
 class Pose:
     """A rigid transform ``T = (p, R)`` mapping child-frame points to the parent frame."""
@@ -129,10 +124,6 @@ class Pose:
         """From the paper's 6-vector ``[x, y, z, rx, ry, rz]`` (metres, radians)."""
         x = np.asarray(x, dtype=float)
         return Pose(x[:3], rpy_to_matrix(*x[3:6]))
-
-    @staticmethod
-    def from_pos_quat(p: np.ndarray, q: np.ndarray) -> Pose:
-        return Pose(p, quat_to_matrix(q))
 
     def to_xyzrpy(self) -> np.ndarray:
         return np.concatenate([self.p, matrix_to_rpy(self.R)])
