@@ -28,7 +28,7 @@ from workcell.workcell import Workcell, WorkcellConfig  # noqa: E402
 
 
 def episode_setpoints(w: Workcell) -> list[Setpoint]:
-    """One setpoint per policy step: 3 s smoothstep approach, 0.5 s settle, 4 s 10 N push."""
+    """One setpoint per policy step: 3 s smoothstep approach, 0.6 s settle, 4 s 10 N push."""
     entry, _ = w.fit_frames()
     start, goal = w.tcp_pose(), w.tcp_for_object(object_above(entry, 0.005))
     sps = []

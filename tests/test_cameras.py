@@ -91,5 +91,5 @@ def test_eye_in_hand_sees_the_fit_from_the_bottleneck(cell: Workcell) -> None:
     if cell.cfg.scene.task is TaskKind.PEG:
         assert pixel(img, cam.project(entry.p + 0.0055 * away)[0]).max() < 80  # dark hole mouth
     else:
-        rim = seat.p + 0.03 * away + np.array([0.0, 0.0, 0.0])  # plate beyond the gear's rim
+        rim = seat.p + 0.03 * away  # plate beyond the gear's rim
         assert pixel(img, cam.project(rim)[0]).mean() > 90

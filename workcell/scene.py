@@ -200,20 +200,21 @@ def _set_class(geom: mujoco.MjsGeom, cls: int) -> None:
     geom.conaffinity = _AFFINITY[cls]
 
 
-def _add_box(
-    body: mujoco.MjsBody, box: Box, rgba, cls: int, physics: PhysicsConfig, friction: float
-):
-    g = body.add_geom(
-        type=mujoco.mjtGeom.mjGEOM_BOX,
-        pos=box.pos,
-        quat=box.quat,
-        size=box.half,
-        rgba=rgba,
-    )
+def _surface(g: mujoco.MjsGeom, cls: int, physics: PhysicsConfig, friction: float) -> None:
+    """Make ``g`` a contact surface of collision class ``cls`` with the stiff task contact."""
     _set_class(g, cls)
     g.friction = [friction, 0.005, 0.0001]
     g.solref = physics.solref
     g.solimp = [*physics.solimp, 0.5, 2.0]
+
+
+def _add_box(
+    body: mujoco.MjsBody, box: Box, rgba, cls: int, physics: PhysicsConfig, friction: float
+) -> mujoco.MjsGeom:
+    g = body.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_BOX, pos=box.pos, quat=box.quat, size=box.half, rgba=rgba
+    )
+    _surface(g, cls, physics, friction)
     return g
 
 
@@ -329,10 +330,7 @@ def _table(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
         pos=[0.35, 0.0, -0.02],
         rgba=[0.55, 0.47, 0.38, 1],
     )
-    _set_class(top, TABLE)
-    top.friction = [cfg.physics.table_friction, 0.005, 0.0001]
-    top.solref = cfg.physics.solref
-    top.solimp = [*cfg.physics.solimp, 0.5, 2.0]
+    _surface(top, TABLE, cfg.physics, cfg.physics.table_friction)
     cx, cy = cfg.workspace.centre
     for size, rgba, name in (
         (cfg.workspace.size, [0.95, 0.95, 0.95, 1], "workspace"),
@@ -383,114 +381,118 @@ def _inertia_box(mass: float, half: tuple[float, float, float]) -> list[float]:
     return [mass * (b * b + c * c) / 12, mass * (a * a + c * c) / 12, mass * (a * a + b * b) / 12]
 
 
+GREY, DARK, MARKER = [0.62, 0.64, 0.66, 1], [0.12, 0.12, 0.13, 1], [0.15, 0.15, 0.16, 1]
+
+
+def _plate_box(body, cfg: SceneConfig, centre, half, rgba=GREY) -> None:
+    _add_box(
+        body,
+        Box(tuple(centre), (1, 0, 0, 0), tuple(half)),
+        rgba,
+        BOARD,
+        cfg.physics,
+        cfg.board.friction,
+    )
+
+
+def _disc(body, name: str, radius: float, centre, rgba) -> None:
+    """A thin matte disc lying on a face: the dark mouth of a hole, a collar."""
+    _add_visual(
+        body,
+        name=name,
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[radius, 0.0001, 0],
+        pos=[centre[0], centre[1], centre[2] + 0.0001],
+        rgba=rgba,
+    )
+
+
+def _hole_plate(
+    spec: mujoco.MjSpec, body, cfg: SceneConfig, z_bottom: float
+) -> tuple[float, float]:
+    """Plate with a blind chamfered hole: a floor slab, four boxes around a square opening, and
+    the bore's box ring filling the opening. Returns the entry and seat heights."""
+    geo, phys, fit = cfg.board, cfg.physics, cfg.slave.fit
+    (px, py), (hx, hy, _), (ix, iy) = geo.plate_centre_xy, geo.plate_half, geo.insertion_xy
+    floor, a = 0.005, 0.012  # floor thickness; half size of the square opening
+    z_top = z_bottom + geo.plate_top
+    if geo.plate_top - floor < fit.depth:
+        raise ConfigError("the plate is thinner than the insertion depth")
+    _plate_box(body, cfg, (px, py, z_bottom + floor / 2), (hx, hy, floor / 2))
+    zc, hz = (z_top + z_bottom + floor) / 2, (geo.plate_top - floor) / 2
+    _plate_box(body, cfg, (px, (py + hy + iy + a) / 2, zc), (hx, (py + hy - iy - a) / 2, hz))
+    _plate_box(body, cfg, (px, (py - hy + iy - a) / 2, zc), (hx, (iy - a - py + hy) / 2, hz))
+    _plate_box(body, cfg, ((px - hx + ix - a) / 2, iy, zc), ((ix - a - px + hx) / 2, a, hz))
+    _plate_box(body, cfg, ((px + hx + ix + a) / 2, iy, zc), ((px + hx - ix - a) / 2, a, hz))
+    ring = bore(fit, a * math.sqrt(2) + 0.0005, z_top, geo.plate_top - floor, entry_up=True)
+    hole = [Box((b.pos[0] + ix, b.pos[1] + iy, b.pos[2]), b.quat, b.half) for b in ring]
+    _add_box_set(spec, body, "hole", hole, [0.45, 0.46, 0.48, 1], BOARD, phys, phys.metal_friction)
+    _disc(body, "hole_floor", fit.hole_radius + 0.0005, (ix, iy, z_bottom + floor), DARK)
+    _disc(body, "hole_marker", fit.hole_radius + fit.chamfer + 0.003, (ix, iy, z_top), MARKER)
+    _disc(
+        body,
+        "hole_mouth",
+        fit.hole_radius + fit.chamfer,
+        (ix, iy, z_top + 0.0001),
+        [0.02, 0.02, 0.02, 1],
+    )
+    return z_top, z_bottom + floor
+
+
+def _shaft_plate(
+    spec: mujoco.MjSpec, body, cfg: SceneConfig, z_bottom: float
+) -> tuple[float, float]:
+    """Solid plate with a shaft whose tip is chamfered (a convex frustum mesh). Returns the
+    entry (shaft top) and seat (plate top) heights."""
+    geo, phys, fit = cfg.board, cfg.physics, cfg.slave.fit
+    (ix, iy), z_top = geo.insertion_xy, z_bottom + geo.plate_top
+    _plate_box(body, cfg, (*geo.plate_centre_xy, z_bottom + geo.plate_half[2]), geo.plate_half)
+    length, tip, steel = fit.depth + 0.001, fit.tip_chamfer, [0.8, 0.8, 0.82, 1]
+    g = body.add_geom(
+        name="shaft",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        rgba=steel,
+        size=[fit.peg_radius, (length - tip) / 2, 0],
+        pos=[ix, iy, z_top + (length - tip) / 2],
+    )
+    _surface(g, SHAFT, phys, phys.metal_friction)
+    spec.add_mesh(
+        name="shaft_tip",
+        uservert=frustum_vertices(fit.peg_radius - tip, fit.peg_radius, tip, 0.0).ravel(),
+    )
+    g = body.add_geom(
+        name="shaft_tip",
+        type=mujoco.mjtGeom.mjGEOM_MESH,
+        meshname="shaft_tip",
+        rgba=steel,
+        pos=[ix, iy, z_top + length - tip],
+    )
+    _surface(g, SHAFT, phys, phys.metal_friction)
+    _disc(body, "shaft_collar", fit.peg_radius + 0.006, (ix, iy, z_top), MARKER)
+    return z_top + length, z_top
+
+
 def _board(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
     """The task board in its frame O (origin at the handle's grasp point)."""
-    geo, phys, fit = cfg.board, cfg.physics, cfg.slave.fit
+    geo = cfg.board
     x, y, rz = cfg.board_xyrz
     body = spec.worldbody.add_body(
         name="board", pos=[x, y, geo.z_con], quat=matrix_to_quat(rpy_to_matrix(0, 0, rz))
     )
     if cfg.board_mode is BoardMode.FREE:
         body.add_freejoint(name="board_free")
-    px, py = geo.plate_centre_xy
-    hx, hy, hz = geo.plate_half
     z_bottom = -geo.z_con  # table level in the board frame
     z_top = z_bottom + geo.plate_top
     body.explicitinertial = True
     body.mass = geo.mass
-    body.ipos = [px, py, z_bottom + hz]
+    body.ipos = [*geo.plate_centre_xy, z_bottom + geo.plate_half[2]]
     body.inertia = _inertia_box(geo.mass, geo.plate_half)
-    grey = [0.62, 0.64, 0.66, 1]
-    dark = [0.12, 0.12, 0.13, 1]
-    ix, iy = geo.insertion_xy
-
-    def box(cx, cy, cz, sx, sy, sz, rgba=grey, friction=geo.friction):
-        return _add_box(
-            body, Box((cx, cy, cz), (1, 0, 0, 0), (sx, sy, sz)), rgba, BOARD, phys, friction
-        )
-
-    if cfg.task is TaskKind.PEG:
-        floor = 0.005
-        box(px, py, z_bottom + floor / 2, hx, hy, floor / 2)
-        a = 0.012  # half size of the square opening that holds the bore
-        zc, hz_up = z_bottom + floor + (geo.plate_top - floor) / 2, (geo.plate_top - floor) / 2
-        box(px, (py + hy + iy + a) / 2, zc, hx, (py + hy - iy - a) / 2, hz_up)
-        box(px, (py - hy + iy - a) / 2, zc, hx, (iy - a - py + hy) / 2, hz_up)
-        box((px - hx + ix - a) / 2, iy, zc, (ix - a - px + hx) / 2, a, hz_up)
-        box((px + hx + ix + a) / 2, iy, zc, (px + hx - ix - a) / 2, a, hz_up)
-        if geo.plate_top - floor < fit.depth:
-            raise ConfigError("the plate is thinner than the insertion depth")
-        hole = [
-            Box((b.pos[0] + ix, b.pos[1] + iy, b.pos[2]), b.quat, b.half)
-            for b in bore(
-                fit, a * math.sqrt(2) + 0.0005, z_top, geo.plate_top - floor, entry_up=True
-            )
-        ]
-        _add_box_set(
-            spec, body, "hole", hole, [0.45, 0.46, 0.48, 1], BOARD, phys, phys.metal_friction
-        )
-        _add_visual(
-            body,
-            name="hole_floor",
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            size=[fit.hole_radius + 0.0005, 0.0002, 0],
-            pos=[ix, iy, z_bottom + floor + 0.0002],
-            rgba=dark,
-        )
-        _add_visual(
-            body,
-            name="hole_marker",
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            size=[fit.hole_radius + fit.chamfer + 0.003, 0.0001, 0],
-            pos=[ix, iy, z_top + 0.0001],
-            rgba=[0.15, 0.15, 0.16, 1],
-        )
-        _add_visual(
-            body,
-            name="hole_mouth",
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            size=[fit.hole_radius + fit.chamfer, 0.00015, 0],
-            pos=[ix, iy, z_top + 0.00015],
-            rgba=[0.02, 0.02, 0.02, 1],
-        )
-        z_entry, z_seat = z_top, z_bottom + floor
-    else:
-        box(px, py, z_bottom + hz, hx, hy, hz)
-        shaft_len = fit.depth + 0.001
-        tip = fit.tip_chamfer
-        g = body.add_geom(
-            name="shaft",
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            size=[fit.peg_radius, (shaft_len - tip) / 2, 0],
-            pos=[ix, iy, z_top + (shaft_len - tip) / 2],
-            rgba=[0.8, 0.8, 0.82, 1],
-        )
-        _tune_metal(g, SHAFT, phys)
-        spec.add_mesh(
-            name="shaft_tip",
-            uservert=frustum_vertices(fit.peg_radius - tip, fit.peg_radius, tip, 0.0).ravel(),
-        )
-        g = body.add_geom(
-            name="shaft_tip",
-            type=mujoco.mjtGeom.mjGEOM_MESH,
-            meshname="shaft_tip",
-            pos=[ix, iy, z_top + shaft_len - tip],
-            rgba=[0.8, 0.8, 0.82, 1],
-        )
-        _tune_metal(g, SHAFT, phys)
-        _add_visual(
-            body,
-            name="shaft_collar",
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            size=[fit.peg_radius + 0.006, 0.0002, 0],
-            pos=[ix, iy, z_top + 0.0002],
-            rgba=[0.15, 0.15, 0.16, 1],
-        )
-        z_entry, z_seat = z_top + shaft_len, z_top
+    plate = _hole_plate if cfg.task is TaskKind.PEG else _shaft_plate
+    z_entry, z_seat = plate(spec, body, cfg, z_bottom)
 
     # Handle (grasped across y) and the two feature structures of eq. 4.
     hh = geo.handle_half
-    box(0.0, 0.0, z_top + hh[2], *hh, rgba=[0.2, 0.2, 0.22, 1])
+    _plate_box(body, cfg, (0.0, 0.0, z_top + hh[2]), hh, rgba=[0.2, 0.2, 0.22, 1])
     fx, fy = geo.feature_offset, geo.feature_y
     g = body.add_geom(
         name="feature_1",
@@ -508,17 +510,11 @@ def _board(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
         rgba=[0.12, 0.3, 0.85, 1],
     )
     _set_class(g, BOARD)
+    ix, iy = geo.insertion_xy
     body.add_site(name="board_origin", pos=[0, 0, 0], group=4)
     # Where the slave object's frame is at the entrance of the fit and when fully seated.
     body.add_site(name="entry", pos=[ix, iy, z_entry], group=4)
     body.add_site(name="seat", pos=[ix, iy, z_seat], group=4)
-
-
-def _tune_metal(g: mujoco.MjsGeom, cls: int, phys: PhysicsConfig) -> None:
-    _set_class(g, cls)
-    g.friction = [phys.metal_friction, 0.005, 0.0001]
-    g.solref = phys.solref
-    g.solimp = [*phys.solimp, 0.5, 2.0]
 
 
 def _slave(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
@@ -542,12 +538,12 @@ def _slave(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
             pos=[0, 0, c + (L - c) / 2],
             rgba=metal,
         )
-        _tune_metal(g, OBJECT, phys)
+        _surface(g, OBJECT, phys, phys.metal_friction)
         spec.add_mesh(name="peg_tip", uservert=frustum_vertices(r, r - c, c, 0.0).ravel())
         g = body.add_geom(
             name="peg_tip", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="peg_tip", rgba=metal
         )
-        _tune_metal(g, OBJECT, phys)
+        _surface(g, OBJECT, phys, phys.metal_friction)
     else:
         H = geo.length
         body.ipos = [0, 0, H / 2]
@@ -561,7 +557,7 @@ def _slave(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
                 pos=[0, 0, (z0 + z1) / 2],
                 group=3,
             )
-            _tune_metal(hull, OBJECT, phys)
+            _surface(hull, OBJECT, phys, phys.metal_friction)
             looks += ring_boxes(fit.hole_radius + 0.002, radius, z0, z1, fit.facets)
         for k in range(geo.gear_teeth):
             a = 2 * math.pi * k / geo.gear_teeth

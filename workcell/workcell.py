@@ -81,6 +81,15 @@ class WorkcellConfig:
 
 
 @dataclass(frozen=True)
+class SettledGrasp:
+    """The gripper's closed state on the object, found once and restored at every reset."""
+
+    gripper_qpos_idx: np.ndarray
+    gripper_qpos: np.ndarray
+    object_in_tcp: Pose
+
+
+@dataclass(frozen=True)
 class SlipState:
     """How far the object has moved in the hand since the grasp settled."""
 
@@ -131,6 +140,7 @@ class Workcell:
             self._arm_dofs,
         )
         self._grasp = self._settle_grasp()
+        self._grasp_ref = self._grasp.object_in_tcp
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -162,7 +172,7 @@ class Workcell:
             self.model, self.data, nstep=max(1, round(seconds / self.model.opt.timestep))
         )
 
-    def _settle_grasp(self) -> dict[str, np.ndarray]:
+    def _settle_grasp(self) -> SettledGrasp:
         """Close the real gripper on the object once (gravity off while the fingers close),
         let it settle under gravity, and keep the resulting state to restore at every reset."""
         mujoco.mj_resetData(self.model, self.data)
@@ -177,11 +187,9 @@ class Workcell:
         self._hold_still(0.4)
         mujoco.mj_forward(self.model, self.data)
         grip = np.array(sorted(self._gripper_qpos_indices()))
-        return {
-            "grip_idx": grip,
-            "grip_q": self.data.qpos[grip].copy(),
-            "object_in_tcp": self.tcp_pose().inverse() @ self.object_pose(),
-        }
+        return SettledGrasp(
+            grip, self.data.qpos[grip].copy(), self.tcp_pose().inverse() @ self.object_pose()
+        )
 
     def _gripper_qpos_indices(self) -> list[int]:
         m = self.model
@@ -192,16 +200,16 @@ class Workcell:
         """Arm at home holding the object in its settled grasp; board at ``board_xyrz``."""
         mujoco.mj_resetData(self.model, self.data)
         self._set_arm(self._home_q)
-        self.data.qpos[self._grasp["grip_idx"]] = self._grasp["grip_q"]
+        self.data.qpos[self._grasp.gripper_qpos_idx] = self._grasp.gripper_qpos
         self.data.ctrl[self._act_grip] = 255.0
         self.place_board(*(board_xyrz or self.cfg.scene.board_xyrz))
         mujoco.mj_forward(self.model, self.data)
-        self._set_object_pose(self.tcp_pose() @ self._grasp["object_in_tcp"])
+        self._set_object_pose(self.tcp_pose() @ self._grasp.object_in_tcp)
         self._hold_still(0.25)
         self.controller.reset()
         self._raw_wrench = self._read_raw()
-        self.tare()
         self._grasp_ref = self.tcp_pose().inverse() @ self.object_pose()
+        self.tare()
 
     def place_board(self, x: float, y: float, rz: float) -> None:
         """Put the board's frame O at ``(x, y, z_con, 0, 0, rz)`` (teleport; the robot's own
@@ -296,7 +304,7 @@ class Workcell:
     def payload(self) -> Payload:
         """Mass and centre of mass below the sensor: gripper links plus the object if held."""
         bodies = set(self._gripper_bodies)
-        if self.slip().in_hand:
+        if self._touches_both_pads():
             bodies.add(self._object_body)
         masses = self.model.body_mass[list(bodies)]
         coms = self.data.xipos[list(bodies)]
@@ -316,9 +324,9 @@ class Workcell:
         return shift_to_point(ext, R, self.data.site_xpos[self._ft], self.data.site_xpos[self._tcp])
 
     def slip(self) -> SlipState:
+        """Object motion in the hand since the last reset; whether both fingers still hold it."""
         rel = self.tcp_pose().inverse() @ self.object_pose()
-        ref = getattr(self, "_grasp_ref", self._grasp["object_in_tcp"])
-        offset, angle = ref.distance(rel)
+        offset, angle = self._grasp_ref.distance(rel)
         return SlipState(offset, angle, self._touches_both_pads())
 
     def contact_force_on_tool(self) -> np.ndarray:
