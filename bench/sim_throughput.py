@@ -1,9 +1,13 @@
 """Simulation throughput: physics, controller and policy steps per second, real-time factor.
 
-Runs a representative insertion episode (contact-free approach, then a 10 N compliant push into
-the fit) without cameras and with the eye-in-hand camera rendered at every policy step.
+One trial as the deployment loop runs it: a contact-free smoothstep approach to 5 mm above the
+fit (3 s) and a 0.6 s settle, then a compliant 10 N push until the object is seated (within
+0.2 mm of full depth with F_z ≥ 9 N, the c4 condition of eq. A-1) or 4 s have passed. Measured
+without cameras and with the eye-in-hand camera rendered at every policy step; each phase is
+reported on its own too, since contact inside the bore is the dearest part. The machine is
+noisy: each row is the median of ``--repeats`` runs, all of which are printed.
 
-    python bench/sim_throughput.py [--task peg|gear] [--episodes 3] [--json OUT]
+    python bench/sim_throughput.py [--task peg|gear] [--episodes 5] [--json OUT]
 """
 
 from __future__ import annotations
@@ -13,22 +17,22 @@ import json
 import os
 import platform
 import time
+from importlib.metadata import version
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import numpy as np
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+from workcell.controller import Setpoint
+from workcell.probes import B_CONTACT, K_STIFF, object_above
+from workcell.scene import EYE_IN_HAND, BoardMode, SceneConfig
+from workcell.spatial import Pose
+from workcell.task_geometry import TaskKind
+from workcell.workcell import Workcell, WorkcellConfig
 
-from workcell.controller import Setpoint  # noqa: E402
-from workcell.probes import B_CONTACT, K_STIFF, object_above  # noqa: E402
-from workcell.scene import EYE_IN_HAND, BoardMode, SceneConfig  # noqa: E402
-from workcell.spatial import Pose  # noqa: E402
-from workcell.task_geometry import TaskKind  # noqa: E402
-from workcell.workcell import Workcell, WorkcellConfig  # noqa: E402
+PUSH = dict(F_d=np.array([0, 0, 10.0, 0, 0, 0]), K=np.array([300.0, 300, 0, 3, 3, 3]), B=B_CONTACT)
 
 
-def episode_setpoints(w: Workcell) -> list[Setpoint]:
-    """One setpoint per policy step: 3 s smoothstep approach, 0.6 s settle, 4 s 10 N push."""
+def approach_setpoints(w: Workcell) -> list[Setpoint]:
+    """One setpoint per policy step: 3 s smoothstep to 5 mm above the fit, 0.6 s settle."""
     entry, _ = w.fit_frames()
     start, goal = w.tcp_pose(), w.tcp_for_object(object_above(entry, 0.005))
     sps = []
@@ -36,63 +40,98 @@ def episode_setpoints(w: Workcell) -> list[Setpoint]:
         s = min(1.0, (k + 1) / 15)
         s = s * s * (3 - 2 * s)
         sps.append(Setpoint(Pose(start.p + (goal.p - start.p) * s, goal.R), K=K_STIFF))
-    sps += [Setpoint(goal, K=K_STIFF)] * 3
-    push = Setpoint(
-        goal, F_d=np.array([0, 0, 10.0, 0, 0, 0]), K=np.array([300.0, 300, 0, 3, 3, 3]), B=B_CONTACT
-    )
-    return sps + [push] * 20
+    return sps + [Setpoint(goal, K=K_STIFF)] * 3
+
+
+def seated(w: Workcell) -> bool:
+    _, seat = w.fit_frames()
+    return abs(w.object_pose().p[2] - seat.p[2]) < 0.0002 and w.wrench()[2] >= 9.0
+
+
+class Meter:
+    """Wall and simulated time, policy steps, per phase."""
+
+    def __init__(self) -> None:
+        self.wall, self.sim, self.steps = {}, {}, {}
+
+    def step(self, w: Workcell, phase: str, sp: Setpoint, camera: bool) -> None:
+        t0, s0 = time.perf_counter(), w.time
+        w.step_policy(sp)
+        if camera:
+            w.render(EYE_IN_HAND)
+        for key, d, v in (
+            (phase, self.wall, time.perf_counter() - t0),
+            (phase, self.sim, w.time - s0),
+        ):
+            d[key] = d.get(key, 0.0) + v
+        self.steps[phase] = self.steps.get(phase, 0) + 1
 
 
 def run(task: TaskKind, episodes: int, camera: bool) -> dict:
     cfg = WorkcellConfig(scene=SceneConfig(task=task, board_mode=BoardMode.FIXTURED))
+    meter, successes = Meter(), 0
     with Workcell(cfg) as w:
-        steps = ticks = 0
-        wall = sim = 0.0
         for e in range(episodes):
             w.reset((0.5 + 0.02 * e, 0.0, 0.1 * e))
-            sps = episode_setpoints(w)
-            t0, s0 = time.perf_counter(), w.time
-            for sp in sps:
-                w.step_policy(sp)
-                if camera:
-                    w.render(EYE_IN_HAND)
-            wall += time.perf_counter() - t0
-            sim += w.time - s0
-            steps += len(sps)
-            ticks += len(sps) * cfg.ticks_per_policy_step
-        physics = ticks * cfg.substeps
-        return {
-            "task": str(task),
-            "camera": "eye_in_hand 128x128 every policy step" if camera else "none",
-            "physics_steps_per_s": physics / wall,
-            "controller_steps_per_s": ticks / wall,
-            "policy_steps_per_s": steps / wall,
-            "real_time_factor": sim / wall,
-            "physics_hz": 1.0 / cfg.scene.physics.timestep,
-            "episodes": episodes,
-            "sim_seconds": sim,
-        }
+            for sp in approach_setpoints(w):
+                meter.step(w, "contact_free", sp, camera)
+            push = Setpoint(w.tcp_pose(), **PUSH)
+            for _ in range(20):
+                meter.step(w, "contact_rich", push, camera)
+                if seated(w):
+                    successes += 1
+                    break
+    wall, sim, steps = (sum(d.values()) for d in (meter.wall, meter.sim, meter.steps))
+    ticks = steps * cfg.ticks_per_policy_step
+    return {
+        "task": str(task),
+        "camera": "eye_in_hand 128x128 every policy step" if camera else "none",
+        "physics_steps_per_s": ticks * cfg.substeps / wall,
+        "controller_steps_per_s": ticks / wall,
+        "policy_steps_per_s": steps / wall,
+        "real_time_factor": sim / wall,
+        "rtf_contact_free": meter.sim["contact_free"] / meter.wall["contact_free"],
+        "rtf_contact_rich": meter.sim["contact_rich"] / meter.wall["contact_rich"],
+        "seated": f"{successes}/{episodes}",
+        "physics_hz": 1.0 / cfg.scene.physics.timestep,
+        "sim_seconds": sim,
+    }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", choices=[*map(str, TaskKind), "all"], default="all")
-    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=3, help="report the median run of each row")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     tasks = list(TaskKind) if args.task == "all" else [TaskKind(args.task)]
-    rows = [run(t, args.episodes, cam) for t in tasks for cam in (False, True)]
+    rows = []
+    for t in tasks:
+        for cam in (False, True):
+            runs = sorted(
+                (run(t, args.episodes, cam) for _ in range(args.repeats)),
+                key=lambda r: r["real_time_factor"],
+            )
+            rows.append(
+                runs[len(runs) // 2] | {"rtf_all_runs": [r["real_time_factor"] for r in runs]}
+            )
     meta = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
-        "mujoco": mujoco.__version__,
+        "mujoco": version("mujoco"),
         "date": time.strftime("%Y-%m-%d"),
     }
-    print(f"{'task':5} {'camera':40} {'physics/s':>10} {'ctrl/s':>8} {'policy/s':>9} {'RTF':>6}")
+    print(
+        f"{'task':5} {'camera':40} {'physics/s':>10} {'ctrl/s':>8} {'policy/s':>9} {'RTF':>6}"
+        f" {'free':>6} {'contact':>7} seated"
+    )
     for r in rows:
         print(
             f"{r['task']:5} {r['camera']:40} {r['physics_steps_per_s']:10.0f} "
             f"{r['controller_steps_per_s']:8.0f} "
             f"{r['policy_steps_per_s']:9.1f} {r['real_time_factor']:6.1f}"
+            f" {r['rtf_contact_free']:6.1f} {r['rtf_contact_rich']:7.1f} {r['seated']}"
+            f"  (runs: {', '.join(f'{x:.1f}' for x in r['rtf_all_runs'])})"
         )
     if args.json:
         with open(args.json, "w") as f:

@@ -119,7 +119,8 @@ def admittance_update(
 def damped_pinv_solve(J: np.ndarray, v: np.ndarray, damping: float) -> np.ndarray:
     """Damped least squares ``q̇ = Jᵀ (J Jᵀ + λ² I)⁻¹ v``: a ``J⁻¹`` bounded at singularities."""
     JJt = J @ J.T
-    return J.T @ np.linalg.solve(JJt + damping**2 * np.eye(JJt.shape[0]), v)
+    JJt[np.diag_indices_from(JJt)] += damping**2
+    return J.T @ np.linalg.solve(JJt, v)
 
 
 def limit_joint_speed(qdot: np.ndarray, max_speed: float) -> np.ndarray:

@@ -15,13 +15,19 @@ def site_pose(data: mujoco.MjData, site_id: int) -> Pose:
 
 
 def site_jacobian(
-    model: mujoco.MjModel, data: mujoco.MjData, site_id: int, dofs: np.ndarray
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    site_id: int,
+    dofs: np.ndarray,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The 6×n geometric Jacobian ``[linear; angular]`` of a site, in the world frame."""
-    jacp = np.zeros((3, model.nv))
-    jacr = np.zeros((3, model.nv))
-    mujoco.mj_jacSite(model, data, jacp, jacr, site_id)
-    return np.vstack([jacp[:, dofs], jacr[:, dofs]])
+    """The 6×n geometric Jacobian ``[linear; angular]`` of a site, in the world frame.
+
+    ``out``: an optional (6, nv) scratch buffer, reused on the 120 Hz path.
+    """
+    full = np.empty((6, model.nv)) if out is None else out
+    mujoco.mj_jacSite(model, data, full[:3], full[3:], site_id)
+    return full[:, dofs]
 
 
 def solve_ik(

@@ -126,6 +126,7 @@ class Workcell:
         self._pad_bodies = {m.body(sc.GRIPPER_PREFIX + f"{s}_pad").id for s in ("left", "right")}
         self._gripper_bodies = self._subtree(m.body(sc.GRIPPER_PREFIX + "base_mount").id)
         self._renderers: dict[tuple[int, int], CameraRenderer] = {}
+        self._jac = np.empty((6, m.nv))
         #: Called after every controller tick with the setpoint that was tracked: viewers,
         #: recorders and real-time pacing subscribe here.
         self.observers: list[TickObserver] = []
@@ -243,7 +244,7 @@ class Workcell:
         n = self.cfg.substeps
         for _ in range(ticks):
             sp = setpoint(self.time) if callable(setpoint) else setpoint
-            J = site_jacobian(self.model, self.data, self._tcp, self._arm_dofs)
+            J = site_jacobian(self.model, self.data, self._tcp, self._arm_dofs, self._jac)
             qdot = self.controller.step(self.tcp_pose(), J, self.wrench(), sp)
             self.data.ctrl[self._act_servo] = qdot
             acc = np.zeros(self.model.nsensordata)
