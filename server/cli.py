@@ -32,6 +32,49 @@ def _snapshot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _progress(mode: str):
+    """Progress of a long job: a bar on stderr, or JSON lines on stdout for the job runner."""
+
+    def report(done: int, total: int) -> None:
+        if mode == "json":
+            print(json.dumps({"progress": done / total, "done": done, "total": total}), flush=True)
+        else:
+            bar = "#" * round(30 * done / total)
+            print(f"\r[{bar:<30}] {done}/{total}", end="\n" if done == total else "", file=sys.stderr, flush=True)
+
+    return report
+
+
+def _teach(args: argparse.Namespace) -> int:
+    from policy.teaching import teach_builtin
+
+    spec = teach_builtin(TaskKind(args.task))
+    out = Path(args.out) if args.out else args.home / "tasks" / f"{args.task}.json"
+    spec.save(out)
+    print(json.dumps({"written": str(out)}) if args.json else out)
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from policy.evaluation import EvalConfig, evaluate, write_json
+
+    cfg = EvalConfig(
+        task=args.task, method=args.method, pose_source=args.pose_source, error_mm=args.error_mm,
+        trials=args.trials, seed=args.seed, spec_path=args.spec,
+    )
+    result = evaluate(cfg, workers=args.workers, progress=_progress(args.progress))
+    if args.json:
+        write_json(Path(args.json), result)
+    s = result["summary"]
+    steps = f"{s['steps_mean']:.1f} ± {s['steps_std']:.1f}" if s["steps_mean"] is not None else "—"
+    print(
+        f"{cfg.task} {cfg.method} error {cfg.error_mm} mm: success {s['success_rate']:.3f} "
+        f"(95% CI {s['success_ci95'][0]:.3f}–{s['success_ci95'][1]:.3f}) over {s['trials']} trials, "
+        f"steps {steps}, failures {s['failures'] or 'none'}"
+    )
+    return 0
+
+
 def _serve(args: argparse.Namespace) -> int:
     from server.live_view import serve
 
@@ -52,6 +95,27 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--task", choices=[*map(str, TaskKind), "all"], default="all")
     s.add_argument("--json", action="store_true", help="print the written paths as JSON")
     s.set_defaults(func=_snapshot)
+
+    tasks = list(map(str, TaskKind))
+    s = sub.add_parser("teach", help="teach a built-in task by demonstration, write its spec")
+    s.add_argument("--builtin", action="store_true", required=True, help="scripted demonstration")
+    s.add_argument("--task", choices=tasks, required=True)
+    s.add_argument("--out", default=None, help="spec file (default: HOME/tasks/TASK.json)")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=_teach)
+
+    s = sub.add_parser("evaluate", help="deployment trials in the semi-structured cell")
+    s.add_argument("--task", choices=tasks, required=True)
+    s.add_argument("--method", default="base")
+    s.add_argument("--pose-source", default="oracle")
+    s.add_argument("--error-mm", type=float, default=0.0, help="injected goal error (mm)")
+    s.add_argument("--trials", type=int, default=100)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--spec", default=None, help="task spec file (default: the built-in one)")
+    s.add_argument("--workers", type=int, default=1)
+    s.add_argument("--progress", choices=["bar", "json"], default="bar")
+    s.add_argument("--json", default=None, metavar="OUT", help="write per-trial and summary JSON")
+    s.set_defaults(func=_evaluate)
 
     s = sub.add_parser("serve", help="live 3D view of the simulated workcell (viser)")
     s.add_argument("--host", default="127.0.0.1")

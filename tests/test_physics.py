@@ -128,3 +128,20 @@ def test_free_board_slides_under_lateral_push() -> None:
         moved = np.linalg.norm(w.board_pose().p - start)
     assert held < 0.0005
     assert moved > 0.01
+
+
+@pytest.mark.parametrize("task", [TaskKind.PEG, TaskKind.GEAR], ids=str)
+def test_seating_on_a_free_board_is_stable(task: TaskKind) -> None:
+    """Seated with 10 N on a free board at several placements: no ringing, no blow-up, the
+    board stays put (a stiff board–table contact once made this explode at seating)."""
+    cfg = WorkcellConfig(scene=SceneConfig(task=task, board_mode=BoardMode.FREE))
+    with Workcell(cfg) as w:
+        for xyrz in [(0.48, -0.02, -0.08), (0.44, 0.04, 0.008), (0.6, -0.1, -0.4)]:
+            w.reset(xyrz)
+            start = w.board_pose().p
+            go_above_entry(w, 0.003)
+            push_down(w, 10.0, K_lateral=300.0, seconds=3.0)
+            _, seat = w.fit_frames()
+            assert np.linalg.norm(w.object_pose().p - seat.p) < 0.0003
+            assert np.linalg.norm(w.board_pose().p - start) < 0.0005
+            assert w.slip().in_hand

@@ -96,15 +96,20 @@ class PhysicsConfig:
     with ``solimp`` (0.99, 0.999, 0.01 mm) the contact reaches 99.9 % impedance within 0.01 mm
     of penetration; a 10 N contact then penetrates a few micrometres, far below the 0.1 mm gap
     (MuJoCo's defaults: about 0.7 mm). Measured by bench/physics_fidelity.py.
+    ``table_solref`` / ``table_solimp``: the table is the compliant element under a free board
+    (it sinks about 1 µm); with the fit's stiff contact on both sides of a free 2 kg board the
+    stack rang and blew up at seating in 4 of 10 probes.
     ``noslip_iterations``: removes the creep of soft friction, so a grasp holds a static load
     instead of sliding slowly through the fingers.
     """
 
     timestep: float = 1.0 / 600.0
     solref_damping: float = 1.0
-    solimp: tuple[float, float, float] = (0.99, 0.999, 0.00001)
+    solimp: tuple[float, float, float] = (0.99, 0.995, 0.00001)
     metal_friction: float = 0.3
     table_friction: float = 0.5
+    table_solref: tuple[float, float] = (0.005, 1.0)
+    table_solimp: tuple[float, float, float] = (0.95, 0.99, 0.0001)
     impratio: float = 10.0
     iterations: int = 50
     ls_iterations: int = 20
@@ -331,6 +336,8 @@ def _table(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
         rgba=[0.55, 0.47, 0.38, 1],
     )
     _surface(top, TABLE, cfg.physics, cfg.physics.table_friction)
+    top.solref = cfg.physics.table_solref
+    top.solimp = [*cfg.physics.table_solimp, 0.5, 2.0]
     cx, cy = cfg.workspace.centre
     for size, rgba, name in (
         (cfg.workspace.size, [0.95, 0.95, 0.95, 1], "workspace"),
@@ -549,16 +556,22 @@ def _slave(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
         body.ipos = [0, 0, H / 2]
         R, r_hub, h_disk = geo.gear_disk_radius, geo.gear_hub_radius, geo.gear_disk_height
         body.inertia = [geo.mass * (3 * R * R + H * H) / 12] * 2 + [geo.mass * R * R / 2]
-        looks = []
-        for radius, z0, z1 in ((R, 0.0, h_disk), (r_hub, h_disk, H)):
-            hull = body.add_geom(
-                type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                size=[radius, (z1 - z0) / 2, 0],
-                pos=[0, 0, (z0 + z1) / 2],
-                group=3,
-            )
+        # Collision hull (it ignores the shaft): the hub a cylinder for the fingers, the disk's
+        # bottom a square plate, which rests on the board face through MuJoCo's robust
+        # box-box contact (a flat cylinder face on a box face is fragile on a free board).
+        hub = body.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[r_hub, (H - h_disk) / 2, 0],
+            pos=[0, 0, (H + h_disk) / 2], group=3,
+        )
+        half = R / math.sqrt(2)
+        disk = body.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_BOX, size=[half, half, h_disk / 2], pos=[0, 0, h_disk / 2],
+            group=3,
+        )
+        for hull in (hub, disk):
             _surface(hull, OBJECT, phys, phys.metal_friction)
-            looks += ring_boxes(fit.hole_radius + 0.002, radius, z0, z1, fit.facets)
+        looks = ring_boxes(fit.hole_radius + 0.002, R, 0.0, h_disk, fit.facets)
+        looks += ring_boxes(fit.hole_radius + 0.002, r_hub, h_disk, H, fit.facets)
         for k in range(geo.gear_teeth):
             a = 2 * math.pi * k / geo.gear_teeth
             c, s_ = math.cos(a), math.sin(a)

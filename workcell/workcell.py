@@ -140,11 +140,20 @@ class Workcell:
             self._arm_qpos,
             self._arm_dofs,
         )
+        self._home_q = self._central_branch(self._home_q)
         self._grasp = self._settle_grasp()
         self._grasp_ref = self._grasp.object_in_tcp
         self.reset()
 
     # ------------------------------------------------------------------ set-up
+    def _central_branch(self, q: np.ndarray) -> np.ndarray:
+        """The same arm pose with each joint wrapped by 2π towards the middle of its range, so
+        that any later rotation of up to π stays inside the limits (the UR5e joints turn ±2π)."""
+        lo, hi = self.model.jnt_range[self.model.dof_jntid[self._arm_dofs]].T
+        mid = (lo + hi) / 2
+        q = q - 2 * np.pi * np.round((q - mid) / (2 * np.pi))
+        return np.clip(q, lo, hi)
+
     def _subtree(self, root: int) -> set[int]:
         ids = {root}
         for b in range(self.model.nbody):
@@ -159,6 +168,11 @@ class Workcell:
         self.data.qpos[self._arm_qpos] = q
         self.data.qvel[self._arm_dofs] = 0.0
         self.data.act[self.model.actuator_actadr[self._act_servo]] = q
+
+    def set_object_pose(self, pose: Pose) -> None:
+        """Teleport the slave object (at rest), e.g. to put it aside on the table."""
+        self._set_object_pose(pose)
+        mujoco.mj_forward(self.model, self.data)
 
     def _set_object_pose(self, pose: Pose) -> None:
         adr = self.model.joint("object_free").qposadr[0]
@@ -284,16 +298,18 @@ class Workcell:
         return object_pose @ (self.tcp_pose().inverse() @ self.object_pose()).inverse()
 
     def teleport_tcp(self, pose: Pose) -> None:
-        """Put the arm (and the object in its hand) at a TCP pose by IK, at rest. For setting up
-        scenes and snapshots in free space; motion that matters goes through :meth:`step`."""
+        """Put the arm (and the object, if in its hand) at a TCP pose by IK, at rest. For setting
+        up scenes and snapshots in free space; motion that matters goes through :meth:`step`."""
+        held = self._touches_both_pads()
         grasp = self.tcp_pose().inverse() @ self.object_pose()
         q = solve_ik(
             self.model, self._tcp, pose, self.joint_positions(), self._arm_qpos, self._arm_dofs
         )
         self._set_arm(q)
         mujoco.mj_forward(self.model, self.data)
-        self._set_object_pose(self.tcp_pose() @ grasp)
-        mujoco.mj_forward(self.model, self.data)
+        if held:
+            self._set_object_pose(self.tcp_pose() @ grasp)
+            mujoco.mj_forward(self.model, self.data)
         self.controller.reset()
 
     def joint_positions(self) -> np.ndarray:

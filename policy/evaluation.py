@@ -1,0 +1,182 @@
+"""Evaluation: N reproducible deployment trials in the semi-structured cell, and their summary.
+
+Trial ``i`` of seed ``S`` draws the board placement (x, y, rz uniformly in S_uncon) and the
+direction of the injected goal error from its own generator ``(S, i)``, so a trial is the same
+whichever worker runs it and however many trials run. Success is judged twice: by the policy's
+own c4, and by the simulator's ground truth (object at the true seat depth, still in the hand);
+a c4 that the truth contradicts is reported as ``false_success``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+from collections import Counter
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from policy.coarse_planner import PlannerConfig
+from policy.deployment import NoResidual, OraclePose, SafetyLimits, TrialContext, deployment_graph
+from policy.task_spec import TaskSpec, load_builtin
+from workcell.errors import ConfigError
+from workcell.scene import BoardMode, SceneConfig
+from workcell.task_geometry import TaskKind
+from workcell.workcell import Workcell, WorkcellConfig
+
+METHODS = ("base",)
+POSE_SOURCES = ("oracle",)
+SEATED_TOLERANCE = 0.0005  # m: ground-truth seat depth tolerance
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    task: TaskKind
+    method: str = "base"
+    pose_source: str = "oracle"
+    error_mm: float = 0.0
+    trials: int = 100
+    seed: int = 0
+    spec_path: str | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "task", TaskKind(self.task))
+        if self.method not in METHODS:
+            raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.pose_source not in POSE_SOURCES:
+            raise ConfigError(f"pose source must be one of {', '.join(POSE_SOURCES)}")
+        if self.error_mm < 0 or self.trials < 1:
+            raise ConfigError("error_mm must be ≥ 0 and trials ≥ 1")
+
+    def spec(self) -> TaskSpec:
+        return TaskSpec.load(Path(self.spec_path)) if self.spec_path else load_builtin(self.task)
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    index: int
+    success: bool
+    outcome: str
+    reason: str
+    steps: int  # policy steps in n4 (contact-rich), the paper's step count
+    total_steps: int
+    sim_time: float
+    peak_force: float
+    board_displacement_mm: float
+    board_xyrz: tuple[float, float, float]
+    error_direction: float
+
+
+def trial_setup(cfg: EvalConfig, spec: TaskSpec, i: int) -> tuple[tuple[float, float, float], float]:
+    """Board placement and error direction of trial ``i``: a pure function of (seed, i)."""
+    rng = np.random.default_rng([cfg.seed, i])
+    return spec.s_uncon.sample(rng), float(rng.uniform(0.0, 2.0 * math.pi))
+
+
+def ground_truth_seated(cell: Workcell) -> bool:
+    _, seat = cell.fit_frames()
+    return bool(abs(cell.object_pose().p[2] - seat.p[2]) <= SEATED_TOLERANCE and cell.slip().in_hand)
+
+
+def run_trial(cell: Workcell, spec: TaskSpec, cfg: EvalConfig, i: int) -> TrialResult:
+    board, direction = trial_setup(cfg, spec, i)
+    cell.reset(board)
+    start_board, t0 = cell.board_pose(), cell.time
+    offset = 0.001 * cfg.error_mm * np.array([math.cos(direction), math.sin(direction), 0.0])
+    limits = SafetyLimits()
+    ctx = TrialContext(cell, spec, OraclePose(), NoResidual(), PlannerConfig(), limits, offset)
+    result = deployment_graph(limits).run(ctx, clock=lambda: cell.time)
+    outcome, reason = str(result.outcome), result.reason
+    success = result.outcome == "success" and ground_truth_seated(cell)
+    if result.outcome == "success" and not success:
+        outcome, reason = "false_success", "c4 held but the object is not seated"
+    return TrialResult(
+        index=i,
+        success=success,
+        outcome=outcome,
+        reason=reason,
+        steps=result.steps["n4_contact_rich"],
+        total_steps=sum(result.steps.values()),
+        sim_time=cell.time - t0,
+        peak_force=float(ctx.peak_force),
+        board_displacement_mm=1000 * float(np.linalg.norm(cell.board_pose().p[:2] - start_board.p[:2])),
+        board_xyrz=tuple(round(v, 6) for v in board),
+        error_direction=direction,
+    )
+
+
+def _cell(cfg: EvalConfig) -> Workcell:
+    return Workcell(WorkcellConfig(scene=SceneConfig(task=cfg.task, board_mode=BoardMode.FREE)))
+
+
+_WORKER: tuple[Workcell, TaskSpec, EvalConfig] | None = None
+
+
+def _init_worker(cfg: EvalConfig) -> None:
+    global _WORKER
+    _WORKER = (_cell(cfg), cfg.spec(), cfg)
+
+
+def _work(i: int) -> TrialResult:
+    cell, spec, cfg = _WORKER
+    return run_trial(cell, spec, cfg, i)
+
+
+def run_trials(cfg: EvalConfig, workers: int = 1) -> Iterator[TrialResult]:
+    """All trials, in index order, on ``workers`` processes (each builds its cell once)."""
+    if workers <= 1:
+        cell, spec = _cell(cfg), cfg.spec()
+        for i in range(cfg.trials):
+            yield run_trial(cell, spec, cfg, i)
+        return
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers, initializer=_init_worker, initargs=(cfg,)) as pool:
+        yield from pool.imap(_work, range(cfg.trials))
+
+
+def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate (sound at 0 and n successes)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def summarize(cfg: EvalConfig, trials: list[TrialResult]) -> dict:
+    ok = [t for t in trials if t.success]
+    steps = np.array([t.steps for t in ok], dtype=float)
+    lo, hi = wilson_interval(len(ok), len(trials))
+    return {
+        "config": {k: str(v) if isinstance(v, TaskKind) else v for k, v in asdict(cfg).items()},
+        "trials": len(trials),
+        "success_rate": len(ok) / len(trials),
+        "success_ci95": [lo, hi],
+        "steps_mean": float(steps.mean()) if len(ok) else None,
+        "steps_std": float(steps.std()) if len(ok) else None,
+        "sim_time_mean": float(np.mean([t.sim_time for t in ok])) if ok else None,
+        "peak_force_max": float(max(t.peak_force for t in trials)),
+        "board_displacement_mm_mean": float(np.mean([t.board_displacement_mm for t in trials])),
+        "failures": dict(Counter(t.outcome for t in trials if not t.success)),
+    }
+
+
+def evaluate(
+    cfg: EvalConfig, workers: int = 1, progress: Callable[[int, int], None] | None = None
+) -> dict:
+    """Run the trials and return ``{"summary": …, "trials": […]}``."""
+    results = []
+    for r in run_trials(cfg, workers):
+        results.append(r)
+        if progress:
+            progress(len(results), cfg.trials)
+    return {"summary": summarize(cfg, results), "trials": [asdict(r) for r in results]}
+
+
+def write_json(path: Path, payload: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(payload, indent=2) + "\n")
