@@ -1,7 +1,8 @@
 """Base policy (coarse operation alone) with the oracle pose: success at zero injected goal
 error, and the sweep of injected error that shows where it breaks down (issue 3).
 
-    python bench/base_policy.py [--trials 100] [--sweep-trials 50] [--workers 2] [--out bench/results]
+    python bench/base_policy.py [--trials 100] [--sweep-trials 50] [--workers 2]
+                                [--out bench/results]
 
 Writes ``base_policy.json`` (all summaries) and ``base_policy_sweep.png`` to ``--out``.
 """
@@ -26,7 +27,9 @@ SWEEP_MM = (0.0, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0)
 
 def run(task: TaskKind, error_mm: float, trials: int, seed: int, workers: int) -> dict:
     t0 = time.perf_counter()
-    s = evaluate(EvalConfig(task=task, error_mm=error_mm, trials=trials, seed=seed), workers)["summary"]
+    s = evaluate(EvalConfig(task=task, error_mm=error_mm, trials=trials, seed=seed), workers)[
+        "summary"
+    ]
     s["wall_s"] = time.perf_counter() - t0
     print(
         f"{task} {error_mm:5.2f} mm: success {s['success_rate']:.3f} "
@@ -47,7 +50,9 @@ def plot(sweep: dict[str, list[dict]], path: Path) -> None:
         hi = [r["success_ci95"][1] - r["success_rate"] for r in rows]
         ax.errorbar([max(v, 0.1) for v in x], y, yerr=[lo, hi], marker="o", capsize=3, label=task)
     ax.set_xscale("log")
-    ax.set_xticks([0.1, 0.25, 0.5, 1, 2, 5, 10, 20], ["0", "0.25", "0.5", "1", "2", "5", "10", "20"])
+    ax.set_xticks(
+        [0.1, 0.25, 0.5, 1, 2, 5, 10, 20], ["0", "0.25", "0.5", "1", "2", "5", "10", "20"]
+    )
     ax.set_xlabel("injected goal error (mm)")
     ax.set_ylabel("success rate (95 % CI)")
     ax.set_ylim(-0.03, 1.03)

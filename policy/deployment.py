@@ -15,7 +15,7 @@ from typing import Protocol
 import numpy as np
 
 from policy.coarse_planner import CoarsePlan, PlannerConfig, plan_coarse_operation
-from policy.skill_graph import Abort, Check, Outcome, SkillGraph
+from policy.skill_graph import Abort, Check, Outcome, RunResult, SkillGraph, Subscriber
 from policy.task_spec import TaskSpec
 from workcell.controller import Setpoint
 from workcell.spatial import Pose
@@ -137,7 +137,9 @@ class Plan:
         )
 
     def condition(self, ctx: TrialContext) -> Check:
-        return Check(ctx.plan is not None, {"W": ctx.plan.W.tolist(), "K_cr": ctx.plan.K_cr.tolist()})
+        return Check(
+            ctx.plan is not None, {"W": ctx.plan.W.tolist(), "K_cr": ctx.plan.K_cr.tolist()}
+        )
 
 
 class ContactFree:
@@ -193,7 +195,9 @@ def seated_condition(X: Pose, F: np.ndarray, plan: CoarsePlan, spec: TaskSpec) -
     d = X.p - plan.X_g.p
     along = float(axis @ d)
     lateral = float(np.linalg.norm(d - along * axis))
-    holds = abs(along) <= spec.E_th[0] and lateral <= float(np.max(plan.W[:2])) and F[2] > spec.fz_seat
+    holds = (
+        abs(along) <= spec.E_th[0] and lateral <= float(np.max(plan.W[:2])) and F[2] > spec.fz_seat
+    )
     return Check(holds, {"depth_error": along, "lateral": lateral, "F_z": float(F[2])})
 
 
@@ -203,16 +207,30 @@ def force_monitor(ctx: TrialContext) -> None:
     f, tau = float(np.linalg.norm(F[:3])), float(np.linalg.norm(F[3:]))
     ctx.peak_force = max(ctx.peak_force, f)
     if f > ctx.limits.max_force or tau > ctx.limits.max_torque:
-        raise Abort(Outcome.EXCESSIVE_FORCE, f"|F| {f:.1f} N, |τ| {tau:.2f} N·m", {"force": f, "torque": tau})
+        raise Abort(
+            Outcome.EXCESSIVE_FORCE,
+            f"|F| {f:.1f} N, |τ| {tau:.2f} N·m",
+            {"force": f, "torque": tau},
+        )
 
 
 def slip_monitor(ctx: TrialContext) -> None:
     s = ctx.cell.slip()
     if s.slipped_out or s.offset > ctx.limits.max_slip:
-        raise Abort(Outcome.SLIP, f"object moved {1000 * s.offset:.1f} mm in the hand", {"slip": s.offset})
+        raise Abort(
+            Outcome.SLIP, f"object moved {1000 * s.offset:.1f} mm in the hand", {"slip": s.offset}
+        )
 
 
 def deployment_graph(limits: SafetyLimits) -> SkillGraph:
     """Eq. A-1 with the deployment node bodies and the safety monitors."""
     nodes = [GlobalPerception(), Plan(), ContactFree(limits.cf_steps), ContactRich(limits.cr_steps)]
     return SkillGraph(nodes, monitors=[force_monitor, slip_monitor])
+
+
+def deploy(ctx: TrialContext, subscribers: list[Subscriber] = ()) -> RunResult:
+    """Alg. 1: run the deployment graph once from the cell's current state."""
+    graph = deployment_graph(ctx.limits)
+    for s in subscribers:
+        graph.subscribe(s)
+    return graph.run(ctx, clock=lambda: ctx.cell.time)

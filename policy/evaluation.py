@@ -20,7 +20,14 @@ from pathlib import Path
 import numpy as np
 
 from policy.coarse_planner import PlannerConfig
-from policy.deployment import NoResidual, OraclePose, SafetyLimits, TrialContext, deployment_graph
+from policy.deployment import (
+    NoResidual,
+    OraclePose,
+    Residual,
+    SafetyLimits,
+    TrialContext,
+    deploy,
+)
 from policy.task_spec import TaskSpec, load_builtin
 from workcell.errors import ConfigError
 from workcell.scene import BoardMode, SceneConfig
@@ -70,7 +77,9 @@ class TrialResult:
     error_direction: float
 
 
-def trial_setup(cfg: EvalConfig, spec: TaskSpec, i: int) -> tuple[tuple[float, float, float], float]:
+def trial_setup(
+    cfg: EvalConfig, spec: TaskSpec, i: int
+) -> tuple[tuple[float, float, float], float]:
     """Board placement and error direction of trial ``i``: a pure function of (seed, i)."""
     rng = np.random.default_rng([cfg.seed, i])
     return spec.s_uncon.sample(rng), float(rng.uniform(0.0, 2.0 * math.pi))
@@ -78,17 +87,28 @@ def trial_setup(cfg: EvalConfig, spec: TaskSpec, i: int) -> tuple[tuple[float, f
 
 def ground_truth_seated(cell: Workcell) -> bool:
     _, seat = cell.fit_frames()
-    return bool(abs(cell.object_pose().p[2] - seat.p[2]) <= SEATED_TOLERANCE and cell.slip().in_hand)
+    return bool(
+        abs(cell.object_pose().p[2] - seat.p[2]) <= SEATED_TOLERANCE and cell.slip().in_hand
+    )
 
 
-def run_trial(cell: Workcell, spec: TaskSpec, cfg: EvalConfig, i: int) -> TrialResult:
+def run_trial(
+    cell: Workcell,
+    spec: TaskSpec,
+    cfg: EvalConfig,
+    i: int,
+    limits: SafetyLimits | None = None,
+    residual: Residual | None = None,
+) -> TrialResult:
     board, direction = trial_setup(cfg, spec, i)
     cell.reset(board)
     start_board, t0 = cell.board_pose(), cell.time
     offset = 0.001 * cfg.error_mm * np.array([math.cos(direction), math.sin(direction), 0.0])
-    limits = SafetyLimits()
-    ctx = TrialContext(cell, spec, OraclePose(), NoResidual(), PlannerConfig(), limits, offset)
-    result = deployment_graph(limits).run(ctx, clock=lambda: cell.time)
+    limits = limits or SafetyLimits()
+    ctx = TrialContext(
+        cell, spec, OraclePose(), residual or NoResidual(), PlannerConfig(), limits, offset
+    )
+    result = deploy(ctx)
     outcome, reason = str(result.outcome), result.reason
     success = result.outcome == "success" and ground_truth_seated(cell)
     if result.outcome == "success" and not success:
@@ -102,7 +122,8 @@ def run_trial(cell: Workcell, spec: TaskSpec, cfg: EvalConfig, i: int) -> TrialR
         total_steps=sum(result.steps.values()),
         sim_time=cell.time - t0,
         peak_force=float(ctx.peak_force),
-        board_displacement_mm=1000 * float(np.linalg.norm(cell.board_pose().p[:2] - start_board.p[:2])),
+        board_displacement_mm=1000
+        * float(np.linalg.norm(cell.board_pose().p[:2] - start_board.p[:2])),
         board_xyrz=tuple(round(v, 6) for v in board),
         error_direction=direction,
     )
@@ -112,17 +133,15 @@ def _cell(cfg: EvalConfig) -> Workcell:
     return Workcell(WorkcellConfig(scene=SceneConfig(task=cfg.task, board_mode=BoardMode.FREE)))
 
 
-_WORKER: tuple[Workcell, TaskSpec, EvalConfig] | None = None
+_WORKER: dict = {}  # per worker process: its cell, spec and config, built once
 
 
 def _init_worker(cfg: EvalConfig) -> None:
-    global _WORKER
-    _WORKER = (_cell(cfg), cfg.spec(), cfg)
+    _WORKER.update(cell=_cell(cfg), spec=cfg.spec(), cfg=cfg)
 
 
 def _work(i: int) -> TrialResult:
-    cell, spec, cfg = _WORKER
-    return run_trial(cell, spec, cfg, i)
+    return run_trial(_WORKER["cell"], _WORKER["spec"], _WORKER["cfg"], i)
 
 
 def run_trials(cfg: EvalConfig, workers: int = 1) -> Iterator[TrialResult]:

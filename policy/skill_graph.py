@@ -114,7 +114,15 @@ class SkillGraph:
             for node in self.nodes:
                 self._run_node(node, ctx, clock, events, steps)
         except Abort as a:
-            self._emit(events, Event(clock(), "abort", node.name, {"outcome": str(a.outcome), "reason": a.reason, **a.values}))
+            self._emit(
+                events,
+                Event(
+                    clock(),
+                    "abort",
+                    node.name,
+                    {"outcome": str(a.outcome), "reason": a.reason, **a.values},
+                ),
+            )
             self._emit(events, Event(clock(), "end", node.name, {"outcome": str(a.outcome)}))
             return RunResult(a.outcome, a.reason, steps, events)
         self._emit(events, Event(clock(), "end", self.nodes[-1].name, {"outcome": "success"}))
@@ -127,11 +135,21 @@ class SkillGraph:
             node.step(ctx)
             steps[node.name] += 1
             check = node.condition(ctx)
-            self._emit(events, Event(clock(), "condition", node.name, {node.condition_name: check.holds, **check.values}))
+            self._emit(
+                events,
+                Event(
+                    clock(),
+                    "condition",
+                    node.name,
+                    {node.condition_name: check.holds, **check.values},
+                ),
+            )
             if check.holds:
                 self._emit(events, Event(clock(), "exit", node.name, {"steps": steps[node.name]}))
                 return
             for monitor in self.monitors:
                 monitor(ctx)
             if steps[node.name] >= node.max_steps:
-                raise Abort(Outcome.TIMEOUT, f"{node.condition_name} not reached in {node.max_steps} steps")
+                raise Abort(
+                    Outcome.TIMEOUT, f"{node.condition_name} not reached in {node.max_steps} steps"
+                )

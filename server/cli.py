@@ -40,7 +40,12 @@ def _progress(mode: str):
             print(json.dumps({"progress": done / total, "done": done, "total": total}), flush=True)
         else:
             bar = "#" * round(30 * done / total)
-            print(f"\r[{bar:<30}] {done}/{total}", end="\n" if done == total else "", file=sys.stderr, flush=True)
+            print(
+                f"\r[{bar:<30}] {done}/{total}",
+                end="\n" if done == total else "",
+                file=sys.stderr,
+                flush=True,
+            )
 
     return report
 
@@ -59,8 +64,13 @@ def _evaluate(args: argparse.Namespace) -> int:
     from policy.evaluation import EvalConfig, evaluate, write_json
 
     cfg = EvalConfig(
-        task=args.task, method=args.method, pose_source=args.pose_source, error_mm=args.error_mm,
-        trials=args.trials, seed=args.seed, spec_path=args.spec,
+        task=args.task,
+        method=args.method,
+        pose_source=args.pose_source,
+        error_mm=args.error_mm,
+        trials=args.trials,
+        seed=args.seed,
+        spec_path=args.spec,
     )
     result = evaluate(cfg, workers=args.workers, progress=_progress(args.progress))
     if args.json:
@@ -69,7 +79,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     steps = f"{s['steps_mean']:.1f} ± {s['steps_std']:.1f}" if s["steps_mean"] is not None else "—"
     print(
         f"{cfg.task} {cfg.method} error {cfg.error_mm} mm: success {s['success_rate']:.3f} "
-        f"(95% CI {s['success_ci95'][0]:.3f}–{s['success_ci95'][1]:.3f}) over {s['trials']} trials, "
+        f"(95% CI {s['success_ci95'][0]:.3f}–{s['success_ci95'][1]:.3f}) "
+        f"over {s['trials']} trials, "
         f"steps {steps}, failures {s['failures'] or 'none'}"
     )
     return 0

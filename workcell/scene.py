@@ -560,12 +560,16 @@ def _slave(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
         # bottom a square plate, which rests on the board face through MuJoCo's robust
         # box-box contact (a flat cylinder face on a box face is fragile on a free board).
         hub = body.add_geom(
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[r_hub, (H - h_disk) / 2, 0],
-            pos=[0, 0, (H + h_disk) / 2], group=3,
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[r_hub, (H - h_disk) / 2, 0],
+            pos=[0, 0, (H + h_disk) / 2],
+            group=3,
         )
         half = R / math.sqrt(2)
         disk = body.add_geom(
-            type=mujoco.mjtGeom.mjGEOM_BOX, size=[half, half, h_disk / 2], pos=[0, 0, h_disk / 2],
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[half, half, h_disk / 2],
+            pos=[0, 0, h_disk / 2],
             group=3,
         )
         for hull in (hub, disk):

@@ -1,0 +1,102 @@
+"""The skill graph driving the real cell: teaching, reproducible trials, each failure kind."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from policy.coarse_planner import PlannerConfig
+from policy.deployment import NoResidual, OraclePose, SafetyLimits, TrialContext, deploy
+from policy.evaluation import EvalConfig, _cell, run_trial, run_trials
+from policy.skill_graph import Outcome
+from policy.task_spec import load_builtin
+from policy.teaching import teach_builtin
+from server.cli import main
+from workcell.task_geometry import TaskKind
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module", params=[TaskKind.PEG, TaskKind.GEAR], ids=str)
+def setup(request):
+    cfg = EvalConfig(task=request.param, trials=3, seed=7)
+    with _cell(cfg) as cell:
+        yield cell, load_builtin(request.param), cfg
+
+
+def test_teaching_by_demonstration_reproduces_the_shipped_spec(setup) -> None:
+    _, shipped, cfg = setup
+    taught = teach_builtin(cfg.task)
+    for name, pose in shipped.key_poses.items():
+        dp, dr = taught.key_poses[name].distance(pose)
+        assert dp < 1e-4 and np.degrees(dr) < 0.1, name
+    assert taught.z_con == pytest.approx(shipped.z_con, abs=1e-4)
+
+
+def test_base_policy_seats_the_object_on_a_free_board(setup) -> None:
+    cell, spec, cfg = setup
+    r = run_trial(cell, spec, cfg, 0)
+    assert r.success and r.outcome == "success", r
+    assert 20 <= r.steps <= 120 and r.peak_force < 20.0
+
+
+def test_trials_are_reproducible_across_workers(setup) -> None:
+    _, _, cfg = setup
+    serial = list(run_trials(cfg, workers=1))
+    parallel = list(run_trials(cfg, workers=2))
+    assert [(t.success, t.steps, t.board_xyrz) for t in serial] == [
+        (t.success, t.steps, t.board_xyrz) for t in parallel
+    ]
+
+
+def test_large_goal_error_times_out_on_the_face(setup) -> None:
+    cell, spec, cfg = setup
+    r = run_trial(cell, spec, EvalConfig(task=cfg.task, error_mm=5.0, seed=7), 0, SafetyLimits(cr_steps=40))
+    assert r.outcome == Outcome.TIMEOUT and not r.success
+
+
+def test_excessive_force_aborts(setup) -> None:
+    cell, spec, cfg = setup
+    r = run_trial(cell, spec, cfg, 0, SafetyLimits(max_force=3.0))
+    assert r.outcome == Outcome.EXCESSIVE_FORCE
+
+
+class OpensGripper(NoResidual):
+    """A 'residual' that lets go of the object on its third step."""
+
+    def reset(self) -> None:
+        self.n = 0
+
+    def act(self, ctx):
+        self.n += 1
+        if self.n == 3:
+            ctx.cell.set_gripper(closed=False)
+        return np.zeros(6)
+
+
+def test_object_slipping_out_aborts(setup) -> None:
+    cell, spec, cfg = setup
+    r = run_trial(cell, spec, cfg, 0, residual=OpensGripper())
+    assert r.outcome == Outcome.SLIP
+
+
+def test_board_outside_the_workspace_aborts_at_global_perception(setup) -> None:
+    cell, spec, _ = setup
+    cell.reset((spec.s_uncon.x.hi + 0.03, 0.0, 0.0))
+    events = []
+    ctx = TrialContext(cell, spec, OraclePose(), NoResidual(), PlannerConfig(), SafetyLimits())
+    r = deploy(ctx, subscribers=[events.append])
+    assert r.outcome == Outcome.OUT_OF_WORKSPACE
+    assert [e.kind for e in events] == ["enter", "abort", "end"] and r.steps["n3_contact_free"] == 0
+
+
+def test_evaluate_command_writes_trials_and_summary(tmp_path) -> None:
+    out = tmp_path / "eval.json"
+    argv = ["evaluate", "--task", "peg", "--trials", "2", "--seed", "3", "--json", str(out)]
+    assert main(argv) == 0
+    d = json.loads(out.read_text())
+    assert d["summary"]["trials"] == 2 and len(d["trials"]) == 2
+    assert set(d["trials"][0]) >= {"success", "steps", "sim_time", "peak_force", "outcome"}
+    assert main(["evaluate", "--task", "peg", "--method", "magic"]) == 1

@@ -1,0 +1,163 @@
+"""Pure parts of the policy: planner maths (eq. 6, 7), c4, the skill graph, spec validation."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from policy.coarse_planner import (
+    PlannerConfig,
+    contact_rich_stiffness,
+    exploration_space,
+    min_jerk,
+    plan_coarse_operation,
+)
+from policy.deployment import seated_condition
+from policy.skill_graph import Abort, Check, Outcome, SkillGraph
+from policy.task_spec import SpecError, TaskSpec, builtin_spec_path, load_builtin
+from workcell.errors import ConfigError
+from workcell.spatial import Pose, rpy_to_matrix
+from workcell.task_geometry import TaskKind
+
+DOWN = rpy_to_matrix(np.pi, 0.0, 0.0)
+
+
+def test_min_jerk_profile() -> None:
+    assert min_jerk(0.0) == 0.0 and min_jerk(1.0) == 1.0 and min_jerk(0.5) == pytest.approx(0.5)
+    h = 1e-5
+    for s in (0.0, 1.0):  # zero velocity and acceleration at both ends
+        v = (min_jerk(min(1, s + h)) - min_jerk(max(0, s - h))) / (2 * h)
+        assert abs(v) < 1e-3
+    assert max(
+        min_jerk(s + 1e-3) - min_jerk(s) for s in np.linspace(0, 1, 999)
+    ) / 1e-3 == pytest.approx(1.875, rel=1e-3)
+
+
+def test_exploration_space_and_stiffness_follow_eq_7() -> None:
+    X_m = Pose(np.array([0.5, 0.0, 0.08]), DOWN)
+    X_g = Pose(np.array([0.5, 0.0, 0.055]), DOWN)
+    E_r = np.array([0.002, 0.002, 0.002, 0.005, 0.005, 0.005])
+    W = exploration_space(E_r, X_m, X_g)
+    np.testing.assert_allclose(W, [0.002, 0.002, 0.027, 0.005, 0.005, 0.005], atol=1e-12)
+    K = contact_rich_stiffness(np.array([10, 10, 10, 0.1, 0.1, 0.1]), W)
+    np.testing.assert_allclose(K * W, [10, 10, 10, 0.1, 0.1, 0.1])
+    with pytest.raises(ConfigError):
+        contact_rich_stiffness(np.ones(6), np.zeros(6))
+
+
+def test_plan_reaches_the_bottleneck_from_above_and_presses_past_the_goal() -> None:
+    home = Pose(np.array([0.3, -0.3, 0.3]), DOWN)
+    X_m = Pose(np.array([0.5, 0.0, 0.08]), DOWN)
+    X_g = Pose(np.array([0.5, 0.0, 0.055]), DOWN)
+    cfg = PlannerConfig()
+    E_r, F_max = np.array([0.002] * 3 + [0.005] * 3), np.array([10.0] * 3 + [0.1] * 3)
+    plan = plan_coarse_operation(home, X_m, X_g, E_r, F_max, 5.0, cfg)
+    assert plan.tau_cf.at(0.0).distance(home)[0] < 1e-12
+    assert plan.tau_cf.at(plan.tau_cf.duration).distance(X_m)[0] < 1e-12
+    via = plan.tau_cf.segments[0].goal
+    assert via.p[2] == pytest.approx(X_m.p[2] + cfg.approach_height)
+    end = plan.tau_cr.end
+    # Held at the goal, the spring K_cr pulls towards the end with seat_margin × F_z^max.
+    assert plan.K_cr[2] * (X_g.p[2] - end.p[2]) == pytest.approx(cfg.seat_margin * 5.0)
+    peak = max(
+        np.linalg.norm(plan.tau_cr.at(t + 0.01).p - plan.tau_cr.at(t).p) / 0.01
+        for t in np.arange(0, plan.tau_cr.duration, 0.01)
+    )
+    assert peak == pytest.approx(cfg.cr_speed, rel=0.01)
+
+
+def test_c4_needs_depth_lateral_window_and_force() -> None:
+    spec = load_builtin(TaskKind.PEG)
+    X_m = Pose(np.array([0.5, 0.0, 0.08]), DOWN)
+    X_g = Pose(np.array([0.5, 0.0, 0.055]), DOWN)
+    plan = plan_coarse_operation(X_m, X_m, X_g, spec.E_r, spec.F_max, spec.fz_seat, PlannerConfig())
+    F = np.array([0, 0, 6.0, 0, 0, 0])
+    assert seated_condition(X_g, F, plan, spec).holds
+    assert not seated_condition(X_g, F * 0.5, plan, spec).holds  # not pressing hard enough
+    above = Pose(X_g.p + [0, 0, 0.002], X_g.R)
+    assert not seated_condition(above, F, plan, spec).holds  # 2 mm short of the goal depth
+    aside = Pose(X_g.p + [0.003, 0, 0], X_g.R)
+    assert not seated_condition(aside, F, plan, spec).holds  # outside the exploration space
+
+
+class FakeNode:
+    def __init__(self, name: str, holds_after: int, max_steps: int = 5) -> None:
+        self.name, self.condition_name, self.max_steps = name, f"c_{name}", max_steps
+        self.holds_after, self.n = holds_after, 0
+
+    def enter(self, ctx) -> None:
+        self.n = 0
+
+    def step(self, ctx) -> None:
+        self.n += 1
+
+    def condition(self, ctx) -> Check:
+        return Check(self.n >= self.holds_after, {"n": self.n})
+
+
+def test_skill_graph_runs_nodes_in_order_and_emits_events() -> None:
+    g = SkillGraph([FakeNode("a", 1), FakeNode("b", 3)])
+    seen = []
+    g.subscribe(seen.append)
+    r = g.run(None, clock=lambda: 0.0)
+    assert r.outcome is Outcome.SUCCESS and r.steps == {"a": 1, "b": 3}
+    kinds = [(e.kind, e.node) for e in seen]
+    assert kinds[0] == ("enter", "a") and ("exit", "a") in kinds and kinds[-1] == ("end", "b")
+    assert [e.data["c_b"] for e in seen if e.kind == "condition" and e.node == "b"] == [
+        False,
+        False,
+        True,
+    ]
+    assert g.edges == [("a", "c_a", "b"), ("b", "c_b", "success")]
+
+
+def test_skill_graph_timeout_and_monitor_abort() -> None:
+    r = SkillGraph([FakeNode("a", 99, max_steps=4)]).run(None, clock=lambda: 0.0)
+    assert r.outcome is Outcome.TIMEOUT and r.steps["a"] == 4
+
+    def monitor(ctx):
+        raise Abort(Outcome.EXCESSIVE_FORCE, "too hard")
+
+    r = SkillGraph([FakeNode("a", 99)], monitors=[monitor]).run(None, clock=lambda: 0.0)
+    assert r.outcome is Outcome.EXCESSIVE_FORCE and r.events[-2].kind == "abort"
+
+
+def test_builtin_specs_round_trip() -> None:
+    for task in TaskKind:
+        spec = load_builtin(task)
+        again = TaskSpec.from_json(json.loads(json.dumps(spec.to_json())))
+        for k, p in spec.key_poses.items():
+            assert again.key_poses[k].distance(p)[0] < 1e-8
+
+
+@pytest.mark.parametrize(
+    ("mutate", "message"),
+    [
+        (lambda d: d.update(schema="cm4rasse.task/0"), "schema must be"),
+        (lambda d: d["key_poses"].pop("goal"), "lacks goal"),
+        (lambda d: d["key_poses"]["goal"].update(xyzrpy=[0, 0, 0]), "6 numbers"),
+        (lambda d: d["key_poses"]["home"].update(frame="board"), "frame must be 'base'"),
+        (lambda d: d["s_uncon"].update(x=[0.7, 0.3]), "lo > hi"),
+        (lambda d: d.update(F_max=[10, 10, -1, 0.1, 0.1, 0.1]), "F_max must be 6 positive"),
+        (lambda d: d.update(task="screw"), "task must be one of"),
+        (lambda d: d.update(fz_seat=50.0), "fz_seat"),
+        (lambda d: d.pop("E_r"), "malformed field"),
+    ],
+)
+def test_malformed_spec_is_refused_with_the_field_named(tmp_path, mutate, message) -> None:
+    d = json.loads(builtin_spec_path(TaskKind.PEG).read_text())
+    mutate(d)
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(d))
+    with pytest.raises(SpecError, match=message):
+        TaskSpec.load(path)
+
+
+def test_unreadable_spec_files(tmp_path) -> None:
+    with pytest.raises(SpecError, match="no such task spec"):
+        TaskSpec.load(tmp_path / "missing.json")
+    (tmp_path / "trunc.json").write_text('{"schema": "cm4rasse.task/1", "name"')
+    with pytest.raises(SpecError, match="not valid JSON"):
+        TaskSpec.load(tmp_path / "trunc.json")
