@@ -15,9 +15,13 @@ from collections.abc import Callable
 import numpy as np
 import viser
 
+from policy.coarse_planner import PlannerConfig
+from policy.deployment import NoResidual, OraclePose, SafetyLimits, TrialContext, deploy
+from policy.skill_graph import Event
+from policy.task_spec import load_builtin
 from workcell.controller import Setpoint
 from workcell.meshes import body_meshes
-from workcell.probes import depth_below_entry, go_above_entry, push_down
+from workcell.probes import depth_below_entry
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig
@@ -46,6 +50,8 @@ class LiveView:
         self._sim0 = self.cell.time
         self._last_publish = -1.0
         self._rng = np.random.default_rng(0)
+        self.spec = load_builtin(task)
+        self._node = "idle"
         self._build_gui()
         self._build_scene()
         self.cell.observers.append(self._on_tick)
@@ -101,7 +107,8 @@ class LiveView:
             f"**sim time** {self.cell.time:7.2f} s · "
             f"**force** [{w[0]:+.2f}, {w[1]:+.2f}, {w[2]:+.2f}] N  \n"
             f"**object depth** {1000 * depth_below_entry(self.cell):+.2f} mm · "
-            f"in hand: {self.cell.slip().in_hand}"
+            f"in hand: {self.cell.slip().in_hand}  \n"
+            f"**skill graph** {self._node}"
         )
 
     # ------------------------------------------------------------------ gui
@@ -112,8 +119,8 @@ class LiveView:
         gui.add_button("Place board at random").on_click(
             lambda _: self._commands.put(self._random_board)
         )
-        gui.add_button("Probe insertion (aligned)").on_click(
-            lambda _: self._commands.put(self._probe_insert)
+        gui.add_button("Run trial (base policy, oracle pose)").on_click(
+            lambda _: self._commands.put(self._run_trial)
         )
         gui.add_button("Reset").on_click(lambda _: self._commands.put(self.cell.reset))
 
@@ -123,9 +130,17 @@ class LiveView:
         x, y = ws.centre[0] + self._rng.uniform(-h, h), ws.centre[1] + self._rng.uniform(-h, h)
         self.cell.reset((x, y, self._rng.uniform(-np.pi / 4, np.pi / 4)))
 
-    def _probe_insert(self) -> None:
-        go_above_entry(self.cell, 0.005)
-        push_down(self.cell, 10.0, K_lateral=300.0, seconds=4.0)
+    def _run_trial(self) -> None:
+        """Alg. 1 on the board as it lies, the current node shown as it changes."""
+        ctx = TrialContext(
+            self.cell, self.spec, OraclePose(), NoResidual(), PlannerConfig(), SafetyLimits()
+        )
+        result = deploy(ctx, subscribers=[self._on_event])
+        self._node = f"ended: {result.outcome}" + (f" ({result.reason})" if result.reason else "")
+
+    def _on_event(self, event: Event) -> None:
+        if event.kind == "enter":
+            self._node = event.node
 
     # ------------------------------------------------------------------ loop
     def _on_tick(self, cell: Workcell, _sp: Setpoint) -> None:

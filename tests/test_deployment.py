@@ -53,7 +53,9 @@ def test_trials_are_reproducible_across_workers(setup) -> None:
 
 def test_large_goal_error_times_out_on_the_face(setup) -> None:
     cell, spec, cfg = setup
-    r = run_trial(cell, spec, EvalConfig(task=cfg.task, error_mm=5.0, seed=7), 0, SafetyLimits(cr_steps=40))
+    r = run_trial(
+        cell, spec, EvalConfig(task=cfg.task, error_mm=5.0, seed=7), 0, SafetyLimits(cr_steps=40)
+    )
     assert r.outcome == Outcome.TIMEOUT and not r.success
 
 
