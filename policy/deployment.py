@@ -107,9 +107,10 @@ class GlobalPerception:
     def condition(self, ctx: TrialContext) -> Check:
         if ctx.X_O is None:
             raise Abort(Outcome.OUT_OF_WORKSPACE, "board not found")
-        x, y, _, _, _, rz = ctx.X_O.to_xyzrpy()
+        xyzrpy = ctx.X_O.to_xyzrpy()
+        x, y, rz = xyzrpy[0], xyzrpy[1], xyzrpy[5]
         inside = ctx.spec.s_uncon.contains(x, y, rz)
-        values = {"x": x, "y": y, "rz": rz}
+        values = {"x": float(x), "y": float(y), "rz": float(rz), "X_O": xyzrpy.tolist()}
         if not inside:
             raise Abort(Outcome.OUT_OF_WORKSPACE, "board outside S_uncon", values)
         return Check(True, values)

@@ -29,9 +29,12 @@ from policy.deployment import (
     deploy,
 )
 from policy.task_spec import TaskSpec, load_builtin
+from policy.telemetry import event_logger
+from recordings import McapRecorder
 from workcell.errors import ConfigError
 from workcell.scene import BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
+from workcell.telemetry import CellTelemetry
 from workcell.workcell import Workcell, WorkcellConfig
 
 METHODS = ("base",)
@@ -48,6 +51,8 @@ class EvalConfig:
     trials: int = 100
     seed: int = 0
     spec_path: str | None = None
+    record_dir: str | None = None  # one MCAP per trial there, if set
+    record_images: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", TaskKind(self.task))
@@ -108,7 +113,23 @@ def run_trial(
     ctx = TrialContext(
         cell, spec, OraclePose(), residual or NoResidual(), PlannerConfig(), limits, offset
     )
-    result = deploy(ctx)
+    if cfg.record_dir:
+        with McapRecorder(
+            Path(cfg.record_dir) / f"{cfg.task}_{cfg.method}_s{cfg.seed}_t{i:04d}.mcap"
+        ) as rec:
+            telemetry = CellTelemetry(rec, images=cfg.record_images)
+            cell.observers.append(telemetry)
+            try:
+                result = deploy(ctx, subscribers=[event_logger(rec)])
+            finally:
+                cell.observers.remove(telemetry)
+            rec.metadata("session", {
+                "kind": "evaluate", "task": str(cfg.task), "method": cfg.method,
+                "pose_source": cfg.pose_source, "seed": str(cfg.seed), "trial": str(i),
+                "error_mm": str(cfg.error_mm), "outcome": str(result.outcome),
+            })  # fmt: skip
+    else:
+        result = deploy(ctx)
     outcome, reason = str(result.outcome), result.reason
     success = result.outcome == "success" and ground_truth_seated(cell)
     if result.outcome == "success" and not success:

@@ -12,6 +12,7 @@ import os
 import sys
 from pathlib import Path
 
+from recordings import RecordingError
 from workcell.errors import Cm4rasseError
 from workcell.task_geometry import TaskKind
 
@@ -71,6 +72,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         trials=args.trials,
         seed=args.seed,
         spec_path=args.spec,
+        record_dir=str(args.record) if args.record else None,
+        record_images=args.record_images,
     )
     result = evaluate(cfg, workers=args.workers, progress=_progress(args.progress))
     if args.json:
@@ -83,6 +86,22 @@ def _evaluate(args: argparse.Namespace) -> int:
         f"over {s['trials']} trials, "
         f"steps {steps}, failures {s['failures'] or 'none'}"
     )
+    return 0
+
+
+def _recordings_info(args: argparse.Namespace) -> int:
+    from recordings import info
+
+    i = info(Path(args.file))
+    if args.json:
+        print(json.dumps({**i.__dict__, "duration": i.duration}))
+        return 0
+    state = "complete" if i.complete else ("truncated (writer killed?)" if i.truncated else "open")
+    print(f"{i.path}: {state}, {i.duration:.2f} s, {sum(i.counts.values())} messages")
+    for topic, n in sorted(i.counts.items()):
+        print(f"  {topic:28} {i.schemas.get(topic, ''):28} {n:7d}")
+    for name, values in i.metadata.items():
+        print(f"  metadata {name}: " + ", ".join(f"{k}={v}" for k, v in values.items()))
     return 0
 
 
@@ -126,7 +145,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, default=1)
     s.add_argument("--progress", choices=["bar", "json"], default="bar")
     s.add_argument("--json", default=None, metavar="OUT", help="write per-trial and summary JSON")
+    s.add_argument("--record", type=Path, default=None, metavar="DIR", help="MCAP per trial")
+    s.add_argument("--record-images", action="store_true", help="also record both cameras")
     s.set_defaults(func=_evaluate)
+
+    s = sub.add_parser("recordings", help="inspect MCAP recordings")
+    rsub = s.add_subparsers(dest="recordings_command", required=True)
+    r = rsub.add_parser("info", help="channels, counts, duration, outcome of a recording")
+    r.add_argument("file")
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(func=_recordings_info)
 
     s = sub.add_parser("serve", help="live 3D view of the simulated workcell (viser)")
     s.add_argument("--host", default="127.0.0.1")
@@ -142,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except Cm4rasseError as e:
+    except (Cm4rasseError, RecordingError) as e:
         print(f"cm4rasse {args.command}: {e}", file=sys.stderr)
         return 1
 

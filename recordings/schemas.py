@@ -1,0 +1,117 @@
+"""Message schemas of a cm4rasse recording (JSON Schema; messages are JSON-encoded).
+
+Foxglove's well-known schemas are used where one exists — ``foxglove.FrameTransform``,
+``foxglove.CompressedImage``, ``foxglove.Log`` — so that a file opens in Foxglove with transforms,
+images and logs without conversion; the project's own messages (wrench, joint state, skill-graph
+events, controller setpoints, scalars) are plain JSON objects that Foxglove plots by field.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+_TIME = {
+    "type": "object",
+    "properties": {
+        "sec": {"type": "integer", "minimum": 0},
+        "nsec": {"type": "integer", "minimum": 0},
+    },
+    "required": ["sec", "nsec"],
+}
+_VEC3 = {
+    "type": "object",
+    "properties": {k: {"type": "number"} for k in "xyz"},
+    "required": list("xyz"),
+}
+_QUAT = {
+    "type": "object",
+    "properties": {k: {"type": "number"} for k in "xyzw"},
+    "required": list("xyzw"),
+}
+
+
+def _obj(title: str, properties: dict[str, Any], required: list[str] | None = None) -> dict:
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "type": "object",
+        "properties": properties,
+        "required": required if required is not None else list(properties),
+    }
+
+
+_NUMBERS = {"type": "array", "items": {"type": "number"}}
+
+SCHEMAS: dict[str, dict] = {
+    "foxglove.FrameTransform": _obj(
+        "foxglove.FrameTransform",
+        {
+            "timestamp": _TIME,
+            "parent_frame_id": {"type": "string"},
+            "child_frame_id": {"type": "string"},
+            "translation": _VEC3,
+            "rotation": _QUAT,
+        },
+    ),
+    "foxglove.CompressedImage": _obj(
+        "foxglove.CompressedImage",
+        {
+            "timestamp": _TIME,
+            "frame_id": {"type": "string"},
+            "data": {"type": "string", "contentEncoding": "base64"},
+            "format": {"type": "string", "enum": ["jpeg", "png"]},
+        },
+    ),
+    "foxglove.Log": _obj(
+        "foxglove.Log",
+        {
+            "timestamp": _TIME,
+            "level": {"type": "integer", "minimum": 0, "maximum": 5},
+            "message": {"type": "string"},
+            "name": {"type": "string"},
+            "file": {"type": "string"},
+            "line": {"type": "integer", "minimum": 0},
+        },
+    ),
+    "cm4rasse.Wrench": _obj(
+        "cm4rasse.Wrench",
+        {"timestamp": _TIME, "frame_id": {"type": "string"}, "force": _VEC3, "torque": _VEC3},
+    ),
+    "cm4rasse.JointState": _obj(
+        "cm4rasse.JointState",
+        {"timestamp": _TIME, "qpos": _NUMBERS, "qvel": _NUMBERS, "act": _NUMBERS},
+    ),
+    "cm4rasse.Setpoint": _obj(
+        "cm4rasse.Setpoint",
+        {
+            "timestamp": _TIME,
+            "position": _VEC3,
+            "rotation": _QUAT,
+            "wrench": _NUMBERS,
+            "stiffness": _NUMBERS,
+            "damping": {"type": ["array", "null"], "items": {"type": "number"}},
+        },
+    ),
+    "cm4rasse.SkillEvent": _obj(
+        "cm4rasse.SkillEvent",
+        {
+            "timestamp": _TIME,
+            "kind": {"type": "string", "enum": ["enter", "exit", "condition", "abort", "end"]},
+            "node": {"type": "string"},
+            "data": {"type": "object"},
+        },
+    ),
+    "cm4rasse.Scalars": _obj(
+        "cm4rasse.Scalars",
+        {
+            "timestamp": _TIME,
+            "values": {"type": "object", "additionalProperties": {"type": "number"}},
+        },
+    ),
+}
+
+
+def timestamp(t: float) -> dict[str, int]:
+    """Foxglove ``time`` from seconds."""
+    ns = max(0, round(t * 1e9))
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}

@@ -1,0 +1,185 @@
+"""Recordings: a real trial written to MCAP reads back exactly; files validate against their
+schemas; a writer killed with SIGKILL loses at most the last second."""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import cv2
+import jsonschema
+import mujoco
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from policy.coarse_planner import PlannerConfig
+from policy.deployment import NoResidual, OraclePose, SafetyLimits, TrialContext, deploy
+from policy.task_spec import load_builtin
+from policy.telemetry import event_logger
+from recordings import SCHEMAS, McapRecorder, MemoryRecorder, RecordingError, info, iter_messages
+from workcell.scene import BoardMode, SceneConfig
+from workcell.task_geometry import TaskKind
+from workcell.telemetry import CellTelemetry
+from workcell.workcell import Workcell, WorkcellConfig
+
+
+@pytest.fixture(scope="module")
+def recorded_trial(tmp_path_factory):
+    """One real deployment trial recorded twice: to MCAP and to memory."""
+    path = tmp_path_factory.mktemp("rec") / "trial.mcap"
+    memory = MemoryRecorder()
+    cfg = WorkcellConfig(scene=SceneConfig(task=TaskKind.PEG, board_mode=BoardMode.FREE))
+    with Workcell(cfg) as cell, McapRecorder(path) as rec:
+        cell.reset((0.47, 0.03, 0.2))
+        for r in (rec, memory):
+            cell.observers.append(CellTelemetry(r, every=4, images=True))
+        spec = load_builtin(TaskKind.PEG)
+        ctx = TrialContext(cell, spec, OraclePose(), NoResidual(), PlannerConfig(), SafetyLimits())
+        result = deploy(ctx, subscribers=[event_logger(rec), event_logger(memory)])
+        rec.metadata("session", {"task": "peg", "method": "base", "outcome": str(result.outcome)})
+    return path, memory, result
+
+
+@pytest.mark.slow
+def test_recording_reads_back_what_was_logged(recorded_trial) -> None:
+    path, memory, result = recorded_trial
+    assert str(result.outcome) == "success"
+    entries = list(iter_messages(path))
+    assert len(entries) == len(memory.messages)
+    for e, (topic, schema, t, msg) in zip(entries, memory.messages, strict=True):
+        assert (e.topic, e.schema) == (topic, schema) and e.time == pytest.approx(t, abs=1e-9)
+        assert e.message == json.loads(json.dumps(msg))
+    by_topic = {}
+    for e in entries:
+        by_topic.setdefault(e.topic, []).append(e.time)
+    for topic, times in by_topic.items():
+        assert all(b >= a for a, b in zip(times, times[1:], strict=False)), topic
+    counts = info(path).counts
+    assert counts["/state"] == counts["/tf/tcp"] == counts["/wrench"] > 100
+    assert counts["/camera/eye_in_hand"] == counts["/camera/eye_to_hand"] > 10
+    assert counts["/tf/board_estimate"] == 1
+    assert info(path).metadata["session"]["outcome"] == "success"
+    nodes = [
+        e.message["node"] for e in entries if e.topic == "/skill" and e.message["kind"] == "enter"
+    ]
+    assert nodes == ["n1_global_perception", "n2_plan", "n3_contact_free", "n4_contact_rich"]
+
+
+@pytest.mark.slow
+def test_decoded_images_and_poses_equal_the_cell(recorded_trial) -> None:
+    path, _, _ = recorded_trial
+    img = next(e for e in iter_messages(path, {"/camera/eye_to_hand"}))
+    rgb = cv2.imdecode(
+        np.frombuffer(base64.b64decode(img.message["data"]), np.uint8), cv2.IMREAD_COLOR
+    )
+    assert rgb.shape == (480, 640, 3)
+    state = next(e for e in iter_messages(path, {"/state"}))
+    tcp = next(e for e in iter_messages(path, {"/tf/tcp"}))
+    # Replaying the recorded qpos through the model gives the recorded TCP pose.
+    cell = Workcell(WorkcellConfig(scene=SceneConfig(task=TaskKind.PEG, board_mode=BoardMode.FREE)))
+    cell.data.qpos[:] = state.message["qpos"]
+    mujoco.mj_kinematics(cell.model, cell.data)
+    tr = tcp.message["translation"]
+    np.testing.assert_allclose(cell.tcp_pose().p, [tr["x"], tr["y"], tr["z"]], atol=1e-6)
+    cell.close()
+
+
+@pytest.mark.slow
+def test_file_validates_with_summary_and_schemas(recorded_trial) -> None:
+    path, _, _ = recorded_trial
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count > 0
+        validators = {}
+        for schema, _channel, message in reader.iter_messages():
+            if schema.id not in validators:
+                parsed = json.loads(schema.data)
+                jsonschema.Draft202012Validator.check_schema(parsed)
+                validators[schema.id] = jsonschema.Draft202012Validator(parsed)
+            validators[schema.id].validate(json.loads(message.data))
+    assert {s.name for s in summary.schemas.values()} <= set(SCHEMAS)
+
+
+WRITER = textwrap.dedent(
+    """
+    import sys, time
+    from recordings import McapRecorder, timestamp
+    rec = McapRecorder(sys.argv[1], flush_interval=1.0)
+    t0 = time.monotonic()
+    i = 0
+    while True:
+        t = time.monotonic() - t0
+        rec.log("/scalars", "cm4rasse.Scalars", t, {"timestamp": timestamp(t), "values": {"i": i}})
+        i += 1
+        if i == 1:
+            print("started", flush=True)
+        time.sleep(0.002)
+    """
+)
+
+
+def test_sigkill_loses_at_most_the_last_second(tmp_path) -> None:
+    path = tmp_path / "killed.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE, text=True
+    )
+    assert proc.stdout.readline().strip() == "started"
+    t_start = time.monotonic()
+    while time.monotonic() - t_start < 2.6:  # the writer runs for ~2.6 s of its own clock
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    killed_at = time.monotonic() - t_start
+    entries = list(iter_messages(path))
+    assert entries, "nothing survived"
+    last = entries[-1].time
+    assert killed_at - last <= 1.0 + 0.3  # at most one flush interval lost (plus start-up skew)
+    values = [e.message["values"]["i"] for e in entries]
+    assert values == list(range(len(values)))  # no gaps, no corruption
+    assert not info(path).complete
+
+
+def test_unreadable_files_get_a_clear_error(tmp_path) -> None:
+    bogus = tmp_path / "x.mcap"
+    bogus.write_bytes(b"not an mcap file at all")
+    with pytest.raises(RecordingError, match="not an MCAP"):
+        list(iter_messages(bogus))
+    with pytest.raises(RecordingError):
+        info(tmp_path / "missing.mcap")
+
+
+def test_unknown_schema_is_refused(tmp_path) -> None:
+    with McapRecorder(tmp_path / "a.mcap") as rec, pytest.raises(KeyError, match="unknown schema"):
+        rec.log("/x", "my.Thing", 0.0, {})
+
+
+@pytest.mark.slow
+def test_evaluate_records_each_trial_and_info_reads_it(tmp_path, capsys) -> None:
+    from server.cli import main
+
+    argv = [
+        "evaluate",
+        "--task",
+        "gear",
+        "--trials",
+        "1",
+        "--record",
+        str(tmp_path),
+        "--progress",
+        "json",
+    ]
+    assert main(argv) == 0
+    (path,) = tmp_path.glob("*.mcap")
+    capsys.readouterr()
+    assert main(["recordings", "info", str(path), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["complete"] and d["metadata"]["session"]["outcome"] == "success"
+    assert d["counts"]["/state"] > 100 and d["duration"] > 5.0

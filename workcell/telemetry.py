@@ -1,0 +1,94 @@
+"""The cell's state as recording messages (a tick observer feeding any ``Recorder``).
+
+Every tick (or every ``every``-th): the full MuJoCo state (qpos, qvel, act) so that a replay
+redraws the exact scene, the TCP, object and true board poses as Foxglove FrameTransforms, the
+zeroed wrench and the controller's setpoint. Camera images (JPEG) go out at the policy rate when
+asked for, since rendering is the dearest part.
+"""
+
+from __future__ import annotations
+
+import base64
+
+import cv2
+import numpy as np
+
+from recordings import Recorder, timestamp
+from workcell.controller import Setpoint
+from workcell.scene import EYE_IN_HAND, EYE_TO_HAND
+from workcell.spatial import Pose
+from workcell.workcell import Workcell
+
+
+def frame_transform(t: float, parent: str, child: str, pose: Pose) -> dict:
+    w, x, y, z = pose.quat
+    return {
+        "timestamp": timestamp(t),
+        "parent_frame_id": parent,
+        "child_frame_id": child,
+        "translation": dict(zip("xyz", map(float, pose.p), strict=True)),
+        "rotation": {"x": float(x), "y": float(y), "z": float(z), "w": float(w)},
+    }
+
+
+def jpeg_image(t: float, frame: str, rgb: np.ndarray, quality: int = 85) -> dict:
+    ok, buf = cv2.imencode(".jpg", rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return {
+        "timestamp": timestamp(t),
+        "frame_id": frame,
+        "data": base64.b64encode(buf.tobytes()).decode(),
+        "format": "jpeg",
+    }
+
+
+class CellTelemetry:
+    """Observer for ``Workcell.observers``: logs the cell at the controller rate."""
+
+    def __init__(self, recorder: Recorder, every: int = 1, images: bool = False) -> None:
+        self.recorder, self.every, self.images = recorder, every, images
+        self._tick = 0
+
+    def __call__(self, cell: Workcell, sp: Setpoint) -> None:
+        self._tick += 1
+        if self._tick % self.every:
+            return
+        t, d, rec = cell.time, cell.data, self.recorder
+        rec.log("/state", "cm4rasse.JointState", t, {
+            "timestamp": timestamp(t), "qpos": d.qpos.tolist(), "qvel": d.qvel.tolist(),
+            "act": d.act.tolist(),
+        })  # fmt: skip
+        for child, pose in (
+            ("tcp", cell.tcp_pose()),
+            ("object", cell.object_pose()),
+            ("board", cell.board_pose()),
+        ):
+            rec.log(
+                f"/tf/{child}",
+                "foxglove.FrameTransform",
+                t,
+                frame_transform(t, "world", child, pose),
+            )
+        F = cell.wrench()
+        rec.log("/wrench", "cm4rasse.Wrench", t, {
+            "timestamp": timestamp(t), "frame_id": "tcp",
+            "force": dict(zip("xyz", map(float, F[:3]), strict=True)),
+            "torque": dict(zip("xyz", map(float, F[3:]), strict=True)),
+        })  # fmt: skip
+        w, x, y, z = sp.X_d.quat
+        rec.log("/setpoint", "cm4rasse.Setpoint", t, {
+            "timestamp": timestamp(t),
+            "position": dict(zip("xyz", map(float, sp.X_d.p), strict=True)),
+            "rotation": {"x": float(x), "y": float(y), "z": float(z), "w": float(w)},
+            "wrench": sp.F_d.tolist(), "stiffness": sp.K.tolist(),
+            "damping": None if sp.B is None else sp.B.tolist(),
+        })  # fmt: skip
+        if self.images and self._tick % cell.cfg.ticks_per_policy_step == 0:
+            for cam in (EYE_TO_HAND, EYE_IN_HAND):
+                rec.log(
+                    f"/camera/{cam}",
+                    "foxglove.CompressedImage",
+                    t,
+                    jpeg_image(t, cam, cell.render(cam)),
+                )
