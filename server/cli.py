@@ -111,7 +111,14 @@ def _serve(args: argparse.Namespace) -> int:
     if args.host not in ("127.0.0.1", "localhost", "::1") and not args.token:
         print(f"refusing to bind {args.host} without --token", file=sys.stderr)
         return 2
-    serve(host=args.host, port=args.port, task=TaskKind(args.task), speed=args.speed)
+    record = None if args.no_record else args.home / "recordings"
+    serve(
+        host=args.host,
+        port=args.port,
+        task=TaskKind(args.task),
+        speed=args.speed,
+        record_dir=record,
+    )
     return 0
 
 
@@ -162,6 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--token", default=None, help="required to bind a non-loopback address")
     s.add_argument("--task", choices=list(map(str, TaskKind)), default=str(TaskKind.PEG))
     s.add_argument("--speed", type=float, default=1.0, help="simulation speed (× real time)")
+    s.add_argument("--no-record", action="store_true", help="do not record the session to MCAP")
     s.set_defaults(func=_serve)
     return p
 

@@ -11,6 +11,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import viser
@@ -19,11 +20,14 @@ from policy.coarse_planner import PlannerConfig
 from policy.deployment import NoResidual, OraclePose, SafetyLimits, TrialContext, deploy
 from policy.skill_graph import Event
 from policy.task_spec import load_builtin
+from policy.telemetry import event_logger
+from recordings import McapRecorder
 from workcell.controller import Setpoint
 from workcell.meshes import body_meshes
 from workcell.probes import depth_below_entry
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
+from workcell.telemetry import CellTelemetry
 from workcell.workcell import Workcell, WorkcellConfig
 
 STREAM_HZ = 30.0
@@ -38,6 +42,7 @@ class LiveView:
         port: int = 8080,
         task: TaskKind = TaskKind.PEG,
         speed: float = 1.0,
+        record_dir: Path | None = None,
     ) -> None:
         self.speed = speed
         self.cell = Workcell(
@@ -54,6 +59,12 @@ class LiveView:
         self._node = "idle"
         self._build_gui()
         self._build_scene()
+        self.recorder = None
+        if record_dir is not None:
+            path = Path(record_dir) / f"live-{task}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+            self.recorder = McapRecorder(path)
+            self.recorder.metadata("session", {"kind": "live", "task": str(task)})
+            self.cell.observers.append(CellTelemetry(self.recorder, every=4))
         self.cell.observers.append(self._on_tick)
         self._thread = threading.Thread(target=self._run, name="workcell", daemon=True)
         self._thread.start()
@@ -135,7 +146,8 @@ class LiveView:
         ctx = TrialContext(
             self.cell, self.spec, OraclePose(), NoResidual(), PlannerConfig(), SafetyLimits()
         )
-        result = deploy(ctx, subscribers=[self._on_event])
+        subscribers = [self._on_event] + ([event_logger(self.recorder)] if self.recorder else [])
+        result = deploy(ctx, subscribers=subscribers)
         self._node = f"ended: {result.outcome}" + (f" ({result.reason})" if result.reason else "")
 
     def _on_event(self, event: Event) -> None:
@@ -173,6 +185,8 @@ class LiveView:
         self._thread.join(timeout=5.0)
         self.server.stop()
         self.cell.close()
+        if self.recorder is not None:
+            self.recorder.close()
 
     def __enter__(self) -> LiveView:
         return self
@@ -185,8 +199,8 @@ class _Stopped(Exception):
     """Raised inside the simulation thread to unwind a long command when the view stops."""
 
 
-def serve(host: str, port: int, task: TaskKind, speed: float) -> None:
-    with LiveView(host, port, task, speed) as view:
+def serve(host: str, port: int, task: TaskKind, speed: float, record_dir: Path | None) -> None:
+    with LiveView(host, port, task, speed, record_dir) as view:
         print(f"cm4rasse live view on http://{host}:{view.server.get_port()}  (Ctrl-C to stop)")
         try:
             threading.Event().wait()
