@@ -39,7 +39,7 @@ from workcell.workcell import Workcell, WorkcellConfig
 
 METHODS = ("base",)
 POSE_SOURCES = ("oracle",)
-SEATED_TOLERANCE = 0.0005  # m: ground-truth seat depth tolerance
+SEATED_TOLERANCE = 0.0005  # m: ground truth, along and across the fit's axis
 
 
 @dataclass(frozen=True)
