@@ -91,10 +91,11 @@ def trial_setup(
 
 
 def ground_truth_seated(cell: Workcell) -> bool:
+    """The simulator's verdict: the object's frame at the true seat (depth and axis), in hand."""
     _, seat = cell.fit_frames()
-    return bool(
-        abs(cell.object_pose().p[2] - seat.p[2]) <= SEATED_TOLERANCE and cell.slip().in_hand
-    )
+    d = seat.inverse().apply(cell.object_pose().p)  # in the seat frame: z along the fit's axis
+    on_axis = float(np.hypot(d[0], d[1])) <= SEATED_TOLERANCE
+    return bool(abs(d[2]) <= SEATED_TOLERANCE and on_axis and cell.slip().in_hand)
 
 
 def run_trial(

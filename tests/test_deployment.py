@@ -9,11 +9,12 @@ import pytest
 
 from policy.coarse_planner import PlannerConfig
 from policy.deployment import NoResidual, OraclePose, SafetyLimits, TrialContext, deploy
-from policy.evaluation import EvalConfig, _cell, run_trial, run_trials
+from policy.evaluation import EvalConfig, _cell, ground_truth_seated, run_trial, run_trials
 from policy.skill_graph import Outcome
 from policy.task_spec import load_builtin
 from policy.teaching import teach_builtin
 from server.cli import main
+from workcell.spatial import Pose
 from workcell.task_geometry import TaskKind
 
 pytestmark = pytest.mark.slow
@@ -102,3 +103,13 @@ def test_evaluate_command_writes_trials_and_summary(tmp_path) -> None:
     assert d["summary"]["trials"] == 2 and len(d["trials"]) == 2
     assert set(d["trials"][0]) >= {"success", "steps", "sim_time", "peak_force", "outcome"}
     assert main(["evaluate", "--task", "peg", "--method", "magic"]) == 1
+
+
+def test_ground_truth_needs_the_object_on_the_fit_axis(setup) -> None:
+    """A gear lying flat on the plate beside the shaft is at the seat height but not seated."""
+    cell, _, _ = setup
+    cell.reset()
+    _, seat = cell.fit_frames()
+    beside = seat @ Pose(np.array([0.03, 0.0, 0.0002]), np.eye(3))
+    cell.teleport_tcp(cell.tcp_for_object(beside))
+    assert cell.slip().in_hand and not ground_truth_seated(cell)
