@@ -1,9 +1,9 @@
 """Cost of recording: the same deployment trials with and without full-rate MCAP recording.
 
-Full rate = the MuJoCo state, three transforms, the wrench and the setpoint at every 120 Hz
-controller tick, plus every skill-graph event (images are logged only where the stack renders
-them anyway, so they are not part of this figure). Trials alternate recorded / not recorded so
-that machine noise hits both alike.
+A recorded sample = the MuJoCo state, the transforms, the wrench and the setpoint; taken at
+30 Hz (the default, every 4th controller tick) or at all 120 Hz; plus every skill-graph event.
+Images are logged only where the stack renders them anyway, so they are not part of this figure.
+Trials alternate between the variants so that machine noise hits all alike.
 
     python bench/recording_cost.py [--trials 6] [--task peg]
 """
@@ -27,20 +27,33 @@ def main() -> None:
     ap.add_argument("--task", choices=list(map(str, TaskKind)), default="peg")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        plain = EvalConfig(task=args.task, trials=args.trials)
-        recorded = EvalConfig(task=args.task, trials=args.trials, record_dir=tmp)
-        cell, spec = _cell(plain), plain.spec()
-        per_sim = {"plain": [], "recorded": []}
+        variants = {
+            "plain": EvalConfig(task=args.task, trials=args.trials),
+            "30 Hz": EvalConfig(task=args.task, trials=args.trials, record_dir=f"{tmp}/a"),
+            "120 Hz": EvalConfig(
+                task=args.task, trials=args.trials, record_dir=f"{tmp}/b", record_every=1
+            ),
+        }
+        cell, spec = _cell(variants["plain"]), variants["plain"].spec()
+        per_sim = {k: [] for k in variants}
         for i in range(args.trials):
-            for name, cfg in (("plain", plain), ("recorded", recorded)):
+            for name, cfg in variants.items():
                 t0 = time.perf_counter()
                 r = run_trial(cell, spec, cfg, i)
                 per_sim[name].append((time.perf_counter() - t0) / r.sim_time)
-        size = sum(p.stat().st_size for p in Path(tmp).glob("*.mcap")) / args.trials
-    a, b = np.median(per_sim["plain"]), np.median(per_sim["recorded"])
-    print(f"{args.task}: wall per sim second {1000 * a:.1f} ms plain, {1000 * b:.1f} ms recorded "
-          f"→ recording adds {100 * (b / a - 1):.1f} % (median of {args.trials} trial pairs); "
-          f"{size / 1e6:.2f} MB per trial")  # fmt: skip
+        sizes = {k: sum(p.stat().st_size for p in Path(f"{tmp}/{d}").glob("*.mcap")) / args.trials
+                 for k, d in (("30 Hz", "a"), ("120 Hz", "b"))}  # fmt: skip
+    base = np.median(per_sim["plain"])
+    print(f"{args.task}: wall per sim second, median of {args.trials} interleaved trials")
+    for name, v in per_sim.items():
+        extra = (
+            ""
+            if name == "plain"
+            else (
+                f"  +{100 * (np.median(v) / base - 1):.1f} %, {sizes[name] / 1e6:.2f} MB per trial"
+            )
+        )
+        print(f"  {name:7} {1000 * np.median(v):6.1f} ms{extra}")
 
 
 if __name__ == "__main__":

@@ -53,6 +53,7 @@ class EvalConfig:
     spec_path: str | None = None
     record_dir: str | None = None  # one MCAP per trial there, if set
     record_images: bool = False
+    record_every: int = 4  # controller ticks per recorded state sample (4: 30 Hz)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", TaskKind(self.task))
@@ -118,7 +119,7 @@ def run_trial(
         with McapRecorder(
             Path(cfg.record_dir) / f"{cfg.task}_{cfg.method}_s{cfg.seed}_t{i:04d}.mcap"
         ) as rec:
-            telemetry = CellTelemetry(rec, images=cfg.record_images)
+            telemetry = CellTelemetry(rec, every=cfg.record_every, images=cfg.record_images)
             cell.observers.append(telemetry)
             try:
                 result = deploy(ctx, subscribers=[event_logger(rec)])

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+import orjson
 from mcap.writer import CompressionType, Writer
 
 from recordings.schemas import SCHEMAS
@@ -83,7 +84,7 @@ class McapRecorder:
 
     def log(self, topic: str, schema: str, t: float, message: dict[str, Any]) -> None:
         ns = max(0, round(t * 1e9))
-        data = json.dumps(message, separators=(",", ":")).encode()
+        data = orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
         self._writer.add_message(self._channel(topic, schema), ns, data, ns)
         if time.monotonic() - self._last_flush >= self._flush_interval:
             self.flush()

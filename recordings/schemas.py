@@ -41,18 +41,27 @@ def _obj(title: str, properties: dict[str, Any], required: list[str] | None = No
 
 
 _NUMBERS = {"type": "array", "items": {"type": "number"}}
+_FRAME_TRANSFORM = {
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "parent_frame_id": {"type": "string"},
+        "child_frame_id": {"type": "string"},
+        "translation": _VEC3,
+        "rotation": _QUAT,
+    },
+    "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
+}
 
 SCHEMAS: dict[str, dict] = {
     "foxglove.FrameTransform": _obj(
-        "foxglove.FrameTransform",
-        {
-            "timestamp": _TIME,
-            "parent_frame_id": {"type": "string"},
-            "child_frame_id": {"type": "string"},
-            "translation": _VEC3,
-            "rotation": _QUAT,
-        },
+        "foxglove.FrameTransform", _FRAME_TRANSFORM["properties"], _FRAME_TRANSFORM["required"]
     ),
+    "foxglove.FrameTransforms": _obj(
+        "foxglove.FrameTransforms",
+        {"transforms": {"type": "array", "items": {"$ref": "#/$defs/FrameTransform"}}},
+    )
+    | {"$defs": {"FrameTransform": _FRAME_TRANSFORM}},
     "foxglove.CompressedImage": _obj(
         "foxglove.CompressedImage",
         {

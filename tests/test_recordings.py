@@ -62,7 +62,7 @@ def test_recording_reads_back_what_was_logged(recorded_trial) -> None:
     for topic, times in by_topic.items():
         assert all(b >= a for a, b in zip(times, times[1:], strict=False)), topic
     counts = info(path).counts
-    assert counts["/state"] == counts["/tf/tcp"] == counts["/wrench"] > 100
+    assert counts["/state"] == counts["/tf"] == counts["/wrench"] > 100
     assert counts["/camera/eye_in_hand"] == counts["/camera/eye_to_hand"] > 10
     assert counts["/tf/board_estimate"] == 1
     assert info(path).metadata["session"]["outcome"] == "success"
@@ -81,12 +81,13 @@ def test_decoded_images_and_poses_equal_the_cell(recorded_trial) -> None:
     )
     assert rgb.shape == (480, 640, 3)
     state = next(e for e in iter_messages(path, {"/state"}))
-    tcp = next(e for e in iter_messages(path, {"/tf/tcp"}))
+    tf = next(e for e in iter_messages(path, {"/tf"}))
+    (tcp,) = [x for x in tf.message["transforms"] if x["child_frame_id"] == "tcp"]
     # Replaying the recorded qpos through the model gives the recorded TCP pose.
     cell = Workcell(WorkcellConfig(scene=SceneConfig(task=TaskKind.PEG, board_mode=BoardMode.FREE)))
     cell.data.qpos[:] = state.message["qpos"]
     mujoco.mj_kinematics(cell.model, cell.data)
-    tr = tcp.message["translation"]
+    tr = tcp["translation"]
     np.testing.assert_allclose(cell.tcp_pose().p, [tr["x"], tr["y"], tr["z"]], atol=1e-6)
     cell.close()
 

@@ -44,9 +44,10 @@ def jpeg_image(t: float, frame: str, rgb: np.ndarray, quality: int = 85) -> dict
 
 
 class CellTelemetry:
-    """Observer for ``Workcell.observers``: logs the cell at the controller rate."""
+    """Observer for ``Workcell.observers``: logs the cell every ``every``-th controller tick
+    (4: 30 Hz, the rate viewers stream at; 1: all 120 Hz, four times the cost)."""
 
-    def __init__(self, recorder: Recorder, every: int = 1, images: bool = False) -> None:
+    def __init__(self, recorder: Recorder, every: int = 4, images: bool = False) -> None:
         self.recorder, self.every, self.images = recorder, every, images
         self._tick = 0
 
@@ -56,20 +57,16 @@ class CellTelemetry:
             return
         t, d, rec = cell.time, cell.data, self.recorder
         rec.log("/state", "cm4rasse.JointState", t, {
-            "timestamp": timestamp(t), "qpos": d.qpos.tolist(), "qvel": d.qvel.tolist(),
-            "act": d.act.tolist(),
+            "timestamp": timestamp(t), "qpos": d.qpos, "qvel": d.qvel, "act": d.act,
         })  # fmt: skip
-        for child, pose in (
+        frames = (
             ("tcp", cell.tcp_pose()),
             ("object", cell.object_pose()),
             ("board", cell.board_pose()),
-        ):
-            rec.log(
-                f"/tf/{child}",
-                "foxglove.FrameTransform",
-                t,
-                frame_transform(t, "world", child, pose),
-            )
+        )
+        rec.log("/tf", "foxglove.FrameTransforms", t, {
+            "transforms": [frame_transform(t, "world", child, pose) for child, pose in frames]
+        })  # fmt: skip
         F = cell.wrench()
         rec.log("/wrench", "cm4rasse.Wrench", t, {
             "timestamp": timestamp(t), "frame_id": "tcp",
