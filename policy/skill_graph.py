@@ -84,7 +84,7 @@ class RunResult:
 
 class SkillGraph:
     """Nodes in order of the edges ``nodes[i] → nodes[i+1]``; the last one's condition ends
-    the run with success. Monitors run after every step of every node."""
+    the run with success. Monitors run after every step of every node, before its condition."""
 
     def __init__(self, nodes: list[Node], monitors: list[Monitor] = ()) -> None:
         if len({n.name for n in nodes}) != len(nodes):
@@ -134,6 +134,8 @@ class SkillGraph:
         while True:
             node.step(ctx)
             steps[node.name] += 1
+            for monitor in self.monitors:  # safety first: a crossed limit beats a condition
+                monitor(ctx)
             check = node.condition(ctx)
             self._emit(
                 events,
@@ -147,8 +149,6 @@ class SkillGraph:
             if check.holds:
                 self._emit(events, Event(clock(), "exit", node.name, {"steps": steps[node.name]}))
                 return
-            for monitor in self.monitors:
-                monitor(ctx)
             if steps[node.name] >= node.max_steps:
                 raise Abort(
                     Outcome.TIMEOUT, f"{node.condition_name} not reached in {node.max_steps} steps"

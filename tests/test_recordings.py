@@ -16,6 +16,7 @@ import cv2
 import jsonschema
 import mujoco
 import numpy as np
+import orjson
 import pytest
 from mcap.reader import make_reader
 
@@ -55,7 +56,7 @@ def test_recording_reads_back_what_was_logged(recorded_trial) -> None:
     assert len(entries) == len(memory.messages)
     for e, (topic, schema, t, msg) in zip(entries, memory.messages, strict=True):
         assert (e.topic, e.schema) == (topic, schema) and e.time == pytest.approx(t, abs=1e-9)
-        assert e.message == json.loads(json.dumps(msg))
+        assert e.message == json.loads(orjson.dumps(msg, option=orjson.OPT_SERIALIZE_NUMPY))
     by_topic = {}
     for e in entries:
         by_topic.setdefault(e.topic, []).append(e.time)

@@ -57,7 +57,8 @@ class CellTelemetry:
             return
         t, d, rec = cell.time, cell.data, self.recorder
         rec.log("/state", "cm4rasse.JointState", t, {
-            "timestamp": timestamp(t), "qpos": d.qpos, "qvel": d.qvel, "act": d.act,
+            "timestamp": timestamp(t), "qpos": d.qpos.copy(), "qvel": d.qvel.copy(),
+            "act": d.act.copy(),
         })  # fmt: skip
         frames = (
             ("tcp", cell.tcp_pose()),
