@@ -12,7 +12,7 @@ import numpy as np
 
 from policy.task_spec import KEY_POSES, Range, SpecError, TaskSpec, Unconstrained
 from workcell.controller import Setpoint
-from workcell.probes import go_above_entry, push_down
+from workcell.probes import BOTTLENECK_CLEARANCE, go_above_entry, push_down
 from workcell.scene import BoardMode, SceneConfig
 from workcell.spatial import Pose
 from workcell.task_geometry import TaskKind
@@ -25,7 +25,6 @@ DEFAULT_LIMITS = {
     "E_th": (0.001, np.radians(1.0)),
     "fz_seat": 5.0,
 }
-BOTTLENECK_CLEARANCE = 0.005  # m between the object and the fit's entry
 
 
 class Teacher:

@@ -11,6 +11,9 @@ from workcell.spatial import Pose
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell
 
+#: Height of the held object above the fit's entry at the bottleneck pose (taught and nominal).
+BOTTLENECK_CLEARANCE = 0.005
+
 K_STIFF = np.array([3000.0, 3000.0, 3000.0, 80.0, 80.0, 80.0])
 B_CONTACT = np.array([1000.0, 1000.0, 1000.0, 5.0, 5.0, 5.0])
 

@@ -7,13 +7,11 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from workcell.probes import BOTTLENECK_CLEARANCE
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, BoardMode, SceneConfig
 from workcell.spatial import Pose
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig
-
-#: Height of the object above the fit's entry at the nominal bottleneck pose.
-BOTTLENECK_CLEARANCE = 0.005
 
 
 def nominal_bottleneck(w: Workcell, clearance: float = BOTTLENECK_CLEARANCE) -> Pose:
