@@ -1,0 +1,52 @@
+"""The n4 Gymnasium environment: API conformance, and episodes that behave as the physics says."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from policy.residual_env import EnvConfig, InsertionEnv, register
+from workcell.task_geometry import TaskKind
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = InsertionEnv(EnvConfig(task=TaskKind.PEG, E_r=0.0, max_steps=80))
+    yield e
+    e.close()
+
+
+def test_env_passes_the_gymnasium_checker(env) -> None:
+    check_env(env, skip_render_check=True)
+
+
+def test_zero_residual_without_error_seats_and_is_a_success(env) -> None:
+    obs, info = env.reset(seed=1)
+    assert obs["image"].shape == (64, 64, 3) and obs["wrench"].shape == (8, 6)
+    total, done = 0.0, False
+    while not done:
+        obs, r, terminated, truncated, info = env.step(np.zeros(6, np.float32))
+        total += r
+        done = terminated or truncated
+    assert terminated and info["is_success"] and r >= 90.0  # the bonus of eq. 13
+    assert env.steps <= 80
+
+
+def test_large_goal_error_is_truncated_without_success(env) -> None:
+    env.reset(seed=2, options={"E_r": 0.006})
+    for _ in range(80):
+        *_, terminated, truncated, info = env.step(np.zeros(6, np.float32))
+        if terminated or truncated:
+            break
+    assert truncated and not info["is_success"]
+
+
+def test_registered_ids() -> None:
+    register()
+    assert (
+        "cm4rasse/PegInsertion-v0" in gym.registry and "cm4rasse/GearInsertion-v0" in gym.registry
+    )
