@@ -122,8 +122,9 @@ class InsertionEnv(gym.Env):
             }
         )
         self.action_space = gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
+        self._monitors = [force_monitor, slip_monitor]
         self._approach = SkillGraph(
-            [GlobalPerception(), Plan(), ContactFree(self.limits.cf_steps)], [slip_monitor]
+            [GlobalPerception(), Plan(), ContactFree(self.limits.cf_steps)], self._monitors
         )
         self._n4 = ContactRich(self.cfg.max_steps)
         self._action = np.zeros(6)
@@ -166,8 +167,8 @@ class InsertionEnv(gym.Env):
         self.steps += 1
         aborted = None
         try:
-            force_monitor(self.ctx)
-            slip_monitor(self.ctx)
+            for monitor in self._monitors:  # as the skill graph does after every step
+                monitor(self.ctx)
         except Abort as a:
             aborted = a.outcome
         cell, plan, spec = self.cell, self.ctx.plan, self.ctx.spec
