@@ -110,21 +110,14 @@ class SkillGraph:
     def run(self, ctx: Any, clock: Callable[[], float]) -> RunResult:
         events: list[Event] = []
         steps = {n.name: 0 for n in self.nodes}
-        try:
-            for node in self.nodes:
+        for node in self.nodes:
+            try:
                 self._run_node(node, ctx, clock, events, steps)
-        except Abort as a:
-            self._emit(
-                events,
-                Event(
-                    clock(),
-                    "abort",
-                    node.name,
-                    {"outcome": str(a.outcome), "reason": a.reason, **a.values},
-                ),
-            )
-            self._emit(events, Event(clock(), "end", node.name, {"outcome": str(a.outcome)}))
-            return RunResult(a.outcome, a.reason, steps, events)
+            except Abort as a:
+                values = {"outcome": str(a.outcome), "reason": a.reason, **a.values}
+                self._emit(events, Event(clock(), "abort", node.name, values))
+                self._emit(events, Event(clock(), "end", node.name, {"outcome": str(a.outcome)}))
+                return RunResult(a.outcome, a.reason, steps, events)
         self._emit(events, Event(clock(), "end", self.nodes[-1].name, {"outcome": "success"}))
         return RunResult(Outcome.SUCCESS, "", steps, events)
 
