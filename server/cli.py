@@ -105,6 +105,13 @@ def _recordings_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _replay(args: argparse.Namespace) -> int:
+    from server.replay_view import replay
+
+    replay(Path(args.file), args.host, args.port)
+    return 0
+
+
 def _serve(args: argparse.Namespace) -> int:
     from server.live_view import serve
 
@@ -162,6 +169,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("file")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=_recordings_info)
+
+    s = sub.add_parser("replay", help="replay a recording in the 3D view")
+    s.add_argument("file")
+    s.add_argument("--host", default="127.0.0.1")
+    s.add_argument("--port", type=int, default=8080)
+    s.set_defaults(func=_replay)
 
     s = sub.add_parser("serve", help="live 3D view of the simulated workcell (viser)")
     s.add_argument("--host", default="127.0.0.1")

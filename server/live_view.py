@@ -22,10 +22,10 @@ from policy.skill_graph import Event
 from policy.task_spec import load_builtin
 from policy.telemetry import event_logger
 from recordings import McapRecorder
+from server.cell_scene import CellScene
 from workcell.controller import Setpoint
-from workcell.meshes import body_meshes
 from workcell.probes import depth_below_entry
-from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, BoardMode, SceneConfig
+from workcell.scene import BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
 from workcell.telemetry import CellTelemetry
 from workcell.workcell import Workcell, WorkcellConfig
@@ -58,7 +58,8 @@ class LiveView:
         self.spec = load_builtin(task)
         self._node = "idle"
         self._build_gui()
-        self._build_scene()
+        self.scene = CellScene(self.server, self.cell)
+        self._publish()
         self.recorder = None
         if record_dir is not None:
             path = Path(record_dir) / f"live-{task}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
@@ -70,49 +71,8 @@ class LiveView:
         self._thread.start()
 
     # ------------------------------------------------------------------ scene
-    def _build_scene(self) -> None:
-        scene, m = self.server.scene, self.cell.model
-        scene.set_up_direction("+z")
-        self.server.initial_camera.position = (1.25, -0.95, 0.75)
-        self.server.initial_camera.look_at = (0.4, 0.0, 0.1)
-        self._frames = {}
-        for i, bm in enumerate(body_meshes(m)):
-            if bm.body not in self._frames:
-                self._frames[bm.body] = scene.add_frame(f"/cell/{bm.body_name}", show_axes=False)
-            color = tuple(int(255 * c) for c in bm.rgba[:3])
-            scene.add_mesh_simple(
-                f"/cell/{bm.body_name}/mesh_{i}",
-                bm.vertices,
-                bm.faces,
-                color=color,
-                opacity=None if bm.rgba[3] >= 1 else bm.rgba[3],
-                flat_shading=True,
-            )
-        self._cams = {
-            name: scene.add_camera_frustum(
-                f"/cameras/{name}",
-                fov=np.radians(m.camera(name).fovy[0]),
-                aspect=cfg.width / cfg.height,
-                scale=0.05 if name == EYE_IN_HAND else 0.15,
-                color=(240, 180, 40),
-            )
-            for name, cfg in (
-                (EYE_TO_HAND, self.cell.cfg.scene.eye_to_hand),
-                (EYE_IN_HAND, self.cell.cfg.scene.eye_in_hand),
-            )
-        }
-        self._publish()
-
     def _publish(self) -> None:
-        d = self.cell.data
-        with self.server.atomic():
-            for body, frame in self._frames.items():
-                frame.position = d.xpos[body]
-                frame.wxyz = d.xquat[body]
-            for name, handle in self._cams.items():
-                cam = self.cell.camera(name)
-                handle.position = cam.world_from_camera.p
-                handle.wxyz = cam.world_from_camera.quat
+        self.scene.publish()
         w = self.cell.wrench()
         self._status.content = (
             f"**sim time** {self.cell.time:7.2f} s · "

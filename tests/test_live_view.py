@@ -6,6 +6,7 @@ import socket
 import threading
 import urllib.request
 
+import numpy as np
 import pytest
 
 from recordings import info
@@ -33,3 +34,28 @@ def test_live_view_serves_records_and_frees_the_port(tmp_path) -> None:
     (path,) = tmp_path.glob("live-*.mcap")
     rec = info(path)
     assert rec.complete and rec.counts["/state"] > 10
+
+
+def test_replay_scrubs_to_the_recorded_state(tmp_path) -> None:
+    from recordings import iter_messages
+    from server.cli import main
+    from server.replay_view import ReplayView
+
+    assert main(["evaluate", "--task", "peg", "--trials", "1", "--record", str(tmp_path)]) == 0
+    (path,) = tmp_path.glob("*.mcap")
+    port = _free_port()
+    with ReplayView(path, port=port) as view:
+        middle = view.times[0] + view.duration / 2
+        view.seek(middle)
+        tf = [e for e in iter_messages(path, {"/tf"}) if e.time <= middle][-1]
+        (tcp,) = [x for x in tf.message["transforms"] if x["child_frame_id"] == "tcp"]
+        tr = tcp["translation"]
+        assert abs(view.t - tf.time) < 1e-9
+        # Recorded transforms come from the kinematics MuJoCo computed at the start of the last
+        # physics step, qpos from its end: they differ by one 1.7 ms step of motion (µm here).
+        np.testing.assert_allclose(view.cell.tcp_pose().p, [tr["x"], tr["y"], tr["z"]], atol=2e-5)
+        assert (
+            "n4_contact_rich" in view._status.content or "n3_contact_free" in view._status.content
+        )
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", port))

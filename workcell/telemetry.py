@@ -1,5 +1,9 @@
 """The cell's state as recording messages (a tick observer feeding any ``Recorder``).
 
+Timing: ``qpos`` is the state after the tick's last physics step; poses, wrench and setpoint are
+what MuJoCo computed at that step's start, i.e. one 1.7 ms step earlier (the same lag a real
+controller's sensor readings have).
+
 Every tick (or every ``every``-th): the full MuJoCo state (qpos, qvel, act) so that a replay
 redraws the exact scene, the TCP, object and true board poses as Foxglove FrameTransforms, the
 zeroed wrench and the controller's setpoint. Camera images (JPEG) go out at the policy rate when
