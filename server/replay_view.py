@@ -92,7 +92,10 @@ class ReplayView:
         i = max(0, bisect.bisect_right(self.times, t + 1e-9) - 1)
         self.t = self.times[i]
         self.cell.data.qpos[:] = self.qpos[i]
-        mujoco.mj_kinematics(self.cell.model, self.cell.data)
+        m, d = self.cell.model, self.cell.data
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_camlight(m, d)  # camera poses are not part of mj_kinematics
         self.scene.publish()
         self._timeline.value = round(self.t - self.times[0], 2)
         j = bisect.bisect_right([n[0] for n in self.nodes], self.t) - 1
