@@ -54,6 +54,8 @@ def test_replay_scrubs_to_the_recorded_state(tmp_path) -> None:
         # Recorded transforms come from the kinematics MuJoCo computed at the start of the last
         # physics step, qpos from its end: they differ by one 1.7 ms step of motion (µm here).
         np.testing.assert_allclose(view.cell.tcp_pose().p, [tr["x"], tr["y"], tr["z"]], atol=2e-5)
+        eye = view.cell.camera("eye_in_hand").world_from_camera.p  # cameras follow the arm too
+        assert np.linalg.norm(eye - view.cell.tcp_pose().p) < 0.3
         assert (
             "n4_contact_rich" in view._status.content or "n3_contact_free" in view._status.content
         )
