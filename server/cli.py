@@ -113,19 +113,25 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from server.live_view import serve
+    import uvicorn
+
+    from server.app import create_app
+    from server.jobs import JobRunner
+    from server.live_view import LiveView
 
     if args.host not in ("127.0.0.1", "localhost", "::1") and not args.token:
         print(f"refusing to bind {args.host} without --token", file=sys.stderr)
         return 2
     record = None if args.no_record else args.home / "recordings"
-    serve(
-        host=args.host,
-        port=args.port,
-        task=TaskKind(args.task),
-        speed=args.speed,
-        record_dir=record,
-    )
+    runner = JobRunner(args.home)
+    with LiveView(args.host, args.viser_port, TaskKind(args.task), args.speed, record) as view:
+        app = create_app(runner, token=args.token, viser_port=view.server.get_port())
+        print(f"cm4rasse dashboard on http://{args.host}:{args.port}  (3D view on port "
+              f"{view.server.get_port()}; Ctrl-C to stop)", flush=True)  # fmt: skip
+        try:
+            uvicorn.run(app, host=args.host, port=args.port, log_level="warning")
+        finally:
+            runner.shutdown()
     return 0
 
 
@@ -176,9 +182,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--port", type=int, default=8080)
     s.set_defaults(func=_replay)
 
-    s = sub.add_parser("serve", help="live 3D view of the simulated workcell (viser)")
+    s = sub.add_parser("serve", help="the dashboard: REST API, pages, live 3D view (viser)")
     s.add_argument("--host", default="127.0.0.1")
-    s.add_argument("--port", type=int, default=8080)
+    s.add_argument("--port", type=int, default=8000, help="the dashboard and its API")
+    s.add_argument("--viser-port", type=int, default=8080, help="the live 3D view")
     s.add_argument("--token", default=None, help="required to bind a non-loopback address")
     s.add_argument("--task", choices=list(map(str, TaskKind)), default=str(TaskKind.PEG))
     s.add_argument("--speed", type=float, default=1.0, help="simulation speed (× real time)")

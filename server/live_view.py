@@ -157,12 +157,3 @@ class LiveView:
 
 class _Stopped(Exception):
     """Raised inside the simulation thread to unwind a long command when the view stops."""
-
-
-def serve(host: str, port: int, task: TaskKind, speed: float, record_dir: Path | None) -> None:
-    with LiveView(host, port, task, speed, record_dir) as view:
-        print(f"cm4rasse live view on http://{host}:{view.server.get_port()}  (Ctrl-C to stop)")
-        try:
-            threading.Event().wait()
-        except KeyboardInterrupt:
-            pass

@@ -1,0 +1,90 @@
+"""The FastAPI backend: REST under ``/api``, the browser pages of ``web_assets/`` at ``/``.
+
+Every request is validated by the models of :mod:`server.schemas`; bad input gets a 4xx with a
+message that says what is wrong, and changes nothing. Mutating requests need the token when the
+server was started with one (binding anything but loopback requires it).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+from fastapi import Body, Depends, FastAPI, Header, HTTPException
+from fastapi.responses import JSONResponse, PlainTextResponse
+from fastapi.staticfiles import StaticFiles
+
+from server.jobs import JobConflict, JobRunner, UnknownJob
+from server.schemas import ErrorMessage, JobInfo, JobList, JobRequest
+
+WEB_ASSETS = Path(__file__).resolve().parents[1] / "web_assets"
+MAX_BODY = 64 * 1024  # bytes: no job request is anywhere near this
+
+
+def create_app(runner: JobRunner, token: str | None = None, viser_port: int = 8080) -> FastAPI:
+    app = FastAPI(title="cm4rasse", version="0.2.0", description=__doc__.splitlines()[0])
+
+    def authorised(x_cm4rasse_token: str | None = Header(default=None)) -> None:
+        if token is not None and x_cm4rasse_token != token:
+            raise HTTPException(401, "missing or wrong X-Cm4rasse-Token header")
+
+    @app.middleware("http")
+    async def limit_body(request, call_next):
+        length = request.headers.get("content-length")
+        if length is not None and length.isdigit() and int(length) > MAX_BODY:
+            return JSONResponse({"detail": f"request body over {MAX_BODY} bytes"}, status_code=413)
+        return await call_next(request)
+
+    def job_or_404(job_id: str) -> JobInfo:
+        try:
+            return runner.get(job_id)
+        except UnknownJob:
+            raise HTTPException(404, f"no job {job_id!r}") from None
+
+    @app.get("/api/health")
+    def health() -> dict:
+        return {"status": "ok"}
+
+    @app.get("/api/config")
+    def config() -> dict:
+        """What the pages need to know: where the 3D view is served."""
+        return {"viser_port": viser_port, "token_required": token is not None}
+
+    @app.get("/api/jobs", response_model=JobList)
+    def list_jobs() -> JobList:
+        return JobList(jobs=runner.list())
+
+    @app.post(
+        "/api/jobs", response_model=JobInfo, status_code=201, dependencies=[Depends(authorised)],
+        responses={409: {"model": ErrorMessage}},
+    )  # fmt: skip
+    def start_job(request: Annotated[JobRequest, Body()]) -> JobInfo:
+        try:
+            return runner.start(request)
+        except JobConflict as e:
+            raise HTTPException(409, str(e)) from None
+
+    @app.get("/api/jobs/{job_id}", response_model=JobInfo, responses={404: {"model": ErrorMessage}})
+    def get_job(job_id: str) -> JobInfo:
+        return job_or_404(job_id)
+
+    @app.post(
+        "/api/jobs/{job_id}/cancel", response_model=JobInfo, dependencies=[Depends(authorised)],
+        responses={404: {"model": ErrorMessage}},
+    )  # fmt: skip
+    def cancel_job(job_id: str) -> JobInfo:
+        job_or_404(job_id)
+        return runner.cancel(job_id)
+
+    @app.get(
+        "/api/jobs/{job_id}/log",
+        response_class=PlainTextResponse,
+        responses={404: {"model": ErrorMessage}},
+    )
+    def job_log(job_id: str) -> str:
+        job_or_404(job_id)
+        return runner.log(job_id)
+
+    if WEB_ASSETS.is_dir():
+        app.mount("/", StaticFiles(directory=WEB_ASSETS, html=True), name="web")
+    return app
