@@ -7,7 +7,7 @@ SUDO   := $(shell [ "$$(id -u)" = "0" ] || echo sudo)
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-SYSTEM_PACKAGES := libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libglx-mesa0
+SYSTEM_PACKAGES := libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libglx-mesa0 chromium
 
 .PHONY: run test lint format system-deps clean
 
