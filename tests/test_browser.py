@@ -77,23 +77,23 @@ def test_3d_view_connects(dashboard, page, tmp_path) -> None:
     page.screenshot(path=shots(tmp_path) / "viser_live_view.png")
 
 
-def test_job_from_the_page_reaches_100_percent(dashboard, page, tmp_path) -> None:
-    url, _ = dashboard
+def start_evaluation(page, url: str, trials: int):
+    """Start an evaluation from the page's form; the newest job's table row."""
     page.goto(url)
-    page.fill("input[name=trials]", "1")
+    page.fill("input[name=trials]", str(trials))
     page.click("text=Start")
-    row = page.locator("#jobs tr").first
+    return page.locator("#jobs tr").first
+
+
+def test_job_from_the_page_reaches_100_percent(dashboard, page, tmp_path) -> None:
+    row = start_evaluation(page, dashboard[0], trials=1)
     row.locator("text=succeeded").wait_for(timeout=120000)
     assert "100 %" in row.inner_text() and "success 1.000, 1 trials" in row.inner_text()
     page.screenshot(path=shots(tmp_path) / "dashboard_job_done.png")
 
 
 def test_cancel_from_the_page(dashboard, page, tmp_path) -> None:
-    url, _ = dashboard
-    page.goto(url)
-    page.fill("input[name=trials]", "500")
-    page.click("text=Start")
-    row = page.locator("#jobs tr").first
+    row = start_evaluation(page, dashboard[0], trials=500)
     row.locator("text=Cancel").click(timeout=30000)
     row.locator("text=cancelled").wait_for(timeout=30000)
     page.screenshot(path=shots(tmp_path) / "dashboard_cancelled.png")
