@@ -1,0 +1,175 @@
+"""Hand-eye-task calibration by least squares (eq. 10–12), localisation (eq. 3–4), and the
+choice of images to ask a person to label. Pure functions of arrays: no files, no simulator.
+
+Eye-to-hand: the board lies on the table at a constrained height, so each target moves in a
+plane and a pinhole camera maps that plane to pixels by a homography; over a workspace seen
+from above it is affine to well under a pixel (exact for our camera, which looks straight
+down). ``cTr`` (eq. 10) maps the board's placement ``(x, y)`` to the pixel of its origin,
+``rTc`` (eq. 11) maps that pixel back. A feature structure sits at a fixed offset ``f`` in the
+board frame, at ``(x, y) + R(rz) f``, so its pixel is affine in ``(x, y, cos rz, sin rz)``: eq. 10
+with two more columns, fitted the same way. Eye-in-hand: ``J`` (eq. 12) maps the offset
+``[Δx, Δy, Δz, 1]`` around the bottleneck to the ROI box's corners ``(u0, v0, u1, v1)`` — its
+last column holds the corners at zero offset, so the rows give the corners' displacement.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from perception.errors import CalibrationError
+
+#: Smallest ratio of the design matrix's singular values (inputs centred and scaled) accepted.
+MIN_CONDITION = 1e-6
+
+
+@dataclass(frozen=True)
+class AffineMap:
+    """``y = M [x; 1]`` with ``M`` of shape ``(m, d + 1)``."""
+
+    matrix: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "matrix", np.atleast_2d(np.asarray(self.matrix, dtype=float)))
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        return x @ self.matrix[:, :-1].T + self.matrix[:, -1]
+
+    @property
+    def linear(self) -> np.ndarray:
+        return self.matrix[:, :-1]
+
+
+def fit_affine(x: np.ndarray, y: np.ndarray, what: str) -> AffineMap:
+    """Least-squares ``M`` minimising ``Σ‖M [x_i; 1] − y_i‖²`` (eq. 10, 11, 12).
+
+    Refuses, naming ``what``, when there are fewer samples than unknowns per output, or when
+    the inputs are degenerate (all on a line, a plane, or one point), so that some direction of
+    the map is not determined. Inputs are centred and scaled before solving.
+    """
+    x, y = np.atleast_2d(np.asarray(x, float)), np.atleast_2d(np.asarray(y, float))
+    n, d = x.shape
+    if n != len(y):
+        raise CalibrationError(f"{what}: {n} inputs but {len(y)} outputs")
+    if n < d + 1:
+        raise CalibrationError(f"{what}: {n} labels cannot fix {d + 1} unknowns; need ≥ {d + 1}")
+    mu, scale = x.mean(axis=0), x.std(axis=0)
+    scale = np.where(scale > 0, scale, 1.0)
+    design = np.column_stack([(x - mu) / scale, np.ones(n)])
+    s = np.linalg.svd(design, compute_uv=False)
+    if s[-1] < MIN_CONDITION * s[0]:
+        raise CalibrationError(
+            f"{what}: the {n} labelled inputs are degenerate (collinear or repeated); "
+            "label images spread over the workspace"
+        )
+    coef, *_ = np.linalg.lstsq(design, y, rcond=None)
+    linear = coef[:d].T / scale
+    return AffineMap(np.column_stack([linear, coef[d] - linear @ mu]))
+
+
+def rms(residuals: np.ndarray) -> float:
+    """Root mean square over all coordinates: the fit's standard deviation of Table I."""
+    r = np.asarray(residuals, dtype=float)
+    return float(np.sqrt(np.mean(r * r))) if r.size else math.nan
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Angle(s) in ``(−π, π]``."""
+    return np.pi - np.mod(np.pi - np.asarray(a), 2 * np.pi)
+
+
+def feature_inputs(placements: np.ndarray) -> np.ndarray:
+    """``(x, y, cos rz, sin rz)`` of placements ``(x, y, rz)``: a feature's pixel is affine in
+    these, since the feature lies at ``(x, y) + R(rz) f``."""
+    p = np.atleast_2d(np.asarray(placements, dtype=float))
+    return np.column_stack([p[:, 0], p[:, 1], np.cos(p[:, 2]), np.sin(p[:, 2])])
+
+
+def baseline_angle(p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
+    """Direction of the line from feature 1 to feature 2 (robot-frame points ``(N, 2)``)."""
+    d = np.atleast_2d(p2) - np.atleast_2d(p1)
+    return np.arctan2(d[:, 1], d[:, 0])
+
+
+def board_rz(p1: np.ndarray, p2: np.ndarray, baseline: float) -> np.ndarray:
+    """Eq. 4: ``rz = atan2(y2 − y1, x2 − x1)``, less the line's direction in the board frame."""
+    return wrap_angle(baseline_angle(p1, p2) - baseline)
+
+
+def circular_mean(angles: np.ndarray) -> float:
+    a = np.asarray(angles, dtype=float)
+    return float(np.arctan2(np.sin(a).mean(), np.cos(a).mean()))
+
+
+@dataclass(frozen=True)
+class EyeToHandCalibration:
+    """``cTr``, ``rTc`` (eq. 10, 11), the two feature maps, and the features' baseline angle."""
+
+    cTr: AffineMap
+    rTc: AffineMap
+    features: dict[str, AffineMap]
+    baseline: float  # direction of feature_1 → feature_2 in the board frame (rad)
+
+    def pixels(self, placements: np.ndarray) -> dict[str, np.ndarray]:
+        """Where each target appears for placements ``(N, 3)``: the auto-labels' centres."""
+        p = np.atleast_2d(np.asarray(placements, dtype=float))
+        out = {"board_origin": self.cTr(p[:, :2])}
+        return out | {n: f(feature_inputs(p)) for n, f in self.features.items()}
+
+    def localise(self, origin: np.ndarray, f1: np.ndarray, f2: np.ndarray) -> np.ndarray:
+        """Eq. 3–4: the board's ``(x, y, rz)`` from the pixels of its origin and features."""
+        xy = self.rTc(np.atleast_2d(origin))
+        rz = board_rz(self.rTc(np.atleast_2d(f1)), self.rTc(np.atleast_2d(f2)), self.baseline)
+        return np.column_stack([xy, rz])
+
+
+def fit_eye_to_hand(placements: np.ndarray, pixels: dict[str, np.ndarray]) -> EyeToHandCalibration:
+    """Fit eq. 10–11 and the feature maps from labelled pixels (NaN rows: occluded).
+
+    ``placements`` ``(N, 3)`` are the commanded ``(x, y, rz)``; ``pixels`` maps each of
+    ``board_origin``, ``feature_1``, ``feature_2`` to ``(N, 2)``.
+    """
+    p = np.atleast_2d(np.asarray(placements, dtype=float))
+    seen = {n: np.all(np.isfinite(uv), axis=1) for n, uv in pixels.items()}
+    o, uv0 = seen["board_origin"], pixels["board_origin"]
+    cTr = fit_affine(p[o, :2], uv0[o], "cTr (eq. 10)")
+    rTc = fit_affine(uv0[o], p[o, :2], "rTc (eq. 11)")
+    features = {
+        n: fit_affine(feature_inputs(p[seen[n]]), pixels[n][seen[n]], f"{n} (eq. 10 with rz)")
+        for n in ("feature_1", "feature_2")
+    }
+    both = seen["feature_1"] & seen["feature_2"]
+    if not both.any():
+        raise CalibrationError("eq. 4: no labelled image shows both features")
+    line = baseline_angle(rTc(pixels["feature_1"][both]), rTc(pixels["feature_2"][both]))
+    return EyeToHandCalibration(cTr, rTc, features, circular_mean(line - p[both, 2]))
+
+
+def fit_eye_in_hand(offsets: np.ndarray, boxes: np.ndarray) -> AffineMap:
+    """Eq. 12: the 4 × 4 ``J`` from offsets ``(N, 3)`` and labelled ROI boxes ``(N, 4)``."""
+    return fit_affine(offsets, boxes, "J (eq. 12)")
+
+
+def farthest_point_order(points: np.ndarray, k: int) -> list[int]:
+    """Indices of ``k`` points spread over their range, for a person to label.
+
+    Greedy farthest-point sampling on the points scaled to unit range per column: first the
+    point farthest from the mean (a corner of the workspace), then each time the point farthest
+    from all chosen so far. Repeated points (several samples at one placement) come last.
+    """
+    x = np.atleast_2d(np.asarray(points, dtype=float))
+    if not 0 < k <= len(x):
+        raise CalibrationError(f"cannot choose {k} of {len(x)} images")
+    span = np.ptp(x, axis=0)
+    x = (x - x.mean(axis=0)) / np.where(span > 0, span, 1.0)
+    chosen = [int(np.argmax(np.linalg.norm(x, axis=1)))]
+    dist = np.linalg.norm(x - x[chosen[0]], axis=1)
+    while len(chosen) < k:
+        dist[chosen] = -np.inf
+        i = int(np.argmax(dist))
+        chosen.append(i)
+        dist = np.minimum(dist, np.linalg.norm(x - x[i], axis=1))
+    return chosen
