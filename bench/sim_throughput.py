@@ -85,7 +85,7 @@ def run(task: TaskKind, episodes: int, camera: bool) -> dict:
     ticks = steps * cfg.ticks_per_policy_step
     return {
         "task": str(task),
-        "camera": "eye_in_hand 128x128 every policy step" if camera else "none",
+        "camera": "eye_in_hand 256x256 every policy step" if camera else "none",
         "physics_steps_per_s": ticks * cfg.substeps / wall,
         "controller_steps_per_s": ticks / wall,
         "policy_steps_per_s": steps / wall,

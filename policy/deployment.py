@@ -167,12 +167,16 @@ class ContactFree:
 
 class ContactRich:
     """n4: compliant slow motion bottleneck → goal (eq. 7) plus the residual's ``F_d`` (eq. 8);
-    c4: at the goal depth within E_th, laterally within W, and ``F_z > F_z^max``."""
+    c4: at the goal depth within E_th, laterally within W, and ``F_z > F_z^max``.
+
+    ``base=False`` is the paper's baseline 3 (pure RL in the contact region): the compliant
+    spring stays anchored at the bottleneck and the residual alone must move the tool."""
 
     name, condition_name = "n4_contact_rich", "c4"
 
-    def __init__(self, max_steps: int) -> None:
+    def __init__(self, max_steps: int, base: bool = True) -> None:
         self.max_steps = max_steps
+        self.base = base
 
     def enter(self, ctx: TrialContext) -> None:
         ctx.node_t0 = ctx.cell.time
@@ -181,9 +185,12 @@ class ContactRich:
     def step(self, ctx: TrialContext) -> None:
         plan, t0 = ctx.plan, ctx.node_t0
         F_d = np.clip(ctx.residual.act(ctx), -ctx.spec.F_max, ctx.spec.F_max)
-        ctx.cell.step_policy(
-            lambda t: Setpoint(plan.tau_cr.at(t - t0), F_d=F_d, K=plan.K_cr, B=plan.B_cr)
-        )
+
+        def setpoint(t: float) -> Setpoint:
+            X_d = plan.tau_cr.at(t - t0) if self.base else plan.X_m
+            return Setpoint(X_d, F_d=F_d, K=plan.K_cr, B=plan.B_cr)
+
+        ctx.cell.step_policy(setpoint)
 
     def condition(self, ctx: TrialContext) -> Check:
         return seated_condition(ctx.cell.tcp_pose(), ctx.cell.wrench(), ctx.plan, ctx.spec)
@@ -223,15 +230,16 @@ def slip_monitor(ctx: TrialContext) -> None:
         )
 
 
-def deployment_graph(limits: SafetyLimits) -> SkillGraph:
+def deployment_graph(limits: SafetyLimits, base: bool = True) -> SkillGraph:
     """Eq. A-1 with the deployment node bodies and the safety monitors."""
-    nodes = [GlobalPerception(), Plan(), ContactFree(limits.cf_steps), ContactRich(limits.cr_steps)]
+    n4 = ContactRich(limits.cr_steps, base)
+    nodes = [GlobalPerception(), Plan(), ContactFree(limits.cf_steps), n4]
     return SkillGraph(nodes, monitors=[force_monitor, slip_monitor])
 
 
-def deploy(ctx: TrialContext, subscribers: list[Subscriber] = ()) -> RunResult:
+def deploy(ctx: TrialContext, subscribers: list[Subscriber] = (), base: bool = True) -> RunResult:
     """Alg. 1: run the deployment graph once from the cell's current state."""
-    graph = deployment_graph(ctx.limits)
+    graph = deployment_graph(ctx.limits, base)
     for s in subscribers:
         graph.subscribe(s)
     return graph.run(ctx, clock=lambda: ctx.cell.time)

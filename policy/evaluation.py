@@ -1,6 +1,9 @@
-"""Evaluation: N reproducible deployment trials in the semi-structured cell, and their summary.
+"""Evaluation: N reproducible deployment trials, and their summary.
 
-Trial ``i`` of seed ``S`` draws the board placement (x, y, rz uniformly in S_uncon) and the
+The semi-structured cell (a free board anywhere in S_uncon) or the classroom (the board
+fixtured at its taught pose); the base policy alone, or with a trained residual (``ours`` or a
+baseline, loaded from its run directory). Trial ``i`` of seed ``S`` draws the board placement
+(x, y, rz uniformly in S_uncon) and the
 direction of the injected goal error from its own generator ``(S, i)``, so a trial is the same
 whichever worker runs it and however many trials run. Success is judged twice: by the policy's
 own c4, and by the simulator's ground truth (object at the true seat depth, still in the hand);
@@ -28,6 +31,7 @@ from policy.deployment import (
     TrialContext,
     deploy,
 )
+from policy.methods import METHODS as RESIDUAL_METHODS
 from policy.task_spec import TaskSpec, load_builtin
 from policy.telemetry import event_logger
 from recordings import McapRecorder
@@ -37,8 +41,9 @@ from workcell.task_geometry import TaskKind
 from workcell.telemetry import CellTelemetry
 from workcell.workcell import Workcell, WorkcellConfig
 
-METHODS = ("base",)
+METHODS = ("base", *RESIDUAL_METHODS)
 POSE_SOURCES = ("oracle",)
+CELLS = ("semi_structured", "classroom")
 SEATED_TOLERANCE = 0.0005  # m: ground truth, along and across the fit's axis
 
 
@@ -54,11 +59,17 @@ class EvalConfig:
     record_dir: str | None = None  # one MCAP per trial there, if set
     record_images: bool = False
     record_every: int = 4  # controller ticks per recorded state sample (4: 30 Hz)
+    cell: str = "semi_structured"
+    model: str | None = None  # run directory of the trained residual (methods other than base)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", TaskKind(self.task))
         if self.method not in METHODS:
             raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.cell not in CELLS:
+            raise ConfigError(f"cell must be one of {', '.join(CELLS)}, got {self.cell!r}")
+        if (self.method == "base") != (self.model is None):
+            raise ConfigError("a trained residual needs --model DIR, and the base policy none")
         if self.pose_source not in POSE_SOURCES:
             raise ConfigError(f"pose source must be one of {', '.join(POSE_SOURCES)}")
         if self.error_mm < 0 or self.trials < 1:
@@ -108,13 +119,13 @@ def run_trial(
     residual: Residual | None = None,
 ) -> TrialResult:
     board, direction = trial_setup(cfg, spec, i)
-    cell.reset(board)
+    cell.reset(None if cfg.cell == "classroom" else board)
     start_board, t0 = cell.board_pose(), cell.time
     offset = 0.001 * cfg.error_mm * np.array([math.cos(direction), math.sin(direction), 0.0])
     limits = limits or SafetyLimits()
-    ctx = TrialContext(
-        cell, spec, OraclePose(), residual or NoResidual(), PlannerConfig(), limits, offset
-    )
+    residual = residual or NoResidual()
+    base = getattr(residual, "base", True)
+    ctx = TrialContext(cell, spec, OraclePose(), residual, PlannerConfig(), limits, offset)
     if cfg.record_dir:
         with McapRecorder(
             Path(cfg.record_dir) / f"{cfg.task}_{cfg.method}_s{cfg.seed}_t{i:04d}.mcap"
@@ -122,7 +133,7 @@ def run_trial(
             telemetry = CellTelemetry(rec, every=cfg.record_every, images=cfg.record_images)
             cell.observers.append(telemetry)
             try:
-                result = deploy(ctx, subscribers=[event_logger(rec)])
+                result = deploy(ctx, subscribers=[event_logger(rec)], base=base)
             finally:
                 cell.observers.remove(telemetry)
             rec.metadata("session", {
@@ -131,7 +142,7 @@ def run_trial(
                 "error_mm": str(cfg.error_mm), "outcome": str(result.outcome),
             })  # fmt: skip
     else:
-        result = deploy(ctx)
+        result = deploy(ctx, base=base)
     outcome, reason = str(result.outcome), result.reason
     success = result.outcome == "success" and ground_truth_seated(cell)
     if result.outcome == "success" and not success:
@@ -153,26 +164,42 @@ def run_trial(
 
 
 def _cell(cfg: EvalConfig) -> Workcell:
-    return Workcell(WorkcellConfig(scene=SceneConfig(task=cfg.task, board_mode=BoardMode.FREE)))
+    mode = BoardMode.FIXTURED if cfg.cell == "classroom" else BoardMode.FREE
+    return Workcell(WorkcellConfig(scene=SceneConfig(task=cfg.task, board_mode=mode)))
 
 
-_WORKER: dict = {}  # per worker process: its cell, spec and config, built once
+def _residual(cfg: EvalConfig) -> Residual:
+    if cfg.model is None:
+        return NoResidual()
+    from policy.residual_agent import SacResidual  # torch + SB3 only when a model is used
+
+    residual = SacResidual(Path(cfg.model))
+    if residual.card.task != str(cfg.task) or residual.card.method != cfg.method:
+        raise ConfigError(
+            f"{cfg.model} was trained for {residual.card.task}/{residual.card.method}, "
+            f"not {cfg.task}/{cfg.method}"
+        )
+    return residual
+
+
+_WORKER: dict = {}  # per worker process: its cell, spec, residual and config, built once
 
 
 def _init_worker(cfg: EvalConfig) -> None:
-    _WORKER.update(cell=_cell(cfg), spec=cfg.spec(), cfg=cfg)
+    _WORKER.update(cell=_cell(cfg), spec=cfg.spec(), cfg=cfg, residual=_residual(cfg))
 
 
 def _work(i: int) -> TrialResult:
-    return run_trial(_WORKER["cell"], _WORKER["spec"], _WORKER["cfg"], i)
+    w = _WORKER
+    return run_trial(w["cell"], w["spec"], w["cfg"], i, residual=w["residual"])
 
 
 def run_trials(cfg: EvalConfig, workers: int = 1) -> Iterator[TrialResult]:
     """All trials, in index order, on ``workers`` processes (each builds its cell once)."""
     if workers <= 1:
-        cell, spec = _cell(cfg), cfg.spec()
+        cell, spec, residual = _cell(cfg), cfg.spec(), _residual(cfg)
         for i in range(cfg.trials):
-            yield run_trial(cell, spec, cfg, i)
+            yield run_trial(cell, spec, cfg, i, residual=residual)
         return
     ctx = mp.get_context("spawn")
     with ctx.Pool(workers, initializer=_init_worker, initargs=(cfg,)) as pool:

@@ -12,6 +12,7 @@ import os
 import sys
 from pathlib import Path
 
+from policy.methods import METHODS
 from recordings import RecordingError
 from workcell.errors import Cm4rasseError
 from workcell.task_geometry import TaskKind
@@ -74,6 +75,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         spec_path=args.spec,
         record_dir=str(args.record) if args.record else None,
         record_images=args.record_images,
+        cell=args.cell,
+        model=str(args.model) if args.model else None,
     )
     result = evaluate(cfg, workers=args.workers, progress=_progress(args.progress))
     if args.json:
@@ -86,6 +89,36 @@ def _evaluate(args: argparse.Namespace) -> int:
         f"over {s['trials']} trials, "
         f"steps {steps}, failures {s['failures'] or 'none'}"
     )
+    return 0
+
+
+def _train_policy(args: argparse.Namespace) -> int:
+    from policy.residual_agent import AgentConfig
+    from policy.training import TrainConfig, set_threads, train
+
+    set_threads(args.threads)
+    agent = AgentConfig(gradient_steps=args.gradient_steps, learning_starts=args.learning_starts)
+    cfg = TrainConfig(
+        task=args.task,
+        method=args.method,
+        episodes=args.episodes,
+        seed=args.seed,
+        checkpoint_every=args.checkpoint_every,
+        max_steps=args.max_steps,
+        agent=agent,
+    )
+    out = args.out or args.home / "policies" / f"{cfg.task}_{cfg.method}_s{cfg.seed}"
+
+    def report(row: dict) -> None:
+        if args.progress == "json":
+            print(json.dumps(row), flush=True)
+        else:
+            line = f"episode {row['episode']:4d}  reward {row['reward']:9.2f}  "
+            line += f"success {row['success']}  E_r {1000 * row['E_r']:.1f} mm"
+            print(line, file=sys.stderr)
+
+    result = train(cfg, Path(out), report, fresh=args.fresh)
+    print(json.dumps({"out": str(out), **result}))
     return 0
 
 
@@ -156,7 +189,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("evaluate", help="deployment trials in the semi-structured cell")
     s.add_argument("--task", choices=tasks, required=True)
-    s.add_argument("--method", default="base")
+    s.add_argument("--method", choices=["base", *METHODS], default="base")
+    s.add_argument("--model", type=Path, default=None, help="run directory of a trained residual")
+    s.add_argument("--cell", choices=["semi_structured", "classroom"], default="semi_structured")
     s.add_argument("--pose-source", default="oracle")
     s.add_argument("--error-mm", type=float, default=0.0, help="injected goal error (mm)")
     s.add_argument("--trials", type=int, default=100)
@@ -168,6 +203,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--record", type=Path, default=None, metavar="DIR", help="MCAP per trial")
     s.add_argument("--record-images", action="store_true", help="also record both cameras")
     s.set_defaults(func=_evaluate)
+
+    s = sub.add_parser("train-policy", help="train the residual policy (SAC) in the classroom")
+    s.add_argument("--task", choices=tasks, required=True)
+    s.add_argument("--method", choices=list(METHODS), default="ours")
+    s.add_argument("--episodes", type=int, default=300)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--checkpoint-every", type=int, default=25, help="episodes per checkpoint")
+    s.add_argument("--out", type=Path, default=None, help="run directory (resumed if present)")
+    s.add_argument("--fresh", action="store_true", help="discard a previous run in --out")
+    s.add_argument("--threads", type=int, default=1, help="torch threads")
+    s.add_argument("--max-steps", type=int, default=120, help="policy steps per episode")
+    s.add_argument("--gradient-steps", type=int, default=200, help="SAC updates per episode")
+    s.add_argument("--learning-starts", type=int, default=600, help="random steps first")
+    s.add_argument("--progress", choices=["bar", "json"], default="bar")
+    s.set_defaults(func=_train_policy)
 
     s = sub.add_parser("recordings", help="inspect MCAP recordings")
     rsub = s.add_subparsers(dest="recordings_command", required=True)

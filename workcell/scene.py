@@ -178,7 +178,7 @@ class SceneConfig:
     servo: ServoConfig = field(default_factory=ServoConfig)
     board: BoardGeometry = field(default_factory=BoardGeometry)
     eye_to_hand: CameraConfig = field(default_factory=lambda: CameraConfig(640, 480, 40.0))
-    eye_in_hand: CameraConfig = field(default_factory=lambda: CameraConfig(128, 128, 58.0))
+    eye_in_hand: CameraConfig = field(default_factory=lambda: CameraConfig(256, 256, 58.0))
     eye_to_hand_height: float = 0.95
 
     def __post_init__(self) -> None:

@@ -1,0 +1,154 @@
+"""The residual policy π_θ (eq. 8) as a Stable-Baselines3 soft actor-critic, and its baselines.
+
+Network (paper §V-B-3): a CNN over the image (the attention crop, or the raw eye-in-hand image
+for baseline 5), an LSTM over the wrench history, an MLP over the relative pose ``R_p``, merged
+by an MLP into the features that SAC's actor and critics share. The methods (``ours`` and the
+paper's baselines 3, 4, 5, see :mod:`policy.methods`) differ only in what the policy sees and
+whether the base policy moves underneath.
+
+:class:`SacResidual` plugs a trained model into deployment's ``Residual`` slot.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3 import SAC
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.vec_env import VecEnv
+from torch import nn
+
+from policy.methods import METHODS
+from policy.observation import AttentionSource, ObservationConfig, Observer
+from workcell.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """SAC settings; 200 gradient updates after every episode as in the paper."""
+
+    learning_rate: float = 3e-4
+    batch_size: int = 64
+    gamma: float = 0.98
+    gradient_steps: int = 200  # per episode (train_freq: one episode)
+    learning_starts: int = 600  # env steps of uniform random residuals before learning
+    buffer_size: int = 40_000  # ≥ 300 episodes × 120 steps: nothing is ever dropped
+    features_dim: int = 128
+    net_arch: tuple[int, ...] = (128, 128)
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 1 or self.gradient_steps < 1 or self.buffer_size < self.batch_size:
+            raise ConfigError("need batch_size ≥ 1, gradient_steps ≥ 1, buffer ≥ batch")
+
+
+class ResidualFeatures(BaseFeaturesExtractor):
+    """CNN(image) ⊕ LSTM(wrench history) ⊕ MLP(R_p) → MLP (paper §V-B-3)."""
+
+    def __init__(self, observation_space: gym.spaces.Dict, features_dim: int = 128) -> None:
+        super().__init__(observation_space, features_dim)
+        image = observation_space.spaces.get("image")
+        self.cnn = None if image is None else _cnn(image.shape)
+        cnn_dim = 0 if image is None else 64
+        n_wrench = observation_space["wrench"].shape[-1]
+        self.lstm = nn.LSTM(n_wrench, 32, batch_first=True)
+        n_pose = observation_space["relative_pose"].shape[0]
+        self.pose = nn.Sequential(nn.Linear(n_pose, 32), nn.ReLU())
+        self.merge = nn.Sequential(nn.Linear(cnn_dim + 64, features_dim), nn.ReLU())
+
+    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        _, (h, _) = self.lstm(obs["wrench"])
+        parts = [h[-1], self.pose(obs["relative_pose"])]
+        if self.cnn is not None:
+            parts.insert(0, self.cnn(obs["image"]))  # SB3 hands images channel-first in [0, 1]
+        return self.merge(torch.cat(parts, dim=1))
+
+
+def _cnn(shape: tuple[int, ...]) -> nn.Sequential:
+    c, h, w = shape
+    layers = nn.Sequential(  # small on purpose: 200 updates per episode on one CPU core
+        nn.Conv2d(c, 16, 8, stride=4, padding=2),
+        nn.ReLU(),
+        nn.Conv2d(16, 32, 4, stride=2, padding=1),
+        nn.ReLU(),
+        nn.Flatten(),
+    )
+    with torch.no_grad():
+        n = layers(torch.zeros(1, c, h, w)).shape[1]
+    return nn.Sequential(layers, nn.Linear(n, 64), nn.ReLU())
+
+
+def make_sac(env: VecEnv, cfg: AgentConfig, seed: int, tensorboard_log: str | None = None) -> SAC:
+    """SB3 SAC with the residual features, trained once per episode."""
+    return SAC(
+        "MultiInputPolicy",
+        env,
+        learning_rate=cfg.learning_rate,
+        buffer_size=cfg.buffer_size,
+        learning_starts=cfg.learning_starts,
+        batch_size=cfg.batch_size,
+        gamma=cfg.gamma,
+        train_freq=(1, "episode"),
+        gradient_steps=cfg.gradient_steps,
+        policy_kwargs={
+            "features_extractor_class": ResidualFeatures,
+            "features_extractor_kwargs": {"features_dim": cfg.features_dim},
+            "net_arch": list(cfg.net_arch),
+            "share_features_extractor": True,
+        },
+        tensorboard_log=tensorboard_log,
+        seed=seed,
+        device="cpu",
+        verbose=0,
+    )
+
+
+MODEL_FILE, CARD_FILE = "model.zip", "policy.json"
+
+
+@dataclass(frozen=True)
+class PolicyCard:
+    """What a trained residual needs at deployment, saved next to its model."""
+
+    task: str
+    method: str
+    observation: dict
+    seed: int
+    episodes: int
+    final_E_r: float
+
+    def save(self, directory: Path) -> None:
+        (directory / CARD_FILE).write_text(json.dumps(asdict(self), indent=2) + "\n")
+
+    @classmethod
+    def load(cls, directory: Path) -> PolicyCard:
+        path = Path(directory) / CARD_FILE
+        if not path.is_file() or not (Path(directory) / MODEL_FILE).is_file():
+            raise ConfigError(f"{directory} holds no trained policy ({CARD_FILE} + {MODEL_FILE})")
+        try:
+            return cls(**json.loads(path.read_text()))
+        except (json.JSONDecodeError, TypeError) as e:
+            raise ConfigError(f"{path}: not a policy card ({e})") from e
+
+
+class SacResidual:
+    """A trained π_θ in deployment's ``Residual`` slot: ``F_d = π_θ(I_atten, R_p, F) ⊙ F_max``."""
+
+    def __init__(self, directory: Path, attention: AttentionSource | None = None) -> None:
+        self.card = PolicyCard.load(directory)
+        self.name = self.card.method
+        self.base = METHODS[self.card.method].base
+        self.observer = Observer(ObservationConfig(**self.card.observation), attention)
+        self.model = SAC.load(Path(directory) / MODEL_FILE, device="cpu")
+
+    def reset(self) -> None:
+        self.observer.reset()
+
+    def act(self, ctx) -> np.ndarray:
+        obs = self.observer.observe(ctx.cell, ctx.spec, ctx.plan)
+        action, _ = self.model.predict(obs, deterministic=True)
+        return np.asarray(action, dtype=float) * ctx.spec.F_max

@@ -1,0 +1,294 @@
+"""Classroom training of the residual policy: SAC on node n4 with the error curriculum (eq. 14).
+
+A run lives in one directory: ``config.json`` (what made it), ``episodes.csv`` (one row per
+episode: reward, length, success, the E_r it was played at, the curriculum's next E_r, wall
+time), TensorBoard events under ``tb/``, a checkpoint every ``checkpoint_every`` episodes
+(model, replay buffer, curriculum state, written to a fresh folder and then named by
+``latest.json``, so a kill at any moment leaves the previous checkpoint whole), and at the end
+``model.zip`` + ``policy.json``, the files deployment loads. Starting a run in a directory that
+holds a checkpoint of the same config resumes it from there.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import gymnasium as gym
+import torch
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from policy.curriculum import CurriculumConfig, ErrorCurriculum
+from policy.methods import method
+from policy.observation import ObservationConfig
+from policy.residual_agent import MODEL_FILE, AgentConfig, PolicyCard, make_sac
+from policy.residual_env import EnvConfig, InsertionEnv
+from workcell.errors import ConfigError
+from workcell.task_geometry import TaskKind
+
+CSV_FIELDS = ("episode", "reward", "length", "success", "E_r", "E_r_next", "wall_s", "timesteps")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    task: TaskKind
+    method: str = "ours"
+    episodes: int = 300
+    seed: int = 0
+    checkpoint_every: int = 25
+    max_steps: int = 120
+    image_size: int = 64
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "task", TaskKind(self.task))
+        method(self.method)  # raises on an unknown method
+        if self.episodes < 1 or self.checkpoint_every < 1:
+            raise ConfigError("episodes and checkpoint_every must be ≥ 1")
+
+    def sized_agent(self) -> AgentConfig:
+        """The agent with a replay buffer just big enough to keep every transition of the run."""
+        need = max(self.agent.batch_size, self.episodes * self.max_steps)
+        return replace(self.agent, buffer_size=min(self.agent.buffer_size, need))
+
+    def observation(self) -> ObservationConfig:
+        return ObservationConfig(image=method(self.method).image, size=self.image_size)
+
+    def env_config(self) -> EnvConfig:
+        return EnvConfig(
+            task=self.task,
+            E_r=self.curriculum.start,
+            observation=self.observation(),
+            base=method(self.method).base,
+            max_steps=self.max_steps,
+        )
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["task"] = str(self.task)
+        d["agent"]["net_arch"] = list(self.agent.net_arch)
+        return d
+
+
+class CurriculumWrapper(gym.Wrapper):
+    """Plays every episode at the curriculum's E_r and reports each outcome to it (eq. 14)."""
+
+    def __init__(self, env: gym.Env, curriculum: ErrorCurriculum) -> None:
+        super().__init__(env)
+        self.curriculum = curriculum
+        self._E_r = curriculum.E_r
+
+    def reset(self, *, seed=None, options=None):
+        self._E_r = self.curriculum.E_r
+        return self.env.reset(seed=seed, options={**(options or {}), "E_r": self._E_r})
+
+    def step(self, action):
+        obs, r, terminated, truncated, info = self.env.step(action)
+        if terminated or truncated:
+            info["E_r"] = self._E_r
+            info["E_r_next"] = self.curriculum.record(info["is_success"])
+        return obs, r, terminated, truncated, info
+
+
+# ---------------------------------------------------------------------- run directory
+@dataclass(frozen=True)
+class RunDir:
+    root: Path
+
+    @property
+    def latest(self) -> Path:
+        return self.root / "latest.json"
+
+    @property
+    def csv(self) -> Path:
+        return self.root / "episodes.csv"
+
+    def checkpoint_state(self) -> dict | None:
+        if not self.latest.is_file():
+            return None
+        state = json.loads(self.latest.read_text())
+        if not (self.root / state["folder"] / MODEL_FILE).is_file():
+            raise ConfigError(f"{self.latest} names a checkpoint that is missing")
+        return state
+
+    def save_checkpoint(self, model: SAC, curriculum: ErrorCurriculum, episodes: int) -> None:
+        folder = f"checkpoint-{episodes:05d}"
+        path = self.root / folder
+        path.mkdir(parents=True, exist_ok=True)
+        model.save(path / MODEL_FILE)
+        model.save_replay_buffer(path / "replay_buffer.pkl")
+        state = {
+            "folder": folder,
+            "episodes": episodes,
+            "timesteps": model.num_timesteps,
+            "curriculum": curriculum.state_dict(),
+        }
+        _write_atomic(self.latest, json.dumps(state, indent=2) + "\n")
+        for old in self.root.glob("checkpoint-*"):
+            if old.name != folder:
+                shutil.rmtree(old, ignore_errors=True)
+
+    def truncate_csv(self, episodes: int) -> None:
+        """Drop rows logged after the checkpoint we resume from (they will be played again)."""
+        if not self.csv.is_file():
+            return
+        rows = list(csv.DictReader(self.csv.open()))[:episodes]
+        with self.csv.open("w", newline="") as f:
+            w = csv.DictWriter(f, CSV_FIELDS)
+            w.writeheader()
+            w.writerows(rows)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+# ---------------------------------------------------------------------- the callback
+class EpisodeLog(BaseCallback):
+    """Per episode: a CSV row, TensorBoard scalars, progress; checkpoints; stop after N."""
+
+    def __init__(self, run: RunDir, cfg: TrainConfig, curriculum: ErrorCurriculum,
+                 episodes: int, progress: Callable[[dict], None] | None) -> None:  # fmt: skip
+        super().__init__()
+        self.run, self.cfg, self.curriculum = run, cfg, curriculum
+        self.episodes, self.saved_at, self.progress = episodes, episodes, progress
+        self.t0 = time.monotonic()
+        self.wall0 = 0.0
+
+    def _on_rollout_start(self) -> None:
+        # After the previous episode's gradient updates: the right moment for a checkpoint.
+        if self.episodes % self.cfg.checkpoint_every == 0 and self.episodes != self.saved_at:
+            self.run.save_checkpoint(self.model, self.curriculum, self.episodes)
+            self.saved_at = self.episodes
+
+    def _on_step(self) -> bool:
+        for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
+            if done:
+                self._episode_end(info)
+        return self.episodes < self.cfg.episodes
+
+    def _episode_end(self, info: dict) -> None:
+        self.episodes += 1
+        row = {
+            "episode": self.episodes,
+            "reward": round(float(info["episode"]["r"]), 4),
+            "length": int(info["episode"]["l"]),
+            "success": int(info["is_success"]),
+            "E_r": info["E_r"],
+            "E_r_next": info["E_r_next"],
+            "wall_s": round(self.wall0 + time.monotonic() - self.t0, 2),
+            "timesteps": self.num_timesteps,
+        }
+        new = not self.run.csv.is_file()
+        with self.run.csv.open("a", newline="") as f:
+            w = csv.DictWriter(f, CSV_FIELDS)
+            if new:
+                w.writeheader()
+            w.writerow(row)
+        for k in ("reward", "length", "success", "E_r"):
+            self.logger.record(f"episode/{k}", row[k])
+        self.logger.dump(self.num_timesteps)
+        if self.progress:
+            self.progress({**row, "progress": self.episodes / self.cfg.episodes})
+
+
+# ---------------------------------------------------------------------- training
+def _env(cfg: TrainConfig, curriculum: ErrorCurriculum) -> DummyVecEnv:
+    return DummyVecEnv(
+        [lambda: Monitor(CurriculumWrapper(InsertionEnv(cfg.env_config()), curriculum))]
+    )
+
+
+def train(
+    cfg: TrainConfig, out: Path, progress: Callable[[dict], None] | None = None, fresh: bool = False
+) -> dict:
+    """Train (or resume) the residual; return the run's summary."""
+    run = RunDir(Path(out))
+    run.root.mkdir(parents=True, exist_ok=True)
+    if fresh:
+        for p in [run.latest, run.csv, *run.root.glob("checkpoint-*"), run.root / "tb"]:
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+    _check_same_config(run.root / "config.json", cfg)
+    curriculum = ErrorCurriculum(cfg.curriculum)
+    env = _env(cfg, curriculum)
+    state = run.checkpoint_state()
+    if state is None:
+        model = make_sac(env, cfg.sized_agent(), cfg.seed)
+        episodes, wall0 = 0, 0.0
+    else:
+        folder = run.root / state["folder"]
+        model = SAC.load(folder / MODEL_FILE, env=env, device="cpu")
+        model.load_replay_buffer(folder / "replay_buffer.pkl")
+        model.set_random_seed(cfg.seed + state["episodes"])
+        curriculum.load_state_dict(state["curriculum"])
+        episodes = state["episodes"]
+        run.truncate_csv(episodes)
+        wall0 = _last_wall(run)
+    model.set_logger(configure(str(run.root / "tb"), ["tensorboard"]))
+    log = EpisodeLog(run, cfg, curriculum, episodes, progress)
+    log.wall0 = wall0
+    if episodes < cfg.episodes:
+        model.learn(total_timesteps=10**9, callback=log, reset_num_timesteps=state is None)
+        if model.num_timesteps > cfg.agent.learning_starts:  # updates for the last episode
+            model.train(gradient_steps=cfg.agent.gradient_steps, batch_size=cfg.agent.batch_size)
+    model.save(run.root / MODEL_FILE)
+    PolicyCard(
+        task=str(cfg.task),
+        method=cfg.method,
+        observation={"image": str(cfg.observation().image), "size": cfg.image_size,
+                     "history": cfg.observation().history},
+        seed=cfg.seed,
+        episodes=cfg.episodes,
+        final_E_r=curriculum.E_r,
+    ).save(run.root)  # fmt: skip
+    env.close()
+    return summary(run, model)
+
+
+def _check_same_config(path: Path, cfg: TrainConfig) -> None:
+    if path.is_file():
+        old = json.loads(path.read_text())
+        if {**old, "episodes": None} != {**cfg.to_json(), "episodes": None}:
+            raise ConfigError(
+                f"{path.parent} holds a run with another config; pass --fresh or another --out"
+            )
+    _write_atomic(path, json.dumps(cfg.to_json(), indent=2) + "\n")
+
+
+def _last_wall(run: RunDir) -> float:
+    rows = list(csv.DictReader(run.csv.open())) if run.csv.is_file() else []
+    return float(rows[-1]["wall_s"]) if rows else 0.0
+
+
+def summary(run: RunDir, model: SAC) -> dict:
+    rows = list(csv.DictReader(run.csv.open()))
+    buf = model.replay_buffer
+    filled = buf.buffer_size if buf.full else buf.pos
+    per_step = sum(a[0].nbytes for a in buf.observations.values()) * 2  # obs + next obs
+    return {
+        "episodes": len(rows),
+        "timesteps": model.num_timesteps,
+        "wall_s": float(rows[-1]["wall_s"]) if rows else 0.0,
+        "final_E_r": float(rows[-1]["E_r_next"]) if rows else None,
+        "max_E_r": max((float(r["E_r"]) for r in rows), default=None),
+        "success_last_50": sum(int(r["success"]) for r in rows[-50:]) / max(1, len(rows[-50:])),
+        "replay_buffer_bytes_used": filled * per_step,
+        "replay_buffer_bytes_allocated": buf.buffer_size * per_step,
+    }
+
+
+def set_threads(n: int) -> None:
+    torch.set_num_threads(max(1, n))

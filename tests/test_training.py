@@ -1,0 +1,90 @@
+"""Residual training on tiny budgets: logs, checkpoints, resume after SIGKILL, deployment."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from policy.evaluation import EvalConfig, evaluate
+from policy.observation import ImageInput
+from policy.residual_agent import AgentConfig, PolicyCard, SacResidual
+from policy.training import TrainConfig, train
+from workcell.errors import ConfigError
+
+pytestmark = pytest.mark.slow
+
+TINY = AgentConfig(gradient_steps=3, learning_starts=8, batch_size=8)
+
+
+def _rows(run: Path) -> list[dict]:
+    return list(csv.DictReader((run / "episodes.csv").open()))
+
+
+def test_short_run_writes_logs_checkpoint_and_a_deployable_model(tmp_path: Path) -> None:
+    cfg = TrainConfig(task="peg", episodes=3, checkpoint_every=2, max_steps=6, agent=TINY)
+    summary = train(cfg, tmp_path)
+    rows = _rows(tmp_path)
+    assert [int(r["episode"]) for r in rows] == [1, 2, 3]
+    assert all(int(r["length"]) <= 6 and float(r["E_r"]) == 0.002 for r in rows)
+    assert json.loads((tmp_path / "latest.json").read_text())["episodes"] == 2
+    assert list((tmp_path / "tb").rglob("events.out.tfevents.*")), "no TensorBoard log"
+    assert summary["episodes"] == 3 and summary["replay_buffer_bytes_used"] > 0
+    card = PolicyCard.load(tmp_path)
+    assert card.method == "ours" and card.observation["image"] == ImageInput.ATTENTION
+    # The trained residual plugs into deployment and acts within F_max.
+    result = evaluate(EvalConfig(task="peg", method="ours", model=str(tmp_path), trials=1,
+                                 cell="classroom"))  # fmt: skip
+    assert result["trials"][0]["outcome"] in {"success", "timeout", "excessive_force", "slip"}
+
+
+def test_baseline_4_sees_no_image_and_baseline_3_has_no_base_motion(tmp_path: Path) -> None:
+    for name, image, base in (("b4", ImageInput.NONE, True), ("b3", ImageInput.ATTENTION, False)):
+        cfg = TrainConfig(task="peg", method=name, episodes=1, max_steps=3, agent=TINY)
+        assert cfg.env_config().base is base
+        train(cfg, tmp_path / name)
+        residual = SacResidual(tmp_path / name)
+        assert residual.base is base
+        assert ("image" in residual.model.observation_space.spaces) == (image != ImageInput.NONE)
+
+
+def test_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path) -> None:
+    args = ["--task", "peg", "--episodes", "5", "--checkpoint-every", "2", "--max-steps", "4",
+            "--gradient-steps", "2", "--learning-starts", "6", "--out", str(tmp_path)]  # fmt: skip
+    cmd = [sys.executable, "-m", "server.cli", "train-policy", *args, "--progress", "json"]
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
+    for line in proc.stdout:  # the checkpoint at 2 is written before episode 3 starts
+        if json.loads(line).get("episode") == 3:
+            proc.send_signal(signal.SIGKILL)
+            break
+    proc.wait(timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+    assert json.loads((tmp_path / "latest.json").read_text())["episodes"] == 2
+    assert len(_rows(tmp_path)) == 3 and not (tmp_path / "model.zip").exists()
+
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300, check=False)
+    assert done.returncode == 0, done.stderr
+    rows = _rows(tmp_path)
+    assert [int(r["episode"]) for r in rows] == [1, 2, 3, 4, 5]  # episode 3 replayed, once
+    timesteps = [int(r["timesteps"]) for r in rows]
+    assert np.all(np.diff(timesteps) > 0) and (tmp_path / "model.zip").is_file()
+    assert json.loads(done.stdout.splitlines()[-1])["episodes"] == 5
+
+
+def test_a_run_directory_with_another_config_is_refused(tmp_path: Path) -> None:
+    train(TrainConfig(task="peg", episodes=1, max_steps=2, agent=TINY), tmp_path)
+    with pytest.raises(ConfigError, match="another config"):
+        train(TrainConfig(task="peg", episodes=1, max_steps=3, agent=TINY), tmp_path)
+
+
+def test_missing_model_is_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="holds no trained policy"):
+        SacResidual(tmp_path)
