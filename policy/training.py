@@ -5,8 +5,8 @@ episode: reward, length, success, the E_r it was played at, the curriculum's nex
 time), TensorBoard events under ``tb/``, a checkpoint every ``checkpoint_every`` episodes
 (model, replay buffer, curriculum state, written to a fresh folder and then named by
 ``latest.json``, so a kill at any moment leaves the previous checkpoint whole), and at the end
-``model.zip`` + ``policy.json``, the files deployment loads. Starting a run in a directory that
-holds a checkpoint of the same config resumes it from there.
+``model.zip`` + ``policy.json``, the files deployment loads, and ``summary.json``. Starting a
+run in a directory that holds a checkpoint of the same config resumes it from there.
 """
 
 from __future__ import annotations
@@ -255,7 +255,9 @@ def train(
         final_E_r=curriculum.E_r,
     ).save(run.root)  # fmt: skip
     env.close()
-    return summary(run, model)
+    result = summary(run, model)
+    _write_atomic(run.root / "summary.json", json.dumps(result, indent=2) + "\n")
+    return result
 
 
 def _check_same_config(path: Path, cfg: TrainConfig) -> None:

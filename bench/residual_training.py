@@ -1,0 +1,140 @@
+"""Fig. 7 of the paper: training curves (episode reward, curriculum error range E_r) of our
+residual and baselines 3, 4, 5 on the same environment and budget (issue 5).
+
+    python bench/residual_training.py [--task gear] [--methods ours,b3,b4,b5] [--seeds 0,1]
+                                      [--episodes 300] [--workers 2] [--home cm4rasse-home]
+                                      [--out bench/results] [--plot-only]
+
+Each (method, seed) is one ``cm4rasse train-policy`` run in HOME/policies/, ``workers`` at a
+time, each on one torch thread. Runs resume from their last checkpoint, so an interrupted
+benchmark continues where it stopped when started again. Writes ``residual_training_TASK.json``
+(per run: episodes, wall-clock, first episode at E_r ≥ 20 mm, replay-buffer memory) and
+``residual_training_TASK.png`` to ``--out`` from whatever the runs have logged so far.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+TARGET_E_R = 0.020  # m: the issue's goal, reached within 200 episodes
+COLOURS = {"ours": "tab:red", "b3": "tab:gray", "b4": "tab:blue", "b5": "tab:green"}
+LABELS = {"ours": "ours (attention)", "b3": "baseline 3 (pure RL)",
+          "b4": "baseline 4 (force only)", "b5": "baseline 5 (raw image)"}  # fmt: skip
+
+
+def run_dir(home: Path, task: str, method: str, seed: int) -> Path:
+    return home / "policies" / f"{task}_{method}_s{seed}"
+
+
+def train(home: Path, task: str, method: str, seed: int, episodes: int) -> int:
+    out = run_dir(home, task, method, seed)
+    cmd = [sys.executable, "-m", "server.cli", "--home", str(home), "train-policy",
+           "--task", task, "--method", method, "--seed", str(seed), "--episodes", str(episodes),
+           "--out", str(out), "--progress", "json"]  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / "train.log").open("a") as log:
+        rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, env=os.environ)
+    print(f"{task} {method} seed {seed}: exit {rc}", flush=True)
+    return rc
+
+
+def read_rows(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(path.open())]
+
+
+def run_summary(rows: list[dict], out: Path) -> dict:
+    reached = [r["episode"] for r in rows if r["E_r"] >= TARGET_E_R - 1e-9]
+    final = json.loads(out.joinpath("summary.json").read_text()) if out.joinpath(
+        "summary.json"
+    ).is_file() else {}  # fmt: skip
+    return {
+        "episodes": len(rows),
+        "complete": bool(final),
+        "wall_s": rows[-1]["wall_s"] if rows else None,
+        "max_E_r_mm": 1000 * max((r["E_r"] for r in rows), default=0.0),
+        "first_episode_at_20mm": int(reached[0]) if reached else None,
+        "success_rate_last_50": float(np.mean([r["success"] for r in rows[-50:]]))
+        if rows
+        else None,
+        "replay_buffer_bytes_used": final.get("replay_buffer_bytes_used"),
+    }
+
+
+def smooth(y: np.ndarray, k: int = 10) -> np.ndarray:
+    """Trailing mean over ``k`` episodes (as the paper's curves are smoothed)."""
+    c = np.cumsum(np.insert(y, 0, 0.0))
+    n = np.minimum(np.arange(1, len(y) + 1), k)
+    return (c[1:] - c[np.arange(1, len(y) + 1) - n]) / n
+
+
+def plot(curves: dict[str, list[list[dict]]], task: str, path: Path) -> None:
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    for method, runs in curves.items():
+        for i, rows in enumerate(r for r in runs if r):
+            ep = np.array([r["episode"] for r in rows])
+            kw = {"color": COLOURS[method], "alpha": 0.85, "lw": 1.4,
+                  "label": LABELS[method] if i == 0 else None}  # fmt: skip
+            a1.plot(ep, smooth(np.array([r["reward"] for r in rows])), **kw)
+            a2.plot(ep, 1000 * np.array([r["E_r"] for r in rows]), **kw)
+    a1.set(xlabel="episode", ylabel="episode reward (10-episode mean)", title=f"{task}: reward")
+    a2.axhline(1000 * TARGET_E_R, color="k", ls=":", lw=1)
+    a2.set(xlabel="episode", ylabel="curriculum error range E_r (mm)", title=f"{task}: E_r")
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    a2.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--task", default="gear")
+    p.add_argument("--methods", default="ours,b3,b4,b5")
+    p.add_argument("--seeds", default="0,1")
+    p.add_argument("--episodes", type=int, default=300)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--home", type=Path, default=Path("cm4rasse-home"))
+    p.add_argument("--out", type=Path, default=Path("bench/results"))
+    p.add_argument("--plot-only", action="store_true", help="do not train, plot what exists")
+    a = p.parse_args()
+    methods, seeds = a.methods.split(","), [int(s) for s in a.seeds.split(",")]
+    jobs = [(m, s) for s in seeds for m in methods]
+    if not a.plot_only:
+        with ThreadPoolExecutor(a.workers) as pool:
+            list(pool.map(lambda j: train(a.home, a.task, j[0], j[1], a.episodes), jobs))
+    curves = {m: [read_rows(run_dir(a.home, a.task, m, s) / "episodes.csv") for s in seeds]
+              for m in methods}  # fmt: skip
+    result = {
+        "task": a.task,
+        "episodes": a.episodes,
+        "runs": {
+            f"{m}_s{s}": run_summary(curves[m][i], run_dir(a.home, a.task, m, s))
+            for m in methods
+            for i, s in enumerate(seeds)
+        },  # fmt: skip
+    }
+    a.out.mkdir(parents=True, exist_ok=True)
+    (a.out / f"residual_training_{a.task}.json").write_text(json.dumps(result, indent=2) + "\n")
+    plot(curves, a.task, a.out / f"residual_training_{a.task}.png")
+    for name, r in result["runs"].items():
+        print(f"{name:10} {r['episodes']:4d} episodes  max E_r {r['max_E_r_mm']:5.1f} mm  "
+              f"20 mm at episode {r['first_episode_at_20mm']}  wall {r['wall_s']} s")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
