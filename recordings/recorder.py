@@ -1,11 +1,14 @@
 """Recorders: one small interface, two backends (an MCAP file and an in-memory list).
 
 ``McapRecorder`` writes with the official ``mcap`` writer, JSON-encoded messages on channels
-whose schemas come from :mod:`recordings.schemas`. Crash safety: the Python writer keeps the open
-chunk in memory, so the recorder closes the chunk and fsyncs the file at least every
-``flush_interval`` seconds of wall time; a process killed with SIGKILL loses at most that much,
-and the file reads back with :func:`recordings.reader.iter_messages` (a stream reader, since an
-unfinished file has no summary).
+whose schemas come from :mod:`recordings.schemas`. Cost: a message is encoded when logged and
+handed to the writer with the others at the next flush, in one tight loop (the Python writer's
+per-message work costs about 6 µs so, some 15 µs interleaved with the simulation). Crash safety:
+the Python writer keeps the open chunk in memory, so the recorder writes what is pending, closes
+the chunk and fsyncs the file at least every ``flush_interval`` seconds of wall time; a process
+killed with SIGKILL loses at most that much, and the file reads back with
+:func:`recordings.reader.iter_messages` (a stream reader, since an unfinished file has no
+summary).
 """
 
 from __future__ import annotations
@@ -65,6 +68,7 @@ class McapRecorder:
         self._writer.start(profile=PROFILE, library="cm4rasse")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
+        self._pending: list[tuple[int, int, bytes]] = []  # encoded, not yet in a chunk
         self._flush_interval = flush_interval
         self._last_flush = time.monotonic()
         self._closed = False
@@ -83,17 +87,27 @@ class McapRecorder:
         return self._channels[topic]
 
     def log(self, topic: str, schema: str, t: float, message: dict[str, Any]) -> None:
+        """Encode now (the caller may reuse its arrays), write at the next flush."""
         ns = max(0, round(t * 1e9))
         data = orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
-        self._writer.add_message(self._channel(topic, schema), ns, data, ns)
+        self._pending.append((self._channel(topic, schema), ns, data))
         if time.monotonic() - self._last_flush >= self._flush_interval:
             self.flush()
 
+    def _write_pending(self) -> None:
+        """Hand the encoded messages to the writer in one tight loop (see the module's doc)."""
+        add = self._writer.add_message
+        for channel, ns, data in self._pending:
+            add(channel, ns, data, ns)
+        self._pending.clear()
+
     def metadata(self, name: str, values: dict[str, str]) -> None:
+        self._write_pending()
         self._writer.add_metadata(name, {k: str(v) for k, v in values.items()})
 
     def flush(self) -> None:
         """Close the open chunk and make everything so far durable on disk."""
+        self._write_pending()
         self._writer.flush()
         os.fsync(self._file.fileno())
         self._last_flush = time.monotonic()
@@ -102,6 +116,7 @@ class McapRecorder:
         if self._closed:
             return
         self._closed = True
+        self._write_pending()
         self._writer.finish()
         self._file.flush()
         os.fsync(self._file.fileno())

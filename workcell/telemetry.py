@@ -24,14 +24,26 @@ from workcell.spatial import Pose
 from workcell.workcell import Workcell
 
 
-def frame_transform(t: float, parent: str, child: str, pose: Pose) -> dict:
-    w, x, y, z = pose.quat
+def _xyz(v: np.ndarray) -> dict[str, float]:
+    x, y, z = v.tolist()
+    return {"x": x, "y": y, "z": z}
+
+
+def _xyzw(wxyz: np.ndarray) -> dict[str, float]:
+    w, x, y, z = wxyz.tolist()
+    return {"x": x, "y": y, "z": z, "w": w}
+
+
+def frame_transform(
+    t: float, parent: str, child: str, pose: Pose, stamp: dict[str, int] | None = None
+) -> dict:
+    """A ``foxglove.FrameTransform``; ``stamp`` is ``timestamp(t)`` if the caller has it."""
     return {
-        "timestamp": timestamp(t),
+        "timestamp": stamp or timestamp(t),
         "parent_frame_id": parent,
         "child_frame_id": child,
-        "translation": dict(zip("xyz", map(float, pose.p), strict=True)),
-        "rotation": {"x": float(x), "y": float(y), "z": float(z), "w": float(w)},
+        "translation": _xyz(pose.p),
+        "rotation": _xyzw(pose.quat),
     }
 
 
@@ -60,29 +72,23 @@ class CellTelemetry:
         if self._tick % self.every:
             return
         t, d, rec = cell.time, cell.data, self.recorder
+        stamp = timestamp(t)  # one per sample, shared by its messages
         rec.log("/state", "cm4rasse.JointState", t, {
-            "timestamp": timestamp(t), "qpos": d.qpos.copy(), "qvel": d.qvel.copy(),
-            "act": d.act.copy(),
+            "timestamp": stamp, "qpos": d.qpos.copy(), "qvel": d.qvel.copy(), "act": d.act.copy(),
         })  # fmt: skip
         frames = (
             ("tcp", cell.tcp_pose()),
             ("object", cell.object_pose()),
             ("board", cell.board_pose()),
         )
-        rec.log("/tf", "foxglove.FrameTransforms", t, {
-            "transforms": [frame_transform(t, "world", child, pose) for child, pose in frames]
-        })  # fmt: skip
+        transforms = [frame_transform(t, "world", child, pose, stamp) for child, pose in frames]
+        rec.log("/tf", "foxglove.FrameTransforms", t, {"transforms": transforms})
         F = cell.wrench()
         rec.log("/wrench", "cm4rasse.Wrench", t, {
-            "timestamp": timestamp(t), "frame_id": "tcp",
-            "force": dict(zip("xyz", map(float, F[:3]), strict=True)),
-            "torque": dict(zip("xyz", map(float, F[3:]), strict=True)),
+            "timestamp": stamp, "frame_id": "tcp", "force": _xyz(F[:3]), "torque": _xyz(F[3:]),
         })  # fmt: skip
-        w, x, y, z = sp.X_d.quat
         rec.log("/setpoint", "cm4rasse.Setpoint", t, {
-            "timestamp": timestamp(t),
-            "position": dict(zip("xyz", map(float, sp.X_d.p), strict=True)),
-            "rotation": {"x": float(x), "y": float(y), "z": float(z), "w": float(w)},
+            "timestamp": stamp, "position": _xyz(sp.X_d.p), "rotation": _xyzw(sp.X_d.quat),
             "wrench": sp.F_d.tolist(), "stiffness": sp.K.tolist(),
             "damping": None if sp.B is None else sp.B.tolist(),
         })  # fmt: skip
