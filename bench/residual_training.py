@@ -46,7 +46,8 @@ def train(home: Path, task: str, method: str, seed: int, episodes: int) -> int:
            "--out", str(out), "--progress", "json"]  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     with (out / "train.log").open("a") as log:
-        rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, env=os.environ)
+        env = {"LP_NUM_THREADS": "1", **os.environ}  # one core per run, renderer included
+        rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
     print(f"{task} {method} seed {seed}: exit {rc}", flush=True)
     return rc
 

@@ -86,6 +86,7 @@ class TrialContext:
     planner: PlannerConfig
     limits: SafetyLimits
     goal_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # injected error (m)
+    pose_uncertainty: float = 0.0  # m: lateral range of the pose's error the planner is told
     X_O: Pose | None = None
     plan: CoarsePlan | None = None
     node_t0: float = 0.0
@@ -116,6 +117,15 @@ class GlobalPerception:
         return Check(True, values)
 
 
+def planning_error_range(spec: TaskSpec, pose_uncertainty: float) -> np.ndarray:
+    """Eq. 7's ``E_r`` for this trial: the taught range, widened laterally (x, y) to the known
+    uncertainty of the board pose, so that ``W`` and ``K_cr = F_max·diag(W)⁻¹`` let the residual's
+    ``F_d ≤ F_max`` move the tool across the whole error range."""
+    E_r = np.array(spec.E_r, dtype=float)
+    E_r[:2] = np.maximum(E_r[:2], pose_uncertainty)
+    return E_r
+
+
 class Plan:
     """n2: bottleneck and goal in B from the estimate (plus any injected goal error); c2: done."""
 
@@ -131,7 +141,7 @@ class Plan:
             ctx.cell.tcp_pose(),
             ctx.spec.in_base("bottleneck", shifted),
             ctx.spec.in_base("goal", shifted),
-            ctx.spec.E_r,
+            planning_error_range(ctx.spec, ctx.pose_uncertainty),
             ctx.spec.F_max,
             ctx.spec.fz_seat,
             ctx.planner,

@@ -125,7 +125,8 @@ def run_trial(
     limits = limits or SafetyLimits()
     residual = residual or NoResidual()
     base = getattr(residual, "base", True)
-    ctx = TrialContext(cell, spec, OraclePose(), residual, PlannerConfig(), limits, offset)
+    ctx = TrialContext(cell, spec, OraclePose(), residual, PlannerConfig(), limits, offset,
+                       pose_uncertainty=0.001 * cfg.error_mm)  # fmt: skip
     if cfg.record_dir:
         with McapRecorder(
             Path(cfg.record_dir) / f"{cfg.task}_{cfg.method}_s{cfg.seed}_t{i:04d}.mcap"

@@ -1,7 +1,8 @@
 """The residual-learning environment of node n4 (Gymnasium), classroom or semi-structured.
 
 Each episode runs n1–n3 of the skill graph (pose source, plan with a random goal error of range
-``E_r`` injected, contact-free motion to the bottleneck), then hands node n4 to the agent: one
+``E_r`` injected and the planner told that range, contact-free motion to the bottleneck), then
+hands node n4 to the agent: one
 ``step`` is one 5 Hz policy step of the contact-rich trajectory through the compliance
 controller, with the agent's action as the residual desired wrench ``F_d = a ⊙ F_max``
 (eq. 8). Observation: eq. 8's inputs, built by :class:`policy.observation.Observer`. Reward and
@@ -105,6 +106,7 @@ class InsertionEnv(gym.Env):
             PlannerConfig(),
             self.limits,
             offset,
+            pose_uncertainty=E_r,
         )
         run = self._approach.run(self.ctx, clock=lambda: self.cell.time)
         if run.outcome is not Outcome.SUCCESS:
