@@ -6,10 +6,13 @@ plane and a pinhole camera maps that plane to pixels by a homography; over a wor
 from above it is affine to well under a pixel (exact for our camera, which looks straight
 down). ``cTr`` (eq. 10) maps the board's placement ``(x, y)`` to the pixel of its origin,
 ``rTc`` (eq. 11) maps that pixel back. A feature structure sits at a fixed offset ``f`` in the
-board frame, at ``(x, y) + R(rz) f``, so its pixel is affine in ``(x, y, cos rz, sin rz)``: eq. 10
-with two more columns, fitted the same way. Eye-in-hand: ``J`` (eq. 12) maps the offset
-``[Δx, Δy, Δz, 1]`` around the bottleneck to the ROI box's corners ``(u0, v0, u1, v1)`` — its
-last column holds the corners at zero offset, so the rows give the corners' displacement.
+board frame, at ``(x, y) + R(rz) f``, and at another height, where the camera scales the plane
+by another factor ``s``: its pixel is ``s A (x, y) + A R(rz) g + t`` with ``A`` the linear part
+of ``cTr`` and ``g = s f`` — affine in ``(x, y, cos rz, sin rz)``, but with 5 unknowns per
+feature instead of 10, so that 8 labels average the clicks' noise well. Eye-in-hand: ``J``
+(eq. 12) maps the offset ``[Δx, Δy, Δz, 1]`` around the bottleneck to the ROI box's corners
+``(u0, v0, u1, v1)`` — its last column holds the corners at zero offset, so the rows give the
+corners' displacement.
 """
 
 from __future__ import annotations
@@ -43,6 +46,23 @@ class AffineMap:
         return self.matrix[:, :-1]
 
 
+def _solve(design: np.ndarray, y: np.ndarray, what: str) -> np.ndarray:
+    """Least squares ``design @ c ≈ y`` with scaled columns; refuses a rank-deficient design."""
+    n, d = design.shape
+    if n < d:
+        raise CalibrationError(f"{what}: {n} equations cannot fix {d} unknowns")
+    scale = np.linalg.norm(design, axis=0)
+    scale = np.where(scale > 0, scale, 1.0)
+    s = np.linalg.svd(design / scale, compute_uv=False)
+    if s[-1] < MIN_CONDITION * s[0]:
+        raise CalibrationError(
+            f"{what}: the labelled inputs are degenerate (collinear or repeated); "
+            "label images spread over the workspace"
+        )
+    coef = np.linalg.lstsq(design / scale, y, rcond=None)[0]
+    return (coef.T / scale).T
+
+
 def fit_affine(x: np.ndarray, y: np.ndarray, what: str) -> AffineMap:
     """Least-squares ``M`` minimising ``Σ‖M [x_i; 1] − y_i‖²`` (eq. 10, 11, 12).
 
@@ -58,14 +78,7 @@ def fit_affine(x: np.ndarray, y: np.ndarray, what: str) -> AffineMap:
         raise CalibrationError(f"{what}: {n} labels cannot fix {d + 1} unknowns; need ≥ {d + 1}")
     mu, scale = x.mean(axis=0), x.std(axis=0)
     scale = np.where(scale > 0, scale, 1.0)
-    design = np.column_stack([(x - mu) / scale, np.ones(n)])
-    s = np.linalg.svd(design, compute_uv=False)
-    if s[-1] < MIN_CONDITION * s[0]:
-        raise CalibrationError(
-            f"{what}: the {n} labelled inputs are degenerate (collinear or repeated); "
-            "label images spread over the workspace"
-        )
-    coef, *_ = np.linalg.lstsq(design, y, rcond=None)
+    coef = _solve(np.column_stack([(x - mu) / scale, np.ones(n)]), y, what)
     linear = coef[:d].T / scale
     return AffineMap(np.column_stack([linear, coef[d] - linear @ mu]))
 
@@ -126,6 +139,24 @@ class EyeToHandCalibration:
         return np.column_stack([xy, rz])
 
 
+def fit_feature(A: np.ndarray, placements: np.ndarray, uv: np.ndarray, what: str) -> AffineMap:
+    """A feature's map ``(x, y, cos rz, sin rz) → pixel``: ``s A (x, y) + A R(rz) g + t``.
+
+    ``A`` is the linear part of ``cTr``; the unknowns ``(s, g, t)`` enter linearly, two
+    equations per labelled image. Returned as the equivalent 2 × 5 affine map.
+    """
+    p = np.atleast_2d(np.asarray(placements, dtype=float))
+    if len(p) < 3:
+        raise CalibrationError(f"{what}: {len(p)} labels cannot fix 5 unknowns; need ≥ 3")
+    c, sn = np.cos(p[:, 2]), np.sin(p[:, 2])
+    cols = [p[:, :2] @ A.T, np.column_stack([c, sn]) @ A.T, np.column_stack([-sn, c]) @ A.T]
+    eye = np.broadcast_to(np.eye(2), (len(p), 2, 2))
+    design = np.concatenate([np.stack(cols, axis=2), eye], axis=2).reshape(-1, 5)
+    s, g1, g2, t1, t2 = _solve(design, np.asarray(uv, dtype=float).reshape(-1), what)
+    g = np.array([g1, g2])
+    return AffineMap(np.column_stack([s * A, A @ g, A @ [-g2, g1], [t1, t2]]))
+
+
 def fit_eye_to_hand(placements: np.ndarray, pixels: dict[str, np.ndarray]) -> EyeToHandCalibration:
     """Fit eq. 10–11 and the feature maps from labelled pixels (NaN rows: occluded).
 
@@ -138,7 +169,7 @@ def fit_eye_to_hand(placements: np.ndarray, pixels: dict[str, np.ndarray]) -> Ey
     cTr = fit_affine(p[o, :2], uv0[o], "cTr (eq. 10)")
     rTc = fit_affine(uv0[o], p[o, :2], "rTc (eq. 11)")
     features = {
-        n: fit_affine(feature_inputs(p[seen[n]]), pixels[n][seen[n]], f"{n} (eq. 10 with rz)")
+        n: fit_feature(cTr.linear, p[seen[n]], pixels[n][seen[n]], f"{n} (eq. 10 with rz)")
         for n in ("feature_1", "feature_2")
     }
     both = seen["feature_1"] & seen["feature_2"]

@@ -2,8 +2,9 @@
 
 Collected images carry an :class:`ImageTruth`; the simulated annotator clicks through it, and
 tests and benchmarks measure labels and calibrations against it. Nothing that a real cell runs
-reads it. Targets: in an eye-to-hand image the board origin O (inside the handle, seen as the
-centre of its top face from above) and the top centres of the two feature structures (eq. 4);
+reads it. Targets: in an eye-to-hand image the board origin O as a person sees it from above —
+the centre of the handle's top face, straight above O (which lies inside the handle) — and the
+top centres of the two feature structures (eq. 4);
 in an eye-in-hand image the four corners of a square around the fit's entry (eq. 5's ROI, the
 same square as the residual environment's oracle attention).
 """
@@ -89,7 +90,9 @@ def _feature_top(cell: Workcell, name: str) -> np.ndarray:
 def eye_to_hand_truth(cell: Workcell) -> ImageTruth:
     """The true targets of the eye-to-hand image at the cell's current state."""
     camera = cell.camera(EYE_TO_HAND)
-    points = {"board_origin": cell.board_pose().p}
+    geo = cell.cfg.scene.board
+    above_origin = geo.plate_top + 2.0 * geo.handle_half[2] - geo.z_con
+    points = {"board_origin": cell.board_pose().apply(np.array([0.0, 0.0, above_origin]))}
     points |= {n: _feature_top(cell, n) for n in POINTS[1:]}
     hidden = frozenset(n for n, p in points.items() if _hidden(cell, camera, p))
     return ImageTruth(camera, points, hidden, cell.board_pose().to_xyzrpy())

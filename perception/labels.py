@@ -3,9 +3,10 @@
 A label file holds, per image of a dataset (keyed by the image's path inside the dataset):
 
 - an eye-to-hand image: three named points (pixel ``(u, v)``, origin at the top-left corner of
-  the top-left pixel): ``board_origin`` (the board frame O, the centre of the handle) and the
-  two feature structures ``feature_1`` (red disc) and ``feature_2`` (blue square) of eq. 4;
-  each point may instead be marked occluded;
+  the top-left pixel): ``board_origin`` (the board frame O as seen from above: the centre of
+  the handle's top face, straight above the grasp point) and the two feature structures
+  ``feature_1`` (red disc) and ``feature_2`` (blue square) of eq. 4; each point may instead be
+  marked occluded;
 - an eye-in-hand image: the two corners of the ROI box around the insertion structure (eq. 5,
   12), or occluded when the structure is not in view.
 

@@ -117,7 +117,7 @@ def test_too_few_collinear_or_one_sided_labels_are_refused() -> None:
     with pytest.raises(CalibrationError, match=r"cTr \(eq. 10\): 2 labels cannot fix 3"):
         fit_eye_to_hand(p, true_pixels(p))
     line = np.column_stack([np.linspace(0.35, 0.65, 8), np.linspace(-0.1, 0.1, 8), np.zeros(8)])
-    with pytest.raises(CalibrationError, match=r"cTr \(eq. 10\): the 8 labelled inputs are degen"):
+    with pytest.raises(CalibrationError, match=r"cTr \(eq. 10\): the labelled inputs are degen"):
         fit_eye_to_hand(line, true_pixels(line))
     fixed_rz = placements(8) * [1, 1, 0]
     with pytest.raises(CalibrationError, match=r"feature_1 \(eq. 10 with rz\).*degenerate"):

@@ -1,0 +1,120 @@
+"""Auto-labelling: every image of a dataset gets its boxes from the calibration (eq. 10, 12).
+
+Global detector (eye-to-hand, eq. 2–3), three classes: ``board`` — the handle, whose centre is
+the board frame's origin O, so that the box centre is what eq. 3 maps to the robot frame —
+and the two feature structures of eq. 4. A box's centre is the calibrated pixel of its target
+for the image's commanded placement; its size is the target's footprint (half extents ``h`` in
+the board frame) through the map's linear part ``A``: the rectangle ``A R(rz) [±h]`` has the
+axis-aligned half extents ``|A R(rz)| h``. Attention detector (eye-in-hand, eq. 5), one class:
+the ROI box ``J [Δx, Δy, Δz, 1]`` of eq. 12. Boxes are clipped to the image; a box that keeps
+less than ``MIN_VISIBLE`` of its area is dropped. Every image is labelled this way, the
+manually labelled ones too: the fit averages many clicks and is the better label.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from perception.calibrate import Calibration
+from perception.dataset import Dataset
+from workcell.errors import ConfigError
+from workcell.scene import EYE_IN_HAND, EYE_TO_HAND
+
+GLOBAL_CLASSES = ("board", "feature_1", "feature_2")
+ATTENTION_CLASSES = ("roi",)
+#: The labelled point at the centre of each global class's box.
+_CENTRE = {"board": "board_origin", "feature_1": "feature_1", "feature_2": "feature_2"}
+#: A box clipped by the image border is kept if this fraction of its area is left.
+MIN_VISIBLE = 0.3
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """What a global box encloses, seen from above: a rectangle of half extents ``half`` (m,
+    board frame), or a disc of radius ``half[0]`` when ``round``."""
+
+    half: tuple[float, float]
+    round: bool = False
+
+    def __post_init__(self) -> None:
+        if min(self.half) <= 0:
+            raise ConfigError("footprint half extents must be positive")
+
+    def image_half(self, A: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Half extents (px) of the axis-aligned box around the footprint's image under ``A R``:
+        ``|A R| h`` for a rectangle, ``r ‖row of A‖`` for a disc."""
+        if self.round:
+            return self.half[0] * np.linalg.norm(A, axis=1)
+        return np.abs(A @ R) @ np.asarray(self.half)
+
+
+@dataclass(frozen=True)
+class Footprints:
+    """The footprints of the global classes: the handle (``BoardGeometry.handle_half``) and the
+    feature structures of ``workcell/scene.py`` (a disc, a square)."""
+
+    board: Footprint = Footprint((0.02, 0.006))
+    feature_1: Footprint = Footprint((0.012, 0.012), round=True)
+    feature_2: Footprint = Footprint((0.011, 0.011))
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned box of class index ``cls``: ``(u0, v0, u1, v1)`` in pixels."""
+
+    cls: int
+    u0: float
+    v0: float
+    u1: float
+    v1: float
+
+    @property
+    def xywh(self) -> tuple[float, float, float, float]:
+        return self.u0, self.v0, self.u1 - self.u0, self.v1 - self.v0
+
+
+def _clipped(cls: int, box: np.ndarray, size: tuple[int, int]) -> Box | None:
+    full = np.prod(box[2:] - box[:2])
+    kept = np.clip(box, 0, [*size, *size])
+    area = np.prod(np.maximum(kept[2:] - kept[:2], 0))
+    return Box(cls, *map(float, kept)) if area >= MIN_VISIBLE * full > 0 else None
+
+
+def global_boxes(
+    cal: Calibration, placement, footprints: Footprints, size: tuple[int, int]
+) -> list[Box]:
+    """The eye-to-hand boxes of one image, from its commanded placement ``(x, y, rz)``."""
+    e, p = cal.eye_to_hand, np.asarray(placement, dtype=float)
+    c, s = np.cos(p[2]), np.sin(p[2])
+    R = np.array([[c, -s], [s, c]])
+    centres = e.pixels(p[None])
+    linear = {"board": e.cTr.linear} | {n: f.linear[:, :2] for n, f in e.features.items()}
+    boxes = []
+    for cls, name in enumerate(GLOBAL_CLASSES):
+        centre = centres[_CENTRE[name]][0]
+        half = getattr(footprints, name).image_half(linear[name], R)
+        box = _clipped(cls, np.concatenate([centre - half, centre + half]), size)
+        boxes += [box] if box else []
+    return boxes
+
+
+def attention_box(cal: Calibration, offset, size: tuple[int, int]) -> Box | None:
+    """The eye-in-hand ROI box of one image, from its offset (eq. 12)."""
+    corners = cal.J(np.asarray(offset, dtype=float)[None])[0]
+    return _clipped(0, np.concatenate([corners[:2], corners[2:]]), size)
+
+
+def autolabel(
+    dataset: Dataset, cal: Calibration, footprints: Footprints | None = None
+) -> dict[str, dict[str, list[Box]]]:
+    """Boxes for every image: ``{camera: {image id: [Box, ...]}}``."""
+    footprints = footprints or Footprints()
+    eth, eih = dataset.image_sizes[EYE_TO_HAND], dataset.image_sizes[EYE_IN_HAND]
+    out: dict[str, dict[str, list[Box]]] = {EYE_TO_HAND: {}, EYE_IN_HAND: {}}
+    for s in dataset.samples:
+        out[EYE_TO_HAND][s.images[EYE_TO_HAND]] = global_boxes(cal, s.placement, footprints, eth)
+        roi = attention_box(cal, s.offset, eih)
+        out[EYE_IN_HAND][s.images[EYE_IN_HAND]] = [roi] if roi else []
+    return out
