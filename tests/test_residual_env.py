@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+from policy.evaluation import ground_truth_seated
 from policy.residual_env import EnvConfig, InsertionEnv, register
 from workcell.task_geometry import TaskKind
 
@@ -50,3 +51,25 @@ def test_registered_ids() -> None:
     assert (
         "cm4rasse/PegInsertion-v0" in gym.registry and "cm4rasse/GearInsertion-v0" in gym.registry
     )
+
+
+def _episode(env: InsertionEnv, action: np.ndarray, seed: int, E_r: float) -> dict:
+    env.reset(seed=seed, options={"E_r": E_r})
+    for _ in range(env.cfg.max_steps):
+        *_, terminated, truncated, info = env.step(action.astype(np.float32))
+        if terminated or truncated:
+            return info
+    return info
+
+
+def test_the_right_residual_wrench_compensates_an_18_mm_goal_error(env) -> None:
+    """The planner is told the error range (W = E_r laterally), so F_d ≤ F_max can carry the
+    tool across it: F_d = K_cr · offset, i.e. a = offset / E_r, seats the peg; no residual fails."""
+    E_r, seed = 0.02, 1
+    _, info = env.reset(seed=seed, options={"E_r": E_r})
+    offset = np.array(info["goal_offset"])
+    assert np.linalg.norm(offset) > 0.015 and np.allclose(env.ctx.plan.W[:2], E_r, atol=1e-3)
+    action = np.zeros(6)
+    action[:2] = offset[:2] / E_r
+    assert _episode(env, action, seed, E_r)["is_success"] and ground_truth_seated(env.cell)
+    assert not _episode(env, np.zeros(6), seed, E_r)["is_success"]
