@@ -3,17 +3,20 @@
 ``iter_messages`` uses the MCAP stream reader, which needs no summary, so it also reads a file
 whose writer was killed: it yields every message of every complete chunk and stops cleanly at
 the truncated tail. ``info`` says what a file holds (channels, counts, time span, metadata) and
-whether it was closed properly.
+whether it was closed properly: from the summary section of a finished file (no message read,
+so listing many recordings is cheap), by reading an unfinished one through.
 """
 
 from __future__ import annotations
 
 import json
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.exceptions import McapError
+from mcap.reader import make_reader
 from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
@@ -58,13 +61,14 @@ def _records(path: Path, info: Info) -> Iterator:
                 if isinstance(record, Footer):
                     info.complete = True
                 yield record
-        except McapError as e:
+        except (McapError, struct.error) as e:  # struct.error: cut inside a record's header
             if "magic" in str(e).lower() and info.start is None and not info.counts:
                 raise RecordingError(f"{path}: not an MCAP file") from None
             info.truncated = True
 
 
-def _scan(path: Path, info: Info) -> Iterator[Entry]:
+def _scan(path: Path, info: Info) -> Iterator[tuple[str, str, Message]]:
+    """``(topic, schema, message record)`` of every message, filling ``info`` on the way."""
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}
     for record in _records(Path(path), info):
@@ -81,18 +85,43 @@ def _scan(path: Path, info: Info) -> Iterator[Entry]:
             info.counts[topic] = info.counts.get(topic, 0) + 1
             info.start = t if info.start is None else min(info.start, t)
             info.end = t if info.end is None else max(info.end, t)
-            yield Entry(topic, schema, t, json.loads(record.data))
+            yield topic, schema, record
 
 
 def iter_messages(path: Path, topics: set[str] | None = None) -> Iterator[Entry]:
     """Every message in file order (log time), optionally only on ``topics``."""
-    for entry in _scan(path, Info(str(path), False, False)):
-        if topics is None or entry.topic in topics:
-            yield entry
+    for topic, schema, record in _scan(path, Info(str(path), False, False)):
+        if topics is None or topic in topics:
+            yield Entry(topic, schema, record.log_time / 1e9, json.loads(record.data))
+
+
+def _summary_info(path: Path) -> Info | None:
+    """What a finished file's summary section says; ``None`` if it has none (unfinished)."""
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            if summary is None or summary.statistics is None:
+                return None
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    except (McapError, OSError, ValueError, struct.error):
+        return None  # no (valid) footer: an unfinished or foreign file, read it through
+    stats = summary.statistics
+    names = {i: s.name for i, s in summary.schemas.items()}
+    topics = {i: c.topic for i, c in summary.channels.items()}
+    result = Info(str(path), complete=True, truncated=False, metadata=metadata)
+    result.schemas = {c.topic: names.get(c.schema_id, "") for c in summary.channels.values()}
+    result.counts = {topics[i]: n for i, n in stats.channel_message_counts.items() if n}
+    if stats.message_count:
+        result.start, result.end = stats.message_start_time / 1e9, stats.message_end_time / 1e9
+    return result
 
 
 def info(path: Path) -> Info:
     """Channels, message counts, time span and metadata of a recording."""
+    fast = _summary_info(Path(path))
+    if fast is not None:
+        return fast
     result = Info(str(path), False, False)
     for _ in _scan(path, result):
         pass

@@ -24,7 +24,17 @@ from policy.coarse_planner import PlannerConfig
 from policy.deployment import NoResidual, OraclePose, SafetyLimits, TrialContext, deploy
 from policy.task_spec import load_builtin
 from policy.telemetry import event_logger
-from recordings import SCHEMAS, McapRecorder, MemoryRecorder, RecordingError, info, iter_messages
+from recordings import (
+    SCHEMAS,
+    Info,
+    McapRecorder,
+    MemoryRecorder,
+    RecordingError,
+    info,
+    iter_messages,
+    timestamp,
+)
+from recordings.reader import _scan
 from workcell.scene import BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
 from workcell.telemetry import CellTelemetry
@@ -185,3 +195,32 @@ def test_evaluate_records_each_trial_and_info_reads_it(tmp_path, capsys) -> None
     d = json.loads(capsys.readouterr().out)
     assert d["complete"] and d["metadata"]["session"]["outcome"] == "success"
     assert d["counts"]["/state"] > 100 and d["duration"] > 5.0
+
+
+def _scalars_file(path) -> None:
+    with McapRecorder(path) as rec:
+        rec.metadata("session", {"task": "peg", "method": "base"})
+        for i in range(300):
+            t = 0.01 * i
+            rec.log("/scalars", "cm4rasse.Scalars", t, {"timestamp": timestamp(t), "values": {}})
+        rec.metadata("session", {"task": "peg", "method": "base", "outcome": "success"})
+
+
+def test_info_from_the_summary_equals_reading_the_file_through(tmp_path) -> None:
+    path = tmp_path / "a.mcap"
+    _scalars_file(path)
+    through = Info(str(path), False, False)
+    for _ in _scan(path, through):
+        pass
+    assert info(path) == through
+    assert info(path).metadata["session"]["outcome"] == "success"
+
+
+@pytest.mark.parametrize("cut", ["half", 12])  # inside a chunk; inside the first record header
+def test_a_cut_file_is_listed_as_truncated(tmp_path, cut) -> None:
+    path = tmp_path / "a.mcap"
+    _scalars_file(path)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2 if cut == "half" else cut])
+    got = info(path)
+    assert got.truncated and not got.complete
