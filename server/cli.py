@@ -122,6 +122,25 @@ def _train_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _perception_step(args: argparse.Namespace) -> int:
+    """``label``, ``calibrate``, ``autolabel``: one step on HOME/datasets/NAME."""
+    from perception import workflow
+
+    root = args.home / "datasets" / args.dataset
+    if args.command == "label":
+        if not args.simulated:
+            print("cm4rasse label: manual labels come from the browser labelling page; "
+                  "--simulated runs the simulated annotator instead", file=sys.stderr)  # fmt: skip
+            return 2
+        result = workflow.label_simulated(root, args.k, args.sigma, args.seed)
+    elif args.command == "calibrate":
+        result = workflow.calibrate_dataset(root)
+    else:
+        result = workflow.autolabel_dataset(root, args.val_fraction, args.seed)
+    print(json.dumps(result) if args.json else json.dumps(result, indent=1))
+    return 0
+
+
 def _recordings_info(args: argparse.Namespace) -> int:
     from recordings import info
 
@@ -218,6 +237,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--learning-starts", type=int, default=600, help="random steps first")
     s.add_argument("--progress", choices=["bar", "json"], default="bar")
     s.set_defaults(func=_train_policy)
+
+    for name, what in (
+        ("label", "label the images chosen for a person (--simulated: simulated annotator)"),
+        ("calibrate", "fit cTr, rTc and J (eq. 10-12) from the manual labels; Table I STDs"),
+        ("autolabel", "label every image from the calibration; export YOLO and COCO"),
+    ):
+        s = sub.add_parser(name, help=what)
+        s.add_argument("--dataset", required=True, help="name under HOME/datasets")
+        s.add_argument("--json", action="store_true", help="one line of JSON")
+        s.set_defaults(func=_perception_step)
+        if name == "label":
+            s.add_argument("--simulated", action="store_true", help="the simulated annotator")
+            s.add_argument("--k", type=int, default=8, help="images per camera")
+            s.add_argument("--sigma", type=float, default=2.0, help="click noise (px)")
+        if name != "calibrate":
+            s.add_argument("--seed", type=int, default=0)
+        if name == "autolabel":
+            s.add_argument("--val-fraction", type=float, default=0.2)
 
     s = sub.add_parser("recordings", help="inspect MCAP recordings")
     rsub = s.add_subparsers(dest="recordings_command", required=True)
