@@ -1,40 +1,29 @@
-"""A live 3D view of the simulated workcell in the browser (viser).
+"""The live 3D view of the workcell in the browser (viser), fed by the simulation process.
 
-The simulation runs in its own thread at real time (or ``speed`` × real time), paced by a
-tick observer; poses are streamed to viser at 30 Hz. The dashboard issue moves the simulation
-into its own process; this view is the seed it grows from.
+The workcell runs in its own process (:mod:`server.sim_process`); this process only draws its
+frames: the cell's meshes (sent once per task) posed from the streamed joint state, the panels
+and overlays of :mod:`server.panels`, and the controls that send commands back (pause, step,
+reset, place the board at random or at a pose, switch task, speed, run a trial).
 """
 
 from __future__ import annotations
 
-import queue
 import threading
-import time
-from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
+import mujoco
 import viser
 
-from policy.coarse_planner import PlannerConfig
-from policy.deployment import NoResidual, OraclePose, SafetyLimits, TrialContext, deploy
-from policy.skill_graph import Event
-from policy.task_spec import load_builtin
-from policy.telemetry import event_logger
-from recordings import McapRecorder
 from server.cell_scene import CellScene
-from workcell.controller import Setpoint
-from workcell.probes import depth_below_entry
+from server.panels import CameraPanels, TrialOverlays, WrenchPlot, skill_graph_markdown
+from server.sim_process import Frame, SimProcess
 from workcell.scene import BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
-from workcell.telemetry import CellTelemetry
 from workcell.workcell import Workcell, WorkcellConfig
-
-STREAM_HZ = 30.0
 
 
 class LiveView:
-    """Viser server + the workcell thread. Use as a context manager; ``stop()`` frees the port."""
+    """Viser server + the simulation process. Use as a context manager; ``stop()`` frees both."""
 
     def __init__(
         self,
@@ -44,116 +33,107 @@ class LiveView:
         speed: float = 1.0,
         record_dir: Path | None = None,
     ) -> None:
-        self.speed = speed
-        self.cell = Workcell(
-            WorkcellConfig(scene=SceneConfig(task=task, board_mode=BoardMode.FREE))
-        )
+        self.sim = SimProcess(str(task), speed, record_dir)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
-        self._commands: queue.Queue[Callable[[], None]] = queue.Queue()
+        self.task, self.cell, self.scene = None, None, None
+        self.last: Frame | None = None
+        self.frames_drawn = 0
+        self._build_gui(task, speed)
+        self._show_task(str(task))
         self._stop = threading.Event()
-        self._wall0 = time.perf_counter()
-        self._sim0 = self.cell.time
-        self._last_publish = -1.0
-        self._rng = np.random.default_rng(0)
-        self.spec = load_builtin(task)
-        self._node = "idle"
-        self._build_gui()
-        self.scene = CellScene(self.server, self.cell)
-        self._publish()
-        self.recorder = None
-        if record_dir is not None:
-            path = Path(record_dir) / f"live-{task}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
-            self.recorder = McapRecorder(path)
-            self.recorder.metadata("session", {"kind": "live", "task": str(task)})
-            self.cell.observers.append(CellTelemetry(self.recorder, every=4))
-        self.cell.observers.append(self._on_tick)
-        self._thread = threading.Thread(target=self._run, name="workcell", daemon=True)
+        self._thread = threading.Thread(target=self._run, name="live-view", daemon=True)
         self._thread.start()
 
-    # ------------------------------------------------------------------ scene
-    def _publish(self) -> None:
-        self.scene.publish()
-        w = self.cell.wrench()
-        self._status.content = (
-            f"**sim time** {self.cell.time:7.2f} s · "
-            f"**force** [{w[0]:+.2f}, {w[1]:+.2f}, {w[2]:+.2f}] N  \n"
-            f"**object depth** {1000 * depth_below_entry(self.cell):+.2f} mm · "
-            f"in hand: {self.cell.slip().in_hand}  \n"
-            f"**skill graph** {self._node}"
-        )
-
     # ------------------------------------------------------------------ gui
-    def _build_gui(self) -> None:
-        gui = self.server.gui
-        gui.add_markdown("### cm4rasse workcell")
+    def _build_gui(self, task: TaskKind, speed: float) -> None:
+        gui, send = self.server.gui, self.sim.send
+        gui.add_markdown("### cm4rasse workcell (live)")
         self._status = gui.add_markdown("")
-        gui.add_button("Place board at random").on_click(
-            lambda _: self._commands.put(self._random_board)
+        with gui.add_folder("Cell"):
+            self._pause = gui.add_button("Pause")
+            self._pause.on_click(lambda _: self._toggle_pause())
+            gui.add_button("Step (one policy step)").on_click(lambda _: send("step"))
+            gui.add_button("Run trial (base policy, oracle pose)").on_click(lambda _: send("trial"))
+            gui.add_button("Reset").on_click(lambda _: send("reset"))
+            gui.add_button("Place board at random").on_click(lambda _: send("place"))
+            self._pose = gui.add_vector3("Board x, y (m), rz (rad)", (0.5, 0.0, 0.0), step=0.005)
+            gui.add_button("Place board at this pose").on_click(
+                lambda _: send("place", pose=list(self._pose.value))
+            )
+            tasks = gui.add_dropdown("Task", [str(t) for t in TaskKind], initial_value=str(task))
+            tasks.on_update(lambda _: send("task", task=tasks.value))
+            s = gui.add_slider("Speed (× real time)", 0.1, 4.0, 0.1, initial_value=speed)
+            s.on_update(lambda _: send("speed", value=float(s.value)))
+        with gui.add_folder("Skill graph"):
+            self._graph = gui.add_markdown(skill_graph_markdown("idle", ""))
+        with gui.add_folder("Force / torque (last 10 s)"):
+            self.wrench_plot = WrenchPlot(gui)
+        with gui.add_folder("Cameras"):
+            self.cameras = CameraPanels(gui)
+
+    def _toggle_pause(self) -> None:
+        paused = self.last is not None and self.last.paused
+        self.sim.send("resume" if paused else "pause")
+
+    # ------------------------------------------------------------------ drawing
+    def _show_task(self, task: str) -> None:
+        """(Re)build the scene for ``task``: its meshes once, then only poses."""
+        if self.cell is not None:
+            self.cell.close()
+            self.server.scene.reset()
+        scene = SceneConfig(task=TaskKind(task), board_mode=BoardMode.FREE)
+        self.cell = Workcell(WorkcellConfig(scene=scene))
+        self.scene = CellScene(self.server, self.cell)
+        self.overlays = TrialOverlays(self.server.scene)
+        self.task = task
+
+    def _draw(self, f: Frame) -> None:
+        if f.task != self.task:
+            self._show_task(f.task)
+        m, d = self.cell.model, self.cell.data
+        d.qpos[:] = f.qpos
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_camlight(m, d)
+        self.scene.publish()
+        self.overlays.show(f.board, f.board_estimate, f.plan)
+        self.wrench_plot.add(f.t, f.wrench)
+        if f.images:
+            self.cameras.show(f.images, f.attention_box)
+        w = f.wrench
+        state = "paused" if f.paused else f"running ×{f.speed:g}"
+        self._status.content = (
+            f"**{f.task}** · {state} · **sim time** {f.t:7.2f} s  \n"
+            f"**force** [{w[0]:+.2f}, {w[1]:+.2f}, {w[2]:+.2f}] N · "
+            f"**object depth** {f.depth_mm:+.2f} mm · in hand: {f.in_hand}"
         )
-        gui.add_button("Run trial (base policy, oracle pose)").on_click(
-            lambda _: self._commands.put(self._run_trial)
-        )
-        gui.add_button("Reset").on_click(lambda _: self._commands.put(self.cell.reset))
-
-    def _random_board(self) -> None:
-        ws = self.cell.cfg.scene.workspace
-        h = ws.size / 2
-        x, y = ws.centre[0] + self._rng.uniform(-h, h), ws.centre[1] + self._rng.uniform(-h, h)
-        self.cell.reset((x, y, self._rng.uniform(-np.pi / 4, np.pi / 4)))
-
-    def _run_trial(self) -> None:
-        """Alg. 1 on the board as it lies, the current node shown as it changes."""
-        ctx = TrialContext(
-            self.cell, self.spec, OraclePose(), NoResidual(), PlannerConfig(), SafetyLimits()
-        )
-        subscribers = [self._on_event] + ([event_logger(self.recorder)] if self.recorder else [])
-        result = deploy(ctx, subscribers=subscribers)
-        self._node = f"ended: {result.outcome}" + (f" ({result.reason})" if result.reason else "")
-
-    def _on_event(self, event: Event) -> None:
-        if event.kind == "enter":
-            self._node = event.node
-
-    # ------------------------------------------------------------------ loop
-    def _on_tick(self, cell: Workcell, _sp: Setpoint) -> None:
-        if cell.time - self._last_publish >= 1.0 / STREAM_HZ:
-            self._last_publish = cell.time
-            self._publish()
-        ahead = (cell.time - self._sim0) / self.speed - (time.perf_counter() - self._wall0)
-        if ahead > 0:
-            time.sleep(ahead)
-        if self._stop.is_set():
-            raise _Stopped
+        self._graph.content = skill_graph_markdown(f.node, f.outcome)
+        self._pause.label = "Resume" if f.paused else "Pause"
+        self.last = f
+        self.frames_drawn += 1
 
     def _run(self) -> None:
-        try:
-            while not self._stop.is_set():
-                try:
-                    self._commands.get(timeout=0.0)()
-                    self._resync()
-                except queue.Empty:
-                    self.cell.step(Setpoint(self.cell.tcp_pose()), ticks=12)
-        except _Stopped:
-            pass
+        while not self._stop.is_set():
+            frames = self.sim.frames(timeout=0.2)
+            if not frames:
+                continue
+            with self.server.atomic():
+                for f in frames[:-1]:  # behind: plot every sample, draw only the newest
+                    self.wrench_plot.add(f.t, f.wrench)
+                    if f.images:
+                        self.cameras.show(f.images, f.attention_box)
+                self._draw(frames[-1])
 
-    def _resync(self) -> None:
-        self._wall0, self._sim0 = time.perf_counter(), self.cell.time
-        self._last_publish = -1.0
-
+    # ------------------------------------------------------------------ lifetime
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5.0)
+        self.sim.stop()
         self.server.stop()
         self.cell.close()
-        if self.recorder is not None:
-            self.recorder.close()
 
     def __enter__(self) -> LiveView:
         return self
 
     def __exit__(self, *exc) -> None:
         self.stop()
-
-
-class _Stopped(Exception):
-    """Raised inside the simulation thread to unwind a long command when the view stops."""

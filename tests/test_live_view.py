@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import socket
-import threading
+import time
 import urllib.request
 
 import numpy as np
@@ -21,19 +22,49 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_live_view_serves_records_and_frees_the_port(tmp_path) -> None:
+def _until(view: LiveView, predicate, timeout: float = 60.0):
+    """Wait until the newest drawn frame satisfies ``predicate``; return that frame."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        f = view.last
+        if f is not None and predicate(f):
+            return f
+        time.sleep(0.02)  # polling a condition with a deadline, not a fixed wait
+    raise AssertionError(f"condition not met in {timeout} s; last frame: {view.last}")
+
+
+def test_live_view_runs_the_cell_in_its_own_process_and_obeys_the_controls(tmp_path) -> None:
     port = _free_port()
-    with LiveView(port=port, record_dir=tmp_path) as view:
+    with LiveView(port=port, record_dir=tmp_path, speed=4.0) as view:
+        assert view.sim.process.pid != os.getpid() and view.sim.process.is_alive()
         assert urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10).status == 200
-        advanced = threading.Event()
-        t0 = view.cell.time
-        view.cell.observers.append(lambda cell, _sp: cell.time > t0 + 1.0 and advanced.set())
-        assert advanced.wait(timeout=30), "the simulation did not advance"
+        t0 = _until(view, lambda f: True).t
+        _until(view, lambda f: f.t > t0 + 1.0)  # the simulation advances
+        view.sim.send("pause")
+        paused = _until(view, lambda f: f.paused)
+        view.sim.send("step")  # one policy step: 24 ticks of 1/120 s
+        stepped = _until(view, lambda f: f.t >= paused.t + 0.19)
+        assert stepped.paused and stepped.t < paused.t + 0.3
+        view.sim.send("place", pose=[0.45, 0.05, 0.2])
+        placed = _until(view, lambda f: abs(f.board[0] - 0.45) < 1e-3)
+        np.testing.assert_allclose([placed.board[1], placed.board[5]], [0.05, 0.2], atol=1e-3)
+        view.sim.send("resume")
+        view.sim.send("trial")
+        planned = _until(view, lambda f: f.plan is not None and f.images)
+        assert planned.board_estimate is not None and planned.attention_box is not None
+        done = _until(view, lambda f: f.outcome != "", timeout=120)
+        assert done.outcome == "success", done.outcome
+        assert "▶" not in view._graph.content or "ended" in view._graph.content
+        view.sim.send("task", task="gear")
+        gear = _until(view, lambda f: f.task == "gear")
+        assert view.cell.model.nq == len(gear.qpos)
     with socket.socket() as s:  # the port is free again
         s.bind(("127.0.0.1", port))
-    (path,) = tmp_path.glob("live-*.mcap")
-    rec = info(path)
-    assert rec.complete and rec.counts["/state"] > 10
+    assert not view.sim.process.is_alive()
+    paths = sorted(tmp_path.glob("live-*.mcap"))
+    assert [p.name.split("-")[1] for p in paths] == ["gear", "peg"]
+    rec = info(next(p for p in paths if "-peg-" in p.name))
+    assert rec.complete and rec.counts["/state"] > 10 and rec.counts["/skill"] > 4
 
 
 def test_replay_scrubs_to_the_recorded_state(tmp_path) -> None:

@@ -1,0 +1,236 @@
+"""The child side of :mod:`server.sim_process`: the workcell, its pacing, commands and frames.
+
+Commands are read between controller ticks, so pause, reset and stop act at once even in the
+middle of a trial (a reset or a new placement ends the trial as ``aborted by user``).
+"""
+
+from __future__ import annotations
+
+import queue
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from policy.coarse_planner import PlannerConfig
+from policy.deployment import NoResidual, OraclePose, SafetyLimits, TrialContext, deploy
+from policy.observation import OracleAttention
+from policy.skill_graph import Event
+from policy.task_spec import load_builtin
+from policy.telemetry import event_logger
+from recordings import McapRecorder
+from server.sim_process import IMAGE_HZ, STREAM_HZ, Frame
+from workcell.controller import Setpoint
+from workcell.probes import depth_below_entry
+from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, BoardMode, SceneConfig
+from workcell.telemetry import CellTelemetry
+from workcell.workcell import Workcell, WorkcellConfig
+
+IMMEDIATE = ("pause", "resume", "step", "speed", "stop")
+POLICY_TICKS = 24  # one 5 Hz policy step of the 120 Hz controller: what "step" advances
+PATH_POINTS = 40
+
+
+class _Interrupt(Exception):
+    """Unwinds a running trial: the user reset, placed the board, switched task or stopped."""
+
+
+class SimLoop:
+    def __init__(self, commands, frames, task: str, speed: float, record_dir: Path | None):
+        self.commands, self.frames = commands, frames
+        self.speed, self.record_dir = speed, record_dir
+        self.paused, self.running, self.in_trial, self.step_budget = False, True, False, 0
+        self.pending: list[dict] = []  # commands that end a trial, applied after it unwinds
+        self.rng = np.random.default_rng(0)
+        self.recorder = None
+        self._load(task)
+
+    # ------------------------------------------------------------------ set-up
+    def _load(self, task: str) -> None:
+        if getattr(self, "cell", None) is not None:
+            self.cell.close()
+        if self.recorder is not None:
+            self.recorder.close()
+        self.task = task
+        scene = SceneConfig(task=task, board_mode=BoardMode.FREE)
+        self.cell = Workcell(WorkcellConfig(scene=scene))
+        self.spec = load_builtin(task)
+        self.node, self.outcome = "idle", ""
+        self.estimate, self.plan = None, None
+        self.recorder = None
+        if self.record_dir is not None:
+            stamp = time.strftime("%Y%m%d-%H%M%S")
+            self.recorder = McapRecorder(Path(self.record_dir) / f"live-{task}-{stamp}.mcap")
+            self.recorder.metadata("session", {"kind": "live", "task": task})
+            self.cell.observers.append(CellTelemetry(self.recorder, every=4))
+        self.cell.observers.append(self._on_tick)
+        self._resync()
+        self._last_frame = self._last_image = -1.0
+
+    def _resync(self) -> None:
+        self._wall0, self._sim0 = time.perf_counter(), self.cell.time
+
+    # ------------------------------------------------------------------ main loop
+    def run(self) -> None:
+        try:
+            while self.running:
+                self._drain(in_tick=False)
+                if self.paused and self.step_budget == 0:
+                    self._send()
+                    time.sleep(1.0 / STREAM_HZ)  # idle while paused: frame pacing only
+                    self._resync()
+                    continue
+                self.cell.step(Setpoint(self.cell.tcp_pose()), ticks=12)
+        finally:
+            self.cell.close()
+            if self.recorder is not None:
+                self.recorder.close()
+
+    def _on_tick(self, cell: Workcell, _sp: Setpoint) -> None:
+        """After every controller tick: commands, pausing, real-time pacing, frames."""
+        self._drain(in_tick=True)
+        if self.step_budget > 0:
+            self.step_budget -= 1
+        while self.in_trial and self.paused and self.step_budget == 0:
+            self._send()
+            time.sleep(1.0 / STREAM_HZ)  # paused mid-trial: frame pacing only
+            self._drain(in_tick=True)
+            self._resync()
+        ahead = (cell.time - self._sim0) / self.speed - (time.perf_counter() - self._wall0)
+        if ahead > 0:
+            time.sleep(ahead)
+        self._send()
+
+    # ------------------------------------------------------------------ commands
+    def _drain(self, in_tick: bool) -> None:
+        """Apply pause/resume/step/speed/stop at once; the commands that change the cell wait
+        for the loop, and interrupt a running trial."""
+        while True:
+            try:
+                cmd = self.commands.get_nowait()
+            except queue.Empty:
+                break
+            if cmd["op"] in IMMEDIATE:
+                self._immediate(cmd)
+            elif not (cmd["op"] == "trial" and self.in_trial):
+                self.pending.append(cmd)
+        if in_tick:
+            if self.in_trial and (self.pending or not self.running):
+                raise _Interrupt
+            return
+        while self.pending and self.running:
+            self._change(self.pending.pop(0))
+            self._resync()
+
+    def _immediate(self, cmd: dict) -> None:
+        op = cmd["op"]
+        if op == "pause":
+            self.paused = True
+        elif op == "resume":
+            self.paused, self.step_budget = False, 0
+        elif op == "step":
+            self.step_budget = int(cmd.get("ticks", POLICY_TICKS))
+        elif op == "speed":
+            self.speed = float(np.clip(cmd["value"], 0.05, 20.0))
+            self._resync()
+        elif op == "stop":
+            self.running = False
+
+    def _change(self, cmd: dict) -> None:
+        op = cmd["op"]
+        if op == "reset":
+            self._clear_trial()
+            self.cell.reset()
+        elif op == "place":
+            self._clear_trial()
+            self.cell.reset(tuple(cmd["pose"]) if cmd.get("pose") else self._random_pose())
+        elif op == "task":
+            self._load(str(cmd["task"]))
+        elif op == "trial":
+            self._trial()
+
+    def _random_pose(self) -> tuple[float, float, float]:
+        return self.spec.s_uncon.sample(self.rng)
+
+    def _clear_trial(self) -> None:
+        self.node, self.outcome, self.estimate, self.plan = "idle", "", None, None
+
+    # ------------------------------------------------------------------ a trial (Alg. 1)
+    def _trial(self) -> None:
+        self._clear_trial()
+        ctx = TrialContext(
+            self.cell, self.spec, OraclePose(), NoResidual(), PlannerConfig(), SafetyLimits()
+        )
+        subscribers = [lambda e: self._on_event(e, ctx)]
+        if self.recorder is not None:
+            subscribers.append(event_logger(self.recorder))
+        self.node, self.in_trial = "starting", True
+        try:
+            result = deploy(ctx, subscribers=subscribers)
+            self.outcome = str(result.outcome) + (f" ({result.reason})" if result.reason else "")
+        except _Interrupt:
+            self.outcome = "aborted by user"
+        finally:
+            self.in_trial = False
+
+    def _on_event(self, e: Event, ctx: TrialContext) -> None:
+        if e.kind == "enter":
+            self.node = e.node
+        if ctx.X_O is not None and self.estimate is None:
+            self.estimate = ctx.X_O.to_xyzrpy().tolist()
+        if ctx.plan is not None and self.plan is None:
+            self.plan = _plan_overlay(ctx)
+
+    # ------------------------------------------------------------------ frames
+    def _send(self) -> None:
+        now = time.perf_counter()
+        if now - self._last_frame < 1.0 / STREAM_HZ:
+            return
+        self._last_frame = now
+        cell = self.cell
+        frame = Frame(
+            task=self.task,
+            t=cell.time,
+            qpos=cell.data.qpos.copy(),
+            wrench=cell.wrench(),
+            paused=self.paused,
+            speed=self.speed,
+            node=self.node,
+            outcome=self.outcome,
+            depth_mm=1000 * depth_below_entry(cell),
+            in_hand=cell.slip().in_hand,
+            board=cell.board_pose().to_xyzrpy().tolist(),
+            board_estimate=self.estimate,
+            plan=self.plan,
+        )
+        if now - self._last_image >= 1.0 / IMAGE_HZ:
+            self._last_image = now
+            self._add_images(frame)
+        try:
+            self.frames.put_nowait(frame)
+        except queue.Full:
+            pass  # the viewer is behind: drop this frame, never stall the simulation
+
+    def _add_images(self, frame: Frame) -> None:
+        eih = self.cell.render(EYE_IN_HAND)
+        box = OracleAttention().roi(self.cell, eih)
+        frame.attention_box = box
+        frame.images = {
+            EYE_TO_HAND: cv2.resize(self.cell.render(EYE_TO_HAND), (320, 240)),
+            EYE_IN_HAND: eih,
+        }
+
+
+def _plan_overlay(ctx: TrialContext) -> dict:
+    plan = ctx.plan
+    ts = np.linspace(0.0, plan.tau_cf.duration, PATH_POINTS)
+    path = [plan.tau_cf.at(t).p for t in ts]
+    ts = np.linspace(0.0, plan.tau_cr.duration, PATH_POINTS // 2)
+    path += [plan.tau_cr.at(t).p for t in ts]
+    return {
+        "X_g": plan.X_g.to_xyzrpy().tolist(),
+        "X_m": plan.X_m.to_xyzrpy().tolist(),
+        "W": plan.W.tolist(),
+        "path": np.array(path).tolist(),
+    }

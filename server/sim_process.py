@@ -1,0 +1,97 @@
+"""The live workcell in its own process, so the viser server's process never runs physics.
+
+A CPU-bound simulation loop in the process that serves viser starves its websocket thread and
+blanks the page (viser issue 524). Here the child process owns the ``Workcell``: it runs at real
+time (or ``speed`` × real time), executes commands (pause, step, reset, place the board, switch
+task, run a trial of Alg. 1) and sends :class:`Frame` snapshots back — joint state, wrench,
+skill-graph node, plan overlays and, less often, camera images with the attention box. The
+parent only draws them.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+STREAM_HZ = 30.0  # state frames per second of wall time
+IMAGE_HZ = 3.0  # camera images per second of wall time
+OPS = ("pause", "resume", "step", "reset", "place", "task", "speed", "trial", "stop")
+
+
+@dataclass
+class Frame:
+    """One snapshot of the live cell, as the viewer needs it."""
+
+    task: str
+    t: float
+    qpos: np.ndarray
+    wrench: np.ndarray
+    paused: bool
+    speed: float
+    node: str
+    outcome: str
+    depth_mm: float
+    in_hand: bool
+    board: list[float]  # true pose, xyzrpy
+    board_estimate: list[float] | None = None  # what n1 estimated in the current trial
+    plan: dict[str, Any] | None = None  # X_g (xyzrpy), W, path (N × 3) of the current trial
+    images: dict[str, np.ndarray] = field(default_factory=dict)
+    attention_box: tuple[int, int, int, int] | None = None
+
+
+def command(op: str, **args: Any) -> dict:
+    """A validated command for the simulation process."""
+    if op not in OPS:
+        raise ValueError(f"unknown command {op!r}; expected one of {', '.join(OPS)}")
+    return {"op": op, **args}
+
+
+class SimProcess:
+    """Parent side: start the child, send commands, receive the newest frames."""
+
+    def __init__(self, task: str, speed: float = 1.0, record_dir: Path | None = None) -> None:
+        ctx = mp.get_context("spawn")
+        self._commands = ctx.Queue()
+        self._frames = ctx.Queue(maxsize=8)
+        self.process = ctx.Process(
+            target=_main,
+            args=(self._commands, self._frames, task, speed, record_dir),
+            name="cm4rasse-sim",
+            daemon=True,
+        )
+        self.process.start()
+
+    def send(self, op: str, **args: Any) -> None:
+        self._commands.put(command(op, **args))
+
+    def frames(self, timeout: float) -> list[Frame]:
+        """Every frame that has arrived, waiting up to ``timeout`` seconds for the first."""
+        try:
+            out = [self._frames.get(timeout=timeout)]
+        except queue.Empty:
+            return []
+        while True:
+            try:
+                out.append(self._frames.get_nowait())
+            except queue.Empty:
+                return out
+
+    def stop(self) -> None:
+        if self.process.is_alive():
+            self._commands.put(command("stop"))
+            self.process.join(timeout=10.0)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join(timeout=5.0)
+
+
+def _main(commands, frames, task: str, speed: float, record_dir: Path | None) -> None:
+    from server.sim_loop import SimLoop  # imported in the child only: MuJoCo lives here
+
+    frames.cancel_join_thread()  # exit even if the viewer stopped reading (frames are disposable)
+    SimLoop(commands, frames, task, speed, record_dir).run()
