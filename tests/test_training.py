@@ -67,8 +67,11 @@ def test_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path) -> None:
             break
     proc.wait(timeout=60)
     assert proc.returncode == -signal.SIGKILL
-    assert json.loads((tmp_path / "latest.json").read_text())["episodes"] == 2
-    assert len(_rows(tmp_path)) == 3 and not (tmp_path / "model.zip").exists()
+    checkpoint = json.loads((tmp_path / "latest.json").read_text())
+    before = _rows(tmp_path)
+    assert checkpoint["episodes"] == 2 and len(before) == 3
+    assert not (tmp_path / "model.zip").exists()
+    assert checkpoint["timesteps"] == int(before[1]["timesteps"])
 
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300, check=False)
     assert done.returncode == 0, done.stderr
@@ -76,6 +79,9 @@ def test_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path) -> None:
     assert [int(r["episode"]) for r in rows] == [1, 2, 3, 4, 5]  # episode 3 replayed, once
     timesteps = [int(r["timesteps"]) for r in rows]
     assert np.all(np.diff(timesteps) > 0) and (tmp_path / "model.zip").is_file()
+    # The resumed run continues from the checkpoint's step count, not from zero.
+    assert timesteps[2] - int(rows[2]["length"]) == checkpoint["timesteps"]
+    assert rows[:2] == before[:2]
     assert json.loads(done.stdout.splitlines()[-1])["episodes"] == 5
 
 
