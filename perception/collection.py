@@ -11,6 +11,7 @@ place the board itself.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from perception.ground_truth import eye_in_hand_truth, eye_to_hand_truth
 from workcell.errors import ConfigError
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND
 from workcell.spatial import Pose, rpy_to_matrix
+from workcell.variation import SceneVariation, Variator, camera_noise
 from workcell.workcell import Workcell
 
 Ranges = tuple[tuple[float, float], tuple[float, float], tuple[float, float]]
@@ -87,18 +89,26 @@ def offset_pose(board: Pose, bottleneck_in_board: Pose, offset: np.ndarray) -> P
 
 
 def capture_sample(
-    cell: Workcell, root: Path, sample_id: str, placement, offset, bottleneck_in_board: Pose
+    cell: Workcell,
+    root: Path,
+    sample_id: str,
+    placement,
+    offset,
+    bottleneck_in_board: Pose,
+    camera: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> Sample:
     """With the arm at home and the board placed: both images of one sample, and their truth.
 
+    ``camera``, if given, turns each rendered image into the recorded one (camera noise).
     Leaves the arm at the bottleneck plus ``offset``, holding what it held.
     """
     images = {c: f"{c}/{sample_id}.png" for c in CAMERAS}
-    Image.fromarray(cell.render(EYE_TO_HAND)).save(root / images[EYE_TO_HAND])
+    record = camera or (lambda image: image)
+    Image.fromarray(record(cell.render(EYE_TO_HAND))).save(root / images[EYE_TO_HAND])
     truth = {EYE_TO_HAND: eye_to_hand_truth(cell)}
     board = commanded_board(cell, placement)
     cell.teleport_tcp(offset_pose(board, bottleneck_in_board, offset))
-    Image.fromarray(cell.render(EYE_IN_HAND)).save(root / images[EYE_IN_HAND])
+    Image.fromarray(record(cell.render(EYE_IN_HAND))).save(root / images[EYE_IN_HAND])
     truth[EYE_IN_HAND] = eye_in_hand_truth(cell)
     return Sample(sample_id, _floats(placement), _floats(offset), images, truth)
 
@@ -108,20 +118,36 @@ def _floats(v) -> tuple[float, ...]:
 
 
 def write_staged_dataset(
-    root: Path, cell: Workcell, plan: CollectionPlan, bottleneck_in_board: Pose, seed: int = 0
+    root: Path,
+    cell: Workcell,
+    plan: CollectionPlan,
+    bottleneck_in_board: Pose,
+    seed: int = 0,
+    variation: SceneVariation | None = None,
 ) -> Dataset:
-    """A dataset whose board placements are teleported (not picked and placed by the robot)."""
+    """A dataset whose board placements are teleported (not picked and placed by the robot).
+
+    With ``variation``, every sample gets its own draw of the scene (colours, light,
+    distractors; the cell needs the slots) and camera noise, seeded by ``seed``.
+    """
     root = Path(root)
     if (root / "dataset.json").exists():
         raise DatasetError(f"{root}: a dataset exists already")
     for c in CAMERAS:
         (root / c).mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    vary = Variator(cell) if variation else None
+    noise = (lambda image: camera_noise(image, variation.camera_noise, rng)) if variation else None
     samples = []
     for i, placement in enumerate(plan.placements):
         for j, offset in enumerate(plan.offsets[i]):
             cell.reset(tuple(placement))
+            if vary:
+                vary.apply(variation, rng)
             sid = f"{i * plan.offsets.shape[1] + j:06d}"
-            samples.append(capture_sample(cell, root, sid, placement, offset, bottleneck_in_board))
+            samples.append(
+                capture_sample(cell, root, sid, placement, offset, bottleneck_in_board, noise)
+            )
     sizes = {c: (cell.camera(c).width, cell.camera(c).height) for c in CAMERAS}
     m, n = plan.offsets.shape[:2]
     collection = {
@@ -130,6 +156,7 @@ def write_staged_dataset(
         "poses": int(n),
         "seed": seed,
         "offsets": asdict(plan.offset_range),
+        "variation": variation.to_json() if variation else None,
     }
     dataset = Dataset(root, str(cell.cfg.scene.task), sizes, collection, samples)
     dataset.save()

@@ -180,10 +180,17 @@ class SceneConfig:
     eye_to_hand: CameraConfig = field(default_factory=lambda: CameraConfig(640, 480, 40.0))
     eye_in_hand: CameraConfig = field(default_factory=lambda: CameraConfig(256, 256, 58.0))
     eye_to_hand_height: float = 0.95
+    #: Slots for the semi-structured cell's variation (``workcell.variation``): visual-only
+    #: distractor objects on the table, and procedural textures the table can wear. 0: none.
+    distractors: int = 0
+    table_textures: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", TaskKind(self.task))
         object.__setattr__(self, "board_mode", BoardMode(self.board_mode))
+        n_tex = len(TABLE_TEXTURES)
+        if not (0 <= self.distractors <= 32 and 0 <= self.table_textures <= n_tex):
+            raise ConfigError(f"distractors must be in [0, 32], table_textures in [0, {n_tex}]")
 
     @property
     def slave(self) -> SlaveGeometry:
@@ -324,6 +331,44 @@ def _robot(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
         quat=_look_at(eye, target, up=np.array([0.0, 0.0, 1.0])),
         fovy=cfg.eye_in_hand.fovy,
     )
+
+
+#: Procedural table textures (MuJoCo builtins): pattern, second colour, marks.
+TABLE_TEXTURES = (
+    (mujoco.mjtBuiltin.mjBUILTIN_CHECKER, [0.8, 0.8, 0.8], 0.0),
+    (mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, [0.6, 0.6, 0.6], 0.0),
+    (mujoco.mjtBuiltin.mjBUILTIN_FLAT, [1.0, 1.0, 1.0], 0.05),
+    (mujoco.mjtBuiltin.mjBUILTIN_CHECKER, [0.55, 0.55, 0.55], 0.02),
+)
+
+
+def _table_textures(spec: mujoco.MjSpec, n: int) -> None:
+    """Materials ``table_tex{i}`` the variation can put on the table (grey, tinted by the
+    table geom's colour)."""
+    for i, (builtin, rgb2, marks) in enumerate(TABLE_TEXTURES[:n]):
+        spec.add_texture(
+            name=f"table_tex{i}",
+            type=mujoco.mjtTexture.mjTEXTURE_2D,
+            builtin=builtin,
+            width=256,
+            height=256,
+            rgb1=[1.0, 1.0, 1.0],
+            rgb2=rgb2,
+            mark=mujoco.mjtMark.mjMARK_RANDOM if marks else mujoco.mjtMark.mjMARK_NONE,
+            markrgb=[0.3, 0.3, 0.3],
+            random=marks,
+        )
+        m = spec.add_material(name=f"table_tex{i}", specular=0.0, shininess=0.0)
+        m.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = f"table_tex{i}"
+        m.texrepeat = [4.0 + 4 * i, 4.0 + 4 * i]
+
+
+def _distractors(spec: mujoco.MjSpec, n: int) -> None:
+    """``n`` visual-only mocap bodies ``distractor_{i}``, one geom each, parked under the table
+    until the variation shapes, colours and places them."""
+    for i in range(n):
+        body = spec.worldbody.add_body(name=f"distractor_{i}", mocap=True, pos=[0, 0, -0.5])
+        _add_visual(body, name=f"distractor_{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.01] * 3)
 
 
 def _table(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
@@ -608,6 +653,8 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
     _lights_and_cameras(spec, cfg)
     _board(spec, cfg)
     _slave(spec, cfg)
+    _table_textures(spec, cfg.table_textures)
+    _distractors(spec, cfg.distractors)
     return spec
 
 
