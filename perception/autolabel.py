@@ -19,6 +19,9 @@ import numpy as np
 
 from perception.calibrate import Calibration
 from perception.dataset import Dataset
+from perception.errors import DatasetError
+from perception.ground_truth import ImageTruth
+from workcell.cameras import CameraModel
 from workcell.errors import ConfigError
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND
 
@@ -75,11 +78,37 @@ class Box:
         return self.u0, self.v0, self.u1 - self.u0, self.v1 - self.v0
 
 
-def _clipped(cls: int, box: np.ndarray, size: tuple[int, int]) -> Box | None:
+def clip_box(cls: int, box: np.ndarray, size: tuple[int, int]) -> Box | None:
+    """``box`` ``(u0, v0, u1, v1)`` clipped to the image, or None if less than ``MIN_VISIBLE``
+    of its area is left."""
     full = np.prod(box[2:] - box[:2])
     kept = np.clip(box, 0, [*size, *size])
     area = np.prod(np.maximum(kept[2:] - kept[:2], 0))
     return Box(cls, *map(float, kept)) if area >= MIN_VISIBLE * full > 0 else None
+
+
+def _rotation(rz: float) -> np.ndarray:
+    c, s = np.cos(rz), np.sin(rz)
+    return np.array([[c, -s], [s, c]])
+
+
+def _global_boxes(
+    centres: dict[str, np.ndarray],
+    linear: dict[str, np.ndarray],
+    rz: float,
+    footprints: Footprints,
+    size: tuple[int, int],
+) -> list[Box]:
+    """Boxes around each global class's footprint: centred on its target's pixel, sized by the
+    local linear map (board plane → pixels) of the class's height."""
+    boxes = []
+    for cls, name in enumerate(GLOBAL_CLASSES):
+        if name not in centres:
+            continue
+        half = getattr(footprints, name).image_half(linear[name], _rotation(rz))
+        box = clip_box(cls, np.concatenate([centres[name] - half, centres[name] + half]), size)
+        boxes += [box] if box else []
+    return boxes
 
 
 def global_boxes(
@@ -87,23 +116,40 @@ def global_boxes(
 ) -> list[Box]:
     """The eye-to-hand boxes of one image, from its commanded placement ``(x, y, rz)``."""
     e, p = cal.eye_to_hand, np.asarray(placement, dtype=float)
-    c, s = np.cos(p[2]), np.sin(p[2])
-    R = np.array([[c, -s], [s, c]])
-    centres = e.pixels(p[None])
+    pixels = e.pixels(p[None])
+    centres = {name: pixels[_CENTRE[name]][0] for name in GLOBAL_CLASSES}
     linear = {"board": e.cTr.linear} | {n: f.linear[:, :2] for n, f in e.features.items()}
-    boxes = []
-    for cls, name in enumerate(GLOBAL_CLASSES):
-        centre = centres[_CENTRE[name]][0]
-        half = getattr(footprints, name).image_half(linear[name], R)
-        box = _clipped(cls, np.concatenate([centre - half, centre + half]), size)
-        boxes += [box] if box else []
-    return boxes
+    return _global_boxes(centres, linear, p[2], footprints, size)
 
 
 def attention_box(cal: Calibration, offset, size: tuple[int, int]) -> Box | None:
     """The eye-in-hand ROI box of one image, from its offset (eq. 12)."""
     corners = cal.J(np.asarray(offset, dtype=float)[None])[0]
-    return _clipped(0, np.concatenate([corners[:2], corners[2:]]), size)
+    return clip_box(0, np.concatenate([corners[:2], corners[2:]]), size)
+
+
+def _plane_jacobian(camera: CameraModel, point: np.ndarray, step: float = 1e-4) -> np.ndarray:
+    """``∂(u, v) / ∂(x, y)`` of the camera's projection at ``point`` (central differences)."""
+    d = np.array([[step, 0, 0], [-step, 0, 0], [0, step, 0], [0, -step, 0]])
+    uv = camera.project(point + d)
+    return np.column_stack([uv[0] - uv[1], uv[2] - uv[3]]) / (2 * step)
+
+
+def true_boxes(truth: ImageTruth, footprints: Footprints | None = None) -> list[Box]:
+    """The same boxes from the simulator's ground truth instead of the calibration: centres at
+    the true pixels (hidden targets dropped), sizes through the camera's local linear map;
+    the attention ROI is the projected square's box. For rendered pre-training sets and for
+    measuring the auto-labels."""
+    cam = truth.camera
+    size = (cam.width, cam.height)
+    if cam.name == EYE_IN_HAND:
+        box = clip_box(0, truth.roi_box(), size)
+        return [box] if box else []
+    pixels = truth.pixels()
+    seen = [n for n in GLOBAL_CLASSES if _CENTRE[n] not in truth.hidden]
+    centres = {n: pixels[_CENTRE[n]] for n in seen}
+    linear = {n: _plane_jacobian(cam, truth.points[_CENTRE[n]]) for n in seen}
+    return _global_boxes(centres, linear, truth.board[5], footprints or Footprints(), size)
 
 
 def autolabel(
@@ -117,4 +163,15 @@ def autolabel(
         out[EYE_TO_HAND][s.images[EYE_TO_HAND]] = global_boxes(cal, s.placement, footprints, eth)
         roi = attention_box(cal, s.offset, eih)
         out[EYE_IN_HAND][s.images[EYE_IN_HAND]] = [roi] if roi else []
+    return out
+
+
+def truth_labels(dataset: Dataset) -> dict[str, dict[str, list[Box]]]:
+    """:func:`true_boxes` for every image of a dataset with ground truth, in the shape of
+    :func:`autolabel`'s result."""
+    if not dataset.has_truth:
+        raise DatasetError(f"{dataset.root}: no ground truth (not a simulated dataset)")
+    out: dict[str, dict[str, list[Box]]] = {EYE_TO_HAND: {}, EYE_IN_HAND: {}}
+    for camera, image_id, sample in dataset.images():
+        out[camera][image_id] = true_boxes(sample.truth[camera])
     return out

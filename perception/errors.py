@@ -17,3 +17,7 @@ class DatasetError(PerceptionError, ValueError):
 
 class CalibrationError(PerceptionError, ValueError):
     """The labels cannot determine a calibration (too few, collinear, or inconsistent)."""
+
+
+class DetectorError(PerceptionError, ValueError):
+    """A detector, its checkpoint or its training data is missing, malformed or inconsistent."""

@@ -5,8 +5,10 @@ tests and benchmarks measure labels and calibrations against it. Nothing that a 
 reads it. Targets: in an eye-to-hand image the board origin O as a person sees it from above —
 the centre of the handle's top face, straight above O (which lies inside the handle) — and the
 top centres of the two feature structures (eq. 4);
-in an eye-in-hand image the four corners of a square around the fit's entry (eq. 5's ROI, the
-same square as the residual environment's oracle attention).
+in an eye-in-hand image the four corners of a square around the fit's entry (eq. 5's ROI): the
+one definition of the attention box, shared by the labels, the attention detector and the
+residual policy's oracle attention (``policy.observation.OracleAttention``), so that the crop a
+policy was trained on is the crop the detector gives it.
 """
 
 from __future__ import annotations
@@ -22,8 +24,9 @@ from workcell.scene import CAMERA_GEOM_GROUPS, EYE_IN_HAND, EYE_TO_HAND
 from workcell.spatial import Pose, quat_to_matrix
 from workcell.workcell import Workcell
 
-#: Half side (m) of the ROI square around the fit's entry.
-ROI_HALF = 0.012
+#: Half side (m) of the ROI square around the fit's entry: wide enough that the object in the
+#: hand stays inside it for goal errors up to the curriculum's 20 mm.
+ROI_HALF = 0.025
 ROI_CORNERS = ("roi_0", "roi_1", "roi_2", "roi_3")
 
 

@@ -21,6 +21,8 @@ import cv2
 import gymnasium as gym
 import numpy as np
 
+from perception.ground_truth import ROI_HALF
+from perception.localisation import pixel_box
 from policy.coarse_planner import CoarsePlan
 from policy.task_spec import TaskSpec
 from workcell.errors import ConfigError
@@ -49,9 +51,10 @@ class OracleAttention:
 
     The box is wide enough (±25 mm) that the object in the hand stays inside it for goal errors
     up to the curriculum's 20 mm, so the crop shows the fit *and* where the tool is against it.
+    Its half side is the ROI labels' and the attention detector's (``perception.ground_truth``).
     """
 
-    half: float = 0.025
+    half: float = ROI_HALF
 
     def roi(self, cell: Workcell, image: np.ndarray) -> tuple[int, int, int, int]:
         entry, _ = cell.fit_frames()
@@ -59,9 +62,7 @@ class OracleAttention:
         corners = entry.apply(np.array([[x, y, 0.0] for x in (-h, h) for y in (-h, h)]))
         uv = cell.camera(EYE_IN_HAND).project(corners)
         H, W = image.shape[:2]
-        u0, v0 = np.clip(np.floor(np.nanmin(uv, axis=0)), 0, [W - 2, H - 2]).astype(int)
-        u1, v1 = np.clip(np.ceil(np.nanmax(uv, axis=0)), [u0 + 2, v0 + 2], [W, H]).astype(int)
-        return int(u0), int(v0), int(u1), int(v1)
+        return pixel_box(np.concatenate([np.nanmin(uv, axis=0), np.nanmax(uv, axis=0)]), W, H)
 
 
 def attention_crop(image: np.ndarray, box: tuple[int, int, int, int], size: int) -> np.ndarray:

@@ -1,0 +1,120 @@
+"""Detector-based global perception (eq. 2–4) and local attention (eq. 5) for the skill graph.
+
+:class:`DetectorPose` is a pose source (the shape of ``policy.deployment.PoseSource``): the
+global detector's best board, feature_1 and feature_2 boxes on the eye-to-hand image, their
+centres mapped to the robot frame by the calibration's ``rTc`` (eq. 3), and
+``X_O = [x0', y0', z_con, rx_con, ry_con, atan2(y2 − y1, x2 − x1) − baseline]`` (eq. 4).
+:class:`DetectorAttention` is an attention source (``policy.observation.AttentionSource``):
+the attention detector's best ROI box on the eye-in-hand image, rounded out to whole pixels as
+the oracle's box is. Both live here because perception must not import policy; they match
+those protocols by shape. :func:`global_crop` is the part of the eye-to-hand image where the
+board's targets can appear: what the global detector looks at.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from perception.calibration import EyeToHandCalibration
+from perception.detector import Detector
+from perception.detector_targets import Detection
+from perception.errors import DetectorError
+from workcell.cameras import CameraModel
+from workcell.scene import EYE_TO_HAND
+from workcell.spatial import Pose
+from workcell.workcell import Workcell
+
+#: Farthest a global box's edge lies from the board origin (m): features at up to ~95 mm
+#: (pre-training's board variants) plus a box's half extent.
+BOARD_REACH = 0.11
+#: Heights (m) of the targets above the table: the feature tops to the handle's top.
+TARGET_HEIGHTS = (0.025, 0.06)
+#: A detection counts for eq. 3–4 and eq. 5 at or above this confidence.
+MIN_SCORE = 0.3
+
+
+def global_crop(camera: CameraModel, s_uncon, reach: float = BOARD_REACH) -> tuple[int, ...]:
+    """The image region ``(u0, v0, u1, v1)`` holding every target for placements in
+    ``S_uncon`` ``((x_lo, x_hi), (y_lo, y_hi), rz)``: the box around the workspace grown by
+    ``reach``, at the targets' heights, rounded out to a 32 px grid and kept in the image."""
+    (x0, x1), (y0, y1) = s_uncon[0], s_uncon[1]
+    corners = np.array(
+        [
+            [x, y, z]
+            for x in (x0 - reach, x1 + reach)
+            for y in (y0 - reach, y1 + reach)
+            for z in TARGET_HEIGHTS
+        ]
+    )
+    uv = camera.project(corners)
+    lo, hi = np.floor(uv.min(axis=0)), np.ceil(uv.max(axis=0))
+    size = np.minimum(32 * np.ceil((hi - lo) / 32), [camera.width, camera.height])
+    centre = (lo + hi) / 2
+    start = np.clip(np.round(centre - size / 2), 0, [camera.width, camera.height] - size)
+    return tuple(int(v) for v in (*start, *(start + size)))
+
+
+def pose_from_detections(
+    best: dict[str, Detection], cal: EyeToHandCalibration
+) -> np.ndarray | None:
+    """Eq. 3–4: the board's ``(x, y, rz)`` from the centres of its three boxes, or None when
+    one of them was not found."""
+    if any(n not in best for n in ("board", "feature_1", "feature_2")):
+        return None
+    c = {n: d.centre for n, d in best.items()}
+    return cal.localise(c["board"], c["feature_1"], c["feature_2"])[0]
+
+
+@dataclass
+class DetectorPose:
+    """Global perception from the global detector and the calibration (eq. 2–4)."""
+
+    detector: Detector
+    calibration: EyeToHandCalibration
+    min_score: float = MIN_SCORE
+    name: str = "detector"
+
+    def __post_init__(self) -> None:
+        if self.detector.cfg.view != "global":
+            raise DetectorError(f"pose needs the global detector, got {self.detector.cfg.view}")
+
+    def locate(self, image: np.ndarray) -> np.ndarray | None:
+        """``(x, y, rz)`` of the board in the base frame from an eye-to-hand image."""
+        best = self.detector.best_per_class(image, self.min_score)
+        return pose_from_detections(best, self.calibration)
+
+    def estimate(self, cell: Workcell, spec) -> Pose | None:
+        """``X_O`` (eq. 4) with the constrained part from the task spec; None if not found."""
+        xyrz = self.locate(cell.render(EYE_TO_HAND))
+        return None if xyrz is None else spec.board_pose(*map(float, xyrz))
+
+
+@dataclass
+class DetectorAttention:
+    """Local attention from the attention detector (eq. 5). When the ROI is not found, the
+    last box found is kept; before any, the whole image."""
+
+    detector: Detector
+    min_score: float = MIN_SCORE
+    last: tuple[int, int, int, int] | None = field(default=None, init=False)
+
+    def __post_init__(self) -> None:
+        if self.detector.cfg.view != "attention":
+            raise DetectorError(f"roi needs the attention detector, got {self.detector.cfg.view}")
+
+    def roi(self, cell: Workcell, image: np.ndarray) -> tuple[int, int, int, int]:
+        best = self.detector.best_per_class(image, self.min_score).get("roi")
+        H, W = image.shape[:2]
+        if best is not None:
+            self.last = pixel_box(best.box, W, H)
+        return self.last or (0, 0, W, H)
+
+
+def pixel_box(box, width: int, height: int) -> tuple[int, int, int, int]:
+    """A box rounded out to whole pixels inside the image, at least 2 px a side (as
+    ``policy.observation.OracleAttention`` rounds the projected square)."""
+    u0, v0 = np.clip(np.floor(box[:2]), 0, [width - 2, height - 2]).astype(int)
+    u1, v1 = np.clip(np.ceil(box[2:]), [u0 + 2, v0 + 2], [width, height]).astype(int)
+    return int(u0), int(v0), int(u1), int(v1)

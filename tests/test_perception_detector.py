@@ -1,0 +1,176 @@
+"""Fast unit tests of the detector's maths: box IoU and NMS against brute force, target
+encoding and decoding round trips, the input warp, the config and model-file refusals."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from perception.boxes import batched_nms, box_iou, nms
+from perception.detector import Detector
+from perception.detector_data import input_affine, warp_boxes
+from perception.detector_net import STRIDE, CenterNetLite, DetectorConfig
+from perception.detector_targets import decode, detection_loss, encode
+from perception.errors import DetectorError
+from perception.localisation import global_crop, pixel_box
+from workcell.cameras import CameraModel
+from workcell.spatial import Pose
+
+
+def random_boxes(rng: np.random.Generator, n: int) -> torch.Tensor:
+    lo = rng.uniform(0, 50, (n, 2))
+    return torch.tensor(np.concatenate([lo, lo + rng.uniform(0.5, 30, (n, 2))], 1))
+
+
+def iou_brute(a, b) -> float:
+    iw = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    ih = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = iw * ih
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000))
+def test_box_iou_matches_brute_force(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    a, b = random_boxes(rng, 5), random_boxes(rng, 7)
+    got = box_iou(a, b).numpy()
+    want = np.array([[iou_brute(x.tolist(), y.tolist()) for y in b] for x in a])
+    np.testing.assert_allclose(got, want, atol=1e-9)
+    np.testing.assert_allclose(np.diag(box_iou(a, a).numpy()), 1.0)
+
+
+def test_box_iou_of_known_boxes() -> None:
+    a = torch.tensor([[0.0, 0, 10, 10]])
+    b = torch.tensor([[5.0, 0, 15, 10], [20, 20, 30, 30], [0, 0, 0, 0]])
+    np.testing.assert_allclose(box_iou(a, b).numpy(), [[1 / 3, 0.0, 0.0]])
+
+
+def nms_brute(boxes: torch.Tensor, scores: torch.Tensor, t: float) -> list[int]:
+    """Keep a box iff no kept box with a higher score overlaps it by more than t."""
+    kept: list[int] = []
+    for i in sorted(range(len(scores)), key=lambda i: (-float(scores[i]), i)):
+        if all(iou_brute(boxes[i].tolist(), boxes[k].tolist()) <= t for k in kept):
+            kept.append(i)
+    return kept
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from([0.3, 0.5, 0.7]))
+def test_nms_matches_brute_force(seed: int, t: float) -> None:
+    rng = np.random.default_rng(seed)
+    boxes, scores = random_boxes(rng, 12), torch.tensor(rng.random(12))
+    assert nms(boxes, scores, t).tolist() == nms_brute(boxes, scores, t)
+
+
+def test_batched_nms_keeps_overlapping_boxes_of_other_classes() -> None:
+    boxes = torch.tensor([[0.0, 0, 10, 10], [1, 1, 11, 11], [0, 0, 10, 10]])
+    scores = torch.tensor([0.9, 0.8, 0.7])
+    kept = batched_nms(boxes, scores, torch.tensor([0, 0, 1]), 0.5)
+    assert kept.tolist() == [0, 2]
+    assert batched_nms(boxes[:0], scores[:0], torch.tensor([], dtype=torch.long), 0.5).numel() == 0
+
+
+def test_encoding_then_decoding_gives_the_boxes_back() -> None:
+    boxes = np.array([[10.3, 20.7, 30.1, 33.9], [60.0, 8.5, 71.25, 19.0], [5, 50, 12, 60]])
+    classes = np.array([0, 2, 1])
+    t = encode(boxes, classes, 3, (24, 20), STRIDE)
+    assert t["heat"].shape == (3, 20, 24) and t["mask"].sum() == 3
+    assert t["heat"].max() == 1.0 and (t["heat"] == 1.0).sum() == 3
+    # perfect outputs: logits that peak where the targets do
+    logits = torch.logit(torch.from_numpy(t["heat"]).clamp(1e-4, 1 - 1e-4))[None]
+    (dets,) = decode(
+        logits, torch.from_numpy(t["size"])[None], torch.from_numpy(t["offset"])[None], STRIDE
+    )
+    got = sorted(((d.cls, *d.box) for d in dets[:3]), key=lambda r: r[1])
+    want = sorted(((c, *b) for c, b in zip(classes, boxes, strict=True)), key=lambda r: r[1])
+    np.testing.assert_allclose(np.array(got), np.array(want, dtype=float), atol=1e-4)
+
+
+def test_encoding_skips_boxes_whose_centre_is_off_the_grid() -> None:
+    t = encode(np.array([[-20.0, 0, -10, 10], [0, 0, 0, 8]]), np.array([0, 0]), 1, (8, 8), STRIDE)
+    assert t["mask"].sum() == 0 and t["heat"].max() == 0
+
+
+def test_loss_is_lower_for_the_right_answer() -> None:
+    t = encode(np.array([[8.0, 8, 24, 20]]), np.array([0]), 1, (16, 16), STRIDE)
+    targets = {k: torch.from_numpy(v)[None] for k, v in t.items()}
+    right = (torch.logit(targets["heat"].clamp(1e-3, 1 - 1e-3)), targets["size"], targets["offset"])
+    wrong = (torch.zeros(1, 1, 16, 16), torch.zeros(1, 2, 16, 16), torch.zeros(1, 2, 16, 16))
+    assert detection_loss(right, targets)[0] < 0.2 * detection_loss(wrong, targets)[0]
+
+
+def test_input_affine_maps_the_crop_and_mirrors() -> None:
+    cfg = DetectorConfig("attention", ("roi",), (0, 0, 256, 256), (128, 128))
+    M = input_affine(cfg, shift=(4.0, -2.0))
+    np.testing.assert_allclose(M @ [4.0, -2.0, 1.0], [0, 0])
+    F = input_affine(cfg, flip=True)
+    boxes, _ = warp_boxes(np.array([[0.0, 0, 64, 32]]), np.array([0]), F, cfg.input_size)
+    np.testing.assert_allclose(boxes, [[96, 0, 128, 16]])
+    clipped, cls = warp_boxes(np.array([[-60.0, 0, 10, 10]]), np.array([0]), M, cfg.input_size)
+    assert len(clipped) == 0 and len(cls) == 0  # under MIN_VISIBLE of it is left
+
+
+def test_config_refuses_bad_values_and_round_trips() -> None:
+    for bad in (
+        dict(view="side"),
+        dict(classes=()),
+        dict(input_size=(100, 96)),
+        dict(crop=(10, 0, 5, 10)),
+        dict(width=6),
+    ):
+        kw = dict(view="global", classes=("a",), crop=(0, 0, 64, 64), input_size=(64, 64)) | bad
+        with pytest.raises(DetectorError):
+            DetectorConfig(**kw)
+    cfg = DetectorConfig.for_view("global", (96, 16, 544, 464))
+    assert cfg.input_size == (448, 448) and cfg.scale == (1.0, 1.0)
+    assert DetectorConfig.from_json(cfg.to_json()) == cfg
+    with pytest.raises(DetectorError, match="malformed"):
+        DetectorConfig.from_json({"view": "global"})
+
+
+def test_network_output_shapes() -> None:
+    cfg = DetectorConfig("global", ("a", "b", "c"), (0, 0, 96, 64), (96, 64), width=8)
+    heat, size, offset = CenterNetLite(cfg)(torch.rand(2, 3, 64, 96))
+    assert heat.shape == (2, 3, 16, 24) and size.shape == offset.shape == (2, 2, 16, 24)
+
+
+def test_model_file_round_trips_and_refuses_missing_or_corrupt(tmp_path) -> None:
+    cfg = DetectorConfig("attention", ("roi",), (0, 0, 64, 64), (64, 64), width=8)
+    det = Detector(cfg, meta={"note": "test"})
+    det.save(tmp_path / "m" / "model.pt")
+    back = Detector.load(tmp_path / "m")
+    assert back.cfg == cfg and back.meta == {"note": "test"}
+    image = np.random.default_rng(0).integers(0, 255, (64, 64, 3), dtype=np.uint8)
+    assert det.detect(image) == back.detect(image)
+    with pytest.raises(DetectorError, match="no such detector model"):
+        Detector.load(tmp_path / "absent")
+    (tmp_path / "bad.pt").write_bytes(b"not a torch file")
+    with pytest.raises(DetectorError, match="not a readable"):
+        Detector.load(tmp_path / "bad.pt")
+    torch.save({"schema": "other"}, tmp_path / "other.pt")
+    with pytest.raises(DetectorError, match="schema"):
+        Detector.load(tmp_path / "other.pt")
+
+
+def test_global_crop_holds_the_workspace_on_a_32_px_grid() -> None:
+    down = Pose(np.array([0.5, 0.0, 0.95]), np.diag([1.0, -1.0, -1.0]))
+    cam = CameraModel("eye_to_hand", 640, 480, 40.0, down)
+    s_uncon = ((0.325, 0.675), (-0.175, 0.175))
+    u0, v0, u1, v1 = global_crop(cam, s_uncon)
+    assert (u1 - u0) % 32 == 0 and (v1 - v0) % 32 == 0 and 0 <= u0 and u1 <= 640 and v1 <= 480
+    corners = [[x, y, 0.04] for x, y in itertools.product((0.3, 0.7), (-0.2, 0.2))]
+    uv = cam.project(np.array(corners))
+    assert np.all(uv >= [u0, v0]) and np.all(uv <= [u1, v1])
+
+
+def test_pixel_box_rounds_out_and_stays_in_the_image() -> None:
+    assert pixel_box((10.2, 5.7, 20.1, 30.0), 64, 48) == (10, 5, 21, 30)
+    assert pixel_box((-5.0, -5, 100, 100), 64, 48) == (0, 0, 64, 48)
+    assert pixel_box((63.5, 47.5, 63.6, 47.6), 64, 48) == (62, 46, 64, 48)
