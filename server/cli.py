@@ -148,7 +148,7 @@ def _recordings_info(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({**i.__dict__, "duration": i.duration}))
         return 0
-    state = "complete" if i.complete else ("truncated (writer killed?)" if i.truncated else "open")
+    state = {"truncated": "truncated (writer killed?)"}.get(i.state, i.state)
     print(f"{i.path}: {state}, {i.duration:.2f} s, {sum(i.counts.values())} messages")
     for topic, n in sorted(i.counts.items()):
         print(f"  {topic:28} {i.schemas.get(topic, ''):28} {n:7d}")
@@ -160,7 +160,7 @@ def _recordings_info(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from server.replay_view import replay
 
-    replay(Path(args.file), args.host, args.port)
+    replay(Path(args.file), args.host, args.port, args.progress)
     return 0
 
 
@@ -176,7 +176,9 @@ def _serve(args: argparse.Namespace) -> int:
         return 2
     record = None if args.no_record else args.home / "recordings"
     runner = JobRunner(args.home)
-    with LiveView(args.host, args.viser_port, TaskKind(args.task), args.speed, record) as view:
+    tasks_dir = args.home / "tasks"
+    live = LiveView(args.host, args.viser_port, TaskKind(args.task), args.speed, record, tasks_dir)
+    with live as view:
         app = create_app(runner, token=args.token, viser_port=view.server.get_port())
         print(f"cm4rasse dashboard on http://{args.host}:{args.port}  (3D view on port "
               f"{view.server.get_port()}; Ctrl-C to stop)", flush=True)  # fmt: skip
@@ -267,6 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("file")
     s.add_argument("--host", default="127.0.0.1")
     s.add_argument("--port", type=int, default=8080)
+    s.add_argument("--progress", choices=["bar", "json"], default="bar",
+                   help="json: print the state as JSON lines, stop when stdin closes")  # fmt: skip
     s.set_defaults(func=_replay)
 
     s = sub.add_parser("serve", help="the dashboard: REST API, pages, live 3D view (viser)")

@@ -3,7 +3,7 @@
 The workcell runs in its own process (:mod:`server.sim_process`); this process only draws its
 frames: the cell's meshes (sent once per task) posed from the streamed joint state, the panels
 and overlays of :mod:`server.panels`, and the controls that send commands back (pause, step,
-reset, place the board at random or at a pose, switch task, speed, run a trial).
+reset, place the board at random or at a pose, switch task, speed, run a trial, teach a task).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import viser
 from server.cell_scene import CellScene
 from server.panels import CameraPanels, TrialOverlays, WrenchPlot, skill_graph_markdown
 from server.sim_process import Frame, SimProcess
+from server.teach_panel import TeachPanel
 from workcell.scene import BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig
@@ -32,8 +33,9 @@ class LiveView:
         task: TaskKind = TaskKind.PEG,
         speed: float = 1.0,
         record_dir: Path | None = None,
+        tasks_dir: Path | None = None,
     ) -> None:
-        self.sim = SimProcess(str(task), speed, record_dir)
+        self.sim = SimProcess(str(task), speed, record_dir, tasks_dir)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.task, self.cell, self.scene = None, None, None
         self.last: Frame | None = None
@@ -64,6 +66,8 @@ class LiveView:
             tasks.on_update(lambda _: send("task", task=tasks.value))
             s = gui.add_slider("Speed (× real time)", 0.1, 4.0, 0.1, initial_value=speed)
             s.on_update(lambda _: send("speed", value=float(s.value)))
+        with gui.add_folder("Teach a task", expand_by_default=False):
+            self.teach = TeachPanel(gui, send)
         with gui.add_folder("Skill graph"):
             self._graph = gui.add_markdown(skill_graph_markdown("idle", ""))
         with gui.add_folder("Force / torque (last 10 s)"):
@@ -85,6 +89,7 @@ class LiveView:
         self.cell = Workcell(WorkcellConfig(scene=scene))
         self.scene = CellScene(self.server, self.cell)
         self.overlays = TrialOverlays(self.server.scene)
+        self.teach.attach(self.server.scene)
         self.task = task
 
     def _draw(self, f: Frame) -> None:
@@ -108,6 +113,7 @@ class LiveView:
             f"**object depth** {f.depth_mm:+.2f} mm · in hand: {f.in_hand}"
         )
         self._graph.content = skill_graph_markdown(f.node, f.outcome)
+        self.teach.show(f)
         self._pause.label = "Resume" if f.paused else "Pause"
         self.last = f
         self.frames_drawn += 1

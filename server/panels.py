@@ -41,6 +41,7 @@ class WrenchPlot:
                 ),
                 title=title,
                 aspect=2.0,
+                scales={"x": {"time": False}},
             )
             for name, title in (("F", "force (N)"), ("τ", "torque (N·m)"))
         ]

@@ -18,18 +18,22 @@ from policy.deployment import NoResidual, OraclePose, SafetyLimits, TrialContext
 from policy.observation import OracleAttention
 from policy.skill_graph import Event
 from policy.task_spec import load_builtin
+from policy.teaching import Teacher
 from policy.telemetry import event_logger
 from recordings import McapRecorder
 from server.sim_process import IMAGE_HZ, STREAM_HZ, Frame
 from workcell.controller import Setpoint
+from workcell.errors import ConfigError
 from workcell.probes import depth_below_entry
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, BoardMode, SceneConfig
+from workcell.spatial import Pose
 from workcell.telemetry import CellTelemetry
 from workcell.workcell import Workcell, WorkcellConfig
 
 IMMEDIATE = ("pause", "resume", "step", "speed", "stop")
 POLICY_TICKS = 24  # one 5 Hz policy step of the 120 Hz controller: what "step" advances
 PATH_POINTS = 40
+JOG_SPEED = (0.05, 0.5)  # m/s and rad/s: how fast the held pose follows a jog target
 
 
 class _Interrupt(Exception):
@@ -37,9 +41,10 @@ class _Interrupt(Exception):
 
 
 class SimLoop:
-    def __init__(self, commands, frames, task: str, speed: float, record_dir: Path | None):
+    def __init__(self, commands, frames, task, speed, record_dir=None, tasks_dir=None) -> None:
         self.commands, self.frames = commands, frames
         self.speed, self.record_dir = speed, record_dir
+        self.tasks_dir = Path(tasks_dir) if tasks_dir else None
         self.paused, self.running, self.in_trial, self.step_budget = False, True, False, 0
         self.pending: list[dict] = []  # commands that end a trial, applied after it unwinds
         self.rng = np.random.default_rng(0)
@@ -58,6 +63,8 @@ class SimLoop:
         self.spec = load_builtin(task)
         self.node, self.outcome = "idle", ""
         self.estimate, self.plan = None, None
+        self.teacher, self.message = Teacher(self.cell), ""
+        self.hold = self.jog_target = None
         self.recorder = None
         if self.record_dir is not None:
             stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -81,7 +88,7 @@ class SimLoop:
                     time.sleep(1.0 / STREAM_HZ)  # idle while paused: frame pacing only
                     self._resync()
                     continue
-                self.cell.step(Setpoint(self.cell.tcp_pose()), ticks=12)
+                self.cell.step(Setpoint(self._hold_pose()), ticks=12)
         finally:
             self.cell.close()
             if self.recorder is not None:
@@ -149,12 +156,52 @@ class SimLoop:
             self._load(str(cmd["task"]))
         elif op == "trial":
             self._trial()
+        else:
+            self._teach(cmd)
 
     def _random_pose(self) -> tuple[float, float, float]:
         return self.spec.s_uncon.sample(self.rng)
 
     def _clear_trial(self) -> None:
         self.node, self.outcome, self.estimate, self.plan = "idle", "", None, None
+        self.hold = self.jog_target = None
+
+    def _hold_pose(self) -> Pose:
+        """Where the idle robot is held: its pose, or a jog on its way to the jog target."""
+        if self.hold is None:
+            return self.cell.tcp_pose()
+        if self.jog_target is not None:
+            dt = 12 / self.cell.cfg.controller.rate_hz
+            self.hold = self.hold.toward(self.jog_target, JOG_SPEED[0] * dt, JOG_SPEED[1] * dt)
+        return self.hold
+
+    # ------------------------------------------------------------------ teaching
+    def _teach(self, cmd: dict) -> None:
+        """Jog, gripper, record a key pose, save the taught spec; answers in ``message``."""
+        op = cmd["op"]
+        try:
+            if op == "jog":
+                self.jog_target = Pose.from_xyzrpy(cmd["pose"])
+                self.hold = self.hold or self.cell.tcp_pose()
+                self.message = ""
+            elif op == "gripper":
+                self.cell.set_gripper(closed=bool(cmd["closed"]))
+            elif op == "record":
+                self.teacher.record(str(cmd["name"]))
+                self.message = f"recorded {cmd['name']}"
+            elif op == "save_spec":
+                self.message = f"saved {self._save_spec(str(cmd['name']))}"
+        except (ConfigError, KeyError, ValueError) as e:
+            self.message = f"error: {e}"
+
+    def _save_spec(self, name: str) -> Path:
+        if self.tasks_dir is None:
+            raise ConfigError("this session has no workspace to save task specs in")
+        if not name.replace("-", "").replace("_", "").isalnum():
+            raise ConfigError(f"task name {name!r}: use letters, digits, - and _")
+        path = self.tasks_dir / f"{name}.json"
+        self.teacher.spec(name).save(path)
+        return path
 
     # ------------------------------------------------------------------ a trial (Alg. 1)
     def _trial(self) -> None:
@@ -201,6 +248,9 @@ class SimLoop:
             depth_mm=1000 * depth_below_entry(cell),
             in_hand=cell.slip().in_hand,
             board=cell.board_pose().to_xyzrpy().tolist(),
+            tcp=cell.tcp_pose().to_xyzrpy().tolist(),
+            taught={k: v.to_xyzrpy().tolist() for k, v in self.teacher.poses.items()},
+            message=self.message,
             board_estimate=self.estimate,
             plan=self.plan,
         )

@@ -5,7 +5,8 @@ blanks the page (viser issue 524). Here the child process owns the ``Workcell``:
 time (or ``speed`` × real time), executes commands (pause, step, reset, place the board, switch
 task, run a trial of Alg. 1) and sends :class:`Frame` snapshots back — joint state, wrench,
 skill-graph node, plan overlays and, less often, camera images with the attention box. The
-parent only draws them.
+parent only draws them. Teaching (jog the tool, open/close the gripper, record key poses, save a
+task spec) goes through the same commands.
 """
 
 from __future__ import annotations
@@ -20,7 +21,10 @@ import numpy as np
 
 STREAM_HZ = 30.0  # state frames per second of wall time
 IMAGE_HZ = 3.0  # camera images per second of wall time
-OPS = ("pause", "resume", "step", "reset", "place", "task", "speed", "trial", "stop")
+OPS = (
+    "pause", "resume", "step", "reset", "place", "task", "speed", "trial", "stop",
+    "jog", "gripper", "record", "save_spec",
+)  # fmt: skip
 
 
 @dataclass
@@ -38,6 +42,9 @@ class Frame:
     depth_mm: float
     in_hand: bool
     board: list[float]  # true pose, xyzrpy
+    tcp: list[float]  # xyzrpy
+    taught: dict[str, list[float]] = field(default_factory=dict)  # key poses recorded so far
+    message: str = ""  # the answer to the last teaching command (saved file, or what is wrong)
     board_estimate: list[float] | None = None  # what n1 estimated in the current trial
     plan: dict[str, Any] | None = None  # X_g (xyzrpy), W, path (N × 3) of the current trial
     images: dict[str, np.ndarray] = field(default_factory=dict)
@@ -54,13 +61,19 @@ def command(op: str, **args: Any) -> dict:
 class SimProcess:
     """Parent side: start the child, send commands, receive the newest frames."""
 
-    def __init__(self, task: str, speed: float = 1.0, record_dir: Path | None = None) -> None:
+    def __init__(
+        self,
+        task: str,
+        speed: float = 1.0,
+        record_dir: Path | None = None,
+        tasks_dir: Path | None = None,
+    ) -> None:
         ctx = mp.get_context("spawn")
         self._commands = ctx.Queue()
         self._frames = ctx.Queue(maxsize=8)
         self.process = ctx.Process(
             target=_main,
-            args=(self._commands, self._frames, task, speed, record_dir),
+            args=(self._commands, self._frames, task, speed, record_dir, tasks_dir),
             name="cm4rasse-sim",
             daemon=True,
         )
@@ -90,8 +103,8 @@ class SimProcess:
             self.process.join(timeout=5.0)
 
 
-def _main(commands, frames, task: str, speed: float, record_dir: Path | None) -> None:
+def _main(commands, frames, task, speed, record_dir, tasks_dir) -> None:
     from server.sim_loop import SimLoop  # imported in the child only: MuJoCo lives here
 
     frames.cancel_join_thread()  # exit even if the viewer stopped reading (frames are disposable)
-    SimLoop(commands, frames, task, speed, record_dir).run()
+    SimLoop(commands, frames, task, speed, record_dir, tasks_dir).run()

@@ -3,15 +3,21 @@
 from __future__ import annotations
 
 import os
+import queue
 import socket
+import threading
 import time
 import urllib.request
 
 import numpy as np
 import pytest
 
+from policy.task_spec import TaskSpec, load_builtin
 from recordings import info
 from server.live_view import LiveView
+from server.sim_loop import SimLoop
+from server.sim_process import Frame, command
+from workcell.spatial import Pose
 
 pytestmark = pytest.mark.slow
 
@@ -92,3 +98,47 @@ def test_replay_scrubs_to_the_recorded_state(tmp_path) -> None:
         )
     with socket.socket() as s:
         s.bind(("127.0.0.1", port))
+
+
+def _frame(frames: queue.Queue, predicate, timeout: float = 60.0) -> Frame:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            f = frames.get(timeout=1.0)
+        except queue.Empty:
+            continue
+        if predicate(f):
+            return f
+    raise AssertionError("no frame satisfied the condition")
+
+
+def test_teaching_jogs_the_tool_records_key_poses_and_saves_a_spec(tmp_path) -> None:
+    commands, frames = queue.Queue(), queue.Queue()
+    loop = SimLoop(commands, frames, "peg", speed=20.0, tasks_dir=tmp_path)
+    thread = threading.Thread(target=loop.run, daemon=True)
+    thread.start()
+    try:
+        first = _frame(frames, lambda f: True)
+        board, spec = Pose.from_xyzrpy(first.board), load_builtin("peg")
+        commands.put(command("record", name="home"))
+        targets = {"bottleneck": board @ spec.key_poses["bottleneck"]}
+        targets["goal"] = Pose(targets["bottleneck"].p - [0, 0, 0.01], targets["bottleneck"].R)
+        targets["grasp"] = Pose(targets["bottleneck"].p + [0.02, 0, 0.02], targets["goal"].R)
+        for name, X in targets.items():
+            commands.put(command("jog", pose=X.to_xyzrpy().tolist()))
+            _frame(frames, lambda f, X=X: Pose.from_xyzrpy(f.tcp).distance(X)[0] < 5e-4)
+            commands.put(command("record", name=name))
+            _frame(frames, lambda f, n=name: n in f.taught)
+        commands.put(command("record", name="elbow"))
+        assert "unknown key pose" in _frame(frames, lambda f: f.message.startswith("error")).message
+        commands.put(command("save_spec", name="bad name!"))
+        _frame(frames, lambda f: "use letters" in f.message)
+        commands.put(command("save_spec", name="my_peg"))
+        _frame(frames, lambda f: f.message.startswith("saved"))
+    finally:
+        commands.put(command("stop"))
+        thread.join(timeout=30)
+    taught = TaskSpec.load(tmp_path / "my_peg.json")
+    for name, X in targets.items():
+        dp, dr = (board @ taught.key_poses[name]).distance(X)
+        assert dp < 1e-3 and dr < np.radians(0.5), name

@@ -185,3 +185,16 @@ def test_shift_to_point_moves_the_moment() -> None:
     w = np.array([0.0, 0.0, -10.0, 0.0, 0.0, 0.0])  # 10 N down at the sensor
     out = shift_to_point(w, np.eye(3), np.array([0.1, 0.0, 0.0]), np.zeros(3))
     np.testing.assert_allclose(out, [0, 0, -10.0, 0, 1.0, 0])
+
+
+def test_pose_toward_is_rate_limited_and_reaches_the_target() -> None:
+    a = Pose(np.zeros(3), np.eye(3))
+    b = Pose(np.array([0.1, 0.0, 0.0]), rotvec_to_matrix(np.array([0.0, 0.0, 1.0])))
+    step = a.toward(b, max_dp=0.01, max_dr=0.1)
+    dp, dr = a.distance(step)
+    assert abs(dp - 0.01) < 1e-12 and abs(dr - 0.1) < 1e-12
+    np.testing.assert_allclose(step.p, [0.01, 0.0, 0.0], atol=1e-12)
+    x = a
+    for _ in range(20):
+        x = x.toward(b, 0.01, 0.1)
+    np.testing.assert_allclose(x.matrix(), b.matrix(), atol=1e-12)

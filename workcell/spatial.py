@@ -128,6 +128,15 @@ class Pose:
         """Twist-like error ``target − self``: ``[Δp, rotvec(R_t R_selfᵀ)]`` in the parent frame."""
         return np.concatenate([target.p - self.p, matrix_to_rotvec(target.R @ self.R.T)])
 
+    def toward(self, target: Pose, max_dp: float, max_dr: float) -> Pose:
+        """At most ``max_dp`` (m) and ``max_dr`` (rad) of the way from here to ``target``,
+        along the straight line and the shortest rotation (a rate-limited jog)."""
+        e = self.error_to(target)
+        dp, dr = np.linalg.norm(e[:3]), np.linalg.norm(e[3:])
+        s_p = 1.0 if dp <= max_dp else max_dp / dp
+        s_r = 1.0 if dr <= max_dr else max_dr / dr
+        return Pose(self.p + s_p * e[:3], rotvec_to_matrix(s_r * e[3:]) @ self.R)
+
     def matrix(self) -> np.ndarray:
         T = np.eye(4)
         T[:3, :3] = self.R
