@@ -171,7 +171,7 @@ def _epoch(net, opt, sched, items, cfg: DetectorConfig, train: TrainConfig, epoc
         torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
         opt.step()
         sched.step()
-        for k, v in ({"loss": float(loss)} | parts).items():
+        for k, v in ({"loss": float(loss.detach())} | parts).items():
             sums[k] += v
         n += 1
     row = {k: v / max(n, 1) for k, v in sums.items()}

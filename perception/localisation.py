@@ -13,6 +13,7 @@ board's targets can appear: what the global detector looks at.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,31 +30,32 @@ from workcell.workcell import Workcell
 #: Farthest a global box's edge lies from the board origin (m): features at up to ~95 mm
 #: (pre-training's board variants) plus a box's half extent.
 BOARD_REACH = 0.11
-#: Heights (m) of the targets above the table: the feature tops to the handle's top.
-TARGET_HEIGHTS = (0.025, 0.06)
 #: A detection counts for eq. 3–4 and eq. 5 at or above this confidence.
 MIN_SCORE = 0.3
 
 
-def global_crop(camera: CameraModel, s_uncon, reach: float = BOARD_REACH) -> tuple[int, ...]:
+def global_crop(
+    to_pixel: Callable[[np.ndarray], np.ndarray],
+    image_size: tuple[int, int],
+    s_uncon,
+    reach: float = BOARD_REACH,
+) -> tuple[int, int, int, int]:
     """The image region ``(u0, v0, u1, v1)`` holding every target for placements in
-    ``S_uncon`` ``((x_lo, x_hi), (y_lo, y_hi), rz)``: the box around the workspace grown by
-    ``reach``, at the targets' heights, rounded out to a 32 px grid and kept in the image."""
+    ``S_uncon`` ``((x_lo, x_hi), (y_lo, y_hi), …)``: the workspace grown by ``reach``, mapped
+    by ``to_pixel`` (robot ``(x, y)`` → pixel: the calibration's ``cTr``, or a camera model at
+    the handle's height), rounded out to a 32 px grid and kept in the image."""
     (x0, x1), (y0, y1) = s_uncon[0], s_uncon[1]
-    corners = np.array(
-        [
-            [x, y, z]
-            for x in (x0 - reach, x1 + reach)
-            for y in (y0 - reach, y1 + reach)
-            for z in TARGET_HEIGHTS
-        ]
-    )
-    uv = camera.project(corners)
-    lo, hi = np.floor(uv.min(axis=0)), np.ceil(uv.max(axis=0))
-    size = np.minimum(32 * np.ceil((hi - lo) / 32), [camera.width, camera.height])
-    centre = (lo + hi) / 2
-    start = np.clip(np.round(centre - size / 2), 0, [camera.width, camera.height] - size)
+    corners = np.array([[x, y] for x in (x0 - reach, x1 + reach) for y in (y0 - reach, y1 + reach)])
+    uv = to_pixel(corners)
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    size = np.minimum(32 * np.ceil((hi - lo) / 32), image_size)
+    start = np.clip(np.round((lo + hi - size) / 2), 0, np.subtract(image_size, size))
     return tuple(int(v) for v in (*start, *(start + size)))
+
+
+def camera_to_pixel(camera: CameraModel, height: float) -> Callable[[np.ndarray], np.ndarray]:
+    """Robot ``(x, y)`` at ``height`` above the table → pixel, by the camera model."""
+    return lambda xy: camera.project(np.column_stack([xy, np.full(len(xy), height)]))
 
 
 def pose_from_detections(

@@ -126,8 +126,8 @@ def render_synthetic(
             sizes = {c: (cell.camera(c).width, cell.camera(c).height) for c in CAMERAS}
     collection = {"method": "synthetic", "config": cfg.to_json(), "boards": boards}
     dataset = Dataset(root, "synthetic", sizes, collection, samples)
-    dataset.save()
     export_all(dataset, truth_labels(dataset), VAL_FRACTION, cfg.seed)
+    dataset.save()  # last: a set with a manifest is complete
     return dataset
 
 

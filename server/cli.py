@@ -141,6 +141,47 @@ def _perception_step(args: argparse.Namespace) -> int:
     return 0
 
 
+def _detector_step(args: argparse.Namespace) -> int:
+    """``pretrain-detector``, ``train-detector``, ``eval-detector`` (detector_workflow)."""
+    import torch
+
+    from perception import detector_workflow as dw
+    from perception.dataset import Dataset
+    from perception.detector_train import TrainConfig
+    from perception.synthetic import SyntheticConfig
+    from policy.task_spec import load_builtin
+
+    torch.set_num_threads(args.threads)
+    if args.command == "eval-detector":
+        result = dw.evaluate_on_dataset(args.home, args.dataset, args.model, args.split,
+                                        args.calibration)  # fmt: skip
+        print(json.dumps(result) if args.json else json.dumps(result, indent=1))
+        return 0
+    task = args.task if args.command == "pretrain-detector" else None
+    task = task or Dataset.load(args.home / "datasets" / args.dataset).task
+    s = load_builtin(TaskKind(task)).s_uncon
+    s_uncon = ((s.x.lo, s.x.hi), (s.y.lo, s.y.hi), (s.rz.lo, s.rz.hi))
+    train = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed)
+
+    def report(row: dict) -> None:
+        if args.progress == "json":
+            print(json.dumps(row), flush=True)
+        else:
+            print(f"epoch {row['epoch']:3d}/{row['epochs']}  loss {row['loss']:.4f}  "
+                  f"{row['seconds']:.1f} s", file=sys.stderr)  # fmt: skip
+
+    common = dict(name=args.name, width=args.width, fresh=args.fresh, progress=report)
+    if args.command == "pretrain-detector":
+        synthetic = SyntheticConfig(samples=args.samples, boards=args.boards, seed=args.seed)
+        bottlenecks = {t: load_builtin(t).key_poses["bottleneck"] for t in TaskKind}
+        result = dw.pretrain(args.home, args.view, synthetic, train, s_uncon, bottlenecks, **common)
+    else:
+        result = dw.train_on_dataset(args.home, args.dataset, args.view, train, s_uncon,
+                                     args.init, **common)  # fmt: skip
+    print(json.dumps(result) if args.json else json.dumps(result, indent=1))
+    return 0
+
+
 def _recordings_info(args: argparse.Namespace) -> int:
     from recordings import info
 
@@ -257,6 +298,40 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--seed", type=int, default=0)
         if name == "autolabel":
             s.add_argument("--val-fraction", type=float, default=0.2)
+
+    views = ["global", "attention"]
+    for name, what in (
+        ("pretrain-detector", "pre-train a detector on a rendered, procedurally varied set"),
+        ("train-detector", "fine-tune (--init) or train a detector on a dataset's auto-labels"),
+        ("eval-detector", "P, R, mAP@.5, mAP@.5:.95 (pycocotools) and localisation error"),
+    ):
+        s = sub.add_parser(name, help=what)
+        s.add_argument("--json", action="store_true", help="one line of JSON")
+        s.add_argument("--threads", type=int, default=1, help="torch threads")
+        s.set_defaults(func=_detector_step)
+        if name == "eval-detector":
+            s.add_argument("--dataset", required=True, help="name under HOME/datasets")
+            s.add_argument("--model", required=True, help="name under HOME/models, or a path")
+            s.add_argument("--split", choices=["train", "val"], default="val")
+            s.add_argument("--calibration", default=None, help="calibration.json for eq. 3-4 "
+                           "(default: the dataset's)")  # fmt: skip
+            continue
+        s.add_argument("--view", choices=views, required=True)
+        s.add_argument("--epochs", type=int, default=30 if name == "pretrain-detector" else 60)
+        s.add_argument("--batch-size", type=int, default=8)
+        s.add_argument("--lr", type=float, default=2e-3)
+        s.add_argument("--seed", type=int, default=0)
+        s.add_argument("--width", type=int, default=16, help="channels at stride 4")
+        s.add_argument("--name", default=None, help="run name under HOME/models")
+        s.add_argument("--fresh", action="store_true", help="discard a previous run of the name")
+        s.add_argument("--progress", choices=["bar", "json"], default="bar")
+        if name == "pretrain-detector":
+            s.add_argument("--task", choices=tasks, default="peg", help="its S_uncon")
+            s.add_argument("--samples", type=int, default=2000, help="rendered samples")
+            s.add_argument("--boards", type=int, default=6, help="board variants")
+        else:
+            s.add_argument("--dataset", required=True, help="name under HOME/datasets")
+            s.add_argument("--init", default=None, help="pre-trained model (name or path)")
 
     s = sub.add_parser("recordings", help="inspect MCAP recordings")
     rsub = s.add_subparsers(dest="recordings_command", required=True)

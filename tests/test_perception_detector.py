@@ -17,7 +17,7 @@ from perception.detector_data import input_affine, warp_boxes
 from perception.detector_net import STRIDE, CenterNetLite, DetectorConfig
 from perception.detector_targets import decode, detection_loss, encode
 from perception.errors import DetectorError
-from perception.localisation import global_crop, pixel_box
+from perception.localisation import camera_to_pixel, global_crop, pixel_box
 from workcell.cameras import CameraModel
 from workcell.spatial import Pose
 
@@ -163,7 +163,7 @@ def test_global_crop_holds_the_workspace_on_a_32_px_grid() -> None:
     down = Pose(np.array([0.5, 0.0, 0.95]), np.diag([1.0, -1.0, -1.0]))
     cam = CameraModel("eye_to_hand", 640, 480, 40.0, down)
     s_uncon = ((0.325, 0.675), (-0.175, 0.175))
-    u0, v0, u1, v1 = global_crop(cam, s_uncon)
+    u0, v0, u1, v1 = global_crop(camera_to_pixel(cam, 0.06), (640, 480), s_uncon)
     assert (u1 - u0) % 32 == 0 and (v1 - v0) % 32 == 0 and 0 <= u0 and u1 <= 640 and v1 <= 480
     corners = [[x, y, 0.04] for x, y in itertools.product((0.3, 0.7), (-0.2, 0.2))]
     uv = cam.project(np.array(corners))
