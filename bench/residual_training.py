@@ -29,6 +29,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from policy.training import trailing_mean  # noqa: E402
+
 TARGET_E_R = 0.020  # m: the issue's goal, reached within 200 episodes
 COLOURS = {"ours": "tab:red", "b3": "tab:gray", "b4": "tab:blue", "b5": "tab:green"}
 LABELS = {"ours": "ours (attention)", "b3": "baseline 3 (pure RL)",
@@ -76,13 +78,6 @@ def run_summary(rows: list[dict], out: Path) -> dict:
     }
 
 
-def smooth(y: np.ndarray, k: int = 10) -> np.ndarray:
-    """Trailing mean over ``k`` episodes (as the paper's curves are smoothed)."""
-    c = np.cumsum(np.insert(y, 0, 0.0))
-    n = np.minimum(np.arange(1, len(y) + 1), k)
-    return (c[1:] - c[np.arange(1, len(y) + 1) - n]) / n
-
-
 def plot(curves: dict[str, list[list[dict]]], task: str, path: Path) -> None:
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
     for method, runs in curves.items():
@@ -90,7 +85,7 @@ def plot(curves: dict[str, list[list[dict]]], task: str, path: Path) -> None:
             ep = np.array([r["episode"] for r in rows])
             kw = {"color": COLOURS[method], "alpha": 0.85, "lw": 1.4,
                   "label": LABELS[method] if i == 0 else None}  # fmt: skip
-            a1.plot(ep, smooth(np.array([r["reward"] for r in rows])), **kw)
+            a1.plot(ep, trailing_mean(np.array([r["reward"] for r in rows])), **kw)
             a2.plot(ep, 1000 * np.array([r["E_r"] for r in rows]), **kw)
     a1.set(xlabel="episode", ylabel="episode reward (10-episode mean)", title=f"{task}: reward")
     a2.axhline(1000 * TARGET_E_R, color="k", ls=":", lw=1)

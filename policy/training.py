@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import gymnasium as gym
+import numpy as np
 import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
@@ -290,6 +291,16 @@ def summary(run: RunDir, model: SAC) -> dict:
         "replay_buffer_bytes_used": filled * per_step,
         "replay_buffer_bytes_allocated": buf.buffer_size * per_step,
     }
+
+
+def trailing_mean(y: np.ndarray, k: int = 10) -> np.ndarray:
+    """Mean over the last ``k`` episodes at each episode (fewer at the start), as Fig. 7 is
+    smoothed."""
+    y = np.asarray(y, dtype=float)
+    c = np.cumsum(np.insert(y, 0, 0.0))
+    i = np.arange(1, len(y) + 1)
+    n = np.minimum(i, k)
+    return (c[i] - c[i - n]) / n
 
 
 def set_threads(n: int) -> None:

@@ -218,7 +218,10 @@ def _serve(args: argparse.Namespace) -> int:
     record = None if args.no_record else args.home / "recordings"
     runner = JobRunner(args.home)
     tasks_dir = args.home / "tasks"
-    live = LiveView(args.host, args.viser_port, TaskKind(args.task), args.speed, record, tasks_dir)
+    live = LiveView(
+        args.host, args.viser_port, TaskKind(args.task), args.speed, record, tasks_dir,
+        runs_dir=args.home / "policies",
+    )  # fmt: skip
     with live as view:
         app = create_app(runner, token=args.token, viser_port=view.server.get_port())
         print(f"cm4rasse dashboard on http://{args.host}:{args.port}  (3D view on port "

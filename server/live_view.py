@@ -9,18 +9,27 @@ reset, place the board at random or at a pose, switch task, speed, run a trial, 
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 
 import mujoco
 import viser
 
 from server.cell_scene import CellScene
-from server.panels import CameraPanels, TrialOverlays, WrenchPlot, skill_graph_markdown
+from server.panels import (
+    CameraPanels,
+    TrainingCurves,
+    TrialOverlays,
+    WrenchPlot,
+    skill_graph_markdown,
+)
 from server.sim_process import Frame, SimProcess
 from server.teach_panel import TeachPanel
 from workcell.scene import BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig
+
+CURVES_EVERY_S = 5.0  # how often the training curves look for new episodes
 
 
 class LiveView:
@@ -34,20 +43,21 @@ class LiveView:
         speed: float = 1.0,
         record_dir: Path | None = None,
         tasks_dir: Path | None = None,
+        runs_dir: Path | None = None,
     ) -> None:
         self.sim = SimProcess(str(task), speed, record_dir, tasks_dir)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.task, self.cell, self.scene = None, None, None
         self.last: Frame | None = None
         self.frames_drawn = 0
-        self._build_gui(task, speed)
+        self._build_gui(task, speed, runs_dir)
         self._show_task(str(task))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="live-view", daemon=True)
         self._thread.start()
 
     # ------------------------------------------------------------------ gui
-    def _build_gui(self, task: TaskKind, speed: float) -> None:
+    def _build_gui(self, task: TaskKind, speed: float, runs_dir: Path | None) -> None:
         gui, send = self.server.gui, self.sim.send
         gui.add_markdown("### cm4rasse workcell (live)")
         self._status = gui.add_markdown("")
@@ -74,6 +84,10 @@ class LiveView:
             self.wrench_plot = WrenchPlot(gui)
         with gui.add_folder("Cameras"):
             self.cameras = CameraPanels(gui)
+        self.training = None
+        if runs_dir is not None:
+            with gui.add_folder("Residual training", expand_by_default=False):
+                self.training = TrainingCurves(gui, runs_dir)
 
     def _toggle_pause(self) -> None:
         paused = self.last is not None and self.last.paused
@@ -119,8 +133,12 @@ class LiveView:
         self.frames_drawn += 1
 
     def _run(self) -> None:
+        next_curves = 0.0
         while not self._stop.is_set():
             frames = self.sim.frames(timeout=0.2)
+            if self.training is not None and time.monotonic() >= next_curves:
+                next_curves = time.monotonic() + CURVES_EVERY_S
+                self.training.refresh()
             if not frames:
                 continue
             with self.server.atomic():

@@ -7,13 +7,16 @@ Pure drawing: callers hand in numbers and images; nothing here runs the simulato
 
 from __future__ import annotations
 
+import csv
 from collections import deque
+from pathlib import Path
 
 import cv2
 import numpy as np
 import viser
 
 from policy.observation import attention_crop
+from policy.training import trailing_mean
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND
 from workcell.spatial import Pose
 
@@ -82,6 +85,40 @@ class CameraPanels:
                 crop = attention_crop(eih, box, self.crop_size)
                 self.crop.image = cv2.resize(crop, (128, 128), interpolation=cv2.INTER_NEAREST)
             self.eye_in_hand.image = drawn
+
+
+class TrainingCurves:
+    """Reward (10-episode mean) and curriculum E_r of the most recently active training run."""
+
+    def __init__(self, gui: viser.GuiApi, runs_dir: Path | None) -> None:
+        self.runs_dir = runs_dir
+        self.caption = gui.add_markdown("no training run yet")
+        empty = (np.zeros(2), np.zeros(2))
+        series = ({"label": "episode"}, {"label": "value", "stroke": "#d62728", "width": 1.5})
+        self.plots = [
+            gui.add_uplot(empty, series, title=t, aspect=2.0, scales={"x": {"time": False}})
+            for t in ("episode reward (10-episode mean)", "curriculum E_r (mm)")
+        ]
+        self._seen: tuple[str, float] | None = None
+
+    def refresh(self) -> None:
+        """Redraw if the newest ``episodes.csv`` under ``runs_dir`` changed since last time."""
+        logs = sorted(self.runs_dir.glob("*/episodes.csv"), key=lambda p: p.stat().st_mtime)
+        if not logs or self._seen == (str(logs[-1]), logs[-1].stat().st_mtime):
+            return
+        path = logs[-1]
+        self._seen = (str(path), path.stat().st_mtime)
+        rows = list(csv.DictReader(path.open()))
+        if not rows:
+            return
+        ep = np.array([float(r["episode"]) for r in rows])
+        reward = np.array([float(r["reward"]) for r in rows])
+        self.plots[0].data = (ep, trailing_mean(reward))
+        self.plots[1].data = (ep, 1000 * np.array([float(r["E_r"]) for r in rows]))
+        ok = sum(int(r["success"]) for r in rows[-20:]) / len(rows[-20:])
+        self.caption.content = (
+            f"**{path.parent.name}** · episode {int(ep[-1])} · success (last 20) {ok:.2f}"
+        )
 
 
 def skill_graph_markdown(active: str, outcome: str) -> str:

@@ -142,3 +142,27 @@ def test_teaching_jogs_the_tool_records_key_poses_and_saves_a_spec(tmp_path) -> 
     for name, X in targets.items():
         dp, dr = (board @ taught.key_poses[name]).distance(X)
         assert dp < 1e-3 and dr < np.radians(0.5), name
+
+
+def test_training_curves_follow_the_newest_run(tmp_path) -> None:
+    import viser
+
+    from server.panels import TrainingCurves
+
+    run = tmp_path / "peg_ours_s0"
+    run.mkdir()
+    rows = ["episode,reward,length,success,E_r,E_r_next,wall_s,timesteps"]
+    rows += [f"{i},{-10 + i},50,{i % 2},{0.002 + 0.0005 * (i // 5)},0.002,{i},{50 * i}"
+             for i in range(1, 13)]  # fmt: skip
+    (run / "episodes.csv").write_text("\n".join(rows) + "\n")
+    server = viser.ViserServer(port=_free_port(), verbose=False)
+    try:
+        curves = TrainingCurves(server.gui, tmp_path)
+        curves.refresh()
+        ep, reward = curves.plots[0].data
+        _, E_r = curves.plots[1].data
+        assert list(ep) == list(range(1, 13)) and E_r[-1] == pytest.approx(3.0)
+        assert reward[-1] == pytest.approx(np.mean(np.arange(3, 13) - 10))  # trailing 10-mean
+        assert "peg_ours_s0" in curves.caption.content and "episode 12" in curves.caption.content
+    finally:
+        server.stop()
