@@ -6,7 +6,10 @@ hands node n4 to the agent: one
 ``step`` is one 5 Hz policy step of the contact-rich trajectory through the compliance
 controller, with the agent's action as the residual desired wrench ``F_d = a ⊙ F_max``
 (eq. 8). Observation: eq. 8's inputs, built by :class:`policy.observation.Observer`. Reward and
-termination: eq. 13 and c4; ``info["is_success"]`` is c4.
+termination: eq. 13 and c4; ``info["is_success"]`` is c4. The guidance term of eq. 13 measures
+the distance to the *true* goal, which the classroom knows (the simulator's board pose); the
+observation ``R_p`` is relative to the *planned* goal, which is all the robot knows. Guiding
+toward the planned goal would penalise exactly the correction the residual must learn.
 
 Classroom: the board fixtured at the taught pose. Semi-structured: a free board placed at random
 in ``S_uncon``. ``base=False`` removes the base policy's motion (the paper's baseline 3).
@@ -130,7 +133,8 @@ class InsertionEnv(gym.Env):
         cell, plan, spec = self.cell, self.ctx.plan, self.ctx.spec
         X, F = cell.tcp_pose(), cell.wrench()
         seated = aborted is None and seated_condition(X, F, plan, spec).holds
-        r = reward(X, plan.X_g, plan.W, F, spec.F_max, seated, self.cfg.weights)
+        X_g_true = spec.in_base("goal", OraclePose().estimate(cell, spec))
+        r = reward(X, X_g_true, plan.W, F, spec.F_max, seated, self.cfg.weights)
         terminated = seated or aborted is not None
         truncated = not terminated and self.steps >= self.cfg.max_steps
         info = {

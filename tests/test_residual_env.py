@@ -71,5 +71,9 @@ def test_the_right_residual_wrench_compensates_an_18_mm_goal_error(env) -> None:
     assert np.linalg.norm(offset) > 0.015 and np.allclose(env.ctx.plan.W[:2], E_r, atol=1e-3)
     action = np.zeros(6)
     action[:2] = offset[:2] / E_r
-    assert _episode(env, action, seed, E_r)["is_success"] and ground_truth_seated(env.cell)
+    info = _episode(env, action, seed, E_r)
+    assert info["is_success"] and ground_truth_seated(env.cell)
+    # Eq. 13's guidance is measured to the true goal (known in the classroom): ~0 when seated,
+    # although the planned goal is 18 mm away.
+    assert info["reward_terms"]["guide"] < 0.1
     assert not _episode(env, np.zeros(6), seed, E_r)["is_success"]
