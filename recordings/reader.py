@@ -48,6 +48,12 @@ class Info:
     def duration(self) -> float:
         return 0.0 if self.start is None else self.end - self.start
 
+    @property
+    def state(self) -> str:
+        """``complete``, ``truncated`` (its writer was killed) or ``open`` (still being written,
+        or killed at a chunk boundary)."""
+        return "complete" if self.complete else ("truncated" if self.truncated else "open")
+
 
 def _records(path: Path, info: Info) -> Iterator:
     try:

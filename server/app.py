@@ -7,6 +7,7 @@ server was started with one (binding anything but loopback requires it).
 
 from __future__ import annotations
 
+from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Annotated
 
@@ -15,14 +16,39 @@ from fastapi.responses import JSONResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.jobs import JobConflict, JobRunner, UnknownJob
-from server.schemas import ErrorMessage, JobInfo, JobList, JobRequest
+from server.recording_list import BadRecordingPath, NoSuchRecording, list_recordings, recording_path
+from server.replay_host import ReplayError, ReplayHost
+from server.schemas import (
+    ErrorMessage,
+    JobInfo,
+    JobList,
+    JobRequest,
+    RecordingList,
+    ReplayRequest,
+    ReplayState,
+)
 
 WEB_ASSETS = Path(__file__).resolve().parents[1] / "web_assets"
 MAX_BODY = 64 * 1024  # bytes: no job request is anywhere near this
 
 
-def create_app(runner: JobRunner, token: str | None = None, viser_port: int = 8080) -> FastAPI:
-    app = FastAPI(title="cm4rasse", version="0.2.0", description=__doc__.splitlines()[0])
+def create_app(
+    runner: JobRunner,
+    token: str | None = None,
+    viser_port: int = 8080,
+    replays: ReplayHost | None = None,
+) -> FastAPI:
+    """The app; ``replays`` serves the replay view (default: loopback, a port the OS picks)."""
+    replays = replays or ReplayHost()
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI):
+        yield
+        replays.close()
+
+    app = FastAPI(
+        title="cm4rasse", version="0.2.0", description=__doc__.splitlines()[0], lifespan=lifespan
+    )
 
     def authorised(x_cm4rasse_token: str | None = Header(default=None)) -> None:
         if token is not None and x_cm4rasse_token != token:
@@ -84,6 +110,33 @@ def create_app(runner: JobRunner, token: str | None = None, viser_port: int = 80
     def job_log(job_id: str) -> str:
         job_or_404(job_id)
         return runner.log(job_id)
+
+    @app.get("/api/recordings", response_model=RecordingList)
+    def recordings() -> RecordingList:
+        """Every MCAP file in the workspace with task, method, duration, outcome and state."""
+        return RecordingList(recordings=list_recordings(runner.home))
+
+    @app.post(
+        "/api/replay", response_model=ReplayState, dependencies=[Depends(authorised)],
+        responses={404: {"model": ErrorMessage}, 422: {"model": ErrorMessage}},
+    )  # fmt: skip
+    def open_replay(request: Annotated[ReplayRequest, Body()]) -> ReplayState:
+        """Replay a recording in the replay 3D view (replacing the one open); where it is served."""
+        try:
+            path = recording_path(runner.home, request.path)
+            return replays.open(path, request.path)
+        except NoSuchRecording as e:
+            raise HTTPException(404, str(e)) from None
+        except (BadRecordingPath, ReplayError) as e:
+            raise HTTPException(422, str(e)) from None
+
+    @app.get("/api/replay", response_model=ReplayState, responses={404: {"model": ErrorMessage}})
+    def replay_state() -> ReplayState:
+        """The open replay: its file, port, time, whether it plays."""
+        state = replays.state()
+        if state is None:
+            raise HTTPException(404, "no replay is open")
+        return state
 
     if WEB_ASSETS.is_dir():
         app.mount("/", StaticFiles(directory=WEB_ASSETS, html=True), name="web")

@@ -66,3 +66,40 @@ class JobList(BaseModel):
 
 class ErrorMessage(BaseModel):
     detail: str
+
+
+class RecordingSummary(BaseModel):
+    """One MCAP file of the workspace, from its metadata and summary."""
+
+    path: str  # relative to the workspace, as ``POST /api/replay`` takes it
+    size_bytes: int
+    modified: float
+    state: Literal["complete", "truncated", "open", "unreadable"]
+    kind: str | None = None  # evaluate, live, …
+    task: str | None = None
+    method: str | None = None
+    outcome: str | None = None
+    duration: float = 0.0
+    messages: int = 0
+    error: str | None = None  # why an unreadable file cannot be read
+
+
+class RecordingList(BaseModel):
+    recordings: list[RecordingSummary]
+
+
+class ReplayRequest(_Strict):
+    path: str = Field(min_length=1, max_length=1000, description="relative to the workspace")
+
+
+class ReplayState(BaseModel):
+    """The dashboard's replay: which file, where its 3D view is served, where it stands."""
+
+    path: str
+    port: int
+    duration: float
+    t: float  # seconds from the recording's start
+    playing: bool
+    speed: float
+    node: str
+    tcp: list[float]  # TCP position (m) in the drawn state

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 from fastapi.testclient import TestClient
 
+from recordings import McapRecorder, timestamp
 from server.app import create_app
 from server.jobs import JobRunner
 
@@ -99,3 +100,53 @@ def test_token_is_required_when_set(tmp_path) -> None:
         assert client.post("/api/jobs", json={"kind": "teach", "task": "peg"}).status_code == 401
         assert client.get("/api/jobs").status_code == 200
         assert client.get("/openapi.json").status_code == 200
+
+
+def _recording(path, session: dict[str, str], n: int = 50) -> bytes:
+    """A small finished recording (scalars only) with ``session`` metadata; its bytes."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with McapRecorder(path) as rec:
+        for i in range(n):
+            rec.log("/scalars", "cm4rasse.Scalars", 0.1 * i, {"timestamp": timestamp(0.1 * i),
+                                                              "values": {"i": i}})  # fmt: skip
+        rec.metadata("session", session)
+    return path.read_bytes()
+
+
+def test_recordings_are_listed_with_their_state_not_refused(api, tmp_path) -> None:
+    client, _ = api
+    meta = {"kind": "evaluate", "task": "gear", "method": "base", "outcome": "success"}
+    data = _recording(tmp_path / "recordings" / "eval" / "a.mcap", meta)
+    _recording(tmp_path / "elsewhere" / "deep" / "b.mcap", {"kind": "live", "task": "peg"})
+    (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
+    (tmp_path / "junk.mcap").write_bytes(b"no mcap here")
+    rows = {r["path"]: r for r in client.get("/api/recordings").json()["recordings"]}
+    assert set(rows) == {"recordings/eval/a.mcap", "elsewhere/deep/b.mcap", "cut.mcap", "junk.mcap"}
+    a = rows["recordings/eval/a.mcap"]
+    assert (a["state"], a["task"], a["method"], a["outcome"]) == ("complete", "gear", "base",
+                                                                  "success")  # fmt: skip
+    assert a["duration"] == pytest.approx(4.9) and a["messages"] == 50
+    assert rows["elsewhere/deep/b.mcap"]["kind"] == "live"
+    assert rows["cut.mcap"]["state"] == "truncated" and rows["cut.mcap"]["messages"] > 0
+    junk = rows["junk.mcap"]
+    assert junk["state"] == "unreadable" and "not an MCAP" in junk["error"]
+
+
+@pytest.mark.parametrize(
+    ("path", "status", "says"),
+    [
+        ("../outside.mcap", 422, "outside the workspace"),
+        ("/etc/passwd", 422, "outside the workspace"),
+        ("recordings/eval/a.json", 422, "not an MCAP"),
+        ("recordings/missing.mcap", 404, "no recording"),
+        ("recordings/eval/a.mcap", 422, "no /state messages"),  # real file, nothing to replay
+    ],
+)
+def test_replay_refuses_what_it_cannot_replay(api, tmp_path, path, status, says) -> None:
+    client, _ = api
+    _recording(tmp_path / "recordings" / "eval" / "a.mcap", {"task": "peg"})
+    (tmp_path / "recordings" / "eval" / "a.json").write_text("{}")
+    r = client.post("/api/replay", json={"path": path})
+    assert r.status_code == status and says in r.json()["detail"], r.text
+    assert client.get("/api/replay").status_code == 404  # nothing opened
+    assert client.post("/api/replay", json={"path": "x.mcap", "extra": 1}).status_code == 422

@@ -1,17 +1,22 @@
 """The dashboard in a real browser (Debian's Chromium driven by Playwright): the 3D view
 connects; a job started from the page reaches 100 % and shows its result; a long job is
-cancelled from the page. Screenshots go to $CM4RASSE_SCREENSHOTS (default: the test's tmp dir)."""
+cancelled from the page; a recorded trial is listed, replayed, played and scrubbed to the
+middle. Screenshots go to $CM4RASSE_SCREENSHOTS (default: the test's tmp dir)."""
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import threading
+import urllib.request
 from pathlib import Path
 
+import numpy as np
 import pytest
 import uvicorn
 
+from recordings import iter_messages
 from server.app import create_app
 from server.jobs import JobRunner
 from server.live_view import LiveView
@@ -32,10 +37,14 @@ def _free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def dashboard(tmp_path_factory):
+def home(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("home")
+
+
+@pytest.fixture(scope="module")
+def dashboard(home):
     if not Path(CHROMIUM).exists():
         pytest.fail("Debian's chromium is missing: `make test` installs it (apt-get)")
-    home = tmp_path_factory.mktemp("home")
     runner = JobRunner(home)
     with LiveView(port=_free_port(), record_dir=None) as view:
         app = create_app(runner, viser_port=view.server.get_port())
@@ -97,3 +106,75 @@ def test_cancel_from_the_page(dashboard, page, tmp_path) -> None:
     row.locator("text=Cancel").click(timeout=30000)
     row.locator("text=cancelled").wait_for(timeout=30000)
     page.screenshot(path=shots(tmp_path) / "dashboard_cancelled.png")
+
+
+CLICK_MS = 120000  # see the replay test
+
+
+def _replay_state(url: str) -> dict:
+    with urllib.request.urlopen(f"{url}/api/replay", timeout=10) as r:
+        return json.load(r)
+
+
+def _wait_for_replay(page, condition: str, arg=None, timeout: float = CLICK_MS) -> None:
+    """Wait until the page's replay state (``d``: t, duration, playing) satisfies ``condition``."""
+    page.wait_for_function(
+        f"(arg) => {{ const d = document.querySelector('#replay-state').dataset; "
+        f"return d.t !== undefined && ({condition}); }}",
+        arg=arg,
+        timeout=timeout,
+    )
+
+
+def _slider(frame, label: str):
+    """A viser slider by its label (the label's ``for`` names the slider)."""
+    return frame.locator(f"[id='{frame.locator('label', has_text=label).get_attribute('for')}']")
+
+
+def test_replay_a_recorded_trial_from_the_page_and_scrub_to_the_middle(
+    dashboard, page, home, tmp_path
+) -> None:
+    from server.cli import main
+
+    out = home / "recordings" / "eval"
+    argv = ["--home", str(home), "evaluate", "--task", "peg", "--trials", "1",
+            "--record", str(out), "--record-images"]  # fmt: skip
+    assert main(argv) == 0
+    (path,) = out.glob("*.mcap")
+    url = dashboard[0]
+    page.goto(url)
+    row = page.locator("#recordings tr", has_text=path.relative_to(home).as_posix())
+    row.locator("text=complete").wait_for(timeout=30000)
+    assert all(w in row.inner_text() for w in ("evaluate", "peg", "base", "success"))
+    row.get_by_role("button", name="Replay").click()
+    view = page.frame_locator("#replay-view")
+    view.get_by_text(f"Replay: {path.name}").wait_for(timeout=60000)
+    start = _replay_state(url)
+    assert start["t"] == 0.0 and not start["playing"] and start["duration"] > 5.0
+
+    # Software WebGL on two shared cores draws a frame or two per second, so a click can take
+    # seconds: play slowly, so that the pause lands before the end would pause it anyway.
+    _slider(view, "Speed").locator("xpath=following-sibling::div[1]//input").fill("0.2")
+    _wait_for_replay(page, "d.speed === '0.2'")
+    play = view.get_by_role("button", name="Play / pause")
+    play.click(timeout=CLICK_MS)
+    _wait_for_replay(page, "d.playing === 'true' && +d.t > 0.1")
+    play.click(timeout=CLICK_MS)
+    _wait_for_replay(page, "d.playing === 'false'")
+    duration = start["duration"]
+    assert 0.1 < _replay_state(url)["t"] < duration
+
+    timeline = _slider(view, "Time (s)")
+    box = timeline.bounding_box()
+    timeline.click(position={"x": box["width"] / 2, "y": box["height"] / 2}, timeout=CLICK_MS)
+    _wait_for_replay(page, "Math.abs(+d.t - arg / 2) < 0.03 * arg", arg=duration)
+    middle = _replay_state(url)
+    assert abs(middle["t"] - duration / 2) < 0.03 * duration and not middle["playing"]
+    # The scene moved: the arm is elsewhere than at the start, exactly where the file says.
+    assert np.linalg.norm(np.subtract(middle["tcp"], start["tcp"])) > 0.02
+    t0 = next(iter_messages(path, {"/state"})).time
+    tf = [e for e in iter_messages(path, {"/tf"}) if e.time <= t0 + middle["t"] + 1e-9][-1]
+    (tcp,) = [x["translation"] for x in tf.message["transforms"] if x["child_frame_id"] == "tcp"]
+    np.testing.assert_allclose(middle["tcp"], [tcp["x"], tcp["y"], tcp["z"]], atol=2e-5)
+    page.locator("#replay").scroll_into_view_if_needed()
+    page.screenshot(path=shots(tmp_path) / "dashboard_replay.png", full_page=True)
