@@ -211,6 +211,7 @@ def _serve(args: argparse.Namespace) -> int:
     from server.app import create_app
     from server.jobs import JobRunner
     from server.live_view import LiveView
+    from server.replay_host import ReplayHost
 
     if args.host not in ("127.0.0.1", "localhost", "::1") and not args.token:
         print(f"refusing to bind {args.host} without --token", file=sys.stderr)
@@ -223,7 +224,8 @@ def _serve(args: argparse.Namespace) -> int:
         runs_dir=args.home / "policies",
     )  # fmt: skip
     with live as view:
-        app = create_app(runner, token=args.token, viser_port=view.server.get_port())
+        replays = ReplayHost(args.host, args.replay_port)
+        app = create_app(runner, args.token, view.server.get_port(), replays)
         print(f"cm4rasse dashboard on http://{args.host}:{args.port}  (3D view on port "
               f"{view.server.get_port()}; Ctrl-C to stop)", flush=True)  # fmt: skip
         try:
@@ -355,6 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--host", default="127.0.0.1")
     s.add_argument("--port", type=int, default=8000, help="the dashboard and its API")
     s.add_argument("--viser-port", type=int, default=8080, help="the live 3D view")
+    s.add_argument("--replay-port", type=int, default=8081, help="the replay 3D view")
     s.add_argument("--token", default=None, help="required to bind a non-loopback address")
     s.add_argument("--task", choices=list(map(str, TaskKind)), default=str(TaskKind.PEG))
     s.add_argument("--speed", type=float, default=1.0, help="simulation speed (× real time)")
