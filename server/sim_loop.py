@@ -10,7 +10,6 @@ import queue
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from policy.coarse_planner import PlannerConfig
@@ -33,6 +32,7 @@ from workcell.workcell import Workcell, WorkcellConfig
 IMMEDIATE = ("pause", "resume", "step", "speed", "stop")
 POLICY_TICKS = 24  # one 5 Hz policy step of the 120 Hz controller: what "step" advances
 PATH_POINTS = 40
+PANEL_SIZE = (320, 240)  # the eye-to-hand panel is rendered at this size, not resized down
 JOG_SPEED = (0.05, 0.5)  # m/s and rad/s: how fast the held pose follows a jog target
 
 
@@ -267,7 +267,7 @@ class SimLoop:
         box = OracleAttention().roi(self.cell, eih)
         frame.attention_box = box
         frame.images = {
-            EYE_TO_HAND: cv2.resize(self.cell.render(EYE_TO_HAND), (320, 240)),
+            EYE_TO_HAND: self.cell.render(EYE_TO_HAND, *PANEL_SIZE),
             EYE_IN_HAND: eih,
         }
 
