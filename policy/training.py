@@ -261,10 +261,14 @@ def train(
     return result
 
 
+#: Settings a resumed run may change: how long it runs and how often it checkpoints.
+RESUMABLE_CHANGES = {"episodes": None, "checkpoint_every": None}
+
+
 def _check_same_config(path: Path, cfg: TrainConfig) -> None:
     if path.is_file():
         old = json.loads(path.read_text())
-        if {**old, "episodes": None} != {**cfg.to_json(), "episodes": None}:
+        if {**old, **RESUMABLE_CHANGES} != {**cfg.to_json(), **RESUMABLE_CHANGES}:
             raise ConfigError(
                 f"{path.parent} holds a run with another config; pass --fresh or another --out"
             )
