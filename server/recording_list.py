@@ -28,7 +28,10 @@ class NoSuchRecording(LookupError):
 def recording_path(home: Path, path: str) -> Path:
     """The file that ``path`` (relative to ``home``, or absolute inside it) names, checked."""
     root = Path(home).resolve()
-    target = (root / path).resolve()  # resolves ``..`` and symbolic links
+    try:
+        target = (root / path).resolve()  # resolves ``..`` and symbolic links
+    except (ValueError, OSError) as e:  # a NUL byte, a name too long
+        raise BadRecordingPath(f"{path!r} is not a usable path: {e}") from None
     if not target.is_relative_to(root):
         raise BadRecordingPath(f"{path!r} is outside the workspace")
     if target.suffix != SUFFIX:

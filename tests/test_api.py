@@ -139,6 +139,7 @@ def test_recordings_are_listed_with_their_state_not_refused(api, tmp_path) -> No
         ("/etc/passwd", 422, "outside the workspace"),
         ("recordings/eval/a.json", 422, "not an MCAP"),
         ("recordings/missing.mcap", 404, "no recording"),
+        ("a\x00.mcap", 422, "not a usable path"),
         ("recordings/eval/a.mcap", 422, "no /state messages"),  # real file, nothing to replay
     ],
 )
