@@ -240,16 +240,19 @@ def slip_monitor(ctx: TrialContext) -> None:
         )
 
 
-def deployment_graph(limits: SafetyLimits, base: bool = True) -> SkillGraph:
-    """Eq. A-1 with the deployment node bodies and the safety monitors."""
-    n4 = ContactRich(limits.cr_steps, base)
+def deployment_graph(limits: SafetyLimits, n4: ContactRich | None = None) -> SkillGraph:
+    """Eq. A-1 with the deployment node bodies and the safety monitors; ``n4`` replaces the
+    contact-rich node (a baseline's)."""
+    n4 = n4 or ContactRich(limits.cr_steps)
     nodes = [GlobalPerception(), Plan(), ContactFree(limits.cf_steps), n4]
     return SkillGraph(nodes, monitors=[force_monitor, slip_monitor])
 
 
-def deploy(ctx: TrialContext, subscribers: list[Subscriber] = (), base: bool = True) -> RunResult:
+def deploy(
+    ctx: TrialContext, subscribers: list[Subscriber] = (), n4: ContactRich | None = None
+) -> RunResult:
     """Alg. 1: run the deployment graph once from the cell's current state."""
-    graph = deployment_graph(ctx.limits, base)
+    graph = deployment_graph(ctx.limits, n4)
     for s in subscribers:
         graph.subscribe(s)
     return graph.run(ctx, clock=lambda: ctx.cell.time)

@@ -22,8 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
+from policy.baselines import OpenLoopInsertion, SpiralSearch
 from policy.coarse_planner import PlannerConfig
 from policy.deployment import (
+    ContactRich,
     NoResidual,
     OraclePose,
     Residual,
@@ -41,7 +43,8 @@ from workcell.task_geometry import TaskKind
 from workcell.telemetry import CellTelemetry
 from workcell.workcell import Workcell, WorkcellConfig
 
-METHODS = ("base", *RESIDUAL_METHODS)
+MODEL_FREE = ("base", "b1", "b2")  # the base policy alone, open-loop, spiral search
+METHODS = (*MODEL_FREE, *RESIDUAL_METHODS)
 POSE_SOURCES = ("oracle",)
 CELLS = ("semi_structured", "classroom")
 SEATED_TOLERANCE = 0.0005  # m: ground truth, along and across the fit's axis
@@ -68,8 +71,11 @@ class EvalConfig:
             raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
         if self.cell not in CELLS:
             raise ConfigError(f"cell must be one of {', '.join(CELLS)}, got {self.cell!r}")
-        if (self.method == "base") != (self.model is None):
-            raise ConfigError("a trained residual needs --model DIR, and the base policy none")
+        if (self.method in MODEL_FREE) != (self.model is None):
+            raise ConfigError(
+                f"methods {', '.join(RESIDUAL_METHODS)} need --model DIR; "
+                f"{', '.join(MODEL_FREE)} take none"
+            )
         if self.pose_source not in POSE_SOURCES:
             raise ConfigError(f"pose source must be one of {', '.join(POSE_SOURCES)}")
         if self.error_mm < 0 or self.trials < 1:
@@ -124,7 +130,7 @@ def run_trial(
     offset = 0.001 * cfg.error_mm * np.array([math.cos(direction), math.sin(direction), 0.0])
     limits = limits or SafetyLimits()
     residual = residual or NoResidual()
-    base = getattr(residual, "base", True)
+    n4 = contact_rich_node(cfg.method, limits, residual)
     ctx = TrialContext(cell, spec, OraclePose(), residual, PlannerConfig(), limits, offset,
                        pose_uncertainty=0.001 * cfg.error_mm)  # fmt: skip
     if cfg.record_dir:
@@ -134,7 +140,7 @@ def run_trial(
             telemetry = CellTelemetry(rec, every=cfg.record_every, images=cfg.record_images)
             cell.observers.append(telemetry)
             try:
-                result = deploy(ctx, subscribers=[event_logger(rec)], base=base)
+                result = deploy(ctx, subscribers=[event_logger(rec)], n4=n4)
             finally:
                 cell.observers.remove(telemetry)
             rec.metadata("session", {
@@ -143,7 +149,7 @@ def run_trial(
                 "error_mm": str(cfg.error_mm), "outcome": str(result.outcome),
             })  # fmt: skip
     else:
-        result = deploy(ctx, base=base)
+        result = deploy(ctx, n4=n4)
     outcome, reason = str(result.outcome), result.reason
     success = result.outcome == "success" and ground_truth_seated(cell)
     if result.outcome == "success" and not success:
@@ -169,7 +175,16 @@ def _cell(cfg: EvalConfig) -> Workcell:
     return Workcell(WorkcellConfig(scene=SceneConfig(task=cfg.task, board_mode=mode)))
 
 
+def contact_rich_node(method: str, limits: SafetyLimits, residual: Residual) -> ContactRich:
+    """n4 of a method: open-loop for baseline 1, no base motion for baseline 3."""
+    if method == "b1":
+        return OpenLoopInsertion(limits.cr_steps)
+    return ContactRich(limits.cr_steps, base=getattr(residual, "base", True))
+
+
 def _residual(cfg: EvalConfig) -> Residual:
+    if cfg.method == "b2":
+        return SpiralSearch()
     if cfg.model is None:
         return NoResidual()
     from policy.residual_agent import SacResidual  # torch + SB3 only when a model is used

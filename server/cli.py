@@ -256,7 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("evaluate", help="deployment trials in the semi-structured cell")
     s.add_argument("--task", choices=tasks, required=True)
-    s.add_argument("--method", choices=["base", *METHODS], default="base")
+    s.add_argument("--method", choices=["base", "b1", "b2", *METHODS], default="base")
     s.add_argument("--model", type=Path, default=None, help="run directory of a trained residual")
     s.add_argument("--cell", choices=["semi_structured", "classroom"], default="semi_structured")
     s.add_argument("--pose-source", default="oracle")
