@@ -106,6 +106,8 @@ def _head(c: int, n_out: int, bias: float = 0.0) -> nn.Sequential:
 
 #: Initial heatmap logit: a prior of 0.01 per cell, so that the focal loss starts stable.
 HEAT_PRIOR_LOGIT = -4.6
+#: Initial box size (cells): the size head starts from a typical box, not from nothing.
+SIZE_PRIOR = 4.0
 
 
 class CenterNetLite(nn.Module):
@@ -129,7 +131,7 @@ class CenterNetLite(nn.Module):
         )
         self.merge = nn.ModuleList([_conv(4 * c, 4 * c), _conv(2 * c, 2 * c), _conv(c, c)])
         self.heat = _head(c, len(cfg.classes), HEAT_PRIOR_LOGIT)
-        self.size = _head(c, 2)
+        self.size = _head(c, 2, SIZE_PRIOR)
         self.offset = _head(c, 2)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

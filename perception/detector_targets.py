@@ -4,7 +4,8 @@ A box of class ``k`` with centre ``c`` and size ``(w, h)`` (network input pixels
 the stride-``S`` grid, a Gaussian bump on heatmap channel ``k`` peaking at 1 in the cell that
 holds ``c / S`` (spread with the box: σ = 0.09 of its size in cells, at least half a cell), the
 size ``(w, h) / S`` and the sub-cell offset ``c / S − ⌊c / S⌋`` at that cell. The loss is the
-penalty-reduced focal loss on the heatmap plus L1 on size (weight 0.1) and offset at the centre
+penalty-reduced focal loss on the heatmap plus L1 on size (weight 0.5: our boxes are only
+2–15 cells, CenterNet's 0.1 is for larger ones) and offset at the centre
 cells, each normalised by the number of boxes. Decoding keeps the heatmap's local maxima (3 × 3),
 the best ``max_objects``, and boxes that survive class-wise NMS: eq. 2's
 ``[c_cate, x, y, w, h, c_con]`` per detection.
@@ -23,7 +24,7 @@ from perception.boxes import batched_nms
 #: Gaussian spread per box size (TTFNet's α = 0.54 over 6) and its floor, in grid cells.
 SIGMA_PER_SIZE = 0.09
 MIN_SIGMA = 0.5
-SIZE_WEIGHT = 0.1
+SIZE_WEIGHT = 0.5
 NMS_IOU = 0.5
 
 
@@ -88,7 +89,7 @@ def focal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 def detection_loss(
     outputs: tuple[torch.Tensor, torch.Tensor, torch.Tensor], targets: dict[str, torch.Tensor]
 ) -> tuple[torch.Tensor, dict[str, float]]:
-    """Total loss and its parts for a batch: heatmap focal + 0.1 · size L1 + offset L1."""
+    """Total loss and its parts for a batch: heatmap focal + 0.5 · size L1 + offset L1."""
     heat, size, offset = outputs
     mask = targets["mask"][:, None]
     n = targets["mask"].sum().clamp(min=1.0)

@@ -69,8 +69,10 @@ def _schedule(train: TrainConfig, steps: int) -> Callable[[int], float]:
     return factor
 
 
-def _initial(cfg: DetectorConfig, init: Path | None) -> CenterNetLite:
-    """A fresh network, or one with the weights of the detector at ``init``."""
+def _initial(cfg: DetectorConfig, init: Path | None, seed: int) -> CenterNetLite:
+    """A fresh network (initialised with ``seed``), or one with the weights of the detector at
+    ``init``."""
+    torch.manual_seed(seed)
     net = CenterNetLite(cfg)
     if init is None:
         return net
@@ -125,7 +127,7 @@ def train_detector(
     previous = _prepare(run_dir, record, fresh)
     if previous and previous.get("state") == "done":
         return previous["summary"]
-    net = _initial(cfg, init)
+    net = _initial(cfg, init, train.seed)
     opt = torch.optim.AdamW(net.parameters(), lr=train.lr, weight_decay=train.weight_decay)
     per_epoch = math.ceil(len(items) / train.batch_size)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, _schedule(train, train.epochs * per_epoch))

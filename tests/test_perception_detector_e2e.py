@@ -1,0 +1,117 @@
+"""The detectors end to end on rendered images, small: a tiny pre-training set rendered and
+trained on, fine-tuning on a staged task dataset's auto-labels until it overfits them, COCO
+evaluation by pycocotools, and DetectorPose / DetectorAttention in the cell; a killed run
+resumes, a changed one is refused."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from perception import workflow
+from perception.boxes import box_iou
+from perception.calibrate import CALIBRATION, Calibration
+from perception.calibration import wrap_angle
+from perception.collection import plan_collection, write_staged_dataset
+from perception.detector import Detector
+from perception.detector_data import Augment
+from perception.detector_train import CHECKPOINT, RUN, TrainConfig
+from perception.detector_workflow import evaluate_on_dataset, pretrain, train_on_dataset
+from perception.errors import DetectorError
+from perception.localisation import DetectorAttention, DetectorPose
+from perception.synthetic import SyntheticConfig
+from policy.observation import OracleAttention
+from policy.task_spec import load_builtin
+from workcell.scene import EYE_IN_HAND, BoardMode, SceneConfig
+from workcell.task_geometry import TaskKind
+from workcell.workcell import Workcell, WorkcellConfig
+
+pytestmark = pytest.mark.slow
+SPEC = load_builtin(TaskKind.PEG)
+S = SPEC.s_uncon
+S_UNCON = ((S.x.lo, S.x.hi), (S.y.lo, S.y.hi), (S.rz.lo, S.rz.hi))
+#: Placements of the task dataset: the middle of the workspace, so that few images suffice.
+NEAR_CENTRE = ((0.47, 0.53), (-0.03, 0.03), (-0.3, 0.3))
+STILL = Augment(shift=0.0, flip=False, brightness=0.0, contrast=0.0, colour=0.0, noise=0.0)
+
+
+@pytest.fixture(scope="module")
+def home(tmp_path_factory):
+    """A workspace with a pre-trained detector pair and a calibrated, auto-labelled dataset."""
+    torch.set_num_threads(1)
+    home = tmp_path_factory.mktemp("home")
+    bottlenecks = {t: load_builtin(t).key_poses["bottleneck"] for t in TaskKind}
+    tiny = SyntheticConfig(samples=4, boards=2)
+    for view in ("global", "attention"):
+        pretrain(home, view, tiny, TrainConfig(epochs=1, batch_size=2), S_UNCON, bottlenecks,
+                 width=8)  # fmt: skip
+    root = home / "datasets" / "task"
+    with Workcell(WorkcellConfig(scene=SceneConfig(board_mode=BoardMode.FREE))) as cell:
+        plan = plan_collection(NEAR_CENTRE, 6, 1, seed=0)
+        write_staged_dataset(root, cell, plan, SPEC.key_poses["bottleneck"])
+    workflow.label_simulated(root, k=6, sigma_px=0.5)
+    workflow.calibrate_dataset(root)
+    workflow.autolabel_dataset(root, val_fraction=0.0)
+    for view, epochs in (("global", 60), ("attention", 40)):
+        train = TrainConfig(epochs=epochs, batch_size=2, lr=5e-3, warmup=0.02, augment=STILL)
+        train_on_dataset(home, "task", view, train, S_UNCON, init=f"pretrained-{view}")
+    return home
+
+
+def test_fine_tuned_detectors_overfit_their_images(home) -> None:
+    for view in ("global", "attention"):
+        figures = evaluate_on_dataset(home, "task", f"task-{view}", split="train")
+        assert figures["images"] == 6
+        assert figures["recall"] == 1.0 and figures["mAP50"] > 0.9, (view, figures)
+        if view == "global":
+            loc = figures["localisation"]
+            assert loc["not_found"] == 0 and loc["max_mm"] < 5.0 and loc["max_deg"] < 3.0, loc
+
+
+def test_detector_pose_and_attention_in_the_cell(home) -> None:
+    cal = Calibration.load(home / "datasets" / "task" / CALIBRATION)
+    pose = DetectorPose(Detector.load(home / "models" / "task-global"), cal.eye_to_hand)
+    attention = DetectorAttention(Detector.load(home / "models" / "task-attention"))
+    plan = plan_collection(NEAR_CENTRE, 6, 1, seed=0)
+    with Workcell(WorkcellConfig(scene=SceneConfig(board_mode=BoardMode.FREE))) as cell:
+        x, y, rz = plan.placements[2]
+        cell.reset((x, y, rz))
+        X_O = pose.estimate(cell, SPEC)
+        assert X_O is not None
+        truth = cell.board_pose().to_xyzrpy()
+        got = X_O.to_xyzrpy()
+        assert np.hypot(*(got[:2] - truth[:2])) < 0.01
+        assert abs(np.degrees(wrap_angle(got[5] - truth[5]))) < 5.0
+        assert got[2] == pytest.approx(SPEC.board_pose(x, y, rz).p[2])
+        board = SPEC.board_pose(x, y, rz)
+        cell.teleport_tcp(board @ SPEC.key_poses["bottleneck"])
+        image = cell.render(EYE_IN_HAND)
+        got_box, want = attention.roi(cell, image), OracleAttention().roi(cell, image)
+        iou = box_iou(torch.tensor([got_box], dtype=float), torch.tensor([want], dtype=float))
+        assert float(iou[0, 0]) > 0.7, (got_box, want)
+    with pytest.raises(DetectorError, match="global detector"):
+        DetectorPose(attention.detector, cal.eye_to_hand)
+
+
+def test_a_killed_run_resumes_and_a_changed_one_is_refused(home) -> None:
+    run = home / "models" / "resume"
+    train = TrainConfig(epochs=2, batch_size=3, augment=STILL)
+    first = train_on_dataset(home, "task", "attention", train, S_UNCON, name="resume")
+    assert first["resumed_at_epoch"] == 0
+    # as if killed after epoch 1: the checkpoint of epoch 1, the run not done
+    state = torch.load(run / CHECKPOINT, weights_only=True)
+    state["epoch"] = 1
+    torch.save(state, run / CHECKPOINT)
+    (run / RUN).write_text((run / RUN).read_text().replace('"done"', '"running"'))
+    (run / "model.pt").unlink()
+    again = train_on_dataset(home, "task", "attention", train, S_UNCON, name="resume")
+    assert again["resumed_at_epoch"] == 1 and (run / "model.pt").exists()
+    assert train_on_dataset(home, "task", "attention", train, S_UNCON, name="resume") == again
+    with pytest.raises(DetectorError, match="other configs"):
+        other = TrainConfig(epochs=3, batch_size=3, augment=STILL)
+        train_on_dataset(home, "task", "attention", other, S_UNCON, name="resume")
+    (run / CHECKPOINT).write_bytes(b"\0" * 10)
+    (run / RUN).write_text((run / RUN).read_text().replace('"done"', '"running"'))
+    with pytest.raises(DetectorError, match="not a readable detector checkpoint"):
+        train_on_dataset(home, "task", "attention", train, S_UNCON, name="resume")
