@@ -32,24 +32,41 @@ class OpenLoopInsertion(ContactRich):
 class SpiralSearch:
     """Baseline 2's search as a residual: ``F_d = −K_cr · δ(t)`` moves the compliant tool by
     ``δ(t) = (p θ / 2π)(cos θ, sin θ)``, a spiral of pitch ``p`` swept at ``speed`` along its
-    arc, out to the exploration space W (where ``|F_d|`` reaches ``F_max``)."""
+    arc, out to the exploration space W (where ``|F_d|`` reaches ``F_max``). Once the tool has
+    dropped ``entered`` below the fit's entrance, the hole is found: the setpoint is moved to
+where the tool is, and held."""
 
     pitch: float = 0.0008  # m between turns: under the 1.26 mm lead-in, so no hole is skipped
-    speed: float = 0.004  # m/s along the spiral
+    speed: float = 0.008  # m/s along the spiral
+    entered: float = 0.002  # m below the entrance that counts as found
     name: str = "b2"
 
     def __post_init__(self) -> None:
-        self._steps = 0
+        self.reset()
 
     def reset(self) -> None:
-        self._steps = 0
+        self._steps, self._held = 0, None
 
     def act(self, ctx: TrialContext) -> np.ndarray:
-        dt = ctx.cell.cfg.ticks_per_policy_step / ctx.cell.cfg.controller.rate_hz
-        s = self.speed * dt * self._steps  # arc length so far
+        if self._held is None and _below_entrance(ctx) > self.entered:
+            # Found: hold the tool where it is (no lateral spring force against the walls).
+            self._held = (ctx.cell.tcp_pose().p - ctx.plan.X_g.p)[:2]
+        delta = self._held if self._held is not None else self._offset(ctx, self._steps)
         self._steps += 1
+        F_d = np.zeros(6)
+        F_d[:2] = -ctx.plan.K_cr[:2] * delta
+        return F_d
+
+    def _offset(self, ctx: TrialContext, step: int) -> np.ndarray:
+        dt = ctx.cell.cfg.ticks_per_policy_step / ctx.cell.cfg.controller.rate_hz
+        s = self.speed * dt * step  # arc length so far
         theta = math.sqrt(4.0 * math.pi * s / self.pitch)  # arc of r = pθ/2π is ≈ pθ²/4π
         r = min(self.pitch * theta / (2.0 * math.pi), float(np.min(ctx.plan.W[:2])))
-        F_d = np.zeros(6)
-        F_d[:2] = -ctx.plan.K_cr[:2] * r * np.array([math.cos(theta), math.sin(theta)])
-        return F_d
+        return r * np.array([math.cos(theta), math.sin(theta)])
+
+
+def _below_entrance(ctx: TrialContext) -> float:
+    """How far (m) the tool is below the planned entrance of the fit, along its axis."""
+    axis = ctx.plan.X_g.R[:, 2]
+    height_above_goal = -float(axis @ (ctx.cell.tcp_pose().p - ctx.plan.X_g.p))
+    return ctx.spec.fit.depth - height_above_goal

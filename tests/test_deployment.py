@@ -113,3 +113,24 @@ def test_ground_truth_needs_the_object_on_the_fit_axis(setup) -> None:
     beside = seat @ Pose(np.array([0.03, 0.0, 0.0002]), np.eye(3))
     cell.teleport_tcp(cell.tcp_for_object(beside))
     assert cell.slip().in_hand and not ground_truth_seated(cell)
+
+
+def _classroom(method: str, error_mm: float, trial: int = 1) -> dict:
+    """Trial ``trial`` (seed 3: error direction and placement fixed) in the classroom."""
+    from policy.evaluation import EvalConfig, evaluate
+
+    cfg = EvalConfig(task="peg", method=method, error_mm=error_mm, trials=trial + 1, seed=3,
+                     cell="classroom")  # fmt: skip
+    return evaluate(cfg)["trials"][trial]
+
+
+def test_baseline_1_open_loop_seats_a_right_pose_and_jams_on_a_wrong_one() -> None:
+    assert _classroom("b1", 0.0, trial=0)["success"]
+    wrong = _classroom("b1", 3.0, trial=0)
+    assert not wrong["success"] and wrong["outcome"] in {"timeout", "excessive_force"}
+
+
+def test_baseline_2_spiral_finds_a_hole_the_base_policy_misses() -> None:
+    assert not _classroom("base", 2.0)["success"]
+    found = _classroom("b2", 2.0)
+    assert found["success"], found["outcome"]
