@@ -9,6 +9,8 @@ axis-aligned half extents ``|A R(rz)| h``. Attention detector (eye-in-hand, eq. 
 the ROI box ``J [Δx, Δy, Δz, 1]`` of eq. 12. Boxes are clipped to the image; a box that keeps
 less than ``MIN_VISIBLE`` of its area is dropped. Every image is labelled this way, the
 manually labelled ones too: the fit averages many clicks and is the better label.
+:func:`true_boxes` gives the same boxes from the simulator's ground truth (rendered
+pre-training sets, test sets, and measuring the auto-labels).
 """
 
 from __future__ import annotations

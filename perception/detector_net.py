@@ -110,6 +110,17 @@ HEAT_PRIOR_LOGIT = -4.6
 SIZE_PRIOR = 4.0
 
 
+def _coordinates(x: torch.Tensor) -> torch.Tensor:
+    """Two channels holding each pixel's place in the input, −0.5 … 0.5 along u and v
+    (CoordConv): a tall object's top face lies off its silhouette's centre by a parallax that
+    grows with the distance from the image centre, which a translation-invariant network
+    cannot know."""
+    B, _, H, W = x.shape
+    u = torch.linspace(-0.5, 0.5, W, dtype=x.dtype).expand(B, 1, H, W)
+    v = torch.linspace(-0.5, 0.5, H, dtype=x.dtype)[:, None].expand(B, 1, H, W)
+    return torch.cat([u, v], 1)
+
+
 class CenterNetLite(nn.Module):
     """Backbone (strides 2–32), top-down path to stride 4, heatmap / size / offset heads.
 
@@ -122,7 +133,7 @@ class CenterNetLite(nn.Module):
         super().__init__()
         c = cfg.width
         self.cfg = cfg
-        self.down4 = nn.Sequential(_conv(3, c // 2, 2), _conv(c // 2, c, 2))
+        self.down4 = nn.Sequential(_conv(3 + 2, c // 2, 2), _conv(c // 2, c, 2))
         self.down8 = nn.Sequential(_conv(c, 2 * c, 2), _conv(2 * c, 2 * c))
         self.down16 = nn.Sequential(_conv(2 * c, 4 * c, 2), _conv(4 * c, 4 * c))
         self.down32 = nn.Sequential(_conv(4 * c, 4 * c, 2), _conv(4 * c, 4 * c))
@@ -135,7 +146,7 @@ class CenterNetLite(nn.Module):
         self.offset = _head(c, 2)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        f4 = self.down4(x)
+        f4 = self.down4(torch.cat([x, _coordinates(x)], 1))
         f8 = self.down8(f4)
         f16 = self.down16(f8)
         p = self.down32(f16)

@@ -1,0 +1,234 @@
+"""Table II: both detectors, pre-trained + fine-tuned vs from scratch, on a held-out set with
+distractors; board localisation error (eq. 3–4); training and inference time.
+
+1. For each of Table II's sizes, a task dataset of m placements × n offsets is staged with
+   scene variation (distractors, table, light, camera noise), labelled by the simulated
+   annotator on 8 images per camera, calibrated (eq. 10–12) and auto-labelled (20 % of the
+   placements held out).
+2. A held-out test set of fresh random placements, also varied, is labelled from the
+   simulator's ground truth.
+3. Each detector is pre-trained on a rendered, procedurally varied set (``cm4rasse
+   pretrain-detector``), then fine-tuned on each task dataset (``train-detector --init``);
+   the same training from scratch for comparison. All are evaluated on the one test set by
+   pycocotools (``eval-detector``); the global ones also localise the test boards with their
+   dataset's calibration. Detections of the models of the largest dataset on test images are
+   drawn to ``bench/results/detectors_{global,attention}.png``.
+
+Budgets (``BUDGETS``): the default is the full run (about 2 h of one core for pre-training
+and 8 min per fine-tuning of the 120-sample set); ``--small`` is a run of a few minutes. A run
+killed part-way resumes where it stopped when given the same ``--home``.
+
+    python bench/detectors.py [--small] [--home DIR] [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from perception import workflow
+from perception.autolabel import truth_labels
+from perception.calibrate import CALIBRATION, Calibration
+from perception.calibration import wrap_angle
+from perception.collection import plan_collection, write_staged_dataset
+from perception.dataset import Dataset
+from perception.detector import Detector
+from perception.detector_data import load_image
+from perception.detector_train import TrainConfig
+from perception.detector_workflow import (
+    ensure_synthetic,
+    evaluate_on_dataset,
+    pretrain,
+    synthetic_name,
+    train_on_dataset,
+)
+from perception.export import DETECTORS, export_coco
+from perception.synthetic import SyntheticConfig
+from policy.task_spec import load_builtin
+from workcell.scene import EYE_TO_HAND, BoardMode, SceneConfig
+from workcell.task_geometry import TaskKind
+from workcell.variation import SceneVariation
+from workcell.workcell import Workcell, WorkcellConfig
+
+#: Full: Table II's dataset sizes (10, 30, 60, 120, 180, 384 samples as placements × offsets)
+#: and the issue's 100 test placements; small: one size, a few minutes.
+BUDGETS = {
+    "full": dict(sizes=[(5, 2), (10, 3), (10, 6), (15, 8), (18, 10), (24, 16)], test=100,
+                 synthetic=2000, boards=8, pre_epochs=20, fine_epochs=60),
+    "small": dict(sizes=[(10, 3)], test=20, synthetic=240, boards=4, pre_epochs=10,
+                  fine_epochs=30),
+}  # fmt: skip
+COLOURS = [(0, 255, 0), (255, 60, 60), (60, 120, 255)]
+
+
+def s_uncon_of(task: TaskKind):
+    s = load_builtin(task).s_uncon
+    return ((s.x.lo, s.x.hi), (s.y.lo, s.y.hi), (s.rz.lo, s.rz.hi))
+
+
+def stage(home: Path, name: str, task: TaskKind, m: int, n: int, seed: int) -> Dataset:
+    """A varied staged dataset ``HOME/datasets/NAME`` (reused when it exists)."""
+    root = home / "datasets" / name
+    if (root / "dataset.json").exists():
+        return Dataset.load(root)
+    scene = SceneConfig(task=task, board_mode=BoardMode.FREE, distractors=6, table_textures=4)
+    plan = plan_collection(s_uncon_of(task), m, n, seed=seed)
+    bottleneck = load_builtin(task).key_poses["bottleneck"]
+    with Workcell(WorkcellConfig(scene=scene)) as cell:
+        return write_staged_dataset(root, cell, plan, bottleneck, seed, SceneVariation())
+
+
+def test_set(home: Path, task: TaskKind, points: int) -> Dataset:
+    """Fresh placements, one offset each, labelled from the ground truth, all in ``val``."""
+    dataset = stage(home, "test", task, points, 1, seed=1000)
+    boxes = truth_labels(dataset)
+    split = {s.id: "val" for s in dataset.samples}
+    for view, (camera, classes) in DETECTORS.items():
+        out = dataset.root / "export" / view / "coco"
+        export_coco(out, dataset, camera, classes, boxes[camera], split)
+    return dataset
+
+
+def draw(model: Path, dataset: Dataset, camera: str, out: Path, n: int = 4) -> None:
+    """Detections (confidence ≥ 0.3) on the first ``n`` test images, tiled into one PNG."""
+    detector = Detector.load(model)
+    tiles = []
+    for s in dataset.samples[:n]:
+        image = load_image(dataset.path(s.images[camera])).copy()
+        for d in detector.detect(image, 0.3):
+            u0, v0, u1, v1 = (round(c) for c in d.box)
+            cv2.rectangle(image, (u0, v0), (u1, v1), COLOURS[d.cls % 3], 1)
+            cv2.putText(image, f"{detector.cfg.classes[d.cls]} {d.score:.2f}", (u0, v0 - 3),
+                        cv2.FONT_HERSHEY_SIMPLEX, 0.35, COLOURS[d.cls % 3], 1)  # fmt: skip
+        tiles.append(image)
+    rows = [np.hstack(tiles[i : i + 2]) for i in range(0, len(tiles), 2)]
+    cv2.imwrite(str(out), cv2.cvtColor(np.vstack(rows), cv2.COLOR_RGB2BGR))
+
+
+def task_dataset(home: Path, task: TaskKind, m: int, n: int) -> tuple[str, dict]:
+    """Stage (or reuse), label (8 + 8 simulated clicks), calibrate and auto-label a task
+    dataset of m × n samples; its name and calibration figures."""
+    name = f"task-{m}x{n}"
+    reused = (home / "datasets" / name / "dataset.json").exists()
+    t0 = time.perf_counter()
+    dataset = stage(home, name, task, m, n, seed=0)
+    capture_s = None if reused else (time.perf_counter() - t0) / len(dataset.samples)
+    workflow.label_simulated(dataset.root, k=8)
+    calibration = workflow.calibrate_dataset(dataset.root)
+    workflow.autolabel_dataset(dataset.root)
+    return name, {"samples": m * n, "capture_s_per_sample": capture_s, "std": calibration["std"]}
+
+
+def calibration_floor(test: Dataset, calibration: Path) -> dict:
+    """Eq. 3–4 from the *true* pixels of the test images: the calibration's own share of the
+    localisation error (mean / max mm, mean / max °)."""
+    cal = Calibration.load(calibration).eye_to_hand
+    mm, deg = [], []
+    for s in test.samples:
+        t = s.truth[EYE_TO_HAND]
+        px = t.pixels()
+        x, y, rz = cal.localise(px["board_origin"], px["feature_1"], px["feature_2"])[0]
+        mm.append(1e3 * np.hypot(x - t.board[0], y - t.board[1]))
+        deg.append(abs(np.degrees(wrap_angle(rz - t.board[5]))))
+    return {"mean_mm": float(np.mean(mm)), "max_mm": float(np.max(mm)),
+            "mean_deg": float(np.mean(deg)), "max_deg": float(np.max(deg))}  # fmt: skip
+
+
+def run(home: Path, task: TaskKind, b: dict, threads: int) -> dict:
+    torch.set_num_threads(threads)
+    test = test_set(home, task, b["test"])
+    s_uncon = s_uncon_of(task)
+    bottlenecks = {t: load_builtin(t).key_poses["bottleneck"] for t in TaskKind}
+    synthetic = SyntheticConfig(samples=b["synthetic"], boards=b["boards"])
+    pre, fine = TrainConfig(epochs=b["pre_epochs"]), TrainConfig(epochs=b["fine_epochs"])
+    reused = (home / "datasets" / synthetic_name(synthetic) / "dataset.json").exists()
+    t = time.perf_counter()
+    ensure_synthetic(home, synthetic, s_uncon, bottlenecks)
+    render_s = None if reused else (time.perf_counter() - t) / synthetic.samples
+    datasets = dict(task_dataset(home, task, m, n) for m, n in b["sizes"])
+    for name, d in datasets.items():
+        d["calibration_floor"] = calibration_floor(test, home / "datasets" / name / CALIBRATION)
+    rows = []
+    for view in ("global", "attention"):
+        pre_run = pretrain(home, view, synthetic, pre, s_uncon, bottlenecks)
+        rows.append(_row(home, view, "pretrained only", None, f"pretrained-{view}", pre_run))
+        for name in datasets:
+            for label, init in (("pretrained + fine-tuned", f"pretrained-{view}"),
+                                ("from scratch", None)):  # fmt: skip
+                summary = train_on_dataset(home, name, view, fine, s_uncon, init=init)
+                model = f"{name}-{view}" + ("" if init else "-scratch")
+                rows.append(_row(home, view, label, name, model, summary))
+        largest = f"{list(datasets)[-1]}-{view}"
+        draw(home / "models" / largest, test, DETECTORS[view][0],
+             Path(f"bench/results/detectors_{view}.png"))  # fmt: skip
+    return {"task": str(task), "budget": b, "manual_labels_per_camera": 8,
+            "render_s_per_sample": render_s,
+            "datasets": datasets, "test_samples": len(test.samples), "rows": rows}  # fmt: skip
+
+
+def _row(home: Path, view: str, label: str, dataset: str | None, model: str, summary) -> dict:
+    """Table II's figures of one model on the test set; localisation with the calibration of
+    the dataset it was trained on (for the pre-trained one: of the largest task dataset)."""
+    names = sorted((home / "datasets").glob("task-*/calibration.json"))
+    cal = home / "datasets" / dataset / "calibration.json" if dataset else names[-1]
+    figures = evaluate_on_dataset(home, "test", model, "val", calibration=cal)
+    return {"view": view, "training": label, "dataset": dataset, "train_s": summary["seconds"],
+            "train_images": summary["images"], **figures}  # fmt: skip
+
+
+def table(result: dict) -> str:
+    lines = [
+        "| detector | training | data | P | R | mAP@.5 | mAP@.5:.95 | loc. mean / p95 / max (mm) | "
+        "rz mean / max (°) | not found | train (s) | infer (ms) |",
+        "|---|---|---|---:|---:|---:|---:|---|---|---:|---:|---:|",
+    ]
+    for r in result["rows"]:
+        loc = r.get("localisation")
+        pos = rz = found = "—"
+        if loc and loc["mean_mm"] is not None:
+            pos = f"{loc['mean_mm']:.2f} / {loc['p95_mm']:.2f} / {loc['max_mm']:.2f}"
+            rz = f"{loc['mean_deg']:.2f} / {loc['max_deg']:.2f}"
+        if loc:
+            found = f"{loc['not_found']} of {loc['boards']}"
+        lines.append(
+            f"| {r['view']} | {r['training']} | {r['dataset'] or 'rendered'} | "
+            f"{r['precision']:.3f} | {r['recall']:.3f} | "
+            f"{r['mAP50']:.3f} | {r['mAP50_95']:.3f} | {pos} | {rz} | {found} | "
+            f"{r['train_s']:.0f} | {r['inference_ms']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--task", choices=list(map(str, TaskKind)), default="peg")
+    ap.add_argument("--small", action="store_true", help="the few-minute budget")
+    ap.add_argument("--home", type=Path, default=None, help="workspace (default: a temp dir)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--out", type=Path, default=Path("bench/results/detectors.json"))
+    args = ap.parse_args()
+    budget = BUDGETS["small" if args.small else "full"]
+    with tempfile.TemporaryDirectory() as tmp:
+        result = run(args.home or Path(tmp), TaskKind(args.task), budget, args.threads)
+    result |= {"budget_name": "small" if args.small else "full", "threads": args.threads}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    print(table(result))
+    for name, d in result["datasets"].items():
+        f = d["calibration_floor"]
+        mm, deg = (
+            f"{f['mean_mm']:.2f} / {f['max_mm']:.2f}",
+            f"{f['mean_deg']:.2f} / {f['max_deg']:.2f}",
+        )
+        print(f"{name}: eq. 3-4 from the true pixels (the calibration alone): {mm} mm, {deg}°")
+
+
+if __name__ == "__main__":
+    main()
