@@ -35,7 +35,7 @@ from policy.deployment import (
 )
 from policy.methods import METHODS as RESIDUAL_METHODS
 from policy.task_spec import TaskSpec, load_builtin
-from policy.telemetry import event_logger
+from policy.telemetry import RecordedResidual, event_logger
 from recordings import McapRecorder
 from workcell.errors import ConfigError
 from workcell.scene import BoardMode, SceneConfig
@@ -139,6 +139,7 @@ def run_trial(
         ) as rec:
             telemetry = CellTelemetry(rec, every=cfg.record_every, images=cfg.record_images)
             cell.observers.append(telemetry)
+            ctx.residual = RecordedResidual(residual, rec)
             try:
                 result = deploy(ctx, subscribers=[event_logger(rec)], n4=n4)
             finally:

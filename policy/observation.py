@@ -83,6 +83,15 @@ class ObservationConfig:
             raise ConfigError("observation size must be ≥ 16 px and history ≥ 1 step")
 
 
+@dataclass(frozen=True)
+class Seen:
+    """The image the policy last saw and, for the attention crop, its box in the eye-in-hand
+    image (for recordings and viewers)."""
+
+    image: np.ndarray
+    box: tuple[int, int, int, int] | None
+
+
 class Observer:
     """Builds eq. 8's inputs step by step; keeps the wrench history of the current episode."""
 
@@ -90,6 +99,7 @@ class Observer:
         self.cfg = cfg
         self.attention = attention or OracleAttention()
         self._wrenches: deque[np.ndarray] = deque(maxlen=cfg.history)
+        self.last: Seen | None = None
 
     def space(self) -> gym.spaces.Dict:
         c, n = self.cfg.size, self.cfg.history
@@ -121,5 +131,8 @@ class Observer:
         image = cell.render(EYE_IN_HAND)
         s = self.cfg.size
         if self.cfg.image is ImageInput.RAW:
-            return cv2.resize(image, (s, s), interpolation=cv2.INTER_AREA)
-        return attention_crop(image, self.attention.roi(cell, image), s)
+            self.last = Seen(cv2.resize(image, (s, s), interpolation=cv2.INTER_AREA), None)
+        else:
+            box = self.attention.roi(cell, image)
+            self.last = Seen(attention_crop(image, box, s), box)
+        return self.last.image

@@ -41,6 +41,8 @@ from policy.observation import AttentionSource, ObservationConfig, Observer
 from policy.reward import PAPER_WEIGHTS, RewardWeights, reward
 from policy.skill_graph import Abort, Outcome, SkillGraph
 from policy.task_spec import load_builtin
+from policy.telemetry import log_residual, log_scalars
+from recordings import Recorder
 from workcell.errors import ConfigError
 from workcell.scene import EYE_IN_HAND, BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
@@ -71,9 +73,15 @@ class InsertionEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"]}
 
     def __init__(
-        self, cfg: EnvConfig | None = None, attention: AttentionSource | None = None, **kwargs
+        self,
+        cfg: EnvConfig | None = None,
+        attention: AttentionSource | None = None,
+        recorder: Recorder | None = None,
+        **kwargs,
     ) -> None:
         self.cfg = cfg or EnvConfig(**kwargs)
+        self.recorder = recorder  # residual actions and rewards, on the session clock
+        self.session_time = 0.0  # sim time of all earlier episodes (the recording's clock)
         self.observer = Observer(self.cfg.observation, attention)
         self.spec_task = load_builtin(self.cfg.task)
         mode = BoardMode.FIXTURED if self.cfg.mode == "classroom" else BoardMode.FREE
@@ -96,6 +104,7 @@ class InsertionEnv(gym.Env):
         rng = self.np_random
         spec = self.spec_task
         E_r = float((options or {}).get("E_r", self.cfg.E_r))
+        self.session_time += self.cell.time  # the reset below sets the cell's clock to 0
         if self.cfg.mode == "classroom":
             self.cell.reset()
         else:
@@ -142,7 +151,21 @@ class InsertionEnv(gym.Env):
             "abort": None if aborted is None else str(aborted),
             "reward_terms": {"guide": r.guide, "force": r.force, "success": r.success},
         }
+        if self.recorder is not None:
+            self._record(r)
         return self._observation(), float(r.total), terminated, truncated, info
+
+    @property
+    def clock(self) -> float:
+        """Sim time since the first episode began: monotonic across resets."""
+        return self.session_time + self.cell.time
+
+    def _record(self, r) -> None:
+        t, F_max = self.clock, self.ctx.spec.F_max
+        log_residual(self.recorder, t, "agent", self._action, self._action * F_max)
+        log_scalars(self.recorder, "/reward", t, {
+            "guide": r.guide, "force": r.force, "success": r.success, "total": r.total,
+        })  # fmt: skip
 
     def render(self) -> np.ndarray:
         return self.cell.render(EYE_IN_HAND)

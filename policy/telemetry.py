@@ -1,12 +1,20 @@
-"""Skill-graph events as recording messages: node changes, condition values, aborts, and the
-board pose that global perception estimated (beside the true one the cell logs)."""
+"""The policy's side of a recording: skill-graph events (node changes, condition values,
+aborts), the board pose global perception estimated (beside the true one the cell logs), the
+residual's actions with the attention crop and box it saw, rewards, the curriculum, progress and
+log lines of a training run."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
 
 from policy.skill_graph import Event, Subscriber
 from recordings import Recorder, timestamp
 from workcell.spatial import Pose
-from workcell.telemetry import frame_transform
+from workcell.telemetry import frame_transform, jpeg_image
+
+LOG_INFO = 2  # foxglove.Log level
 
 
 def _jsonable(v):
@@ -33,3 +41,67 @@ def event_logger(recorder: Recorder) -> Subscriber:
             )  # fmt: skip
 
     return log
+
+
+def log_scalars(recorder: Recorder, topic: str, t: float, values: dict[str, float]) -> None:
+    recorder.log(topic, "cm4rasse.Scalars", t, {
+        "timestamp": timestamp(t), "values": {k: float(v) for k, v in values.items()},
+    })  # fmt: skip
+
+
+def log_line(recorder: Recorder, t: float, message: str, name: str = "cm4rasse") -> None:
+    recorder.log("/log", "foxglove.Log", t, {
+        "timestamp": timestamp(t), "level": LOG_INFO, "message": message, "name": name,
+        "file": "", "line": 0,
+    })  # fmt: skip
+
+
+def log_residual(recorder: Recorder, t: float, policy: str, action, F_d) -> None:
+    """The residual's normalised action ``a`` and the wrench ``F_d = a ⊙ F_max`` it asked for."""
+    recorder.log("/residual", "cm4rasse.Residual", t, {
+        "timestamp": timestamp(t), "action": np.asarray(action, float).tolist(),
+        "wrench": np.asarray(F_d, float).tolist(), "policy": policy,
+    })  # fmt: skip
+
+
+def log_attention(recorder: Recorder, t: float, crop: np.ndarray, box) -> None:
+    """The attention crop the policy saw (JPEG) and its box on the eye-in-hand image."""
+    recorder.log("/camera/attention_crop", "foxglove.CompressedImage", t,
+                 jpeg_image(t, "attention_crop", crop))  # fmt: skip
+    u0, v0, u1, v1 = (float(v) for v in box)
+    corners = [(u0, v0), (u1, v0), (u1, v1), (u0, v1)]
+    red = {"r": 1.0, "g": 0.15, "b": 0.15, "a": 1.0}
+    recorder.log("/camera/eye_in_hand/attention", "foxglove.ImageAnnotations", t, {
+        "circles": [], "texts": [],
+        "points": [{"timestamp": timestamp(t), "type": 2, "points": [
+            {"x": x, "y": y} for x, y in corners], "outline_color": red, "thickness": 2.0}],
+    })  # fmt: skip
+
+
+@dataclass
+class RecordedResidual:
+    """Wraps a residual so that every action it takes (and, if it observes an attention crop,
+    what it saw) goes to ``recorder``; behaves exactly as the residual it wraps."""
+
+    inner: object
+    recorder: Recorder
+
+    @property
+    def name(self) -> str:
+        return self.inner.name
+
+    @property
+    def base(self) -> bool:
+        return getattr(self.inner, "base", True)
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def act(self, ctx) -> np.ndarray:
+        F_d = self.inner.act(ctx)
+        t = ctx.cell.time
+        log_residual(self.recorder, t, self.name, F_d / ctx.spec.F_max, F_d)
+        seen = getattr(getattr(self.inner, "observer", None), "last", None)
+        if seen is not None and seen.box is not None:
+            log_attention(self.recorder, t, seen.image, seen.box)
+        return F_d

@@ -34,6 +34,8 @@ from policy.methods import method
 from policy.observation import ObservationConfig
 from policy.residual_agent import MODEL_FILE, AgentConfig, PolicyCard, make_sac
 from policy.residual_env import EnvConfig, InsertionEnv
+from policy.telemetry import log_line, log_scalars
+from recordings import McapRecorder, Recorder
 from workcell.errors import ConfigError
 from workcell.task_geometry import TaskKind
 
@@ -162,9 +164,10 @@ class EpisodeLog(BaseCallback):
     """Per episode: a CSV row, TensorBoard scalars, progress; checkpoints; stop after N."""
 
     def __init__(self, run: RunDir, cfg: TrainConfig, curriculum: ErrorCurriculum,
-                 episodes: int, progress: Callable[[dict], None] | None) -> None:  # fmt: skip
+                 episodes: int, progress: Callable[[dict], None] | None,
+                 recorder: Recorder) -> None:  # fmt: skip
         super().__init__()
-        self.run, self.cfg, self.curriculum = run, cfg, curriculum
+        self.run, self.cfg, self.curriculum, self.recorder = run, cfg, curriculum, recorder
         self.episodes, self.saved_at, self.progress = episodes, episodes, progress
         self.t0 = time.monotonic()
         self.wall0 = 0.0
@@ -202,15 +205,44 @@ class EpisodeLog(BaseCallback):
         for k in ("reward", "length", "success", "E_r"):
             self.logger.record(f"episode/{k}", row[k])
         self.logger.dump(self.num_timesteps)
+        self._record(row)
         if self.progress:
             self.progress({**row, "progress": self.episodes / self.cfg.episodes})
 
+    def _record(self, row: dict) -> None:
+        """Curriculum state, progress and a log line of the episode, on the env's clock."""
+        t = self.training_env.envs[0].unwrapped.clock
+        rate = self.curriculum.success_rate
+        log_scalars(self.recorder, "/curriculum", t, {
+            "E_r": row["E_r"], "E_r_next": row["E_r_next"],
+            "success_rate": -1.0 if rate is None else rate,
+        })  # fmt: skip
+        log_scalars(self.recorder, "/progress", t, {
+            "episode": row["episode"], "progress": row["episode"] / self.cfg.episodes,
+        })  # fmt: skip
+        log_line(self.recorder, t, f"episode {row['episode']}: reward {row['reward']:.1f}, "
+                 f"success {row['success']}, E_r {1000 * row['E_r']:.1f} mm")  # fmt: skip
+
 
 # ---------------------------------------------------------------------- training
-def _env(cfg: TrainConfig, curriculum: ErrorCurriculum) -> DummyVecEnv:
-    return DummyVecEnv(
-        [lambda: Monitor(CurriculumWrapper(InsertionEnv(cfg.env_config()), curriculum))]
-    )
+def _env(
+    cfg: TrainConfig, curriculum: ErrorCurriculum, recorder: Recorder | None = None
+) -> DummyVecEnv:
+    def make() -> gym.Env:
+        env = InsertionEnv(cfg.env_config(), recorder=recorder)
+        return Monitor(CurriculumWrapper(env, curriculum))
+
+    return DummyVecEnv([make])
+
+
+def _recorder(run: RunDir, cfg: TrainConfig, start_episode: int) -> McapRecorder:
+    """This session's recording: one file per start (an MCAP file cannot be appended to)."""
+    rec = McapRecorder(run.root / f"training-{start_episode:05d}.mcap")
+    rec.metadata("session", {
+        "kind": "train", "task": str(cfg.task), "method": cfg.method, "seed": str(cfg.seed),
+        "start_episode": str(start_episode), "episodes": str(cfg.episodes),
+    })  # fmt: skip
+    return rec
 
 
 def train(
@@ -224,8 +256,9 @@ def train(
             shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
     _check_same_config(run.root / "config.json", cfg)
     curriculum = ErrorCurriculum(cfg.curriculum)
-    env = _env(cfg, curriculum)
     state = run.checkpoint_state()
+    recorder = _recorder(run, cfg, 0 if state is None else state["episodes"])
+    env = _env(cfg, curriculum, recorder)
     if state is None:
         model = make_sac(env, cfg.sized_agent(), cfg.seed)
         episodes, wall0 = 0, 0.0
@@ -239,7 +272,7 @@ def train(
         run.truncate_csv(episodes)
         wall0 = _last_wall(run)
     model.set_logger(configure(str(run.root / "tb"), ["tensorboard"]))
-    log = EpisodeLog(run, cfg, curriculum, episodes, progress)
+    log = EpisodeLog(run, cfg, curriculum, episodes, progress, recorder)
     log.wall0 = wall0
     if episodes < cfg.episodes:
         model.learn(total_timesteps=10**9, callback=log, reset_num_timesteps=state is None)
@@ -256,6 +289,7 @@ def train(
         final_E_r=curriculum.E_r,
     ).save(run.root)  # fmt: skip
     env.close()
+    recorder.close()
     result = summary(run, model)
     _write_atomic(run.root / "summary.json", json.dumps(result, indent=2) + "\n")
     return result

@@ -1,9 +1,10 @@
 """Message schemas of a cm4rasse recording (JSON Schema; messages are JSON-encoded).
 
 Foxglove's well-known schemas are used where one exists — ``foxglove.FrameTransform``,
-``foxglove.CompressedImage``, ``foxglove.Log`` — so that a file opens in Foxglove with transforms,
-images and logs without conversion; the project's own messages (wrench, joint state, skill-graph
-events, controller setpoints, scalars) are plain JSON objects that Foxglove plots by field.
+``foxglove.CompressedImage``, ``foxglove.ImageAnnotations`` (the attention box),
+``foxglove.Log`` — so that a file opens in Foxglove with transforms, images, boxes and logs
+without conversion; the project's own messages (wrench, joint state, skill-graph events,
+controller setpoints, residual actions, scalars) are plain JSON objects that Foxglove plots.
 """
 
 from __future__ import annotations
@@ -51,6 +52,32 @@ _FRAME_TRANSFORM = {
         "rotation": _QUAT,
     },
     "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
+}
+
+_COLOR = {
+    "type": "object",
+    "properties": {k: {"type": "number", "minimum": 0, "maximum": 1} for k in "rgba"},
+    "required": list("rgba"),
+}
+_POINTS_ANNOTATION = {  # foxglove.PointsAnnotation; type 2 = LINE_LOOP
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "type": {"type": "integer", "minimum": 0, "maximum": 4},
+        "points": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {"x": {"type": "number"}, "y": {"type": "number"}},
+                "required": ["x", "y"],
+            },
+        },
+        "outline_color": _COLOR,
+        "outline_colors": {"type": "array", "items": _COLOR},
+        "fill_color": _COLOR,
+        "thickness": {"type": "number", "minimum": 0},
+    },
+    "required": ["timestamp", "type", "points", "outline_color", "thickness"],
 }
 
 SCHEMAS: dict[str, dict] = {
@@ -109,6 +136,19 @@ SCHEMAS: dict[str, dict] = {
             "node": {"type": "string"},
             "data": {"type": "object"},
         },
+    ),
+    "foxglove.ImageAnnotations": _obj(
+        "foxglove.ImageAnnotations",
+        {
+            "circles": {"type": "array", "maxItems": 0},
+            "points": {"type": "array", "items": {"$ref": "#/$defs/PointsAnnotation"}},
+            "texts": {"type": "array", "maxItems": 0},
+        },
+    )
+    | {"$defs": {"PointsAnnotation": _POINTS_ANNOTATION}},
+    "cm4rasse.Residual": _obj(
+        "cm4rasse.Residual",
+        {"timestamp": _TIME, "action": _NUMBERS, "wrench": _NUMBERS, "policy": {"type": "string"}},
     ),
     "cm4rasse.Scalars": _obj(
         "cm4rasse.Scalars",

@@ -13,11 +13,11 @@ import textwrap
 import time
 
 import cv2
-import jsonschema
 import mujoco
 import numpy as np
 import orjson
 import pytest
+from conftest import validate_mcap
 from mcap.reader import make_reader
 
 from policy.coarse_planner import PlannerConfig
@@ -106,17 +106,9 @@ def test_decoded_images_and_poses_equal_the_cell(recorded_trial) -> None:
 @pytest.mark.slow
 def test_file_validates_with_summary_and_schemas(recorded_trial) -> None:
     path, _, _ = recorded_trial
+    assert validate_mcap(path)
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        assert summary is not None and summary.statistics.message_count > 0
-        validators = {}
-        for schema, _channel, message in reader.iter_messages():
-            if schema.id not in validators:
-                parsed = json.loads(schema.data)
-                jsonschema.Draft202012Validator.check_schema(parsed)
-                validators[schema.id] = jsonschema.Draft202012Validator(parsed)
-            validators[schema.id].validate(json.loads(message.data))
+        summary = make_reader(f).get_summary()
     assert {s.name for s in summary.schemas.values()} <= set(SCHEMAS)
 
 

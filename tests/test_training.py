@@ -12,11 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import validate_mcap
 
 from policy.evaluation import EvalConfig, evaluate
 from policy.observation import ImageInput
 from policy.residual_agent import AgentConfig, PolicyCard, SacResidual
 from policy.training import TrainConfig, train
+from recordings import iter_messages
 from workcell.errors import ConfigError
 
 pytestmark = pytest.mark.slow
@@ -39,10 +41,23 @@ def test_short_run_writes_logs_checkpoint_and_a_deployable_model(tmp_path: Path)
     assert summary["episodes"] == 3 and summary["replay_buffer_bytes_used"] > 0
     card = PolicyCard.load(tmp_path)
     assert card.method == "ours" and card.observation["image"] == ImageInput.ATTENTION
-    # The trained residual plugs into deployment and acts within F_max.
+    # The run is recorded: every step's residual action and reward, every episode's curriculum
+    # state, progress and log line, on a clock that runs on across episodes.
+    counts = validate_mcap(tmp_path / "training-00000.mcap")
+    steps = sum(int(r["length"]) for r in rows)
+    assert counts["/residual"] == counts["/reward"] == steps
+    assert counts["/curriculum"] == counts["/progress"] == counts["/log"] == 3
+    times = [e.time for e in iter_messages(tmp_path / "training-00000.mcap", {"/reward"})]
+    assert np.all(np.diff(times) > 0)
+    # The trained residual plugs into deployment; a recorded trial holds what it did and saw.
     result = evaluate(EvalConfig(task="peg", method="ours", model=str(tmp_path), trials=1,
-                                 cell="classroom"))  # fmt: skip
-    assert result["trials"][0]["outcome"] in {"success", "timeout", "excessive_force", "slip"}
+                                 cell="classroom", record_dir=str(tmp_path / "rec")))  # fmt: skip
+    trial = result["trials"][0]
+    assert trial["outcome"] in {"success", "timeout", "excessive_force", "slip"}
+    (path,) = (tmp_path / "rec").glob("*.mcap")
+    counts = validate_mcap(path)
+    assert counts["/residual"] == counts["/camera/attention_crop"] == trial["steps"]
+    assert counts["/camera/eye_in_hand/attention"] == trial["steps"]
 
 
 def test_baseline_4_sees_no_image_and_baseline_3_has_no_base_motion(tmp_path: Path) -> None:
