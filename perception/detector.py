@@ -47,6 +47,18 @@ def load_torch(path: Path, what: str) -> dict:
     return d
 
 
+def best_per_class(
+    detections: list[Detection], classes: tuple[str, ...], min_score: float
+) -> dict[str, Detection]:
+    """Class name → its highest-scoring detection at or above ``min_score`` (detections come
+    best first)."""
+    best: dict[str, Detection] = {}
+    for d in detections:
+        if d.score >= min_score:
+            best.setdefault(classes[d.cls], d)
+    return best
+
+
 class Detector:
     """A network in evaluation mode with its config: images in, detections in image pixels."""
 
@@ -64,10 +76,7 @@ class Detector:
     @torch.no_grad()
     def detect_batch(self, images: list[np.ndarray], min_score: float = 0.01):
         M = input_affine(self.cfg)
-        was_training = self.net.training
-        self.net.eval()
         out = self.net(to_tensor([warp(im, self.cfg, M) for im in images]))
-        self.net.train(was_training)
         return [
             [self._in_image(d) for d in dets]
             for dets in decode(*out, STRIDE, max_objects=20, min_score=min_score)
@@ -81,10 +90,7 @@ class Detector:
 
     def best_per_class(self, image: np.ndarray, min_score: float) -> dict[str, Detection]:
         """The highest-scoring detection of each class at or above ``min_score``."""
-        best: dict[str, Detection] = {}
-        for d in self.detect(image, min_score):
-            best.setdefault(self.cfg.classes[d.cls], d)
-        return best
+        return best_per_class(self.detect(image, min_score), self.cfg.classes, min_score)
 
     # ------------------------------------------------------------------ model file
     def save(self, path: Path) -> None:

@@ -21,7 +21,7 @@ from pycocotools.cocoeval import COCOeval
 
 from perception.calibration import EyeToHandCalibration, wrap_angle
 from perception.dataset import Dataset
-from perception.detector import Detector
+from perception.detector import Detector, best_per_class
 from perception.detector_data import load_image
 from perception.detector_targets import Detection
 from perception.errors import DetectorError
@@ -114,11 +114,7 @@ def localisation_errors(
         raise DetectorError(f"{dataset.root}: no ground truth to measure localisation against")
     mm, deg, missed = [], [], 0
     for image_id, dets in detections.items():
-        best: dict[str, Detection] = {}
-        for d in dets:
-            if d.score >= min_score:
-                best.setdefault(classes[d.cls], d)
-        xyrz = pose_from_detections(best, cal)
+        xyrz = pose_from_detections(best_per_class(dets, classes, min_score), cal)
         if xyrz is None:
             missed += 1
             continue

@@ -78,9 +78,11 @@ def pretrain(
     width: int = 16,
     fresh: bool = False,
     progress: Callable[[dict], None] | None = None,
+    render_progress: Callable[[int, int], None] | None = None,
 ) -> dict:
-    """Render (or reuse) the pre-training set and train ``HOME/models/NAME`` on it."""
-    dataset = ensure_synthetic(home, synthetic, s_uncon, bottlenecks)
+    """Render (or reuse) the pre-training set and train ``HOME/models/NAME`` on it;
+    ``render_progress(done, total)`` follows the rendering, ``progress(row)`` the epochs."""
+    dataset = ensure_synthetic(home, synthetic, s_uncon, bottlenecks, render_progress)
     cfg = DetectorConfig.for_view(view, _crop(view, dataset, s_uncon, None), width)
     out = Path(home) / "models" / (name or f"pretrained-{view}")
     data = {"dataset": dataset.root.name, "split": "train", "synthetic": synthetic.to_json()}

@@ -174,7 +174,8 @@ def _detector_step(args: argparse.Namespace) -> int:
     if args.command == "pretrain-detector":
         synthetic = SyntheticConfig(samples=args.samples, boards=args.boards, seed=args.seed)
         bottlenecks = {t: load_builtin(t).key_poses["bottleneck"] for t in TaskKind}
-        result = dw.pretrain(args.home, args.view, synthetic, train, s_uncon, bottlenecks, **common)
+        result = dw.pretrain(args.home, args.view, synthetic, train, s_uncon, bottlenecks,
+                             render_progress=_progress(args.progress), **common)  # fmt: skip
     else:
         result = dw.train_on_dataset(args.home, args.dataset, args.view, train, s_uncon,
                                      args.init, **common)  # fmt: skip
