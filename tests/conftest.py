@@ -7,6 +7,30 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
+def validate_mcap(path: Path) -> dict[str, int]:
+    """Check an MCAP file: it has a summary, at least one message, and every message validates
+    against its channel's JSON schema. Returns the count of messages per topic."""
+    import json
+
+    import jsonschema
+    from mcap.reader import make_reader
+
+    counts: dict[str, int] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count > 0
+        validators = {}
+        for schema, channel, message in reader.iter_messages():
+            if schema.id not in validators:
+                parsed = json.loads(schema.data)
+                jsonschema.Draft202012Validator.check_schema(parsed)
+                validators[schema.id] = jsonschema.Draft202012Validator(parsed)
+            validators[schema.id].validate(json.loads(message.data))
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return counts
+
+
 @pytest.fixture(scope="session")
 def _staged_dataset(tmp_path_factory) -> Path:
     from perception.collection import plan_collection, write_staged_dataset
