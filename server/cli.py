@@ -165,7 +165,7 @@ def _detector_step(args: argparse.Namespace) -> int:
 
     def report(row: dict) -> None:
         if args.progress == "json":
-            print(json.dumps(row), flush=True)
+            print(json.dumps(row | {"progress": row["epoch"] / row["epochs"]}), flush=True)
         else:
             print(f"epoch {row['epoch']:3d}/{row['epochs']}  loss {row['loss']:.4f}  "
                   f"{row['seconds']:.1f} s", file=sys.stderr)  # fmt: skip

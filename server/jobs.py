@@ -2,10 +2,11 @@
 
 A job is ``python -m server.cli --home HOME <subcommand> … --progress json``: it prints JSON
 progress lines that a reader thread turns into the job's progress, its output goes to
-``HOME/jobs/<id>/log.txt``, its result to ``HOME/jobs/<id>/result.json`` and its state to
+``HOME/jobs/<id>/log.txt``, its result to ``HOME/jobs/<id>/result.json`` (or, for
+subcommands that print it, the last JSON line that is not progress) and its state to
 ``HOME/jobs/<id>/job.json`` after every change, so a job outlives the browser tab and a
 restarted server lists finished jobs with their results. Two jobs that would write the same
-file are refused, not raced.
+file or folder (a task spec, a dataset, a model, a policy run) are refused, not raced.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import time
 import uuid
 from pathlib import Path
 
-from server.schemas import EvaluateJob, JobInfo, JobState, TeachJob
+from server.schemas import JobInfo, JobRequest, JobState
 
 TERMINAL = {JobState.SUCCEEDED, JobState.FAILED, JobState.CANCELLED}
 
@@ -33,35 +34,109 @@ class UnknownJob(KeyError):
     pass
 
 
-def _argv(request: EvaluateJob | TeachJob, home: Path, job_dir: Path) -> tuple[list[str], str]:
-    """The command line of a job and the output it writes (for conflict checks)."""
-    base = [sys.executable, "-m", "server.cli", "--home", str(home)]
-    if isinstance(request, TeachJob):
-        out = home / "tasks" / f"{request.task}.json"
-        return base + ["teach", "--builtin", "--task", request.task, "--out", str(out)], str(out)
-    argv = base + [
-        "evaluate", "--task", request.task, "--method", request.method,
-        "--pose-source", request.pose_source, "--error-mm", str(request.error_mm),
-        "--trials", str(request.trials), "--seed", str(request.seed),
-        "--workers", str(request.workers), "--progress", "json",
-        "--json", str(job_dir / "result.json"),
-    ]  # fmt: skip
+Command = tuple[list[str], set[Path]]  # subcommand and options; the paths the job writes
+
+
+def _flags(request: JobRequest, skip: set[str]) -> list[str]:
+    """``--field-name value`` for every field of ``request`` but ``kind`` and ``skip``: a true
+    bool is a bare flag; None and False are left out."""
+    flags = []
+    for field, value in request.model_dump(exclude={"kind", *skip}).items():
+        flag = "--" + field.replace("_", "-")
+        if value is True:
+            flags.append(flag)
+        elif value is not None and value is not False:
+            flags += [flag, str(value)]
+    return flags
+
+
+def _teach(request, home: Path, _job_dir: Path) -> Command:
+    out = home / "tasks" / f"{request.task}.json"
+    return ["teach", "--builtin", "--task", request.task, "--out", str(out)], {out}
+
+
+def _evaluate(request, home: Path, job_dir: Path) -> Command:
+    result = job_dir / "result.json"
+    argv = ["evaluate", *_flags(request, {"record"}), "--progress", "json", "--json", str(result)]
     if request.record:
         argv += ["--record", str(home / "recordings")]
-    return argv, str(job_dir / "result.json")
+    return argv, {result}
+
+
+def _train_policy(request, home: Path, _job_dir: Path) -> Command:
+    out = home / "policies" / (request.name or f"{request.task}_{request.method}_s{request.seed}")
+    argv = ["train-policy", *_flags(request, {"name"}), "--out", str(out), "--progress", "json"]
+    return argv, {out}
+
+
+def _dataset_step(request, home: Path, _job_dir: Path) -> Command:
+    """label --simulated, calibrate, autolabel: each writes into its dataset."""
+    sub = ["label", "--simulated"] if request.kind == "label_simulated" else [request.kind]
+    return [*sub, *_flags(request, set()), "--json"], {home / "datasets" / request.dataset}
+
+
+def _detector_run(command: str, request, name: str) -> list[str]:
+    return [command, *_flags(request, {"name"}), "--name", name, "--progress", "json", "--json"]
+
+
+def rendered_set(request) -> str:
+    """The rendered pre-training set a pretrain job writes unless it exists: the name
+    ``perception.detector_workflow.synthetic_name`` gives it (a test keeps the two in step;
+    importing it would load torch into the server)."""
+    return f"synthetic-{request.samples}x{request.boards}-seed{request.seed}"
+
+
+def _pretrain_detector(request, home: Path, _job_dir: Path) -> Command:
+    name = request.name or f"pretrained-{request.view}"
+    writes = {home / "models" / name, home / "datasets" / rendered_set(request)}
+    return _detector_run("pretrain-detector", request, name), writes
+
+
+def _train_detector(request, home: Path, _job_dir: Path) -> Command:
+    scratch = "" if request.init else "-scratch"
+    name = request.name or f"{request.dataset}-{request.view}{scratch}"
+    return _detector_run("train-detector", request, name), {home / "models" / name}
+
+
+def _eval_detector(request, _home: Path, job_dir: Path) -> Command:
+    return ["eval-detector", *_flags(request, set()), "--json"], {job_dir}
+
+
+#: Job kind → its command line; the runner passes every output path explicitly, so that the
+#: paths it checks for conflicts are the ones the job writes.
+COMMANDS = {
+    "teach": _teach,
+    "evaluate": _evaluate,
+    "train_policy": _train_policy,
+    "label_simulated": _dataset_step,
+    "calibrate": _dataset_step,
+    "autolabel": _dataset_step,
+    "pretrain_detector": _pretrain_detector,
+    "train_detector": _train_detector,
+    "eval_detector": _eval_detector,
+}
+
+
+CLI = (sys.executable, "-m", "server.cli")
+
+
+def _overlap(a: Path, b: Path) -> bool:
+    return a == b or a in b.parents or b in a.parents
 
 
 class JobRunner:
     """Starts, tracks, cancels and lists jobs under ``HOME/jobs``."""
 
-    def __init__(self, home: Path) -> None:
+    def __init__(self, home: Path, program: tuple[str, ...] = CLI) -> None:
+        """``program``: what runs the subcommands (tests put a stand-in there)."""
         self.home = Path(home)
+        self.program = program
         self.root = self.home / "jobs"
         self.root.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
         self._jobs: dict[str, JobInfo] = {}
         self._procs: dict[str, subprocess.Popen] = {}
-        self._writes: dict[str, str] = {}
+        self._writes: dict[str, set[Path]] = {}
         self._done: dict[str, threading.Event] = {}
         self._load()
 
@@ -85,14 +160,26 @@ class JobRunner:
         tmp.write_text(job.model_dump_json(indent=2))
         os.replace(tmp, path)  # atomic: a reader never sees half a file
 
-    def start(self, request: EvaluateJob | TeachJob) -> JobInfo:
+    def _check_free(self, paths: set[Path]) -> None:
+        for other, written in self._writes.items():
+            if self._jobs[other].state in TERMINAL:
+                continue
+            for path in written:
+                if any(_overlap(path, p) for p in paths):
+                    raise JobConflict(f"job {other} is already writing {path}")
+
+    def check_free(self, path: Path) -> None:
+        """Raise :class:`JobConflict` if a running job writes ``path`` (or a folder of it)."""
+        with self._lock:
+            self._check_free({Path(path)})
+
+    def start(self, request: JobRequest) -> JobInfo:
         job_id = time.strftime("%Y%m%d-%H%M%S-") + uuid.uuid4().hex[:6]
         job_dir = self.root / job_id
-        argv, writes = _argv(request, self.home, job_dir)
+        command, writes = COMMANDS[request.kind](request, self.home, job_dir)
+        argv = [*self.program, "--home", str(self.home), *command]
         with self._lock:
-            for other, path in self._writes.items():
-                if path == writes and self._jobs[other].state not in TERMINAL:
-                    raise JobConflict(f"job {other} is already writing {path}")
+            self._check_free(writes)
             job_dir.mkdir(parents=True)
             now = time.time()
             job = JobInfo(id=job_id, kind=request.kind, request=request.model_dump(),
@@ -110,6 +197,7 @@ class JobRunner:
 
     def _follow(self, job_id: str, log) -> None:
         proc, job = self._procs[job_id], self._jobs[job_id]
+        last = None  # the last JSON object that is not progress: the subcommand's result
         for line in proc.stdout:
             log.write(line)
             log.flush()
@@ -121,6 +209,8 @@ class JobRunner:
                 with self._lock:
                     job.progress = float(msg["progress"])
                     self._save(job)
+            elif isinstance(msg, dict):
+                last = msg
         rc = proc.wait()
         log.close()
         with self._lock:
@@ -130,8 +220,7 @@ class JobRunner:
             if job.state is JobState.SUCCEEDED:
                 job.progress = 1.0
                 result = self.root / job_id / "result.json"
-                if result.exists():
-                    job.result = json.loads(result.read_text()).get("summary")
+                job.result = json.loads(result.read_text())["summary"] if result.exists() else last
             elif job.state is JobState.FAILED:
                 job.error = self.log(job_id)[-2000:] or f"exit code {rc}"
             self._save(job)

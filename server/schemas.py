@@ -5,7 +5,7 @@ from __future__ import annotations
 from enum import StrEnum
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 Task = Literal["peg", "gear"]
 
@@ -35,7 +35,114 @@ class TeachJob(_Strict):
     task: Task
 
 
-JobRequest = Annotated[EvaluateJob | TeachJob, Field(discriminator="kind")]
+#: A name of a dataset, model or run under the workspace: no path separators, no leading dot.
+Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$", examples=["d"])]
+#: The residual methods of ``policy.methods.METHODS`` (a test keeps the two in step).
+ResidualMethod = Literal["ours", "b3", "b4", "b5"]
+View = Literal["global", "attention"]
+Threads = Annotated[int, Field(ge=1, le=8, description="torch threads")]
+
+
+class TrainPolicyJob(_Strict):
+    """``cm4rasse train-policy``: writes the run directory ``HOME/policies/NAME`` (default
+    ``TASK_METHOD_sSEED``), resumed if present unless ``fresh``."""
+
+    kind: Literal["train_policy"]
+    task: Task
+    method: ResidualMethod = "ours"
+    episodes: int = Field(300, ge=1, le=100_000)
+    seed: int = Field(0, ge=0)
+    name: Name | None = None
+    fresh: bool = False
+    checkpoint_every: int = Field(25, ge=1, le=10_000)
+    max_steps: int = Field(120, ge=1, le=1000)
+    gradient_steps: int = Field(200, ge=0, le=10_000)
+    learning_starts: int = Field(600, ge=0, le=1_000_000)
+    threads: Threads = 1
+
+
+class LabelSimulatedJob(_Strict):
+    """``cm4rasse label --simulated``: the simulated annotator writes
+    ``HOME/datasets/DATASET/labels/manual.json`` for the k + k images a person would label."""
+
+    kind: Literal["label_simulated"]
+    dataset: Name
+    k: int = Field(8, ge=3, le=1000, description="images per camera")
+    sigma: float = Field(2.0, ge=0.0, le=50.0, description="click noise (px)")
+    seed: int = Field(0, ge=0)
+
+
+class CalibrateJob(_Strict):
+    """``cm4rasse calibrate``: fits eq. 10-12, writes ``HOME/datasets/DATASET/calibration.json``."""
+
+    kind: Literal["calibrate"]
+    dataset: Name
+
+
+class AutolabelJob(_Strict):
+    """``cm4rasse autolabel``: writes ``HOME/datasets/DATASET/export`` (YOLO and COCO)."""
+
+    kind: Literal["autolabel"]
+    dataset: Name
+    val_fraction: float = Field(0.2, ge=0.0, le=0.9)
+    seed: int = Field(0, ge=0)
+
+
+class _DetectorTraining(_Strict):
+    """What pre-training and training a detector share; ``name``: the run under HOME/models."""
+
+    view: View
+    epochs: int = Field(60, ge=1, le=10_000)
+    batch_size: int = Field(8, ge=1, le=256)
+    lr: float = Field(2e-3, gt=0.0, le=1.0)
+    seed: int = Field(0, ge=0)
+    width: int = Field(16, ge=4, le=128, description="channels at stride 4")
+    name: Name | None = None
+    fresh: bool = False
+    threads: Threads = 1
+
+
+class PretrainDetectorJob(_DetectorTraining):
+    """``cm4rasse pretrain-detector``: renders ``HOME/datasets/synthetic-…`` unless it exists,
+    writes ``HOME/models/NAME`` (default ``pretrained-VIEW``)."""
+
+    kind: Literal["pretrain_detector"]
+    epochs: int = Field(30, ge=1, le=10_000)
+    task: Task = "peg"
+    samples: int = Field(2000, ge=2, le=100_000, description="rendered samples")
+    boards: int = Field(6, ge=1, le=100, description="board variants, at most one per sample")
+
+    @model_validator(mode="after")
+    def _boards_fit(self) -> PretrainDetectorJob:
+        if self.boards > self.samples:
+            raise ValueError(f"boards ({self.boards}) must not exceed samples ({self.samples})")
+        return self
+
+
+class TrainDetectorJob(_DetectorTraining):
+    """``cm4rasse train-detector``: writes ``HOME/models/NAME`` (default ``DATASET-VIEW``, or
+    ``DATASET-VIEW-scratch`` without ``init``)."""
+
+    kind: Literal["train_detector"]
+    dataset: Name
+    init: Name | None = Field(None, description="pre-trained model under HOME/models")
+
+
+class EvalDetectorJob(_Strict):
+    """``cm4rasse eval-detector``: Table II's figures; writes nothing but its result."""
+
+    kind: Literal["eval_detector"]
+    dataset: Name
+    model: Name
+    split: Literal["train", "val"] = "val"
+    threads: Threads = 1
+
+
+JobRequest = Annotated[
+    EvaluateJob | TeachJob | TrainPolicyJob | LabelSimulatedJob | CalibrateJob | AutolabelJob
+    | PretrainDetectorJob | TrainDetectorJob | EvalDetectorJob,
+    Field(discriminator="kind"),
+]  # fmt: skip
 
 
 class JobState(StrEnum):

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import pytest
 from fastapi.testclient import TestClient
+from pydantic import TypeAdapter
 
+from policy.methods import METHODS
 from recordings import McapRecorder, timestamp
 from server.app import create_app
-from server.jobs import JobRunner
+from server.cli import build_parser
+from server.jobs import COMMANDS, JobRunner, rendered_set
+from server.schemas import JobRequest, PretrainDetectorJob, ResidualMethod
 
 pytestmark = pytest.mark.slow
 
@@ -61,21 +68,140 @@ def test_two_jobs_writing_the_same_spec_are_refused(api) -> None:
     client.post(f"/api/jobs/{first.json()['id']}/cancel")
 
 
+#: The smallest request of every job kind.
+MINIMAL = {
+    "evaluate": {"task": "peg"},
+    "teach": {"task": "gear"},
+    "train_policy": {"task": "peg", "method": "b4", "fresh": True},
+    "label_simulated": {"dataset": "d", "k": 4},
+    "calibrate": {"dataset": "d"},
+    "autolabel": {"dataset": "d", "val_fraction": 0.25},
+    "pretrain_detector": {"view": "global", "samples": 20, "boards": 2},
+    "train_detector": {"dataset": "d", "view": "attention", "init": "pretrained-attention"},
+    "eval_detector": {"dataset": "d", "model": "d-attention"},
+}
+
+
+def test_the_api_knows_every_residual_method_and_the_rendered_sets_name() -> None:
+    from perception.detector_workflow import synthetic_name
+    from perception.synthetic import SyntheticConfig
+
+    assert set(ResidualMethod.__args__) == set(METHODS)
+    request = PretrainDetectorJob(kind="pretrain_detector", view="global", samples=9, boards=3)
+    assert rendered_set(request) == synthetic_name(SyntheticConfig(9, 3, seed=0))
+
+
+@pytest.mark.parametrize("kind", sorted(COMMANDS))
+def test_every_job_kind_is_a_command_line_the_cli_takes(kind, tmp_path) -> None:
+    request = TypeAdapter(JobRequest).validate_python({"kind": kind, **MINIMAL[kind]})
+    command, writes = COMMANDS[kind](request, tmp_path, tmp_path / "jobs" / "j")
+    args = build_parser().parse_args(["--home", str(tmp_path), *command])
+    for field, value in request.model_dump(exclude={"kind", "name", "record"}).items():
+        assert getattr(args, field) == value, field
+    assert writes and all(tmp_path in w.parents for w in writes)
+
+
+@pytest.fixture
+def idle(tmp_path):
+    """An API whose jobs run a stand-in that only waits (to hold its outputs)."""
+    sleeper = (sys.executable, "-c", "import time; time.sleep(60)")
+    runner = JobRunner(tmp_path, program=sleeper)
+    with TestClient(create_app(runner)) as client:
+        yield client
+    runner.shutdown()
+
+
 @pytest.mark.parametrize(
-    ("body", "status"),
+    ("first", "second", "refused"),
     [
-        ({"kind": "fly", "task": "peg"}, 422),
-        ({"kind": "evaluate", "task": "screw"}, 422),
-        ({"kind": "evaluate", "task": "peg", "trials": 0}, 422),
-        ({"kind": "evaluate", "task": "peg", "error_mm": -1}, 422),
-        ({"kind": "evaluate", "task": "peg", "surprise": 1}, 422),
+        ({"kind": "train_policy", "task": "peg"}, {"kind": "train_policy", "task": "peg"}, True),
+        ({"kind": "train_policy", "task": "peg"},
+         {"kind": "train_policy", "task": "peg", "name": "peg_ours_s0"}, True),
+        ({"kind": "train_policy", "task": "peg"},
+         {"kind": "train_policy", "task": "peg", "seed": 1}, False),
+        ({"kind": "label_simulated", "dataset": "d"}, {"kind": "calibrate", "dataset": "d"}, True),
+        ({"kind": "autolabel", "dataset": "d"}, {"kind": "calibrate", "dataset": "e"}, False),
+        ({"kind": "train_detector", "dataset": "d", "view": "global"},
+         {"kind": "train_detector", "dataset": "e", "view": "global", "name": "d-global-scratch"},
+         True),
+        ({"kind": "pretrain_detector", "view": "global"},
+         {"kind": "pretrain_detector", "view": "attention"}, True),  # one rendered set
+        ({"kind": "pretrain_detector", "view": "global"},
+         {"kind": "pretrain_detector", "view": "attention", "seed": 1}, False),
+        ({"kind": "eval_detector", "dataset": "d", "model": "m"},
+         {"kind": "eval_detector", "dataset": "d", "model": "m"}, False),
+    ],
+)  # fmt: skip
+def test_jobs_that_write_the_same_output_are_refused(idle, first, second, refused) -> None:
+    assert idle.post("/api/jobs", json=first).status_code == 201
+    r = idle.post("/api/jobs", json=second)
+    assert r.status_code == (409 if refused else 201), r.text
+    if refused:
+        assert "is already writing" in r.json()["detail"]
+    assert len(idle.get("/api/jobs").json()["jobs"]) == (1 if refused else 2)
+
+
+@pytest.mark.parametrize(
+    ("body", "says"),
+    [
+        ({"kind": "fly", "task": "peg"}, "kind"),
+        ({"kind": "evaluate", "task": "screw"}, "task"),
+        ({"kind": "evaluate", "task": "peg", "trials": 0}, "trials"),
+        ({"kind": "evaluate", "task": "peg", "error_mm": -1}, "error_mm"),
+        ({"kind": "evaluate", "task": "peg", "surprise": 1}, "surprise"),
+        ({"kind": "train_policy", "task": "peg", "method": "sac"}, "method"),
+        ({"kind": "train_policy", "task": "peg", "episodes": 0}, "episodes"),
+        ({"kind": "train_policy", "task": "peg", "name": "../escape"}, "name"),
+        ({"kind": "train_policy", "task": "peg", "threads": 99}, "threads"),
+        ({"kind": "label_simulated", "dataset": "d", "k": 1}, "k"),
+        ({"kind": "label_simulated", "dataset": "d", "sigma": -2}, "sigma"),
+        ({"kind": "calibrate"}, "dataset"),
+        ({"kind": "calibrate", "dataset": "a/b"}, "dataset"),
+        ({"kind": "autolabel", "dataset": ".hidden"}, "dataset"),
+        ({"kind": "autolabel", "dataset": "d", "val_fraction": 1.0}, "val_fraction"),
+        ({"kind": "pretrain_detector", "view": "side"}, "view"),
+        ({"kind": "pretrain_detector", "view": "global", "samples": 4, "boards": 5}, "boards"),
+        ({"kind": "train_detector", "dataset": "d", "view": "global", "lr": 0}, "lr"),
+        ({"kind": "train_detector", "dataset": "d", "view": "global", "epochs": "many"}, "epochs"),
+        ({"kind": "eval_detector", "dataset": "d", "model": "m", "split": "test"}, "split"),
+        ({"kind": "eval_detector", "dataset": "d"}, "model"),
     ],
 )
-def test_bad_job_requests_are_refused(api, body, status) -> None:
+def test_bad_job_requests_are_refused(api, tmp_path, body, says) -> None:
     client, runner = api
     r = client.post("/api/jobs", json=body)
-    assert r.status_code == status and r.json()["detail"]
-    assert runner.list() == []
+    assert r.status_code == 422 and says in str(r.json()["detail"]), r.text
+    assert runner.list() == [] and [p.name for p in tmp_path.iterdir()] == ["jobs"]
+
+
+def _run(client, runner, body: dict, timeout: float = 180) -> dict:
+    r = client.post("/api/jobs", json=body)
+    assert r.status_code == 201, r.text
+    job = runner.wait(r.json()["id"], timeout=timeout)
+    assert job.state == "succeeded", runner.log(job.id)
+    return client.get(f"/api/jobs/{job.id}").json()
+
+
+def test_dataset_and_detector_jobs_run_with_progress_and_results(
+    api, tmp_path, staged_dataset
+) -> None:
+    client, runner = api
+    staged_dataset(tmp_path)
+    labelled = _run(client, runner, {"kind": "label_simulated", "dataset": "d", "k": 4})
+    assert len(labelled["result"]["images"]["eye_in_hand"]) == 4
+    std = _run(client, runner, {"kind": "calibrate", "dataset": "d"})["result"]["std"]
+    assert std["all"]["cTr_px"] < 5.0
+    counts = _run(client, runner, {"kind": "autolabel", "dataset": "d"})["result"]["images"]
+    assert counts == {"train": 10, "val": 2}
+    body = {"kind": "train_detector", "dataset": "d", "view": "attention", "epochs": 2,
+            "width": 4, "batch_size": 4}  # fmt: skip
+    trained = _run(client, runner, body)
+    assert trained["progress"] == 1.0 and trained["result"]["epochs"] == 2
+    assert '"progress": 0.5' in client.get(f"/api/jobs/{trained['id']}/log").text
+    assert Path(trained["result"]["model"]) == tmp_path / "models/d-attention-scratch/model.pt"
+    body = {"kind": "eval_detector", "dataset": "d", "model": "d-attention-scratch"}
+    figures = _run(client, runner, body)["result"]
+    assert figures["view"] == "attention" and 0.0 <= figures["mAP50_95"] <= 1.0
 
 
 def test_malformed_unknown_and_oversize(api) -> None:
