@@ -34,7 +34,7 @@ class SpiralSearch:
     ``δ(t) = (p θ / 2π)(cos θ, sin θ)``, a spiral of pitch ``p`` swept at ``speed`` along its
     arc, out to the exploration space W (where ``|F_d|`` reaches ``F_max``). Once the tool has
     dropped ``entered`` below the fit's entrance, the hole is found: the setpoint is moved to
-where the tool is, and held."""
+    where the tool is, and held."""
 
     pitch: float = 0.0008  # m between turns: under the 1.26 mm lead-in, so no hole is skipped
     speed: float = 0.008  # m/s along the spiral

@@ -28,6 +28,7 @@ from policy.deployment import (
     ContactRich,
     NoResidual,
     OraclePose,
+    PoseSource,
     Residual,
     SafetyLimits,
     TrialContext,
@@ -45,7 +46,7 @@ from workcell.workcell import Workcell, WorkcellConfig
 
 MODEL_FREE = ("base", "b1", "b2")  # the base policy alone, open-loop, spiral search
 METHODS = (*MODEL_FREE, *RESIDUAL_METHODS)
-POSE_SOURCES = ("oracle",)
+POSE_SOURCES = ("oracle", "detector")
 CELLS = ("semi_structured", "classroom")
 SEATED_TOLERANCE = 0.0005  # m: ground truth, along and across the fit's axis
 
@@ -64,6 +65,9 @@ class EvalConfig:
     record_every: int = 4  # controller ticks per recorded state sample (4: 30 Hz)
     cell: str = "semi_structured"
     model: str | None = None  # run directory of the trained residual (methods other than base)
+    detector: str | None = None  # global detector model (pose source "detector")
+    calibration: str | None = None  # calibration.json of the cell (pose source "detector")
+    attention_detector: str | None = None  # attention detector for the residual's crop
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", TaskKind(self.task))
@@ -78,6 +82,9 @@ class EvalConfig:
             )
         if self.pose_source not in POSE_SOURCES:
             raise ConfigError(f"pose source must be one of {', '.join(POSE_SOURCES)}")
+        if (self.pose_source == "detector") != bool(self.detector and self.calibration):
+            raise ConfigError("pose source 'detector' needs --detector MODEL and --calibration "
+                              "FILE (and the oracle neither)")  # fmt: skip
         if self.error_mm < 0 or self.trials < 1:
             raise ConfigError("error_mm must be ≥ 0 and trials ≥ 1")
 
@@ -123,6 +130,7 @@ def run_trial(
     i: int,
     limits: SafetyLimits | None = None,
     residual: Residual | None = None,
+    pose_source: PoseSource | None = None,
 ) -> TrialResult:
     board, direction = trial_setup(cfg, spec, i)
     cell.reset(None if cfg.cell == "classroom" else board)
@@ -131,8 +139,8 @@ def run_trial(
     limits = limits or SafetyLimits()
     residual = residual or NoResidual()
     n4 = contact_rich_node(cfg.method, limits, residual)
-    ctx = TrialContext(cell, spec, OraclePose(), residual, PlannerConfig(), limits, offset,
-                       pose_uncertainty=0.001 * cfg.error_mm)  # fmt: skip
+    ctx = TrialContext(cell, spec, pose_source or OraclePose(), residual, PlannerConfig(),
+                       limits, offset, pose_uncertainty=0.001 * cfg.error_mm)  # fmt: skip
     if cfg.record_dir:
         with McapRecorder(
             Path(cfg.record_dir) / f"{cfg.task}_{cfg.method}_s{cfg.seed}_t{i:04d}.mcap"
@@ -190,7 +198,12 @@ def _residual(cfg: EvalConfig) -> Residual:
         return NoResidual()
     from policy.residual_agent import SacResidual  # torch + SB3 only when a model is used
 
-    residual = SacResidual(Path(cfg.model))
+    attention = None
+    if cfg.attention_detector:
+        from perception import Detector, DetectorAttention
+
+        attention = DetectorAttention(Detector.load(Path(cfg.attention_detector)))
+    residual = SacResidual(Path(cfg.model), attention)
     if residual.card.task != str(cfg.task) or residual.card.method != cfg.method:
         raise ConfigError(
             f"{cfg.model} was trained for {residual.card.task}/{residual.card.method}, "
@@ -199,24 +212,36 @@ def _residual(cfg: EvalConfig) -> Residual:
     return residual
 
 
-_WORKER: dict = {}  # per worker process: its cell, spec, residual and config, built once
+def _pose_source(cfg: EvalConfig) -> PoseSource:
+    """The oracle, or the global detector with the cell's calibration (eq. 2–4)."""
+    if cfg.pose_source == "oracle":
+        return OraclePose()
+    from perception import Calibration, Detector, DetectorPose
+
+    calibration = Calibration.load(Path(cfg.calibration)).eye_to_hand
+    return DetectorPose(Detector.load(Path(cfg.detector)), calibration)
+
+
+_WORKER: dict = {}  # per worker process: its cell, spec, slots and config, built once
 
 
 def _init_worker(cfg: EvalConfig) -> None:
-    _WORKER.update(cell=_cell(cfg), spec=cfg.spec(), cfg=cfg, residual=_residual(cfg))
+    _WORKER.update(cell=_cell(cfg), spec=cfg.spec(), cfg=cfg, residual=_residual(cfg),
+                   pose_source=_pose_source(cfg))  # fmt: skip
 
 
 def _work(i: int) -> TrialResult:
     w = _WORKER
-    return run_trial(w["cell"], w["spec"], w["cfg"], i, residual=w["residual"])
+    return run_trial(w["cell"], w["spec"], w["cfg"], i, residual=w["residual"],
+                     pose_source=w["pose_source"])  # fmt: skip
 
 
 def run_trials(cfg: EvalConfig, workers: int = 1) -> Iterator[TrialResult]:
     """All trials, in index order, on ``workers`` processes (each builds its cell once)."""
     if workers <= 1:
-        cell, spec, residual = _cell(cfg), cfg.spec(), _residual(cfg)
+        cell, spec, residual, source = _cell(cfg), cfg.spec(), _residual(cfg), _pose_source(cfg)
         for i in range(cfg.trials):
-            yield run_trial(cell, spec, cfg, i, residual=residual)
+            yield run_trial(cell, spec, cfg, i, residual=residual, pose_source=source)
         return
     ctx = mp.get_context("spawn")
     with ctx.Pool(workers, initializer=_init_worker, initargs=(cfg,)) as pool:

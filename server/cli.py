@@ -62,6 +62,15 @@ def _teach(args: argparse.Namespace) -> int:
     return 0
 
 
+def _model(args: argparse.Namespace, name: str | None) -> str | None:
+    """A detector model given by name (under HOME/models) or by path."""
+    if not name:
+        return None
+    from perception.detector_workflow import model_path
+
+    return str(model_path(args.home, name))
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from policy.evaluation import EvalConfig, evaluate, write_json
 
@@ -77,6 +86,9 @@ def _evaluate(args: argparse.Namespace) -> int:
         record_images=args.record_images,
         cell=args.cell,
         model=str(args.model) if args.model else None,
+        detector=_model(args, args.detector),
+        calibration=str(args.calibration) if args.calibration else None,
+        attention_detector=_model(args, args.attention_detector),
     )
     result = evaluate(cfg, workers=args.workers, progress=_progress(args.progress))
     if args.json:
@@ -260,7 +272,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", choices=["base", "b1", "b2", *METHODS], default="base")
     s.add_argument("--model", type=Path, default=None, help="run directory of a trained residual")
     s.add_argument("--cell", choices=["semi_structured", "classroom"], default="semi_structured")
-    s.add_argument("--pose-source", default="oracle")
+    s.add_argument("--pose-source", choices=["oracle", "detector"], default="oracle")
+    s.add_argument("--detector", default=None, help="global detector (name in HOME/models)")
+    s.add_argument("--calibration", type=Path, default=None, help="the cell's calibration.json")
+    s.add_argument("--attention-detector", default=None, help="attention detector for the crop")
     s.add_argument("--error-mm", type=float, default=0.0, help="injected goal error (mm)")
     s.add_argument("--trials", type=int, default=100)
     s.add_argument("--seed", type=int, default=0)

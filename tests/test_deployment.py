@@ -95,14 +95,18 @@ def test_board_outside_the_workspace_aborts_at_global_perception(setup) -> None:
     assert [e.kind for e in events] == ["enter", "abort", "end"] and r.steps["n3_contact_free"] == 0
 
 
-def test_evaluate_command_writes_trials_and_summary(tmp_path) -> None:
+def test_evaluate_command_writes_trials_and_summary(tmp_path, capsys) -> None:
     out = tmp_path / "eval.json"
     argv = ["evaluate", "--task", "peg", "--trials", "2", "--seed", "3", "--json", str(out)]
     assert main(argv) == 0
     d = json.loads(out.read_text())
     assert d["summary"]["trials"] == 2 and len(d["trials"]) == 2
     assert set(d["trials"][0]) >= {"success", "steps", "sim_time", "peak_force", "outcome"}
-    assert main(["evaluate", "--task", "peg", "--method", "magic"]) == 1
+    with pytest.raises(SystemExit) as bad:  # argparse names the choices
+        main(["evaluate", "--task", "peg", "--method", "magic"])
+    assert bad.value.code == 2
+    assert main(["evaluate", "--task", "peg", "--pose-source", "detector"]) == 1
+    assert "needs --detector" in capsys.readouterr().err
 
 
 def test_ground_truth_needs_the_object_on_the_fit_axis(setup) -> None:
