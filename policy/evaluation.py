@@ -200,7 +200,8 @@ def _residual(cfg: EvalConfig) -> Residual:
 
     attention = None
     if cfg.attention_detector:
-        from perception import Detector, DetectorAttention
+        from perception.detector import Detector
+        from perception.localisation import DetectorAttention
 
         attention = DetectorAttention(Detector.load(Path(cfg.attention_detector)))
     residual = SacResidual(Path(cfg.model), attention)
@@ -216,7 +217,9 @@ def _pose_source(cfg: EvalConfig) -> PoseSource:
     """The oracle, or the global detector with the cell's calibration (eq. 2–4)."""
     if cfg.pose_source == "oracle":
         return OraclePose()
-    from perception import Calibration, Detector, DetectorPose
+    from perception.calibrate import Calibration
+    from perception.detector import Detector
+    from perception.localisation import DetectorPose
 
     calibration = Calibration.load(Path(cfg.calibration)).eye_to_hand
     return DetectorPose(Detector.load(Path(cfg.detector)), calibration)
