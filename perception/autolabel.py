@@ -114,12 +114,20 @@ def _global_boxes(
 
 
 def global_boxes(
-    cal: Calibration, placement, footprints: Footprints, size: tuple[int, int]
+    cal: Calibration,
+    placement,
+    footprints: Footprints,
+    size: tuple[int, int],
+    points: dict[str, tuple[float, float] | None] | None = None,
 ) -> list[Box]:
-    """The eye-to-hand boxes of one image, from its commanded placement ``(x, y, rz)``."""
+    """The eye-to-hand boxes of one image, from its commanded placement ``(x, y, rz)``:
+    centred on the calibrated pixels, or on ``points`` (a person's label, None: occluded) when
+    given — a corrected auto-label (``perception.review``)."""
     e, p = cal.eye_to_hand, np.asarray(placement, dtype=float)
-    pixels = e.pixels(p[None])
-    centres = {name: pixels[_CENTRE[name]][0] for name in GLOBAL_CLASSES}
+    pixels = {n: uv[0] for n, uv in e.pixels(p[None]).items()} if points is None else points
+    centres = {
+        n: np.asarray(pixels[_CENTRE[n]]) for n in GLOBAL_CLASSES if pixels[_CENTRE[n]] is not None
+    }
     linear = {"board": e.cTr.linear} | {n: f.linear[:, :2] for n, f in e.features.items()}
     return _global_boxes(centres, linear, p[2], footprints, size)
 

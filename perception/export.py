@@ -10,7 +10,8 @@ board, feature_1, feature_2; ``attention``: eye-in-hand, class roi)::
 
 The split is by placement: all images of one board placement fall on the same side, so no
 validation image has a near-twin in training. ``val_fraction`` of the placements (at least one
-when there are two or more) go to validation, drawn with ``seed``.
+when there are two or more) go to validation, drawn with ``seed``. An image missing from the
+boxes (rejected in review, ``perception.review``) is left out; an empty list is a background.
 """
 
 from __future__ import annotations
@@ -62,10 +63,15 @@ def _yolo_lines(boxes: list[Box], size: tuple[int, int]) -> str:
     )
 
 
+def _exported(dataset: Dataset, camera: str, boxes: dict[str, list[Box]]):
+    """The samples whose image of ``camera`` has labels (a rejected image has none)."""
+    return (s for s in dataset.samples if s.images[camera] in boxes)
+
+
 def export_yolo(out: Path, dataset: Dataset, camera: str, classes, boxes, split) -> None:
     """YOLO txt labels and images (see the module docstring)."""
     size = dataset.image_sizes[camera]
-    for s in dataset.samples:
+    for s in _exported(dataset, camera, boxes):
         image_id, part = s.images[camera], split[s.id]
         name = Path(image_id).name
         _link(dataset.path(image_id), out / "images" / part / name)
@@ -83,7 +89,7 @@ def export_coco(out: Path, dataset: Dataset, camera: str, classes, boxes, split)
     categories = [{"id": i + 1, "name": n, "supercategory": camera} for i, n in enumerate(classes)]
     for part in SPLITS:
         images, annotations = [], []
-        for s in (s for s in dataset.samples if split[s.id] == part):
+        for s in (s for s in _exported(dataset, camera, boxes) if split[s.id] == part):
             image_id = len(images) + 1
             images.append({"id": image_id, "file_name": s.images[camera], "width": w, "height": h})
             for b in boxes[s.images[camera]]:

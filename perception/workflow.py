@@ -12,6 +12,7 @@ from perception.calibrate import CALIBRATION, Calibration, calibrate, calibratio
 from perception.dataset import MANUAL_LABELS, Dataset
 from perception.export import export_all
 from perception.labels import LabelSet
+from perception.review import REVIEW, Review, apply_review
 
 
 def label_simulated(root: Path, k: int, sigma_px: float = 2.0, seed: int = 0) -> dict:
@@ -35,8 +36,12 @@ def calibrate_dataset(root: Path) -> dict:
 
 
 def autolabel_dataset(root: Path, val_fraction: float = 0.2, seed: int = 0) -> dict:
-    """Label every image from ``calibration.json`` and export YOLO and COCO datasets."""
+    """Label every image from ``calibration.json``, apply the review (``labels/review.json``:
+    rejected images left out, corrected ones relabelled) and export YOLO and COCO datasets."""
     dataset = Dataset.load(root)
     cal = Calibration.load(dataset.root / CALIBRATION)
-    counts = export_all(dataset, autolabel(dataset, cal), val_fraction, seed)
-    return {"written": str(dataset.root / "export"), "images": counts}
+    review = Review.load(dataset.root / REVIEW)
+    boxes = apply_review(autolabel(dataset, cal), dataset, cal, review)
+    counts = export_all(dataset, boxes, val_fraction, seed)
+    reviewed = {"rejected": len(review.rejected), "corrected": len(review.corrected)}
+    return {"written": str(dataset.root / "export"), "images": counts, "review": reviewed}

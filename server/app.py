@@ -16,6 +16,7 @@ from fastapi.responses import JSONResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.jobs import JobConflict, JobRunner, UnknownJob
+from server.labelling_api import labelling_routes
 from server.recording_list import BadRecordingPath, NoSuchRecording, list_recordings, recording_path
 from server.replay_host import ReplayError, ReplayHost
 from server.schemas import (
@@ -138,6 +139,7 @@ def create_app(
             raise HTTPException(404, "no replay is open")
         return state
 
+    app.include_router(labelling_routes(runner, authorised))
     if WEB_ASSETS.is_dir():
         app.mount("/", StaticFiles(directory=WEB_ASSETS, html=True), name="web")
     return app

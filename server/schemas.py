@@ -210,3 +210,115 @@ class ReplayState(BaseModel):
     speed: float
     node: str
     tcp: list[float]  # TCP position (m) in the drawn state
+
+
+# ---------------------------------------------------------------------- labelling
+Camera = Literal["eye_to_hand", "eye_in_hand"]
+UV = tuple[float, float]
+
+
+class DatasetSummary(BaseModel):
+    """A dataset of the workspace and how far labelling and calibration got."""
+
+    name: str
+    task: str
+    samples: int
+    image_sizes: dict[Camera, tuple[int, int]]
+    labelled: int  # finished manual labels
+    annotator: str | None  # who made them: human or simulated
+    calibrated: bool
+    rejected: int  # auto-labels rejected in review
+
+
+class DatasetList(BaseModel):
+    datasets: list[DatasetSummary]
+    errors: dict[str, str] = {}  # datasets that cannot be read, and why
+
+
+class ImageRef(BaseModel):
+    id: str  # the image's path inside the dataset, as the label file keys it
+    camera: Camera
+    size: tuple[int, int]
+
+
+class ToLabel(BaseModel):
+    """The images the calibration asks a person to label (farthest-point choice)."""
+
+    dataset: str
+    k: int  # per camera
+    images: list[ImageRef]
+
+
+class PointMark(_Strict):
+    """A named point: its pixel ``uv`` (origin at the image's top-left corner), or occluded."""
+
+    uv: UV | None = None
+    occluded: Literal[True] | None = None
+
+    @model_validator(mode="after")
+    def _one(self) -> PointMark:
+        if (self.uv is None) == (self.occluded is None):
+            raise ValueError('a point is {"uv": [u, v]} or {"occluded": true}')
+        return self
+
+
+class RoiMark(_Strict):
+    """The eye-in-hand ROI box by two corners, or occluded (the structure is not in view)."""
+
+    top_left: UV | None = None
+    bottom_right: UV | None = None
+    occluded: Literal[True] | None = None
+
+    @model_validator(mode="after")
+    def _corners_or_occluded(self) -> RoiMark:
+        drawn = self.top_left is not None and self.bottom_right is not None
+        bare = self.top_left is None and self.bottom_right is None
+        if not (drawn and self.occluded is None or bare and self.occluded):
+            raise ValueError('an ROI is {"top_left": [u, v], "bottom_right": [u, v]} or '
+                             '{"occluded": true}')  # fmt: skip
+        return self
+
+
+class ImageMarks(_Strict):
+    """What a person marked on one image, in the label file's terms (``perception.labels``):
+    some or all of the named points of an eye-to-hand image, or an eye-in-hand image's ROI.
+    The server adds the camera and the image size; it checks that points lie in the image."""
+
+    points: dict[Literal["board_origin", "feature_1", "feature_2"], PointMark] | None = None
+    roi: RoiMark | None = None
+
+
+class LabelsState(BaseModel):
+    """A dataset's labels: finished (label-file JSON by image id) and unfinished."""
+
+    annotator: str
+    images: dict[str, dict]
+    drafts: dict[str, dict]
+
+
+class SavedLabel(BaseModel):
+    id: str
+    finished: bool
+
+
+class CalibrationResult(BaseModel):
+    """The fit of eq. 10-12 from the manual labels and its STDs (Table I): ``std.manual`` on
+    the labels, ``std.all`` against the simulator's truth on every image (simulated data)."""
+
+    written: str
+    annotator: str
+    std: dict[str, dict[str, float]]
+
+
+class AutoLabel(BaseModel):
+    id: str
+    camera: Camera
+    size: tuple[int, int]
+    boxes: list[tuple[int, float, float, float, float]]  # class, u0, v0, u1, v1
+    rejected: bool
+    corrected: dict | None  # the corrected label, if any
+
+
+class AutoLabels(BaseModel):
+    classes: dict[Camera, list[str]]
+    images: list[AutoLabel]

@@ -57,3 +57,26 @@ def staged_dataset(_staged_dataset):
         return Path(shutil.copytree(_staged_dataset, Path(home) / "datasets" / name))
 
     return copy
+
+
+def true_marks(root: Path, image_id: str) -> dict:
+    """What a careful person marks on one image of a simulated dataset: the true pixels of
+    the named points (occluded where hidden or outside), or the true ROI box clipped to the
+    image — in the terms of ``PUT /api/datasets/NAME/labels/ID``."""
+    import numpy as np
+
+    from perception.dataset import Dataset
+    from perception.labels import POINTS
+
+    dataset = Dataset.load(root)
+    camera, sample = next((c, s) for c, i, s in dataset.images() if i == image_id)
+    truth = sample.truth[camera]
+    w, h = truth.camera.width, truth.camera.height
+    if camera == "eye_in_hand":
+        box = np.clip(truth.roi_box(), 0, [w, h, w, h]).tolist()
+        return {"roi": {"top_left": box[:2], "bottom_right": box[2:]}}
+    pixels = truth.pixels()
+    seen = {n: 0 <= pixels[n][0] <= w and 0 <= pixels[n][1] <= h and n not in truth.hidden
+            for n in POINTS}  # fmt: skip
+    return {"points": {n: {"uv": pixels[n].tolist()} if seen[n] else {"occluded": True}
+                       for n in POINTS}}  # fmt: skip

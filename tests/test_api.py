@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import true_marks
 from fastapi.testclient import TestClient
 from pydantic import TypeAdapter
 
+from perception.labels import LabelSet
 from policy.methods import METHODS
 from recordings import McapRecorder, timestamp
 from server.app import create_app
@@ -277,3 +280,144 @@ def test_replay_refuses_what_it_cannot_replay(api, tmp_path, path, status, says)
     assert r.status_code == status and says in r.json()["detail"], r.text
     assert client.get("/api/replay").status_code == 404  # nothing opened
     assert client.post("/api/replay", json={"path": "x.mcap", "extra": 1}).status_code == 422
+
+
+# ---------------------------------------------------------------------- labelling
+@pytest.fixture
+def labelling(api, tmp_path, staged_dataset):
+    """The API over a workspace holding the small staged dataset ``d``; its images to label."""
+    client, _ = api
+    root = staged_dataset(tmp_path)
+    images = client.get("/api/datasets/d/to-label", params={"k": 4}).json()["images"]
+    return client, root, images
+
+
+def _put(client, image_id: str, marks: dict, what: str = "labels"):
+    return client.put(f"/api/datasets/d/{what}/{image_id}", json=marks)
+
+
+def test_labels_are_saved_per_image_finished_or_not(labelling) -> None:
+    client, root, images = labelling
+    from perception.calibrate import choose_images
+    from perception.dataset import Dataset
+
+    chosen = choose_images(Dataset.load(root), 4)
+    assert [i["id"] for i in images] == chosen["eye_to_hand"] + chosen["eye_in_hand"]
+    (listed,) = client.get("/api/datasets").json()["datasets"]
+    assert (listed["name"], listed["samples"], listed["labelled"], listed["calibrated"]) == (
+        "d", 12, 0, False)  # fmt: skip
+    eth, eih = images[0]["id"], images[4]["id"]
+    png = client.get(f"/api/datasets/d/images/{eth}")
+    assert png.headers["content-type"] == "image/png" and png.content == (root / eth).read_bytes()
+
+    marks = true_marks(root, eth)
+    first = {"points": {"board_origin": marks["points"]["board_origin"]}}
+    assert _put(client, eth, first).json() == {"id": eth, "finished": False}
+    state = client.get("/api/datasets/d/labels").json()
+    assert state["images"] == {} and state["drafts"][eth]["points"] == first["points"]
+    assert _put(client, eth, marks).json()["finished"]
+    assert _put(client, eih, true_marks(root, eih)).json()["finished"]
+    state = client.get("/api/datasets/d/labels").json()
+    assert set(state["images"]) == {eth, eih} and state["drafts"] == {}
+    labels = LabelSet.load(root / "labels/manual.json")
+    assert labels.annotator == "human" and labels.images[eth].size == (640, 480)
+    assert client.delete(f"/api/datasets/d/labels/{eth}").status_code == 204
+    assert set(LabelSet.load(root / "labels/manual.json").images) == {eih}
+
+
+def test_label_calibrate_review_and_export(labelling, api) -> None:
+    client, root, images = labelling
+    for i in images:
+        assert _put(client, i["id"], true_marks(root, i["id"])).status_code == 200
+    cal = client.post("/api/datasets/d/calibrate")
+    assert cal.status_code == 200, cal.text
+    std = cal.json()["std"]
+    assert set(std) == {"manual", "all"} and std["manual"]["cTr_px"] < 1.0
+    assert std["all"]["cTr_px"] < 3.0 and std["all"]["J_px"] < 3.0
+    auto = client.get("/api/datasets/d/autolabels").json()
+    assert len(auto["images"]) == 24 and auto["classes"]["eye_in_hand"] == ["roi"]
+    by_id = {a["id"]: a for a in auto["images"]}
+    rejected, corrected = "eye_to_hand/000003.png", "eye_in_hand/000005.png"
+    assert len(by_id[rejected]["boxes"]) == 3
+    assert client.put(f"/api/datasets/d/rejected/{rejected}").status_code == 204
+    box = {"roi": {"top_left": [10, 20], "bottom_right": [110, 120]}}
+    assert _put(client, corrected, box, "corrections").status_code == 200
+    auto = {a["id"]: a for a in client.get("/api/datasets/d/autolabels").json()["images"]}
+    assert auto[rejected]["rejected"] and auto[corrected]["boxes"] == [[0, 10, 20, 110, 120]]
+    _run(client, api[1], {"kind": "autolabel", "dataset": "d", "val_fraction": 0.0})
+    coco = json.loads((root / "export/global/coco/train.json").read_text())
+    assert len(coco["images"]) == 11 and rejected not in {i["file_name"] for i in coco["images"]}
+    coco = json.loads((root / "export/attention/coco/train.json").read_text())
+    (image,) = [i for i in coco["images"] if i["file_name"] == corrected]
+    (ann,) = [a for a in coco["annotations"] if a["image_id"] == image["id"]]
+    assert ann["bbox"] == [10, 20, 100, 100]
+    assert client.delete(f"/api/datasets/d/rejected/{rejected}").status_code == 204
+    assert not client.get("/api/datasets/d/autolabels").json()["images"][3]["rejected"]
+
+
+OUTSIDE = {"points": {"board_origin": {"uv": [700.0, 10.0]}}}
+
+
+@pytest.mark.parametrize(
+    ("method", "url", "body", "status", "says"),
+    [
+        ("put", "labels/{eth}", OUTSIDE, 422, "lies outside the 640×480 image"),
+        ("put", "labels/{eth}", {"points": {"board_origin": {"uv": [1, 2], "occluded": True}}},
+         422, "a point is"),
+        ("put", "labels/{eth}", {"points": {"handle": {"uv": [1, 2]}}}, 422, "handle"),
+        ("put", "labels/{eth}", {"points": {"feature_1": {"uv": [1, "x"]}}}, 422, "uv"),
+        ("put", "labels/{eth}", {"roi": {"occluded": True}}, 422, "with 'points' alone"),
+        ("put", "labels/{eih}", {"roi": {"top_left": [90, 90], "bottom_right": [10, 10]}}, 422,
+         "above and left of bottom_right"),
+        ("put", "labels/{eih}", {"roi": {"top_left": [9, 9]}}, 422, "an ROI is"),
+        ("put", "labels/{eih}", {}, 422, "with 'roi' alone"),
+        ("put", "labels/eye_to_hand/999999.png", OUTSIDE, 404, "no image"),
+        ("put", "labels/eye_to_hand%2F..%2Fdataset.json", OUTSIDE, 404, "no image"),
+        ("put", "corrections/{eth}", {"points": {"board_origin": {"uv": [5, 5]}}}, 422,
+         "marks every named point"),
+        ("get", "images/eye_to_hand%2F..%2Fdataset.json", None, 404, "no image"),
+        ("get", "to-label?k=1", None, 422, "k"),
+        ("post", "calibrate", None, 422, "0 labels cannot fix 3 unknowns"),
+        ("get", "autolabels", None, 422, "run cm4rasse calibrate first"),
+        ("put", "rejected/nope.png", None, 404, "no image"),
+    ],
+)  # fmt: skip
+def test_bad_labelling_requests_are_refused_and_change_nothing(
+    labelling, method, url, body, status, says
+) -> None:
+    client, root, images = labelling
+    eth, eih = images[0]["id"], images[4]["id"]
+    _put(client, eih, true_marks(root, eih))
+    before = {p: p.read_bytes() for p in root.rglob("*") if p.is_file()}
+    kwargs = {} if body is None else {"json": body}
+    r = client.request(method, f"/api/datasets/d/{url.format(eth=eth, eih=eih)}", **kwargs)
+    assert r.status_code == status and says in str(r.json()["detail"]), r.text
+    assert {p: p.read_bytes() for p in root.rglob("*") if p.is_file()} == before
+
+
+def test_unknown_or_unnamed_datasets_malformed_json_and_images_outside(labelling) -> None:
+    client, root, images = labelling
+    assert client.get("/api/datasets/none/labels").status_code == 404
+    assert client.get("/api/datasets/.hidden/labels").status_code == 422
+    r = client.put(f"/api/datasets/d/labels/{images[0]['id']}", content=b"{no json",
+                   headers={"Content-Type": "application/json"})  # fmt: skip
+    assert r.status_code == 422 and not (root / "labels").exists()
+    manifest = json.loads((root / "dataset.json").read_text())
+    manifest["samples"][0]["images"]["eye_to_hand"] = "../../../../../../etc/hostname"
+    (root / "dataset.json").write_text(json.dumps(manifest))
+    r = client.get("/api/datasets/d/images/../../../../../../etc/hostname")
+    assert r.status_code == 404
+    r = client.get("/api/datasets/d/images/" + "%2E%2E%2F" * 6 + "etc/hostname")
+    assert r.status_code == 404 and "not a file inside the workspace" in r.json()["detail"]
+
+
+def test_labels_are_refused_while_a_job_writes_the_dataset(idle, tmp_path, staged_dataset):
+    root = staged_dataset(tmp_path)
+    assert (
+        idle.post("/api/jobs", json={"kind": "label_simulated", "dataset": "d"}).status_code == 201
+    )
+    eth = "eye_to_hand/000000.png"
+    r = idle.put(f"/api/datasets/d/labels/{eth}", json=true_marks(root, eth))
+    assert r.status_code == 409 and "is already writing" in r.json()["detail"]
+    assert idle.post("/api/datasets/d/calibrate").status_code == 409
+    assert not (root / "labels").exists()
