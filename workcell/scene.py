@@ -65,6 +65,8 @@ CAMERA_GEOM_GROUPS = {EYE_TO_HAND: (0, 1, 2, ARM_VISUAL_GROUP), EYE_IN_HAND: (0,
 # The gear task splits its fit off: the gear's outer hull (two cylinders, cheap to grasp and to
 # rest on the plate) ignores the shaft (SHAFT), and only the gear's bore boxes (BORE) touch it.
 ROBOT, OBJECT, BOARD, TABLE, SHAFT, BORE = 1, 2, 4, 8, 16, 32
+#: Height (m) between drawn faces that would otherwise be flush (no z-fighting in the cameras).
+VISUAL_GAP = 5e-5
 _AFFINITY = {
     ROBOT: OBJECT | BOARD | TABLE | SHAFT,
     OBJECT: ROBOT | BOARD | TABLE,
@@ -240,12 +242,15 @@ def _add_box_set(
     physics: PhysicsConfig,
     friction: float,
     visual_only: list[Box] = (),
+    sink: float = 0.0,
 ) -> None:
     """Many collision boxes (hidden) drawn as one merged mesh: a ring of 72 boxes is 72 draw
-    calls on a CPU rasteriser, the merged mesh one."""
+    calls on a CPU rasteriser, the merged mesh one. ``sink`` lowers the drawing (not the
+    collision boxes) so that faces flush with a neighbour's do not z-fight in the cameras."""
     for b in boxes:
         _add_box(body, b, rgba, cls, physics, friction).group = 3
     verts, faces = merged_boxes([*boxes, *visual_only])
+    verts[:, 2] -= sink
     mesh = spec.add_mesh(name=name, uservert=verts.ravel(), userface=faces.ravel())
     mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
     _add_visual(body, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, rgba=rgba)
@@ -478,14 +483,16 @@ def _hole_plate(
     _plate_box(body, cfg, ((px + hx + ix + a) / 2, iy, zc), ((px + hx - ix - a) / 2, a, hz))
     ring = bore(fit, a * math.sqrt(2) + 0.0005, z_top, geo.plate_top - floor, entry_up=True)
     hole = [Box((b.pos[0] + ix, b.pos[1] + iy, b.pos[2]), b.quat, b.half) for b in ring]
-    _add_box_set(spec, body, "hole", hole, [0.45, 0.46, 0.48, 1], BOARD, phys, phys.metal_friction)
+    grey = [0.45, 0.46, 0.48, 1]
+    _add_box_set(spec, body, "hole", hole, grey, BOARD, phys, phys.metal_friction, sink=VISUAL_GAP)
     _disc(body, "hole_floor", fit.hole_radius + 0.0005, (ix, iy, z_bottom + floor), DARK)
-    _disc(body, "hole_marker", fit.hole_radius + fit.chamfer + 0.003, (ix, iy, z_top), MARKER)
+    marker_r = fit.hole_radius + fit.chamfer + 0.003
+    _disc(body, "hole_marker", marker_r, (ix, iy, z_top + VISUAL_GAP), MARKER)
     _disc(
         body,
         "hole_mouth",
         fit.hole_radius + fit.chamfer,
-        (ix, iy, z_top + 0.0001),
+        (ix, iy, z_top + 2 * VISUAL_GAP),
         [0.02, 0.02, 0.02, 1],
     )
     return z_top, z_bottom + floor
