@@ -35,13 +35,15 @@ from policy.deployment import (
     deploy,
 )
 from policy.methods import METHODS as RESIDUAL_METHODS
+from policy.scene_file import SceneFile, load_scene
 from policy.task_spec import TaskSpec, load_builtin
 from policy.telemetry import RecordedResidual, event_logger
 from recordings import McapRecorder
 from workcell.errors import ConfigError
-from workcell.scene import BoardMode, SceneConfig
+from workcell.scene import TABLE_TEXTURES, BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
 from workcell.telemetry import CellTelemetry
+from workcell.variation import Variator, camera_noise
 from workcell.workcell import Workcell, WorkcellConfig
 
 MODEL_FREE = ("base", "b1", "b2")  # the base policy alone, open-loop, spiral search
@@ -68,6 +70,7 @@ class EvalConfig:
     detector: str | None = None  # global detector model (pose source "detector")
     calibration: str | None = None  # calibration.json of the cell (pose source "detector")
     attention_detector: str | None = None  # attention detector for the residual's crop
+    scene: str | None = None  # scene-variation file or built-in name (None: no variation)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", TaskKind(self.task))
@@ -91,6 +94,9 @@ class EvalConfig:
     def spec(self) -> TaskSpec:
         return TaskSpec.load(Path(self.spec_path)) if self.spec_path else load_builtin(self.task)
 
+    def scene_file(self) -> SceneFile | None:
+        return None if self.scene is None else load_scene(self.scene)
+
 
 @dataclass(frozen=True)
 class TrialResult:
@@ -108,11 +114,26 @@ class TrialResult:
 
 
 def trial_setup(
-    cfg: EvalConfig, spec: TaskSpec, i: int
+    cfg: EvalConfig, spec: TaskSpec, i: int, scene: SceneFile | None = None
 ) -> tuple[tuple[float, float, float], float]:
-    """Board placement and error direction of trial ``i``: a pure function of (seed, i)."""
+    """Board placement and error direction of trial ``i``: a pure function of (seed, i). The
+    board lies in the scene's workspace if there is a scene file, else in the spec's S_uncon
+    (a scene wider than S_uncon puts some boards where c1 refuses them)."""
     rng = np.random.default_rng([cfg.seed, i])
-    return spec.s_uncon.sample(rng), float(rng.uniform(0.0, 2.0 * math.pi))
+    if scene is None:
+        region = spec.s_uncon
+    else:
+        region = scene.s_uncon((spec.s_uncon.x.centre, spec.s_uncon.y.centre))
+    return region.sample(rng), float(rng.uniform(0.0, 2.0 * math.pi))
+
+
+def vary_scene(cell: Workcell, variator: Variator, scene: SceneFile, cfg: EvalConfig, i: int):
+    """Trial ``i``'s draw of the scene's variation (its own generator: placements unchanged),
+    and camera noise on every image perception renders."""
+    rng = np.random.default_rng([cfg.seed, i, 1])
+    variator.apply(scene.variation, rng)
+    sigma = scene.variation.camera_noise
+    cell.image_filter = (lambda image: camera_noise(image, sigma, rng)) if sigma > 0 else None
 
 
 def ground_truth_seated(cell: Workcell) -> bool:
@@ -131,9 +152,13 @@ def run_trial(
     limits: SafetyLimits | None = None,
     residual: Residual | None = None,
     pose_source: PoseSource | None = None,
+    variator: Variator | None = None,
 ) -> TrialResult:
-    board, direction = trial_setup(cfg, spec, i)
+    scene = cfg.scene_file()
+    board, direction = trial_setup(cfg, spec, i, scene)
     cell.reset(None if cfg.cell == "classroom" else board)
+    if scene is not None:
+        vary_scene(cell, variator or Variator(cell), scene, cfg, i)
     start_board, t0 = cell.board_pose(), cell.time
     offset = 0.001 * cfg.error_mm * np.array([math.cos(direction), math.sin(direction), 0.0])
     limits = limits or SafetyLimits()
@@ -180,8 +205,13 @@ def run_trial(
 
 
 def _cell(cfg: EvalConfig) -> Workcell:
+    """The cell of the trials, with distractor and texture slots when a scene file asks."""
     mode = BoardMode.FIXTURED if cfg.cell == "classroom" else BoardMode.FREE
-    return Workcell(WorkcellConfig(scene=SceneConfig(task=cfg.task, board_mode=mode)))
+    scene = cfg.scene_file()
+    slots = {} if scene is None else {
+        "distractors": scene.variation.distractors, "table_textures": len(TABLE_TEXTURES),
+    }  # fmt: skip
+    return Workcell(WorkcellConfig(scene=SceneConfig(task=cfg.task, board_mode=mode, **slots)))
 
 
 def contact_rich_node(method: str, limits: SafetyLimits, residual: Residual) -> ContactRich:
@@ -228,23 +258,34 @@ def _pose_source(cfg: EvalConfig) -> PoseSource:
 _WORKER: dict = {}  # per worker process: its cell, spec, slots and config, built once
 
 
+def _slots(cfg: EvalConfig) -> dict:
+    """What one process builds once for all its trials."""
+    cell = _cell(cfg)
+    return {"cell": cell, "spec": cfg.spec(), "cfg": cfg, "residual": _residual(cfg),
+            "pose_source": _pose_source(cfg),
+            "variator": Variator(cell) if cfg.scene else None}  # fmt: skip
+
+
+def _run(slots: dict, i: int) -> TrialResult:
+    w = slots
+    return run_trial(w["cell"], w["spec"], w["cfg"], i, residual=w["residual"],
+                     pose_source=w["pose_source"], variator=w["variator"])  # fmt: skip
+
+
 def _init_worker(cfg: EvalConfig) -> None:
-    _WORKER.update(cell=_cell(cfg), spec=cfg.spec(), cfg=cfg, residual=_residual(cfg),
-                   pose_source=_pose_source(cfg))  # fmt: skip
+    _WORKER.update(_slots(cfg))
 
 
 def _work(i: int) -> TrialResult:
-    w = _WORKER
-    return run_trial(w["cell"], w["spec"], w["cfg"], i, residual=w["residual"],
-                     pose_source=w["pose_source"])  # fmt: skip
+    return _run(_WORKER, i)
 
 
 def run_trials(cfg: EvalConfig, workers: int = 1) -> Iterator[TrialResult]:
     """All trials, in index order, on ``workers`` processes (each builds its cell once)."""
     if workers <= 1:
-        cell, spec, residual, source = _cell(cfg), cfg.spec(), _residual(cfg), _pose_source(cfg)
+        slots = _slots(cfg)
         for i in range(cfg.trials):
-            yield run_trial(cell, spec, cfg, i, residual=residual, pose_source=source)
+            yield _run(slots, i)
         return
     ctx = mp.get_context("spawn")
     with ctx.Pool(workers, initializer=_init_worker, initargs=(cfg,)) as pool:

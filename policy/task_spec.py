@@ -38,6 +38,10 @@ class Range:
         if not self.lo <= self.hi:
             raise SpecError(f"range [{self.lo}, {self.hi}] has lo > hi")
 
+    @property
+    def centre(self) -> float:
+        return (self.lo + self.hi) / 2.0
+
     def contains(self, v: float) -> bool:
         return self.lo <= v <= self.hi
 

@@ -126,6 +126,8 @@ class Workcell:
         self._pad_bodies = {m.body(sc.GRIPPER_PREFIX + f"{s}_pad").id for s in ("left", "right")}
         self._gripper_bodies = self._subtree(m.body(sc.GRIPPER_PREFIX + "base_mount").id)
         self._renderers: dict[tuple[int, int], CameraRenderer] = {}
+        #: Applied to every rendered image (e.g. a scene's camera noise); None: images as drawn.
+        self.image_filter: Callable[[np.ndarray], np.ndarray] | None = None
         self._jac = np.empty((6, m.nv))
         #: Called after every controller tick with the setpoint that was tracked: viewers,
         #: recorders and real-time pacing subscribe here.
@@ -384,7 +386,8 @@ class Workcell:
         size = (width or cam.width, height or cam.height)
         if size not in self._renderers:
             self._renderers[size] = CameraRenderer(self.model, *size)
-        return self._renderers[size].render(self.data, name, sc.CAMERA_GEOM_GROUPS[name])
+        image = self._renderers[size].render(self.data, name, sc.CAMERA_GEOM_GROUPS[name])
+        return image if self.image_filter is None else self.image_filter(image)
 
     def close(self) -> None:
         for r in self._renderers.values():
