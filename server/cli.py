@@ -196,6 +196,20 @@ def _detector_step(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reproduce(args: argparse.Namespace) -> int:
+    from policy.reproduce import FULL, QUICK, reproduce
+
+    def report(row: dict) -> None:
+        if args.progress == "json":
+            print(json.dumps(row), flush=True)
+        else:
+            print(f"stage {row['stage']}: {row['wall_s']:.0f} s", file=sys.stderr, flush=True)
+
+    path = reproduce(args.task, args.home, QUICK if args.quick else FULL, report)
+    print(json.dumps({"report": str(path)}) if args.json else path)
+    return 0
+
+
 def _recordings_info(args: argparse.Namespace) -> int:
     from recordings import info
 
@@ -355,6 +369,13 @@ def build_parser() -> argparse.ArgumentParser:
         else:
             s.add_argument("--dataset", required=True, help="name under HOME/datasets")
             s.add_argument("--init", default=None, help="pre-trained model (name or path)")
+
+    s = sub.add_parser("reproduce", help="the whole pipeline from nothing, and its report")
+    s.add_argument("--task", choices=tasks, required=True)
+    s.add_argument("--quick", action="store_true", help="tiny budget: plumbing, not quality")
+    s.add_argument("--progress", choices=["bar", "json"], default="bar")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=_reproduce)
 
     s = sub.add_parser("recordings", help="inspect MCAP recordings")
     rsub = s.add_subparsers(dest="recordings_command", required=True)

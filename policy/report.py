@@ -1,0 +1,114 @@
+"""The reproduction report: Tables I, II, III and the Fig. 7 curves next to the paper's numbers,
+the wall-clock of every stage, and the budget that produced them (Markdown + PNG)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from policy.training import trailing_mean  # noqa: E402
+
+
+def _f(v, digits: int = 3) -> str:
+    return "—" if v is None else f"{v:.{digits}f}"
+
+
+def table1(std: dict, k: int, paper: dict) -> list[str]:
+    m, a = std["manual"], std.get("all", {})
+    p = paper.get(k)
+    rows = [
+        "| k | cTr manual (px) | cTr all (px) | J manual (px) | J all (px) | rTc manual (mm) | "
+        "rTc all (mm) |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
+        f"| {k} | {_f(m['cTr_px'], 2)} | {_f(a.get('cTr_px'), 2)} | {_f(m['J_px'], 2)} | "
+        f"{_f(a.get('J_px'), 2)} | {_f(m['rTc_mm'], 2)} | {_f(a.get('rTc_mm'), 2)} |",
+    ]
+    if p:
+        rows.append(f"| paper, k = {k} (its units) | {p[0]} | {p[1]} | {p[2]} | {p[3]} | "
+                    f"{p[4]} | — |")  # fmt: skip
+    return rows
+
+
+def table2(rows: dict, paper: dict) -> list[str]:
+    out = ["| detector | P | R | mAP@.5 | mAP@.5:.95 | localisation mean (mm) | inference (ms) |",
+           "|---|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for view, r in rows.items():
+        loc = (r.get("localisation") or {}).get("mean_mm")
+        ms = r.get("inference_ms")
+        out.append(f"| {view} | {_f(r['precision'])} | {_f(r['recall'])} | {_f(r['mAP50'])} | "
+                   f"{_f(r['mAP50_95'])} | {_f(loc, 2)} | {_f(ms, 1)} |")  # fmt: skip
+        p = paper[view]
+        out.append(f"| paper, {view}, 384 samples | {p[0]} | {p[1]} | {p[2]} | {p[3]} | — | — |")
+    return out
+
+
+def table3(summaries: dict, paper: dict) -> list[str]:
+    out = ["| method | trials | success (95 % CI) | steps mean ± std | failures | paper success | "
+           "paper steps |", "|---|---:|---|---|---|---:|---|"]  # fmt: skip
+    for method, s in summaries.items():
+        lo, hi = s["success_ci95"]
+        steps = (f"{s['steps_mean']:.1f} ± {s['steps_std']:.1f}"
+                 if s["steps_mean"] is not None else "—")  # fmt: skip
+        p = paper.get(method, ("—", "—"))
+        out.append(f"| {method} | {s['trials']} | {s['success_rate']:.2f} ({lo:.2f}–{hi:.2f}) | "
+                   f"{steps} | {s['failures'] or '—'} | {p[0]} | {p[1]} |")  # fmt: skip
+    return out
+
+
+def fig7(curves: list[dict], path: Path) -> None:
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6))
+    ep = np.array([r["episode"] for r in curves])
+    a1.plot(ep, trailing_mean(np.array([r["reward"] for r in curves])), color="tab:red")
+    a2.plot(ep, 1000 * np.array([r["E_r"] for r in curves]), color="tab:red")
+    a1.set(xlabel="episode", ylabel="episode reward (10-episode mean)", title="reward")
+    a2.set(xlabel="episode", ylabel="E_r (mm)", title="curriculum error range")
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(out: Path, task, budget, stages, curves: list[dict], paper: dict) -> Path:
+    """``out/report.md``, ``out/fig7.png`` and ``out/results.json``; ``paper`` holds the
+    paper's Tables I–III."""
+    out.mkdir(parents=True, exist_ok=True)
+    fig7(curves, out / "fig7.png")
+    r = stages.results
+    wall = " · ".join(f"{k} {v:.0f} s" for k, v in stages.wall.items())
+    lines = [
+        f"# Reproduction report: {task}",
+        "",
+        f"Budget: `{json.dumps(asdict(budget))}`. Wall-clock per stage: {wall} "
+        f"(total {sum(stages.wall.values()):.0f} s). Collection is staged (the board "
+        "teleported to each placement) until the robot's own pick-and-place collection exists.",
+        "",
+        "## Table I — calibration from k manual labels (simulated annotator, 2 px clicks)",
+        "",
+        *table1(r["calibrate"]["std"], budget.k, paper["table1"]),
+        "",
+        "## Table II — detectors (pre-trained on the rendered set, fine-tuned on auto-labels)",
+        "",
+        *table2(r["detectors"], paper["table2"]),
+        "",
+        "## Fig. 7 — residual training (ours)",
+        "",
+        "![fig7](fig7.png)",
+        "",
+        "## Table III — semi-structured cell, pose from the global detector",
+        "",
+        *table3(r["evaluate"], paper["table3"]),
+        "",
+    ]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    results = {"budget": asdict(budget), "wall_s": stages.wall, "results": r}
+    (out / "results.json").write_text(json.dumps(results, indent=2, default=str) + "\n")
+    return path

@@ -1,0 +1,182 @@
+"""One-command reproduction of the paper's pipeline for a task, from an empty workspace to an
+evaluated policy, with a report (issue 6).
+
+Stages, each timed: collect (the dataset of eq. 9) → label (the simulated annotator on the k
+images per camera the calibration asks for) → calibrate (eq. 10–12, Table I) → auto-label and
+export → detectors (pre-train on the rendered set, fine-tune on the auto-labels, COCO
+evaluation: Table II) → residual (SAC with the curriculum: Fig. 7) → evaluate every method with
+the detector's pose in the semi-structured cell (Table III). The report (Markdown + PNG) sets
+each figure next to the paper's. ``QUICK`` is the same code path on a tiny budget (plumbing,
+not quality); ``FULL`` is the budget whose figures mean something.
+
+Collection is staged (the board teleported to each placement) until the robot's own
+pick-and-place collection exists; the report says so.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from perception import workflow
+from perception.calibrate import CALIBRATION
+from perception.collection import plan_collection, write_staged_dataset
+from perception.dataset import Dataset
+from perception.detector_train import TrainConfig as DetectorTraining
+from perception.detector_workflow import evaluate_on_dataset, pretrain, train_on_dataset
+from perception.synthetic import SyntheticConfig
+from policy.evaluation import EvalConfig, evaluate
+from policy.residual_agent import AgentConfig
+from policy.scene_file import load_scene
+from policy.task_spec import load_builtin
+from policy.training import TrainConfig, train
+from workcell.errors import ConfigError
+from workcell.scene import TABLE_TEXTURES, BoardMode, SceneConfig
+from workcell.task_geometry import TaskKind
+from workcell.workcell import Workcell, WorkcellConfig
+
+SCENE = "semi_structured"
+VIEWS = ("global", "attention")
+
+
+@dataclass(frozen=True)
+class Budget:
+    placements: int  # m of eq. 9
+    offsets: int  # n of eq. 9
+    k: int  # images per camera a person (the simulated annotator) labels
+    synthetic: int  # rendered pre-training samples
+    pre_epochs: int
+    fine_epochs: int
+    episodes: int  # residual training
+    max_steps: int
+    gradient_steps: int
+    learning_starts: int
+    trials: int  # per method
+    workers: int = 2
+
+    def __post_init__(self) -> None:
+        if min(asdict(self).values()) < 1 or self.placements * self.offsets < 2 * self.k:
+            raise ConfigError("budget values must be ≥ 1 and the dataset hold ≥ 2k images")
+
+
+QUICK = Budget(6, 3, 4, 24, 1, 1, 2, 12, 3, 8, 1, workers=1)
+FULL = Budget(24, 16, 8, 2000, 20, 60, 300, 120, 200, 600, 100)
+METHODS = ("base", "b1", "b2", "ours")
+
+#: The paper's figures, for the report (Tables I–III of the paper; Table I in its units).
+PAPER = {
+    "table1": {8: (0.0039, 0.0007, 0.0062, 0.0010, 0.0020)},
+    "table2": {"global": (0.999, 1.0, 0.995, 0.990), "attention": (1.0, 1.0, 0.995, 0.989)},
+    "table3": {
+        "b1": (0.125, "64.03 ± 18.45"),
+        "b2": (0.313, "104.3 ± 23.63"),
+        "b4": (0.87, "85.3 ± 19.11"),
+        "b5": (0.67, "73.4 ± 32.86"),
+        "ours": (1.0, "54.4 ± 17.17"),
+    },  # fmt: skip
+}
+
+
+class Stages:
+    """Runs and times the stages; results and wall-clock per stage."""
+
+    def __init__(self, progress: Callable[[dict], None] | None) -> None:
+        self.results: dict[str, object] = {}
+        self.wall: dict[str, float] = {}
+        self.progress = progress
+
+    def run(self, name: str, fn: Callable[[], object]) -> object:
+        t0 = time.perf_counter()
+        self.results[name] = fn()
+        self.wall[name] = round(time.perf_counter() - t0, 1)
+        if self.progress:
+            self.progress({"stage": name, "wall_s": self.wall[name], "done": len(self.wall)})
+        return self.results[name]
+
+
+def _s_uncon(task: TaskKind) -> tuple:
+    s = load_builtin(task).s_uncon
+    return ((s.x.lo, s.x.hi), (s.y.lo, s.y.hi), (s.rz.lo, s.rz.hi))
+
+
+def collect(home: Path, task: TaskKind, b: Budget) -> Dataset:
+    """Eq. 9's dataset, varied as the semi-structured cell is (staged placements for now)."""
+    root = home / "datasets" / f"repro-{task}"
+    if (root / "dataset.json").exists():
+        return Dataset.load(root)
+    variation = load_scene(SCENE).variation
+    slots = {"distractors": variation.distractors, "table_textures": len(TABLE_TEXTURES)}
+    scene = SceneConfig(task=task, board_mode=BoardMode.FREE, **slots)
+    plan = plan_collection(_s_uncon(task), b.placements, b.offsets, seed=0)
+    bottleneck = load_builtin(task).key_poses["bottleneck"]
+    with Workcell(WorkcellConfig(scene=scene)) as cell:
+        return write_staged_dataset(root, cell, plan, bottleneck, seed=0, variation=variation)
+
+
+def detectors(home: Path, task: TaskKind, dataset: str, b: Budget) -> dict:
+    """Pre-train both detectors on the rendered set, fine-tune them on the auto-labels, and
+    evaluate them on the held-out split (Table II)."""
+    s_uncon = _s_uncon(task)
+    bottlenecks = {t: load_builtin(t).key_poses["bottleneck"] for t in TaskKind}
+    synthetic = SyntheticConfig(samples=b.synthetic, boards=min(4, b.synthetic))
+    rows = {}
+    for view in VIEWS:
+        pre = f"repro-pretrained-{view}"
+        pretrain(home, view, synthetic, DetectorTraining(epochs=b.pre_epochs), s_uncon,
+                 bottlenecks, name=pre)  # fmt: skip
+        name = f"{dataset}-{view}"
+        train_on_dataset(home, dataset, view, DetectorTraining(epochs=b.fine_epochs), s_uncon,
+                         init=pre, name=name)  # fmt: skip
+        rows[view] = evaluate_on_dataset(home, dataset, name)
+    return rows
+
+
+def residual(home: Path, task: TaskKind, b: Budget) -> dict:
+    agent = AgentConfig(gradient_steps=b.gradient_steps, learning_starts=b.learning_starts)
+    cfg = TrainConfig(task=task, method="ours", episodes=b.episodes, max_steps=b.max_steps,
+                      agent=agent)  # fmt: skip
+    return train(cfg, home / "policies" / f"repro-{task}-ours")
+
+
+def evaluate_methods(home: Path, task: TaskKind, dataset: str, b: Budget) -> dict:
+    """Table III: every method on the same trials, the board pose from the global detector."""
+    models = home / "models"
+    common = dict(task=task, pose_source="detector", trials=b.trials, seed=11, scene=SCENE,
+                  detector=str(models / f"{dataset}-global"),
+                  calibration=str(home / "datasets" / dataset / CALIBRATION))  # fmt: skip
+    out = {}
+    for method in METHODS:
+        extra = {}
+        if method == "ours":
+            extra = {"model": str(home / "policies" / f"repro-{task}-ours"),
+                     "attention_detector": str(models / f"{dataset}-attention")}  # fmt: skip
+        out[method] = evaluate(EvalConfig(method=method, **common, **extra), b.workers)["summary"]
+    return out
+
+
+def reproduce(
+    task: TaskKind, home: Path, budget: Budget, progress: Callable[[dict], None] | None = None
+) -> Path:
+    """Run every stage in ``home``; return the report's path."""
+    task, home = TaskKind(task), Path(home)
+    stages = Stages(progress)
+    dataset = stages.run("collect", lambda: collect(home, task, budget))
+    name = dataset.root.name
+    stages.run("label", lambda: workflow.label_simulated(dataset.root, budget.k))
+    stages.run("calibrate", lambda: workflow.calibrate_dataset(dataset.root))
+    stages.run("autolabel", lambda: workflow.autolabel_dataset(dataset.root))
+    stages.run("detectors", lambda: detectors(home, task, name, budget))
+    stages.run("residual", lambda: residual(home, task, budget))
+    stages.run("evaluate", lambda: evaluate_methods(home, task, name, budget))
+    from policy.report import write_report  # matplotlib only when the report is written
+
+    curves = _episodes(home / "policies" / f"repro-{task}-ours" / "episodes.csv")
+    out = home / "reports" / f"reproduce-{task}"
+    return write_report(out, task, budget, stages, curves, PAPER)
+
+
+def _episodes(path: Path) -> list[dict]:
+    return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(path.open())]
