@@ -178,3 +178,118 @@ def test_replay_a_recorded_trial_from_the_page_and_scrub_to_the_middle(
     np.testing.assert_allclose(middle["tcp"], [tcp["x"], tcp["y"], tcp["z"]], atol=2e-5)
     page.locator("#replay").scroll_into_view_if_needed()
     page.screenshot(path=shots(tmp_path) / "dashboard_replay.png", full_page=True)
+
+
+# ---------------------------------------------------------------------- labelling
+def _get(url: str) -> dict:
+    with urllib.request.urlopen(url, timeout=10) as r:
+        return json.load(r)
+
+
+def _ready(page, image_id: str) -> None:
+    """Wait until the labelling canvas shows ``image_id``."""
+    page.locator(f"#canvas[data-ready='1'][data-image='{image_id}']").wait_for(timeout=30000)
+
+
+def _saved(page) -> None:
+    page.locator("#save-state[data-state='saved']").wait_for(timeout=30000)
+
+
+def _at(page, uv) -> tuple[float, float]:
+    p = page.evaluate("([u, v]) => labeller.toClient(u, v)", list(uv))
+    return p["x"], p["y"]
+
+
+def _label_like_a_person(page, marks: dict) -> None:
+    """Click the named points where they are (press O for a hidden one), or drag the ROI."""
+    if "roi" in marks:
+        roi = marks["roi"]
+        page.mouse.move(*_at(page, roi["top_left"]))
+        page.mouse.down()
+        page.mouse.move(*_at(page, roi["bottom_right"]), steps=5)
+        page.mouse.up()
+        return
+    for i, name in enumerate(("board_origin", "feature_1", "feature_2")):
+        page.keyboard.press(str(i + 1))
+        if "uv" in marks["points"][name]:
+            page.mouse.click(*_at(page, marks["points"][name]["uv"]))
+        else:
+            page.keyboard.press("o")
+
+
+def test_label_the_requested_images_by_clicking_then_calibrate_and_review(
+    dashboard, page, home, staged_dataset, tmp_path
+) -> None:
+    from conftest import true_marks
+
+    from perception.labels import LabelSet
+
+    url, root = dashboard[0], staged_dataset(home, "clicked")
+    images = _get(f"{url}/api/datasets/clicked/to-label?k=4")["images"]
+    page.set_viewport_size({"width": 1280, "height": 800})
+    page.goto(f"{url}/label.html?dataset=clicked&k=4")
+    for i, image in enumerate(images):
+        _ready(page, image["id"])
+        assert page.locator("#progress").inner_text() == f"{i + 1} of 8"
+        _label_like_a_person(page, true_marks(root, image["id"]))
+        _saved(page)
+        if i == 0:  # undo and redo the last click
+            page.keyboard.press("Control+z")
+            page.locator("#marks li.missing").wait_for()
+            page.keyboard.press("Control+y")
+            _saved(page)
+            page.screenshot(path=shots(tmp_path) / "label_eye_to_hand.png")
+        if i == 4:
+            page.screenshot(path=shots(tmp_path) / "label_eye_in_hand.png")
+        if i == 5:  # a reload (a closed tab, a restarted server) keeps every label
+            page.reload()
+            _ready(page, image["id"])
+            assert page.locator("#done").inner_text() == "6 of 8 labelled"
+            assert "not drawn" not in page.locator("#marks").inner_text()
+        page.keyboard.press("n")
+    page.locator("#done", has_text="8 of 8 labelled").wait_for()
+    labels = LabelSet.load(root / "labels/manual.json")
+    assert labels.annotator == "human" and set(labels.images) == {i["id"] for i in images}
+    for image in images:  # within a pixel of where the targets are
+        truth, label = true_marks(root, image["id"]), labels.images[image["id"]]
+        if image["camera"] == "eye_in_hand":
+            want = truth["roi"]["top_left"] + truth["roi"]["bottom_right"]
+            assert np.allclose(label.roi, want, atol=1.0), image["id"]
+        for name, mark in truth.get("points", {}).items():
+            got = label.points[name]
+            assert got is None if "occluded" in mark else np.allclose(got, mark["uv"], atol=1.0)
+
+    page.get_by_role("button", name="Calibrate").click()
+    page.locator("#std tr[data-row='cTr_px']").wait_for(timeout=30000)
+    manual_px, all_px = (
+        float(c) for c in page.locator("#std tr[data-row='cTr_px'] td").all_inner_texts()[1:]
+    )
+    assert manual_px < 1.0 and all_px < 3.0
+    assert page.locator("#grid figure").count() == 24
+    page.screenshot(path=shots(tmp_path) / "label_calibrated.png", full_page=True)
+
+    rejected = page.locator("figure[data-id='eye_to_hand/000002.png']")
+    rejected.get_by_role("button", name="Reject").click()
+    rejected.locator(".badge.rejected").wait_for()
+    page.locator("figure[data-id='eye_in_hand/000003.png']").get_by_role(
+        "button", name="Correct"
+    ).click()
+    _ready(page, "eye_in_hand/000003.png")
+    roi = true_marks(root, "eye_in_hand/000003.png")["roi"]
+    page.mouse.move(*_at(page, roi["bottom_right"]))
+    page.mouse.down()
+    page.mouse.move(*_at(page, np.add(roi["bottom_right"], 12)), steps=4)
+    page.mouse.up()
+    _saved(page)
+    page.screenshot(path=shots(tmp_path) / "label_correcting.png")
+    page.get_by_role("button", name="Back to review").click()
+    page.locator("figure[data-id='eye_in_hand/000003.png'] .badge.corrected").wait_for()
+    page.get_by_role("button", name="Export datasets").click()
+    page.locator("#export-state[data-state='succeeded']").wait_for(timeout=120000)
+    assert "1 rejected, 1 corrected" in page.locator("#export-state").inner_text()
+    page.locator("#calibration").scroll_into_view_if_needed()
+    page.screenshot(path=shots(tmp_path) / "label_review_exported.png", full_page=True)
+    coco = json.loads((root / "export/global/coco/train.json").read_text())
+    coco_val = json.loads((root / "export/global/coco/val.json").read_text())
+    exported = {i["file_name"] for i in coco["images"] + coco_val["images"]}
+    assert len(exported) == 11 and "eye_to_hand/000002.png" not in exported
