@@ -1,0 +1,30 @@
+"""`cm4rasse reproduce --quick`: the whole pipeline from an empty workspace on a tiny budget
+(plumbing, not quality) — every stage runs, the report holds Tables I–III and Fig. 7."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from server.cli import main
+
+pytestmark = pytest.mark.slow
+
+STAGES = ["collect", "label", "calibrate", "autolabel", "detectors", "residual", "evaluate"]
+
+
+def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, capsys) -> None:
+    assert main(["--home", str(tmp_path), "reproduce", "--task", "peg", "--quick", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["report"]
+    out = tmp_path / "reports" / "reproduce-peg"
+    text = (out / "report.md").read_text()
+    assert report == str(out / "report.md")
+    for heading in ("Table I", "Table II", "Fig. 7", "Table III"):
+        assert f"## {heading}" in text
+    results = json.loads((out / "results.json").read_text())
+    assert list(results["wall_s"]) == STAGES
+    assert set(results["results"]["evaluate"]) == {"base", "b1", "b2", "ours"}
+    assert (out / "fig7.png").stat().st_size > 1000
+    assert (tmp_path / "policies" / "repro-peg-ours" / "model.zip").is_file()
+    assert (tmp_path / "models" / "repro-peg-global" / "model.pt").is_file()
