@@ -17,7 +17,7 @@ from pathlib import Path
 
 from perception._io import expect_object, read_json, write_json_atomic
 from perception.autolabel import ATTENTION_CLASSES, GLOBAL_CLASSES, autolabel
-from perception.calibrate import CALIBRATION, Calibration, choose_images
+from perception.calibrate import CALIBRATION, Calibration, calibration_std, choose_images
 from perception.dataset import MANIFEST, MANUAL_LABELS, Dataset
 from perception.errors import LabelError
 from perception.labels import POINTS, SCHEMA, ImageLabel, LabelSet
@@ -191,6 +191,17 @@ def auto_labels(dataset: Dataset) -> dict:
     ]
     classes = {EYE_TO_HAND: list(GLOBAL_CLASSES), EYE_IN_HAND: list(ATTENTION_CLASSES)}
     return {"classes": classes, "images": images}
+
+
+def calibration_figures(dataset: Dataset) -> dict:
+    """The saved calibration's Table I STDs, on the labels it was fitted on (as ``calibrate``
+    reported them), without fitting again."""
+    cal = Calibration.load(dataset.root / CALIBRATION)
+    manual = _manual(dataset)
+    fitted = {i for ids in cal.labelled.values() for i in ids}
+    labels = LabelSet(manual.annotator, {i: v for i, v in manual.images.items() if i in fitted})
+    std = calibration_std(cal, dataset, labels)
+    return {"written": str(dataset.root / CALIBRATION), "annotator": labels.annotator, "std": std}
 
 
 def summary(dataset: Dataset) -> dict:

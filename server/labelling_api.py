@@ -111,6 +111,12 @@ def labelling_routes(runner: JobRunner, authorised: Callable) -> APIRouter:
             runner.check_free(dataset.root / CALIBRATION)
             return CalibrationResult(**calibrate_dataset(dataset.root))
 
+    @r.get("/{name}/calibration", response_model=CalibrationResult)
+    def calibration(name: DatasetName) -> CalibrationResult:
+        """The saved calibration's STDs (Table I), on the labels it was fitted on."""
+        with _refusals():
+            return CalibrationResult(**store.calibration_figures(store.open_dataset(home, name)))
+
     @r.get("/{name}/autolabels", response_model=AutoLabels)
     def autolabels(name: DatasetName) -> AutoLabels:
         """Every image's boxes from the calibration, with its review state."""

@@ -334,6 +334,7 @@ def test_label_calibrate_review_and_export(labelling, api) -> None:
     std = cal.json()["std"]
     assert set(std) == {"manual", "all"} and std["manual"]["cTr_px"] < 1.0
     assert std["all"]["cTr_px"] < 3.0 and std["all"]["J_px"] < 3.0
+    assert client.get("/api/datasets/d/calibration").json()["std"] == std
     auto = client.get("/api/datasets/d/autolabels").json()
     assert len(auto["images"]) == 24 and auto["classes"]["eye_in_hand"] == ["roi"]
     by_id = {a["id"]: a for a in auto["images"]}
@@ -379,6 +380,7 @@ OUTSIDE = {"points": {"board_origin": {"uv": [700.0, 10.0]}}}
         ("get", "to-label?k=1", None, 422, "k"),
         ("post", "calibrate", None, 422, "0 labels cannot fix 3 unknowns"),
         ("get", "autolabels", None, 422, "run cm4rasse calibrate first"),
+        ("get", "calibration", None, 422, "run cm4rasse calibrate first"),
         ("put", "rejected/nope.png", None, 404, "no image"),
     ],
 )  # fmt: skip

@@ -293,3 +293,6 @@ def test_label_the_requested_images_by_clicking_then_calibrate_and_review(
     coco_val = json.loads((root / "export/global/coco/val.json").read_text())
     exported = {i["file_name"] for i in coco["images"] + coco_val["images"]}
     assert len(exported) == 11 and "eye_to_hand/000002.png" not in exported
+    page.reload()  # the fit's STD and the review are there again
+    page.locator("#std tr[data-row='cTr_px']").wait_for(timeout=30000)
+    page.locator("figure[data-id='eye_to_hand/000002.png'] .badge.rejected").wait_for()

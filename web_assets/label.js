@@ -485,8 +485,8 @@ function showStd({ std, annotator }) {
   const cols = [["manual", `manual labels (${annotator})`], ["all", "all data (simulator's truth)"]].filter(([c]) => std[c]);
   $("std").innerHTML = `<tr><th>STD</th>${cols.map(([, t]) => `<th>${t}</th>`).join("")}</tr>`
     + STD_ROWS.map(([k, t]) => `<tr data-row="${k}"><td>${t}</td>${cols.map(([c]) => `<td>${figure(std[c][k])}</td>`).join("")}</tr>`).join("");
-  const n = state.toLabel.filter(finished).length;
-  $("fit-note").textContent = `Fitted on ${n} labelled images (Table I: the fit's standard deviation).`;
+  $("fit-note").textContent = "Table I: the fit's standard deviation on the labels it was fitted on, "
+    + "and against the simulator's truth on every image of the dataset.";
 }
 
 async function loadReview() {
@@ -611,7 +611,10 @@ async function start() {
   const asked = parseInt(location.hash.slice(1), 10) - 1;
   const first = state.images.findIndex(i => !finished(i));
   await show(asked >= 0 ? asked : Math.max(first, 0));
-  if (dataset.calibrated) await loadReview();
+  if (dataset.calibrated) {
+    showStd(await api(`${base}/calibration`));
+    await loadReview();
+  }
 }
 
 start().catch(err => ($("message").textContent = err.message));
