@@ -56,11 +56,15 @@ def _teach(request, home: Path, _job_dir: Path) -> Command:
 
 
 def _evaluate(request, home: Path, job_dir: Path) -> Command:
-    result = job_dir / "result.json"
-    argv = ["evaluate", *_flags(request, {"record"}), "--progress", "json", "--json", str(result)]
+    writes = {job_dir / "result.json"}
+    argv = ["evaluate", *_flags(request, {"record", "model"}), "--progress", "json"]
+    argv += ["--json", str(job_dir / "result.json")]
+    if request.model:
+        argv += ["--model", str(home / "policies" / request.model)]
     if request.record:
-        argv += ["--record", str(home / "recordings")]
-    return argv, {result}
+        writes.add(home / "recordings" / job_dir.name)
+        argv += ["--record", str(home / "recordings" / job_dir.name)]
+    return argv, writes
 
 
 def _train_policy(request, home: Path, _job_dir: Path) -> Command:
@@ -182,8 +186,10 @@ class JobRunner:
             self._check_free(writes)
             job_dir.mkdir(parents=True)
             now = time.time()
+            outputs = sorted(str(p.relative_to(self.home)) for p in writes)
             job = JobInfo(id=job_id, kind=request.kind, request=request.model_dump(),
-                          state=JobState.RUNNING, created=now, started=now)  # fmt: skip
+                          state=JobState.RUNNING, created=now, started=now,
+                          outputs=outputs)  # fmt: skip
             log = open(job_dir / "log.txt", "w")  # noqa: SIM115 - handed to the child
             proc = subprocess.Popen(
                 argv, stdout=subprocess.PIPE, stderr=log, text=True, start_new_session=True,

@@ -14,18 +14,29 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+#: A name of a dataset, model or run under the workspace: no path separators, no leading dot.
+Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$", examples=["d"])]
+#: The residual methods of ``policy.methods.METHODS`` (a test keeps the two in step).
+ResidualMethod = Literal["ours", "b3", "b4", "b5"]
+View = Literal["global", "attention"]
+Threads = Annotated[int, Field(ge=1, le=8, description="torch threads")]
+
+
 class EvaluateJob(_Strict):
-    """``cm4rasse evaluate`` as a job."""
+    """``cm4rasse evaluate`` as a job; ``record``: an MCAP per trial in ``HOME/recordings/JOB``."""
 
     kind: Literal["evaluate"]
     task: Task
-    method: Literal["base"] = "base"
+    method: Literal["base", "b1", "b2"] | ResidualMethod = "base"
+    model: Name | None = Field(None, description="a trained residual under HOME/policies")
+    cell: Literal["semi_structured", "classroom"] = "semi_structured"
     pose_source: Literal["oracle"] = "oracle"
     error_mm: float = Field(0.0, ge=0.0, le=50.0)
     trials: int = Field(10, ge=1, le=1000)
     seed: int = Field(0, ge=0)
     workers: int = Field(1, ge=1, le=8)
     record: bool = False
+    record_images: bool = Field(False, description="also record both cameras")
 
 
 class TeachJob(_Strict):
@@ -33,14 +44,6 @@ class TeachJob(_Strict):
 
     kind: Literal["teach"]
     task: Task
-
-
-#: A name of a dataset, model or run under the workspace: no path separators, no leading dot.
-Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$", examples=["d"])]
-#: The residual methods of ``policy.methods.METHODS`` (a test keeps the two in step).
-ResidualMethod = Literal["ours", "b3", "b4", "b5"]
-View = Literal["global", "attention"]
-Threads = Annotated[int, Field(ge=1, le=8, description="torch threads")]
 
 
 class TrainPolicyJob(_Strict):
@@ -165,6 +168,7 @@ class JobInfo(BaseModel):
     returncode: int | None = None
     result: dict | None = None
     error: str | None = None
+    outputs: list[str] = []  # what it writes, relative to the workspace
 
 
 class JobList(BaseModel):

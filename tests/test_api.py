@@ -73,7 +73,14 @@ def test_two_jobs_writing_the_same_spec_are_refused(api) -> None:
 
 #: The smallest request of every job kind.
 MINIMAL = {
-    "evaluate": {"task": "peg"},
+    "evaluate": {
+        "task": "peg",
+        "method": "ours",
+        "model": "run",
+        "cell": "classroom",
+        "record": True,
+        "record_images": True,
+    },
     "teach": {"task": "gear"},
     "train_policy": {"task": "peg", "method": "b4", "fresh": True},
     "label_simulated": {"dataset": "d", "k": 4},
@@ -99,8 +106,10 @@ def test_every_job_kind_is_a_command_line_the_cli_takes(kind, tmp_path) -> None:
     request = TypeAdapter(JobRequest).validate_python({"kind": kind, **MINIMAL[kind]})
     command, writes = COMMANDS[kind](request, tmp_path, tmp_path / "jobs" / "j")
     args = build_parser().parse_args(["--home", str(tmp_path), *command])
-    for field, value in request.model_dump(exclude={"kind", "name", "record"}).items():
+    for field, value in request.model_dump(exclude={"kind", "name", "record", "model"}).items():
         assert getattr(args, field) == value, field
+    if kind == "evaluate":  # names in the workspace become its paths
+        assert (args.model, args.record) == (tmp_path / "policies/run", tmp_path / "recordings/j")
     assert writes and all(tmp_path in w.parents for w in writes)
 
 
@@ -202,6 +211,7 @@ def test_dataset_and_detector_jobs_run_with_progress_and_results(
     assert trained["progress"] == 1.0 and trained["result"]["epochs"] == 2
     assert '"progress": 0.5' in client.get(f"/api/jobs/{trained['id']}/log").text
     assert Path(trained["result"]["model"]) == tmp_path / "models/d-attention-scratch/model.pt"
+    assert trained["outputs"] == ["models/d-attention-scratch"]
     body = {"kind": "eval_detector", "dataset": "d", "model": "d-attention-scratch"}
     figures = _run(client, runner, body)["result"]
     assert figures["view"] == "attention" and 0.0 <= figures["mAP50_95"] <= 1.0
