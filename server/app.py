@@ -12,15 +12,16 @@ from pathlib import Path
 from typing import Annotated
 
 from fastapi import Body, Depends, FastAPI, Header, HTTPException
-from fastapi.responses import JSONResponse, PlainTextResponse
+from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 
-from server.jobs import JobConflict, JobRunner, UnknownJob
+from server.jobs import JobConflict, JobRunner, NotAJobFile, UnknownJob
 from server.labelling_api import labelling_routes
 from server.recording_list import BadRecordingPath, NoSuchRecording, list_recordings, recording_path
 from server.replay_host import ReplayError, ReplayHost
 from server.schemas import (
     ErrorMessage,
+    JobFiles,
     JobInfo,
     JobList,
     JobRequest,
@@ -61,6 +62,8 @@ def create_app(
         if length is not None and length.isdigit() and int(length) > MAX_BODY:
             return JSONResponse({"detail": f"request body over {MAX_BODY} bytes"}, status_code=413)
         return await call_next(request)
+
+    missing = {404: {"model": ErrorMessage}}
 
     def job_or_404(job_id: str) -> JobInfo:
         try:
@@ -111,6 +114,21 @@ def create_app(
     def job_log(job_id: str) -> str:
         job_or_404(job_id)
         return runner.log(job_id)
+
+    @app.get("/api/jobs/{job_id}/files", response_model=JobFiles, responses=missing)
+    def job_files(job_id: str) -> JobFiles:
+        """The files the job wrote (its results, plots, checkpoints, recordings)."""
+        job_or_404(job_id)
+        return JobFiles(files=runner.files(job_id))
+
+    @app.get("/api/jobs/{job_id}/files/{path:path}", response_class=FileResponse,
+             responses=missing)  # fmt: skip
+    def job_file(job_id: str, path: str) -> FileResponse:
+        job_or_404(job_id)
+        try:
+            return FileResponse(runner.file(job_id, path))
+        except NotAJobFile as e:
+            raise HTTPException(404, str(e)) from None
 
     @app.get("/api/recordings", response_model=RecordingList)
     def recordings() -> RecordingList:

@@ -34,6 +34,10 @@ class UnknownJob(KeyError):
     pass
 
 
+class NotAJobFile(LookupError):
+    pass
+
+
 Command = tuple[list[str], set[Path]]  # subcommand and options; the paths the job writes
 
 
@@ -256,6 +260,29 @@ class JobRunner:
         self.get(job_id)
         path = self.root / job_id / "log.txt"
         return path.read_text() if path.exists() else ""
+
+    def files(self, job_id: str, limit: int = 500) -> list[str]:
+        """The files a job wrote (under its outputs), relative to the workspace, sorted."""
+        found = set()
+        for out in self.get(job_id).outputs:
+            path = self.home / out
+            found |= {path, *path.rglob("*")}  # nothing of a path not (yet) written
+        return sorted(str(f.relative_to(self.home)) for f in found if f.is_file())[:limit]
+
+    def file(self, job_id: str, path: str) -> Path:
+        """One of a job's files, checked to lie inside one of its outputs in the workspace."""
+        outputs = [(self.home / o).resolve() for o in self.get(job_id).outputs]
+        try:
+            target = (self.home / path).resolve()
+        except (ValueError, OSError):  # a NUL byte, a name too long
+            target = None
+        if (
+            target is None
+            or not target.is_file()
+            or not any(target == o or target.is_relative_to(o) for o in outputs)
+        ):
+            raise NotAJobFile(f"{path!r} is not a file that job {job_id} wrote")
+        return target
 
     def wait(self, job_id: str, timeout: float | None = None) -> JobInfo:
         """Block until the job ends (for tests and scripts)."""

@@ -175,6 +175,10 @@ class JobList(BaseModel):
     jobs: list[JobInfo]
 
 
+class JobFiles(BaseModel):
+    files: list[str]  # relative to the workspace
+
+
 class ErrorMessage(BaseModel):
     detail: str
 

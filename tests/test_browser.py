@@ -296,3 +296,47 @@ def test_label_the_requested_images_by_clicking_then_calibrate_and_review(
     page.reload()  # the fit's STD and the review are there again
     page.locator("#std tr[data-row='cTr_px']").wait_for(timeout=30000)
     page.locator("figure[data-id='eye_to_hand/000002.png'] .badge.rejected").wait_for()
+
+
+# ---------------------------------------------------------------------- runs
+def _start_from_the_form(page, kind: str, fields: dict, checks=()) -> None:
+    page.select_option("#kind", kind)
+    for name, value in fields.items():
+        if page.locator(f"#fields select[name={name}]").count():
+            page.select_option(f"#fields [name={name}]", value)
+        else:
+            page.fill(f"#fields [name={name}]", value)
+    for name in checks:
+        page.check(f"#fields [name={name}]")
+    page.get_by_role("button", name="Start", exact=True).click()
+
+
+def test_runs_start_with_their_options_and_open_with_curve_result_and_recording(
+    dashboard, page, tmp_path
+) -> None:
+    page.goto(dashboard[0])
+    options = {"task": "gear", "method": "b4", "episodes": "4", "max_steps": "3",
+               "gradient_steps": "2", "learning_starts": "4", "name": "from-the-page"}  # fmt: skip
+    _start_from_the_form(page, "train_policy", options, checks=["fresh"])
+    row = page.locator("#jobs tr", has_text="train_policy").first
+    assert "name=from-the-page" in row.inner_text()
+    row.locator("text=succeeded").wait_for(timeout=120000)
+    row.get_by_role("button", name="Open").click()
+    page.locator("#run[data-state='succeeded'] #run-curve:not([hidden])").wait_for()
+    assert page.locator("#curve-title").inner_text().startswith("reward over 4 episodes")
+    assert "episodes" in page.locator("#run-result").inner_text()
+    page.locator("#run-files", has_text="policies/from-the-page/training-00000.mcap").wait_for()
+    page.locator("#run").scroll_into_view_if_needed()
+    page.screenshot(path=shots(tmp_path) / "runs_train_policy.png", full_page=True)
+
+    _start_from_the_form(page, "evaluate", {"task": "peg", "trials": "1"}, checks=["record"])
+    row = page.locator("#jobs tr", has_text="evaluate").first
+    row.locator("text=succeeded").wait_for(timeout=120000)
+    row.get_by_role("button", name="Open").click()
+    job_id = row.get_attribute("data-id")
+    page.locator(f"#run[data-id='{job_id}'][data-state='succeeded']").wait_for()
+    recording = page.locator("#run-files tr", has_text=f"recordings/{job_id}/")
+    recording.get_by_role("button", name="Replay").click()
+    page.locator("#replay-state", has_text=f"recordings/{job_id}/").wait_for(timeout=60000)
+    assert "success_rate" in page.locator("#run-result").inner_text()
+    page.screenshot(path=shots(tmp_path) / "runs_evaluate_replay.png", full_page=True)
