@@ -40,6 +40,13 @@ def test_evaluate_job_runs_to_100_percent_with_its_result(api) -> None:
     assert got["result"]["trials"] == 2 and got["result"]["success_rate"] == 1.0
     assert '"progress": 1.0' in client.get(f"/api/jobs/{job.id}/log").text
     assert [j["id"] for j in client.get("/api/jobs").json()["jobs"]] == [job.id]
+    result = f"jobs/{job.id}/result.json"
+    assert client.get(f"/api/jobs/{job.id}/files").json()["files"] == [result]
+    assert client.get(f"/api/jobs/{job.id}/files/{result}").json()["summary"]["trials"] == 2
+    for other in (f"jobs/{job.id}/log.txt", "%2E%2E/%2E%2E/etc/passwd", "nothing", "a%00b"):
+        r = client.get(f"/api/jobs/{job.id}/files/{other}")
+        assert r.status_code == 404 and "is not a file that job" in r.json()["detail"], other
+    assert client.get("/api/jobs/nope/files").status_code == 404
 
 
 def test_cancel_stops_a_running_job(api) -> None:
