@@ -244,6 +244,9 @@ def test_token_is_required_when_set(tmp_path) -> None:
     runner = JobRunner(tmp_path)
     with TestClient(create_app(runner, token="s3cret")) as client:
         assert client.post("/api/jobs", json={"kind": "teach", "task": "peg"}).status_code == 401
+        marks = {"roi": {"occluded": True}}
+        assert client.put("/api/datasets/d/labels/a.png", json=marks).status_code == 401
+        assert client.post("/api/datasets/d/calibrate").status_code == 401
         assert client.get("/api/jobs").status_code == 200
         assert client.get("/openapi.json").status_code == 200
 
