@@ -231,7 +231,17 @@ def test_label_the_requested_images_by_clicking_then_calibrate_and_review(
     for i, image in enumerate(images):
         _ready(page, image["id"])
         assert page.locator("#progress").inner_text() == f"{i + 1} of 8"
-        _label_like_a_person(page, true_marks(root, image["id"]))
+        marks = true_marks(root, image["id"])
+        if i == 1:  # zoom in around the board and pan a little, as a person would
+            page.mouse.move(*_at(page, marks["points"]["board_origin"]["uv"]))
+            page.mouse.wheel(0, -300)
+            page.locator("#canvas:not([data-scale^='1.'])").wait_for()
+            page.mouse.down(button="right")
+            page.mouse.move(*np.add(_at(page, marks["points"]["board_origin"]["uv"]), 40), steps=3)
+            page.mouse.up(button="right")
+        _label_like_a_person(page, marks)
+        if i == 1:
+            page.screenshot(path=shots(tmp_path) / "label_zoomed.png")
         _saved(page)
         if i == 0:  # undo and redo the last click
             page.keyboard.press("Control+z")
