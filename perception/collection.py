@@ -20,7 +20,7 @@ from PIL import Image
 
 from perception.dataset import CAMERAS, Dataset, Sample
 from perception.errors import DatasetError
-from perception.ground_truth import eye_in_hand_truth, eye_to_hand_truth
+from perception.ground_truth import ImageTruth, eye_in_hand_truth, eye_to_hand_truth
 from workcell.errors import ConfigError
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND
 from workcell.spatial import Pose, rpy_to_matrix
@@ -88,6 +88,22 @@ def offset_pose(board: Pose, bottleneck_in_board: Pose, offset: np.ndarray) -> P
     return Pose(X_m.p + board.R @ np.asarray(offset, dtype=float), X_m.R)
 
 
+def snap(
+    cell: Workcell,
+    root: Path,
+    camera: str,
+    sample_id: str,
+    record: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> tuple[str, ImageTruth]:
+    """Render ``camera`` at the cell's present state, save the image (through ``record``, e.g.
+    camera noise) under ``root``; its path in the dataset and its ground truth."""
+    image_id = f"{camera}/{sample_id}.png"
+    image = cell.render(camera)
+    Image.fromarray(record(image) if record else image).save(root / image_id)
+    truth = eye_to_hand_truth(cell) if camera == EYE_TO_HAND else eye_in_hand_truth(cell)
+    return image_id, truth
+
+
 def capture_sample(
     cell: Workcell,
     root: Path,
@@ -100,21 +116,62 @@ def capture_sample(
     """With the arm at home and the board placed: both images of one sample, and their truth.
 
     ``camera``, if given, turns each rendered image into the recorded one (camera noise).
-    Leaves the arm at the bottleneck plus ``offset``, holding what it held.
+    Leaves the arm at the bottleneck plus ``offset`` (teleported), holding what it held.
     """
-    images = {c: f"{c}/{sample_id}.png" for c in CAMERAS}
-    record = camera or (lambda image: image)
-    Image.fromarray(record(cell.render(EYE_TO_HAND))).save(root / images[EYE_TO_HAND])
-    truth = {EYE_TO_HAND: eye_to_hand_truth(cell)}
+    eth = snap(cell, root, EYE_TO_HAND, sample_id, camera)
     board = commanded_board(cell, placement)
     cell.teleport_tcp(offset_pose(board, bottleneck_in_board, offset))
-    Image.fromarray(record(cell.render(EYE_IN_HAND))).save(root / images[EYE_IN_HAND])
-    truth[EYE_IN_HAND] = eye_in_hand_truth(cell)
+    eih = snap(cell, root, EYE_IN_HAND, sample_id, camera)
+    return new_sample(sample_id, placement, offset, eth, eih)
+
+
+def new_sample(sample_id: str, placement, offset, eth, eih) -> Sample:
+    """A sample from its commanded placement and offset and the two :func:`snap` results."""
+    images = {EYE_TO_HAND: eth[0], EYE_IN_HAND: eih[0]}
+    truth = {EYE_TO_HAND: eth[1], EYE_IN_HAND: eih[1]}
     return Sample(sample_id, _floats(placement), _floats(offset), images, truth)
+
+
+def sample_id(plan: CollectionPlan, point: int, pose: int) -> str:
+    return f"{point * plan.offsets.shape[1] + pose:06d}"
 
 
 def _floats(v) -> tuple[float, ...]:
     return tuple(float(c) for c in v)
+
+
+def new_dataset_dir(root: Path) -> Path:
+    """An empty dataset directory with a folder per camera; refuses to touch an existing one."""
+    root = Path(root)
+    if (root / "dataset.json").exists():
+        raise DatasetError(f"{root}: a dataset exists already")
+    for c in CAMERAS:
+        (root / c).mkdir(parents=True, exist_ok=True)
+    return root
+
+
+def collection_metadata(
+    method: str, plan: CollectionPlan, seed: int, variation: SceneVariation | None, **extra
+) -> dict:
+    """The dataset's ``collection`` record: how the samples were made."""
+    m, n = plan.offsets.shape[:2]
+    return {
+        "method": method,
+        "points": int(m),
+        "poses": int(n),
+        "seed": seed,
+        "offsets": asdict(plan.offset_range),
+        "variation": variation.to_json() if variation else None,
+        **extra,
+    }
+
+
+def save_dataset(root: Path, cell: Workcell, samples: list[Sample], collection: dict) -> Dataset:
+    """Write the manifest of a collected dataset (``perception.dataset``'s format)."""
+    sizes = {c: (cell.camera(c).width, cell.camera(c).height) for c in CAMERAS}
+    dataset = Dataset(Path(root), str(cell.cfg.scene.task), sizes, collection, samples)
+    dataset.save()
+    return dataset
 
 
 def write_staged_dataset(
@@ -130,11 +187,7 @@ def write_staged_dataset(
     With ``variation``, every sample gets its own draw of the scene (colours, light,
     distractors; the cell needs the slots) and camera noise, seeded by ``seed``.
     """
-    root = Path(root)
-    if (root / "dataset.json").exists():
-        raise DatasetError(f"{root}: a dataset exists already")
-    for c in CAMERAS:
-        (root / c).mkdir(parents=True, exist_ok=True)
+    root = new_dataset_dir(root)
     rng = np.random.default_rng(seed)
     vary = Variator(cell) if variation else None
     noise = (lambda image: camera_noise(image, variation.camera_noise, rng)) if variation else None
@@ -144,20 +197,9 @@ def write_staged_dataset(
             cell.reset(tuple(placement))
             if vary:
                 vary.apply(variation, rng)
-            sid = f"{i * plan.offsets.shape[1] + j:06d}"
+            sid = sample_id(plan, i, j)
             samples.append(
                 capture_sample(cell, root, sid, placement, offset, bottleneck_in_board, noise)
             )
-    sizes = {c: (cell.camera(c).width, cell.camera(c).height) for c in CAMERAS}
-    m, n = plan.offsets.shape[:2]
-    collection = {
-        "method": "staged",
-        "points": int(m),
-        "poses": int(n),
-        "seed": seed,
-        "offsets": asdict(plan.offset_range),
-        "variation": variation.to_json() if variation else None,
-    }
-    dataset = Dataset(root, str(cell.cfg.scene.task), sizes, collection, samples)
-    dataset.save()
-    return dataset
+    collection = collection_metadata("staged", plan, seed, variation)
+    return save_dataset(root, cell, samples, collection)

@@ -14,9 +14,9 @@ from policy.task_spec import KEY_POSES, Range, SpecError, TaskSpec, Unconstraine
 from workcell.controller import Setpoint
 from workcell.probes import BOTTLENECK_CLEARANCE, go_above_entry, push_down
 from workcell.scene import BoardMode, SceneConfig
-from workcell.spatial import Pose
+from workcell.spatial import Pose, rpy_to_matrix
 from workcell.task_geometry import TaskKind
-from workcell.workcell import TOOL_DOWN, Workcell, WorkcellConfig
+from workcell.workcell import Workcell, WorkcellConfig
 
 #: Paper's limits: F_max 10 N and 0.1 N·m; E_r starts at 2 mm (curriculum); E_th 1 mm / 1°.
 DEFAULT_LIMITS = {
@@ -25,6 +25,12 @@ DEFAULT_LIMITS = {
     "E_th": (0.001, np.radians(1.0)),
     "fz_seat": 5.0,
 }
+#: The grasp on the board's handle, in the board frame: tool down, the fingers closing across
+#: the handle's thickness (board y), so that the weight's moment about the handle (the plate's
+#: centre of mass lies 30 mm off it, along y) bears on the pads' faces. Closing along the
+#: handle's length instead puts that moment about the pads' normal, where only friction holds
+#: it: the 2 kg board then turns some 20° in the hand (bench/collection.py).
+HANDLE_GRASP = rpy_to_matrix(np.pi, 0.0, 0.0)
 
 
 class Teacher:
@@ -88,6 +94,6 @@ def teach_builtin(task: TaskKind, board_xyrz=(0.5, 0.0, 0.0)) -> TaskSpec:
         cell.set_gripper(closed=False)
         cell.step(Setpoint(cell.tcp_pose()), ticks=60)
         cell.set_object_pose(Pose(np.array([0.1, 0.35, 0.01]), np.eye(3)))
-        cell.teleport_tcp(cell.board_pose() @ Pose(np.zeros(3), TOOL_DOWN))
+        cell.teleport_tcp(cell.board_pose() @ Pose(np.zeros(3), HANDLE_GRASP))
         teacher.record("grasp")
         return teacher.spec(str(task))

@@ -27,6 +27,7 @@ from workcell.spatial import matrix_to_quat, rpy_to_matrix
 from workcell.task_geometry import (
     BoardGeometry,
     Box,
+    HolderGeometry,
     SlaveGeometry,
     TaskKind,
     bore,
@@ -186,6 +187,8 @@ class SceneConfig:
     #: distractor objects on the table, and procedural textures the table can wear. 0: none.
     distractors: int = 0
     table_textures: int = 0
+    #: The slave object's parking holder for embodied data collection; None: no holder.
+    holder: HolderGeometry | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", TaskKind(self.task))
@@ -464,6 +467,37 @@ def _disc(body, name: str, radius: float, centre, rgba) -> None:
     )
 
 
+def _shifted(boxes: list[Box], xy) -> list[Box]:
+    """``boxes`` moved by ``xy`` in the plane."""
+    return [Box((b.pos[0] + xy[0], b.pos[1] + xy[1], b.pos[2]), b.quat, b.half) for b in boxes]
+
+
+def _shaft(spec: mujoco.MjSpec, body, name: str, foot, radius, length, tip, phys) -> None:
+    """A steel shaft of the SHAFT class standing on the point ``foot``: a cylinder under a
+    chamfered tip (a convex frustum mesh: MuJoCo's hull collision is exact for it)."""
+    x, y, z = foot
+    steel = [0.8, 0.8, 0.82, 1]
+    g = body.add_geom(
+        name=name,
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        rgba=steel,
+        size=[radius, (length - tip) / 2, 0],
+        pos=[x, y, z + (length - tip) / 2],
+    )
+    _surface(g, SHAFT, phys, phys.metal_friction)
+    spec.add_mesh(
+        name=f"{name}_tip", uservert=frustum_vertices(radius - tip, radius, tip, 0.0).ravel()
+    )
+    g = body.add_geom(
+        name=f"{name}_tip",
+        type=mujoco.mjtGeom.mjGEOM_MESH,
+        meshname=f"{name}_tip",
+        rgba=steel,
+        pos=[x, y, z + length - tip],
+    )
+    _surface(g, SHAFT, phys, phys.metal_friction)
+
+
 def _hole_plate(
     spec: mujoco.MjSpec, body, cfg: SceneConfig, z_bottom: float
 ) -> tuple[float, float]:
@@ -482,7 +516,7 @@ def _hole_plate(
     _plate_box(body, cfg, ((px - hx + ix - a) / 2, iy, zc), ((ix - a - px + hx) / 2, a, hz))
     _plate_box(body, cfg, ((px + hx + ix + a) / 2, iy, zc), ((px + hx - ix - a) / 2, a, hz))
     ring = bore(fit, a * math.sqrt(2) + 0.0005, z_top, geo.plate_top - floor, entry_up=True)
-    hole = [Box((b.pos[0] + ix, b.pos[1] + iy, b.pos[2]), b.quat, b.half) for b in ring]
+    hole = _shifted(ring, (ix, iy))
     grey = [0.45, 0.46, 0.48, 1]
     _add_box_set(spec, body, "hole", hole, grey, BOARD, phys, phys.metal_friction, sink=VISUAL_GAP)
     _disc(body, "hole_floor", fit.hole_radius + 0.0005, (ix, iy, z_bottom + floor), DARK)
@@ -506,27 +540,8 @@ def _shaft_plate(
     geo, phys, fit = cfg.board, cfg.physics, cfg.slave.fit
     (ix, iy), z_top = geo.insertion_xy, z_bottom + geo.plate_top
     _plate_box(body, cfg, (*geo.plate_centre_xy, z_bottom + geo.plate_half[2]), geo.plate_half)
-    length, tip, steel = fit.depth + 0.001, fit.tip_chamfer, [0.8, 0.8, 0.82, 1]
-    g = body.add_geom(
-        name="shaft",
-        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-        rgba=steel,
-        size=[fit.peg_radius, (length - tip) / 2, 0],
-        pos=[ix, iy, z_top + (length - tip) / 2],
-    )
-    _surface(g, SHAFT, phys, phys.metal_friction)
-    spec.add_mesh(
-        name="shaft_tip",
-        uservert=frustum_vertices(fit.peg_radius - tip, fit.peg_radius, tip, 0.0).ravel(),
-    )
-    g = body.add_geom(
-        name="shaft_tip",
-        type=mujoco.mjtGeom.mjGEOM_MESH,
-        meshname="shaft_tip",
-        rgba=steel,
-        pos=[ix, iy, z_top + length - tip],
-    )
-    _surface(g, SHAFT, phys, phys.metal_friction)
+    length = fit.depth + 0.001
+    _shaft(spec, body, "shaft", (ix, iy, z_top), fit.peg_radius, length, fit.tip_chamfer, phys)
     _disc(body, "shaft_collar", fit.peg_radius + 0.006, (ix, iy, z_top), MARKER)
     return z_top + length, z_top
 
@@ -643,6 +658,31 @@ def _slave(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
     body.add_site(name="object_tip", pos=[0, 0, 0], group=4)
 
 
+def _holder(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
+    """The parking holder (``SceneConfig.holder``), fixed to the table: a pedestal of the
+    table's collision class with a sleeve for the peg, or a post of the shaft's class (which
+    only the gear's bore touches) for the gear."""
+    h, world, phys = cfg.holder, spec.worldbody, cfg.physics
+    x, y = h.xy
+    g = world.add_geom(
+        name="holder",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[h.half, h.half, h.height / 2],
+        pos=[x, y, h.height / 2],
+        rgba=[0.3, 0.32, 0.35, 1],
+    )
+    _surface(g, TABLE, phys, phys.metal_friction)
+    if cfg.task is TaskKind.PEG:
+        fit = h.sleeve(cfg.slave.fit)
+        ring = bore(fit, fit.hole_radius + 0.004, h.height + h.depth, h.depth, entry_up=True)
+        grey = [0.45, 0.46, 0.48, 1]
+        _add_box_set(spec, world, "holder_sleeve", _shifted(ring, h.xy), grey, TABLE, phys,
+                     phys.metal_friction)  # fmt: skip
+    else:
+        radius = h.post_radius(cfg.slave.fit)
+        _shaft(spec, world, "holder_post", (x, y, h.height), radius, h.depth, h.chamfer, phys)
+
+
 def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
     """Compose the whole workcell as an MjSpec (not yet compiled)."""
     spec = mujoco.MjSpec.from_file(str(ur5e_xml()))
@@ -662,6 +702,8 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
     _slave(spec, cfg)
     _table_textures(spec, cfg.table_textures)
     _distractors(spec, cfg.distractors)
+    if cfg.holder is not None:
+        _holder(spec, cfg)
     return spec
 
 

@@ -246,3 +246,37 @@ class SlaveGeometry:
         if self.kind is TaskKind.PEG:
             return self.peg_length
         return self.gear_hub_height + self.gear_disk_height
+
+
+@dataclass(frozen=True)
+class HolderGeometry:
+    """A parking holder for the slave object on the table, near home and outside the workspace
+    (and out of the eye-to-hand camera's view): a square pedestal of half side ``half`` whose
+    top is at ``height``, carrying a chamfered sleeve ``clearance`` wider than the peg and
+    ``depth`` deep, or a post ``clearance`` narrower than the gear's bore and ``depth`` long.
+    A parked object's frame (its leading face centre) rests at ``(x, y, height)``, axis up."""
+
+    xy: tuple[float, float] = (0.30, -0.42)
+    height: float = 0.04
+    half: float = 0.03
+    clearance: float = 0.001
+    depth: float = 0.02
+    chamfer: float = 0.001
+
+    def __post_init__(self) -> None:
+        if not 0.0002 <= self.clearance <= 0.003 or not 0.0 < self.chamfer <= 0.001:
+            raise ConfigError("holder: clearance in [0.2, 3] mm, chamfer in (0, 1] mm")
+        if not 0.01 <= self.depth <= 0.025 or not 0.01 <= self.height <= 0.2:
+            raise ConfigError("holder: depth in [10, 25] mm, height in [10, 200] mm")
+
+    def sleeve(self, fit: FitGeometry) -> FitGeometry:
+        """The peg's sleeve as a (loose) fit: the same bore construction as the board's hole."""
+        return FitGeometry(
+            hole_diameter=fit.peg_diameter + self.clearance,
+            peg_diameter=fit.peg_diameter,
+            chamfer=self.chamfer,
+            tip_chamfer=fit.tip_chamfer,
+        )
+
+    def post_radius(self, fit: FitGeometry) -> float:
+        return fit.hole_radius - self.clearance / 2.0

@@ -26,7 +26,7 @@ from workcell.wrench import Payload, WrenchZero, shift_to_point
 SetpointSource = Setpoint | Callable[[float], Setpoint]
 TickObserver = Callable[["Workcell", Setpoint], None]
 
-#: Tool pointing straight down (TCP z along −world z), fingers closing along world y.
+#: Tool pointing straight down (TCP z along −world z), fingers closing along world x (TCP y).
 TOOL_DOWN = rpy_to_matrix(np.pi, 0.0, np.pi / 2)
 
 
@@ -225,7 +225,7 @@ class Workcell:
         self._hold_still(0.25)
         self.controller.reset()
         self._raw_wrench = self._read_raw()
-        self._grasp_ref = self.tcp_pose().inverse() @ self.object_pose()
+        self.reference_grasp()
         self.tare()
 
     def place_board(self, x: float, y: float, rz: float) -> None:
@@ -342,8 +342,14 @@ class Workcell:
         ext = self._zero.external(self._raw_wrench, R)
         return shift_to_point(ext, R, self.data.site_xpos[self._ft], self.data.site_xpos[self._tcp])
 
+    def reference_grasp(self) -> None:
+        """Take the object's present pose in the hand as the grasp :meth:`slip` measures from:
+        at reset, and after the robot has put the object down and grasped it again."""
+        self._grasp_ref = self.tcp_pose().inverse() @ self.object_pose()
+
     def slip(self) -> SlipState:
-        """Object motion in the hand since the last reset; whether both fingers still hold it."""
+        """Object motion in the hand since the grasp was referenced; whether both fingers
+        still hold it."""
         rel = self.tcp_pose().inverse() @ self.object_pose()
         offset, angle = self._grasp_ref.distance(rel)
         return SlipState(offset, angle, self._touches_both_pads())
@@ -364,13 +370,18 @@ class Workcell:
             total += f_world if in2 else -f_world
         return total
 
-    def _touches_both_pads(self) -> bool:
+    def holds(self, body: str) -> bool:
+        """Whether both finger pads touch the body named ``body`` (``object``, ``board``)."""
+        return self._touches_both_pads(self.model.body(body).id)
+
+    def _touches_both_pads(self, held: int | None = None) -> bool:
+        held = self._object_body if held is None else held
         touched = set()
         body = self.model.geom_bodyid
         for c in self.data.contact[: self.data.ncon]:
             b1, b2 = body[c.geom1], body[c.geom2]
-            if self._object_body in (b1, b2):
-                other = b2 if b1 == self._object_body else b1
+            if held in (b1, b2):
+                other = b2 if b1 == held else b1
                 if other in self._pad_bodies:
                     touched.add(other)
         return touched == self._pad_bodies
