@@ -1,6 +1,7 @@
 """The files behind the labelling page, in a dataset directory (``HOME/datasets/NAME``):
 
-- ``labels/manual.json``: the manual labels (``perception.labels``), one per finished image;
+- ``labels/manual.json``: the manual labels (``perception.labels``), one per finished image
+  (a person's change makes the file's annotator ``human``, even of a simulated file);
 - ``labels/draft.json``: images a person has begun but not finished (some of the named points
   placed), as ``{"images": {id: label}}`` with the points placed so far, so that a closed tab
   or a restarted server loses nothing; an image is in one file or the other;
