@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from PIL import Image
@@ -88,20 +89,29 @@ def offset_pose(board: Pose, bottleneck_in_board: Pose, offset: np.ndarray) -> P
     return Pose(X_m.p + board.R @ np.asarray(offset, dtype=float), X_m.R)
 
 
+class Shot(NamedTuple):
+    """One saved image of a sample: its path in the dataset, its truth, the pixels saved."""
+
+    image_id: str
+    truth: ImageTruth
+    image: np.ndarray
+
+
 def snap(
     cell: Workcell,
     root: Path,
     camera: str,
     sample_id: str,
     record: Callable[[np.ndarray], np.ndarray] | None = None,
-) -> tuple[str, ImageTruth]:
-    """Render ``camera`` at the cell's present state, save the image (through ``record``, e.g.
-    camera noise) under ``root``; its path in the dataset and its ground truth."""
+) -> Shot:
+    """Render ``camera`` at the cell's present state and save the image (through ``record``,
+    e.g. camera noise) under ``root``, with the ground truth of that state."""
     image_id = f"{camera}/{sample_id}.png"
     image = cell.render(camera)
-    Image.fromarray(record(image) if record else image).save(root / image_id)
+    image = record(image) if record else image
+    Image.fromarray(image).save(root / image_id)
     truth = eye_to_hand_truth(cell) if camera == EYE_TO_HAND else eye_in_hand_truth(cell)
-    return image_id, truth
+    return Shot(image_id, truth, image)
 
 
 def capture_sample(
@@ -125,10 +135,10 @@ def capture_sample(
     return new_sample(sample_id, placement, offset, eth, eih)
 
 
-def new_sample(sample_id: str, placement, offset, eth, eih) -> Sample:
-    """A sample from its commanded placement and offset and the two :func:`snap` results."""
-    images = {EYE_TO_HAND: eth[0], EYE_IN_HAND: eih[0]}
-    truth = {EYE_TO_HAND: eth[1], EYE_IN_HAND: eih[1]}
+def new_sample(sample_id: str, placement, offset, eth: Shot, eih: Shot) -> Sample:
+    """A sample from its commanded placement, its offset and its two images."""
+    images = {EYE_TO_HAND: eth.image_id, EYE_IN_HAND: eih.image_id}
+    truth = {EYE_TO_HAND: eth.truth, EYE_IN_HAND: eih.truth}
     return Sample(sample_id, _floats(placement), _floats(offset), images, truth)
 
 
@@ -174,6 +184,22 @@ def save_dataset(root: Path, cell: Workcell, samples: list[Sample], collection: 
     return dataset
 
 
+@dataclass
+class SceneDraws:
+    """Per-sample draws of a scene variation from one generator: the scene (:meth:`apply`) and
+    the camera noise on each of the sample's images (:meth:`record`)."""
+
+    variator: Variator
+    variation: SceneVariation
+    rng: np.random.Generator
+
+    def apply(self) -> None:
+        self.variator.apply(self.variation, self.rng)
+
+    def record(self, image: np.ndarray) -> np.ndarray:
+        return camera_noise(image, self.variation.camera_noise, self.rng)
+
+
 def write_staged_dataset(
     root: Path,
     cell: Workcell,
@@ -189,17 +215,17 @@ def write_staged_dataset(
     """
     root = new_dataset_dir(root)
     rng = np.random.default_rng(seed)
-    vary = Variator(cell) if variation else None
-    noise = (lambda image: camera_noise(image, variation.camera_noise, rng)) if variation else None
+    draws = SceneDraws(Variator(cell), variation, rng) if variation else None
     samples = []
     for i, placement in enumerate(plan.placements):
         for j, offset in enumerate(plan.offsets[i]):
             cell.reset(tuple(placement))
-            if vary:
-                vary.apply(variation, rng)
+            if draws:
+                draws.apply()
             sid = sample_id(plan, i, j)
+            record = draws.record if draws else None
             samples.append(
-                capture_sample(cell, root, sid, placement, offset, bottleneck_in_board, noise)
+                capture_sample(cell, root, sid, placement, offset, bottleneck_in_board, record)
             )
     collection = collection_metadata("staged", plan, seed, variation)
     return save_dataset(root, cell, samples, collection)

@@ -60,6 +60,11 @@ class Unconstrained:
     def contains(self, x: float, y: float, rz: float) -> bool:
         return self.x.contains(x) and self.y.contains(y) and self.rz.contains(rz)
 
+    @property
+    def bounds(self) -> tuple[tuple[float, float], ...]:
+        """``((x_min, x_max), (y_min, y_max), (rz_min, rz_max))``, as collection plans take it."""
+        return tuple((r.lo, r.hi) for r in (self.x, self.y, self.rz))
+
     def sample(self, rng: np.random.Generator) -> tuple[float, float, float]:
         return self.x.sample(rng), self.y.sample(rng), self.rz.sample(rng)
 

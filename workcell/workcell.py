@@ -242,8 +242,12 @@ class Workcell:
             self.model.body_quat[self._board_body] = pose.quat
         mujoco.mj_forward(self.model, self.data)
 
-    def set_gripper(self, closed: bool) -> None:
-        self.data.ctrl[self._act_grip] = 255.0 if closed else 0.0
+    def set_gripper(self, closed: bool, stroke: float = 1.0) -> None:
+        """Close the fingers, or open them by ``stroke`` of their full 85 mm stroke (like a
+        2F-85's position command: 0.42 leaves about 36 mm between the pads)."""
+        if not 0.0 < stroke <= 1.0:
+            raise ConfigError("gripper stroke must be in (0, 1]")
+        self.data.ctrl[self._act_grip] = 255.0 if closed else 255.0 * (1.0 - stroke)
 
     # ------------------------------------------------------------------ stepping
     @property
@@ -316,6 +320,9 @@ class Workcell:
 
     def joint_positions(self) -> np.ndarray:
         return self.data.qpos[self._arm_qpos].copy()
+
+    def joint_velocities(self) -> np.ndarray:
+        return self.data.qvel[self._arm_dofs].copy()
 
     def arm_jacobian(self) -> np.ndarray:
         return site_jacobian(self.model, self.data, self._tcp, self._arm_dofs)

@@ -1,0 +1,295 @@
+"""Embodied data collection (eq. 9): the skill graph in collection mode.
+
+The robot moves the board itself. For each of the m placements of a collection plan
+(``perception.collection``: a Latin hypercube over ``S_uncon``, n offsets ``R_P`` at each) one
+run of the graph of :func:`placement_graph`, built from the pick-and-place node bodies of
+``policy.pick_place``:
+
+1. ``park``: it puts the slave object into the holder (``SceneConfig.holder``) — lowered until
+   the wrist feels it stand — and lets go, so that the hand is free;
+2. ``pick``: it grasps the board by its handle with the taught ``grasp`` pose at the pose it
+   believes the board has (where it put it last), lifts it and re-zeroes the wrist sensor;
+3. ``place``: it carries the board above the placement, lowers it until the wrist feels the
+   table, lets go and retreats;
+4. ``take``: it grasps the object in the holder again, as deep as it sat in the hand before,
+   and re-references slip and the sensor;
+5. ``sample{j}``: for each offset, at home it draws the scene's variation and takes the
+   eye-to-hand image, then moves to the bottleneck plus the offset (eq. 6's contact-free
+   motion) and takes the eye-in-hand image; finally back home.
+
+A sample records ``(I_eth, [x, y, rz])`` with the *commanded* placement — what the robot
+believes; where the board really came to lie is the simulator's truth in the sample — and
+``(I_eih, [Δx, Δy, Δz])``, the offset from the believed bottleneck that the robot's own
+kinematics measured. Nothing is teleported after the first reset. The dataset has the format of
+``perception.dataset``, so calibration, auto-labelling and the detectors read it as they read a
+staged one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from perception.collection import (
+    CollectionPlan,
+    OffsetRange,
+    SceneDraws,
+    Shot,
+    collection_metadata,
+    new_dataset_dir,
+    new_sample,
+    offset_pose,
+    plan_collection,
+    sample_id,
+    save_dataset,
+    snap,
+)
+from perception.dataset import Dataset, Sample
+from policy.deployment import SafetyLimits, force_monitor
+from policy.pick_place import Grip, GuardedDescent, MotionConfig, Move, Tare, held_monitor, raised
+from policy.skill_graph import Check, Outcome, SkillGraph
+from policy.task_spec import TaskSpec
+from policy.telemetry import event_logger, log_line
+from recordings import McapRecorder, Recorder
+from workcell.errors import Cm4rasseError, ConfigError
+from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, TABLE_TEXTURES, BoardMode, SceneConfig
+from workcell.spatial import Pose
+from workcell.task_geometry import HolderGeometry
+from workcell.telemetry import CellTelemetry, frame_transform, jpeg_image
+from workcell.variation import SceneVariation, Variator
+from workcell.workcell import Workcell, WorkcellConfig
+
+#: Height (m) of the via point above a bottleneck offset: the coarse planner's approach height.
+APPROACH = 0.05
+
+
+class CollectionError(Cm4rasseError):
+    """A collection run could not go on (a node aborted or timed out); names where and why."""
+
+
+@dataclass(frozen=True)
+class CollectionConfig:
+    """m placements × n offsets, the scene's variation, and how the robot moves."""
+
+    points: int
+    poses: int
+    seed: int = 0
+    offsets: OffsetRange = field(default_factory=OffsetRange)
+    variation: SceneVariation | None = None
+    start: tuple[float, float, float] = (0.5, 0.0, 0.0)  # where the board lies at first (known)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    holder: HolderGeometry = field(default_factory=HolderGeometry)
+    record_every: int = 4  # controller ticks per recorded state sample (4: 30 Hz)
+
+    def __post_init__(self) -> None:
+        if self.points < 1 or self.poses < 1:
+            raise ConfigError("a collection needs at least one point and one pose")
+
+
+@dataclass
+class CollectionContext:
+    """What the collection nodes share."""
+
+    cell: Workcell
+    spec: TaskSpec
+    motion: MotionConfig
+    root: Path
+    believed: Pose  # the board pose the robot believes (eq. 4's X_O): where it put it last
+    seat: Pose  # a parked object's frame in the holder, as the robot believes it holds it
+    draws: SceneDraws | None = None
+    recorder: Recorder | None = None
+    limits: SafetyLimits = field(default_factory=SafetyLimits)
+    holding: str | None = "object"
+    grip_ref: Pose | None = None  # the held body's pose in the TCP frame at the grip (truth)
+    contacts: dict[str, Pose] = field(default_factory=dict)  # TCP where a descent felt contact
+    peak_force: float = 0.0
+    samples: list[Sample] = field(default_factory=list)
+    eye_to_hand: Shot | None = None  # the image waiting for its partner
+
+
+class Snap:
+    """Take one image of sample ``sid`` and keep it with its truth; condition: saved.
+
+    The eye-to-hand image (at home) first draws the sample's scene variation; the eye-in-hand
+    image (at the offset) completes the sample with the placement ``board`` the robot commanded
+    and the offset it measured from the bottleneck it believes."""
+
+    condition_name = "saved"
+    max_steps = 1
+
+    def __init__(self, name: str, camera: str, sid: str, board: Pose, placement) -> None:
+        self.name, self.camera, self.sid, self.board, self.placement = (
+            name, camera, sid, board, placement,
+        )  # fmt: skip
+
+    def enter(self, ctx: CollectionContext) -> None:
+        if self.camera == EYE_TO_HAND and ctx.draws:
+            ctx.draws.apply()
+
+    def step(self, ctx: CollectionContext) -> None:
+        record = ctx.draws.record if ctx.draws else None
+        shot = snap(ctx.cell, ctx.root, self.camera, self.sid, record)
+        if self.camera == EYE_TO_HAND:
+            ctx.eye_to_hand = shot
+        else:
+            X_m = self.board @ ctx.spec.key_poses["bottleneck"]
+            offset = self.board.R.T @ (ctx.cell.tcp_pose().p - X_m.p)
+            ctx.samples.append(new_sample(self.sid, self.placement, offset, ctx.eye_to_hand, shot))
+        if ctx.recorder is not None:
+            t = ctx.cell.time
+            ctx.recorder.log(f"/camera/{self.camera}", "foxglove.CompressedImage", t,
+                             jpeg_image(t, self.camera, shot.image))  # fmt: skip
+
+    def condition(self, ctx: CollectionContext) -> Check:
+        return Check(True, {"image": f"{self.camera}/{self.sid}.png"})
+
+
+def _park_pose(ctx: CollectionContext) -> Pose:
+    """The TCP that puts the object, as the robot believes it holds it, on the holder's seat."""
+    return ctx.seat @ ctx.cell.cfg.grasp_config.object_in_tcp.inverse()
+
+
+def _up(height: float) -> Callable[[CollectionContext], Pose]:
+    return lambda ctx: raised(ctx.cell.tcp_pose(), height)
+
+
+def _handle(board: Callable[[CollectionContext], Pose]) -> Callable[[CollectionContext], Pose]:
+    return lambda ctx: board(ctx) @ ctx.spec.key_poses["grasp"]
+
+
+def _swap_nodes(m: MotionConfig, board: Pose) -> list:
+    """Park the object, pick the board where the robot believes it is, place it at ``board``,
+    take the object back."""
+    hover = m.lift - m.hover
+    return [
+        Move("park_over", lambda c: raised(_park_pose(c), m.hover), approach=hover),
+        GuardedDescent("park_descend"),
+        Grip("park_release", closed=False, body="object"),
+        Move("park_retreat", _up(m.lift), precise=False),
+        Tare("park_tare"),
+        Move("pick_over", _handle(lambda c: c.believed), approach=m.lift),
+        Grip("pick_grip", closed=True, body="board"),
+        Move("pick_lift", _up(m.lift), precise=False),
+        Tare("pick_tare"),
+        Move(
+            "place_over",
+            lambda c: raised(board @ c.spec.key_poses["grasp"], m.hover),
+            approach=hover,
+            carry=True,
+        ),  # fmt: skip
+        GuardedDescent("place_descend"),
+        Grip("place_release", closed=False, body="board"),
+        Move("place_retreat", _up(m.lift), precise=False),
+        Tare("place_tare"),
+        Move("take_over", lambda c: c.contacts["park_descend"], approach=m.lift),
+        Grip("take_grip", closed=True, body="object", settle=True),
+        Move("take_lift", _up(m.lift), precise=False),
+        Tare("take_tare"),
+    ]
+
+
+def placement_graph(ctx: CollectionContext, plan: CollectionPlan, i: int) -> SkillGraph:
+    """Eq. A-1 in collection mode for placement ``i``: move the board there, then take the
+    n samples (:mod:`module docs <policy.collection>`)."""
+    m, spec = ctx.motion, ctx.spec
+    placement = plan.placements[i]
+    board = spec.board_pose(*placement)
+    home = ctx.cell.cfg.home_pose
+    nodes = _swap_nodes(m, board)
+    for j, offset in enumerate(plan.offsets[i]):
+        sid = sample_id(plan, i, j)
+        target = offset_pose(board, spec.key_poses["bottleneck"], offset)
+        nodes += [
+            Move(f"sample{j}_home", lambda c: home, lift=APPROACH if j else 0.0),
+            Snap(f"sample{j}_eye_to_hand", EYE_TO_HAND, sid, board, placement),
+            Move(f"sample{j}_offset", lambda c, X=target: X, approach=APPROACH),
+            Snap(f"sample{j}_eye_in_hand", EYE_IN_HAND, sid, board, placement),
+        ]
+    nodes.append(Move("home", lambda c: home, lift=APPROACH))
+    return SkillGraph(nodes, monitors=[force_monitor, held_monitor])
+
+
+def collection_cell(task, cfg: CollectionConfig) -> Workcell:
+    """The semi-structured cell with the holder, and the variation's slots if it has one."""
+    v = cfg.variation
+    slots = {"distractors": v.distractors, "table_textures": len(TABLE_TEXTURES)} if v else {}
+    scene = SceneConfig(task=task, board_mode=BoardMode.FREE, board_xyrz=cfg.start,
+                        holder=cfg.holder, **slots)  # fmt: skip
+    return Workcell(WorkcellConfig(scene=scene))
+
+
+@contextlib.contextmanager
+def _recording(path: Path | None, cell: Workcell, cfg: CollectionConfig) -> Iterator:
+    """The session's MCAP (issue 8): the cell's state, skill events, the images taken."""
+    if path is None:
+        yield None
+        return
+    with McapRecorder(path) as rec:
+        telemetry = CellTelemetry(rec, every=cfg.record_every)
+        cell.observers.append(telemetry)
+        try:
+            yield rec
+        finally:
+            cell.observers.remove(telemetry)
+
+
+def _seat(cell: Workcell, holder: HolderGeometry) -> Pose:
+    """A parked object's frame, oriented so that the tool keeps its home orientation."""
+    home, grasp = cell.cfg.home_pose, cell.cfg.grasp_config.object_in_tcp
+    return Pose(np.array([*holder.xy, holder.height]), home.R @ grasp.R)
+
+
+def collect(
+    root: Path,
+    spec: TaskSpec,
+    cfg: CollectionConfig,
+    record: Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> Dataset:
+    """Run the collection (eq. 9) and write the dataset to ``root``; the session's MCAP to
+    ``record`` if given. Raises :class:`CollectionError` if a node aborts or times out."""
+    plan = plan_collection(spec.s_uncon.bounds, cfg.points, cfg.poses, cfg.offsets, cfg.seed)
+    root = new_dataset_dir(root)
+    total = cfg.points * cfg.poses
+    with collection_cell(spec.task, cfg) as cell, _recording(record, cell, cfg) as rec:
+        cell.reset(cfg.start)
+        rng = np.random.default_rng(cfg.seed)
+        draws = SceneDraws(Variator(cell), cfg.variation, rng) if cfg.variation else None
+        ctx = CollectionContext(cell, spec, cfg.motion, root, spec.board_pose(*cfg.start),
+                                _seat(cell, cfg.holder), draws, rec)  # fmt: skip
+        for i in range(cfg.points):
+            _run_placement(ctx, plan, i)
+            if progress:
+                progress(len(ctx.samples), total)
+        extra = {"start": list(cfg.start), "holder": asdict(cfg.holder)}
+        dataset = save_dataset(
+            root, cell, ctx.samples, collection_metadata("embodied", plan, cfg.seed,
+                                                         cfg.variation, **extra)
+        )  # fmt: skip
+        if rec is not None:
+            rec.metadata("session", {"kind": "collect", "task": str(spec.task),
+                                     "dataset": str(root), "points": str(cfg.points),
+                                     "poses": str(cfg.poses), "seed": str(cfg.seed)})  # fmt: skip
+    return dataset
+
+
+def _run_placement(ctx: CollectionContext, plan: CollectionPlan, i: int) -> None:
+    graph = placement_graph(ctx, plan, i)
+    if ctx.recorder is not None:
+        graph.subscribe(event_logger(ctx.recorder))
+        x, y, rz = plan.placements[i]
+        log_line(ctx.recorder, ctx.cell.time,
+                 f"placement {i}: x {x:.4f} m, y {y:.4f} m, rz {np.degrees(rz):.2f}°")  # fmt: skip
+    result = graph.run(ctx, clock=lambda: ctx.cell.time)
+    if result.outcome is not Outcome.SUCCESS:
+        node = result.events[-1].node
+        raise CollectionError(f"placement {i}: {result.outcome} in {node}: {result.reason}")
+    ctx.believed = ctx.spec.board_pose(*plan.placements[i])
+    if ctx.recorder is not None:
+        t = ctx.cell.time
+        ctx.recorder.log("/tf/board_estimate", "foxglove.FrameTransform", t,
+                         frame_transform(t, "world", "board_estimate", ctx.believed))  # fmt: skip

@@ -1,0 +1,269 @@
+"""Pick-and-place node bodies for the skill graph (eq. A-1), as embodied data collection runs it.
+
+Four motions, each a node whose ``step`` is one policy step (5 Hz) with the compliance controller
+(eq. 1) underneath and whose condition says when it is done:
+
+- :class:`Move`: contact-free, stiff minimum-jerk segments (eq. 6) — up from where the tool is,
+  across, down onto the target — until the TCP is within tolerance of it;
+- :class:`GuardedDescent`: down at a slow speed until the wrist feels the contact (``F_z`` rises
+  by a threshold), checked at the controller's rate, so that where it stops does not depend on
+  knowing exactly how far down the support is;
+- :class:`Grip`: close or open the fingers with the tool held still, until they hold (or have let
+  go of) the body;
+- :class:`Tare`: re-zero the wrist sensor at rest in free space after the payload changed.
+
+The nodes share a context with ``cell``, ``motion`` (:class:`MotionConfig`), ``holding`` (the
+body in the hand: ``object``, ``board`` or None) and ``grip_ref`` (its pose in the hand at the
+grip), ``contacts`` (the TCP pose where each guarded
+descent felt the contact, by node name) and, for the monitors, ``limits`` and ``peak_force``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from policy.coarse_planner import Segment, Trajectory, min_jerk_duration
+from policy.skill_graph import Abort, Check, Outcome
+from workcell.controller import Setpoint
+from workcell.errors import ConfigError
+from workcell.spatial import Pose
+
+Vec6 = tuple[float, float, float, float, float, float]
+UP = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    """Speeds, heights, thresholds and gains of the pick-and-place motions."""
+
+    speed: float = 0.25  # m/s, peak of a contact-free move (empty hand, or the object)
+    carry_speed: float = 0.2  # m/s, peak with the board in the hand
+    turn_rate: float = 1.0  # rad/s, peak rotation of a move
+    lift: float = 0.08  # m: rise above a pick, place or park pose before moving across
+    hover: float = 0.015  # m above the expected contact where a guarded descent starts
+    descent_speed: float = 0.01  # m/s
+    descent_depth: float = 0.03  # m a guarded descent goes before it gives up
+    contact_rise: float = 5.0  # N of F_z rise that ends a guarded descent
+    grip_time: float = 0.6  # s for the fingers to close or open
+    open_stroke: float = 0.42  # of the 85 mm: ~36 mm between the pads, clear of the gear's shaft
+    regrip_tolerance: float = 0.0005  # m the closing fingers may push the tool up the object
+    reach: tuple[float, float] = (0.001, math.radians(1.0))  # precise moves: E_th
+    loose: tuple[float, float] = (0.01, math.radians(3.0))  # before the sensor is re-zeroed
+    rest_speed: float = 0.002  # rad/s: the arm's joints are at rest below this
+    K: Vec6 = (3000.0, 3000.0, 3000.0, 80.0, 80.0, 80.0)  # K_cf of eq. 6
+    K_descent: Vec6 = (3000.0, 3000.0, 1000.0, 80.0, 80.0, 80.0)
+    #: Admittance damping B while the hand touches something: the fingers closing on a board
+    #: that rests on the table make a stiff contact chain, against which the 120 Hz force loop
+    #: rings (tens of newtons) with the default B (``workcell.controller.Setpoint``).
+    B_contact: Vec6 = (1000.0, 1000.0, 1000.0, 5.0, 5.0, 5.0)
+
+    def __post_init__(self) -> None:
+        speeds = (self.speed, self.carry_speed, self.turn_rate, self.descent_speed)
+        if min(speeds) <= 0 or self.contact_rise <= 0 or self.grip_time <= 0:
+            raise ConfigError("motion: speeds, contact rise and grip time must be positive")
+        if not 0 < self.hover < self.descent_depth:
+            raise ConfigError("motion: a descent must start above its contact and reach past it")
+
+
+def raised(pose: Pose, height: float) -> Pose:
+    return Pose(pose.p + height * UP, pose.R)
+
+
+def transit(
+    start: Pose, goal: Pose, lift: float, approach: float, cfg: MotionConfig, speed: float
+) -> Trajectory:
+    """``start`` → up by ``lift`` → above ``goal`` by ``approach`` → ``goal``: minimum-jerk
+    segments (eq. 6), the vertical ones at a third of the speed, as the coarse planner's final
+    approach; segments of no length are left out."""
+    via = [start, raised(start, lift), raised(goal, approach), goal]
+    peaks = (speed / 3, speed, speed / 3)
+    segments = []
+    for a, b, peak in zip(via, via[1:], peaks, strict=False):
+        dp, dr = a.distance(b)
+        if dp > 1e-6 or dr > 1e-6:
+            duration = max(min_jerk_duration(a, b, peak, 0.3), 1.875 * dr / cfg.turn_rate)
+            segments.append(Segment(a, b, duration))
+    return Trajectory(tuple(segments) or (Segment(start, goal, 0.3),))
+
+
+def _at_rest(ctx: Any) -> bool:
+    return float(np.max(np.abs(ctx.cell.joint_velocities()))) < ctx.motion.rest_speed
+
+
+class Move:
+    """Contact-free motion to ``target(ctx)`` (:func:`transit`); condition: the trajectory has
+    run out and the TCP is within tolerance (``precise``: E_th; else the looser one a move right
+    after a change of payload needs, before the sensor is re-zeroed)."""
+
+    condition_name = "reached"
+
+    def __init__(
+        self,
+        name: str,
+        target: Callable[[Any], Pose],
+        lift: float = 0.0,
+        approach: float = 0.0,
+        precise: bool = True,
+        carry: bool = False,
+    ) -> None:
+        self.name, self.target, self.lift, self.approach = name, target, lift, approach
+        self.precise, self.carry = precise, carry
+        self.max_steps = 100
+
+    def enter(self, ctx: Any) -> None:
+        m = ctx.motion
+        speed = m.carry_speed if self.carry else m.speed
+        start = ctx.cell.tcp_pose()
+        self.tau = transit(start, self.target(ctx), self.lift, self.approach, m, speed)
+        self.t0 = ctx.cell.time
+        self.max_steps = math.ceil(5 * self.tau.duration) + 25
+
+    def step(self, ctx: Any) -> None:
+        tau, t0, K = self.tau, self.t0, ctx.motion.K
+        ctx.cell.step_policy(lambda t: Setpoint(tau.at(t - t0), K=K))
+
+    def condition(self, ctx: Any) -> Check:
+        dp, dr = ctx.cell.tcp_pose().distance(self.tau.end)
+        tol = ctx.motion.reach if self.precise else ctx.motion.loose
+        over = ctx.cell.time - self.t0 >= self.tau.duration
+        return Check(over and dp <= tol[0] and dr <= tol[1], {"dp": dp, "dr": dr})
+
+
+class GuardedDescent:
+    """Straight down at the descent speed until ``F_z`` has risen by the contact threshold over
+    its value at the start, checked every controller tick; the tool then holds where it felt
+    the contact (kept in ``ctx.contacts``). Condition: contact (none within the descent depth:
+    the node times out)."""
+
+    condition_name = "contact"
+
+    def __init__(self, name: str) -> None:
+        self.name, self.max_steps = name, 1
+
+    def enter(self, ctx: Any) -> None:
+        m, cell = ctx.motion, ctx.cell
+        start = cell.tcp_pose()
+        self.seg = Segment(
+            start, raised(start, -m.descent_depth), m.descent_depth / m.descent_speed
+        )
+        self.t0, self.f0, self.contact, self.rise = cell.time, float(cell.wrench()[2]), None, 0.0
+        self.max_steps = math.ceil(5 * self.seg.duration) + 2
+
+    def step(self, ctx: Any) -> None:
+        cell, K = ctx.cell, ctx.motion.K_descent
+        for _ in range(cell.cfg.ticks_per_policy_step):
+            X_d = self.contact or self.seg.at(cell.time - self.t0)
+            cell.step(Setpoint(X_d, K=K, B=ctx.motion.B_contact))
+            rise = float(cell.wrench()[2]) - self.f0
+            if self.contact is None and rise > ctx.motion.contact_rise:
+                self.contact = ctx.contacts[self.name] = cell.tcp_pose()
+                self.rise = rise
+
+    def condition(self, ctx: Any) -> Check:
+        return Check(self.contact is not None, {"F_z_rise": self.rise})
+
+
+class Grip:
+    """Close (``closed``) or open the fingers on ``body`` with the tool held where it is.
+
+    Closing on an object that stands on a support pushes the tool up along it (the 2F-85's pads
+    travel towards the fingertips as they close); with ``settle`` the robot, which feels that
+    rise in its own pose, opens and closes again that much lower, so that the object sits in the
+    hand as deep as before it was put down. Condition: the fingers have had their time and hold
+    (or have let go of) ``body``; if they do not, the run aborts.
+    """
+
+    condition_name = "gripped"
+
+    def __init__(self, name: str, closed: bool, body: str, settle: bool = False) -> None:
+        self.name, self.closed, self.body, self.settle = name, closed, body, settle
+        self.max_steps = 40
+
+    def enter(self, ctx: Any) -> None:
+        self.X = ctx.cell.tcp_pose()
+        if not self.closed:
+            ctx.holding = None
+        self._actuate(ctx, "close" if self.closed else "open")
+
+    def _actuate(self, ctx: Any, phase: str) -> None:
+        if phase != "done":
+            ctx.cell.set_gripper(phase.endswith("close"), ctx.motion.open_stroke)
+        self.phase, self.t0 = phase, ctx.cell.time
+
+    def step(self, ctx: Any) -> None:
+        cell = ctx.cell
+        cell.step_policy(Setpoint(self.X, K=ctx.motion.K, B=ctx.motion.B_contact))
+        if cell.time - self.t0 < ctx.motion.grip_time:
+            return
+        rise = float(cell.tcp_pose().p[2] - self.X.p[2])
+        if self.phase == "close" and self.settle and rise > ctx.motion.regrip_tolerance:
+            self.X = raised(self.X, -rise)
+            self._actuate(ctx, "reopen")
+        elif self.phase == "reopen":
+            self._actuate(ctx, "reclose")
+        else:
+            self._actuate(ctx, "done")
+
+    def condition(self, ctx: Any) -> Check:
+        cell = ctx.cell
+        holds = cell.holds(self.body)
+        done = self.phase == "done"
+        if done and holds != self.closed:
+            verb = "grasp" if self.closed else "let go of"
+            raise Abort(Outcome.SLIP, f"the fingers did not {verb} the {self.body}")
+        if done and self.closed:
+            ctx.holding, ctx.grip_ref = self.body, _in_hand(ctx, self.body)
+            if self.body == "object":
+                cell.reference_grasp()
+        return Check(done, {"holds": holds, "phase": self.phase})
+
+
+class Tare:
+    """Hold still and re-zero the wrist sensor once the arm is at rest (a UR's 'zero F/T
+    sensor' after a payload change); condition: zeroed."""
+
+    condition_name = "zeroed"
+
+    def __init__(self, name: str) -> None:
+        self.name, self.max_steps = name, 10
+
+    def enter(self, ctx: Any) -> None:
+        self.X, self.zeroed = ctx.cell.tcp_pose(), False
+
+    def step(self, ctx: Any) -> None:
+        ctx.cell.step_policy(Setpoint(self.X, K=ctx.motion.K))
+        if _at_rest(ctx):
+            ctx.cell.tare()
+            self.zeroed = True
+
+    def condition(self, ctx: Any) -> Check:
+        return Check(self.zeroed, {"F": float(np.linalg.norm(ctx.cell.wrench()[:3]))})
+
+
+def _in_hand(ctx: Any, body: str) -> Pose:
+    """The simulator's pose of ``body`` in the TCP frame (for the monitor, not the robot)."""
+    cell = ctx.cell
+    pose = cell.board_pose() if body == "board" else cell.object_pose()
+    return cell.tcp_pose().inverse() @ pose
+
+
+def held_monitor(ctx: Any) -> None:
+    """Abort when what the hand should hold has moved more than ``limits.max_slip`` in it since
+    the grip (the object: also when it is no longer between both fingers; the board's pinch
+    on the pads' lower edges loses a pad's contact now and then as it touches the table)."""
+    if ctx.holding is None:
+        return
+    slip = ctx.cell.slip()
+    if ctx.holding == "object":
+        moved, lost = slip.offset, slip.slipped_out
+    else:
+        moved, _ = ctx.grip_ref.distance(_in_hand(ctx, "board"))
+        lost = False
+    if lost or moved > ctx.limits.max_slip:
+        what = "left the hand" if lost else f"moved {1000 * moved:.1f} mm in the hand"
+        raise Abort(Outcome.SLIP, f"the {ctx.holding} {what}", {"slip": moved})
