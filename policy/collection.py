@@ -28,6 +28,7 @@ staged one.
 from __future__ import annotations
 
 import contextlib
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -52,13 +53,13 @@ from perception.dataset import Dataset, Sample
 from policy.deployment import SafetyLimits, force_monitor
 from policy.pick_place import Grip, GuardedDescent, MotionConfig, Move, Tare, held_monitor, raised
 from policy.skill_graph import Check, Outcome, SkillGraph
-from policy.task_spec import TaskSpec
+from policy.task_spec import TaskSpec, load_builtin
 from policy.telemetry import event_logger, log_line
 from recordings import McapRecorder, Recorder
 from workcell.errors import Cm4rasseError, ConfigError
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, TABLE_TEXTURES, BoardMode, SceneConfig
 from workcell.spatial import Pose
-from workcell.task_geometry import HolderGeometry
+from workcell.task_geometry import HolderGeometry, TaskKind
 from workcell.telemetry import CellTelemetry, frame_transform, jpeg_image
 from workcell.variation import SceneVariation, Variator
 from workcell.workcell import Workcell, WorkcellConfig
@@ -265,7 +266,7 @@ def collect(
             _run_placement(ctx, plan, i)
             if progress:
                 progress(len(ctx.samples), total)
-        extra = {"start": list(cfg.start), "holder": asdict(cfg.holder)}
+        extra = {"start": list(cfg.start), "holder": asdict(cfg.holder), "sim_time": cell.time}
         dataset = save_dataset(
             root, cell, ctx.samples, collection_metadata("embodied", plan, cfg.seed,
                                                          cfg.variation, **extra)
@@ -293,3 +294,48 @@ def _run_placement(ctx: CollectionContext, plan: CollectionPlan, i: int) -> None
         t = ctx.cell.time
         ctx.recorder.log("/tf/board_estimate", "foxglove.FrameTransform", t,
                          frame_transform(t, "world", "board_estimate", ctx.believed))  # fmt: skip
+
+
+def placement_errors(dataset: Dataset) -> dict:
+    """Commanded vs true board pose over a dataset's samples (the simulator's truth, as the
+    eye-to-hand image saw it): mean and max in mm (x, y) and degrees (rz)."""
+    cmd = np.array([s.placement for s in dataset.samples])
+    true = np.array([s.truth[EYE_TO_HAND].board for s in dataset.samples])
+    mm = 1000.0 * np.linalg.norm(cmd[:, :2] - true[:, :2], axis=1)
+    deg = np.degrees(np.abs(np.angle(np.exp(1j * (cmd[:, 2] - true[:, 5])))))
+    return {
+        "mean_mm": float(mm.mean()),
+        "max_mm": float(mm.max()),
+        "mean_deg": float(deg.mean()),
+        "max_deg": float(deg.max()),
+    }
+
+
+def run_collection(
+    home: Path,
+    task: TaskKind,
+    cfg: CollectionConfig,
+    name: str | None = None,
+    spec_path: str | None = None,
+    record: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict:
+    """``cm4rasse collect``: collect into ``HOME/datasets/NAME``, record the session to
+    ``HOME/recordings/collect_NAME.mcap``; the figures (sim and wall seconds per sample, and
+    the placement error against the simulator's truth)."""
+    spec = TaskSpec.load(Path(spec_path)) if spec_path else load_builtin(task)
+    if spec.task != task:
+        raise ConfigError(f"{spec_path}: a {spec.task} spec, but --task is {task}")
+    name = name or f"{task}_embodied_{cfg.points}x{cfg.poses}_s{cfg.seed}"
+    mcap = home / "recordings" / f"collect_{name}.mcap" if record else None
+    t0 = time.perf_counter()
+    dataset = collect(home / "datasets" / name, spec, cfg, mcap, progress)
+    wall, n = time.perf_counter() - t0, len(dataset.samples)
+    return {
+        "written": str(dataset.root),
+        "recording": str(mcap) if mcap else None,
+        "samples": n,
+        "sim_s_per_sample": dataset.collection["sim_time"] / n,
+        "wall_s_per_sample": wall / n,
+        "placement_error": placement_errors(dataset),
+    }

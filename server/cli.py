@@ -62,6 +62,18 @@ def _teach(args: argparse.Namespace) -> int:
     return 0
 
 
+def _collect(args: argparse.Namespace) -> int:
+    from policy.collection import CollectionConfig, run_collection
+    from policy.scene_file import load_scene
+
+    variation = load_scene(args.scene).variation
+    cfg = CollectionConfig(args.points, args.poses, args.seed, variation=variation)
+    result = run_collection(args.home, TaskKind(args.task), cfg, args.dataset, args.spec,
+                            not args.no_record, _progress(args.progress))  # fmt: skip
+    print(json.dumps(result) if args.json else json.dumps(result, indent=1))
+    return 0
+
+
 def _model(args: argparse.Namespace, name: str | None) -> str | None:
     """A detector model given by name (under HOME/models) or by path."""
     if not name:
@@ -281,6 +293,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None, help="spec file (default: HOME/tasks/TASK.json)")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_teach)
+
+    s = sub.add_parser("collect", help="embodied data collection: the robot places the board")
+    s.add_argument("--task", choices=tasks, required=True)
+    s.add_argument("--points", type=int, required=True, help="board placements (m)")
+    s.add_argument("--poses", type=int, required=True, help="bottleneck offsets per placement (n)")
+    s.add_argument("--dataset", default=None, help="name under HOME/datasets "
+                   "(default: TASK_embodied_MxN_sSEED)")  # fmt: skip
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--scene", default="semi_structured", help="scene-variation file, or "
+                   "semi_structured|clean")  # fmt: skip
+    s.add_argument("--spec", default=None, help="task spec file (default: the built-in one)")
+    s.add_argument("--no-record", action="store_true", help="do not record the session to MCAP")
+    s.add_argument("--progress", choices=["bar", "json"], default="bar")
+    s.add_argument("--json", action="store_true", help="one line of JSON")
+    s.set_defaults(func=_collect)
 
     s = sub.add_parser("evaluate", help="deployment trials in the semi-structured cell")
     s.add_argument("--task", choices=tasks, required=True)
