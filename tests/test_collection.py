@@ -1,0 +1,119 @@
+"""Embodied data collection (eq. 9): the holder, the motions' plans, and a tiny collection in
+which the robot really picks and places the board, then label and calibrate on what it took."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import validate_mcap
+
+from perception.dataset import Dataset
+from policy.collection import CollectionConfig, collect
+from policy.pick_place import MotionConfig, transit
+from policy.task_spec import load_builtin
+from recordings import iter_messages
+from server.cli import main
+from workcell.errors import ConfigError
+from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, SceneConfig, build_model
+from workcell.spatial import Pose, quat_to_matrix
+from workcell.task_geometry import HolderGeometry, TaskKind
+from workcell.workcell import Workcell, WorkcellConfig
+
+
+@pytest.mark.parametrize("task", list(TaskKind), ids=str)
+def test_the_holder_is_optional_and_out_of_the_eye_to_hand_view(task) -> None:
+    default = build_model(SceneConfig(task=task))
+    assert not any(default.geom(i).name.startswith("holder") for i in range(default.ngeom))
+    h = HolderGeometry()
+    with Workcell(WorkcellConfig(scene=SceneConfig(task=task, holder=h))) as cell:
+        names = {cell.model.geom(i).name for i in range(cell.model.ngeom)}
+        assert "holder" in names and ("holder_post" in names) == (task is TaskKind.GEAR)
+        (x, y), top = h.xy, h.height + h.depth
+        corners = np.array([[x + dx, y + dy, z] for dx in (-h.half, h.half)
+                            for dy in (-h.half, h.half) for z in (0.0, top)])  # fmt: skip
+        assert not cell.camera(EYE_TO_HAND).in_view(corners).any()
+
+
+def test_transit_lifts_crosses_and_descends() -> None:
+    cfg = MotionConfig()
+    a = Pose(np.array([0.3, -0.3, 0.2]), np.eye(3))
+    b = Pose(np.array([0.5, 0.1, 0.1]), np.eye(3))
+    tau = transit(a, b, lift=0.05, approach=0.08, cfg=cfg, speed=0.25)
+    ends = [s.goal.p for s in tau.segments]
+    np.testing.assert_allclose(ends, [a.p + [0, 0, 0.05], b.p + [0, 0, 0.08], b.p])
+    assert len(transit(a, b, 0.0, 0.0, cfg, 0.25).segments) == 1
+    with pytest.raises(ConfigError):
+        MotionConfig(hover=0.05, descent_depth=0.03)
+    with pytest.raises(ConfigError):
+        CollectionConfig(points=0, poses=2)
+
+
+def _in_hand(entry) -> Pose:
+    """The object's pose in the TCP frame from one ``/tf`` message."""
+    frames = {f["child_frame_id"]: f for f in entry.message["transforms"]}
+
+    def pose(name: str) -> Pose:
+        t, q = frames[name]["translation"], frames[name]["rotation"]
+        return Pose(np.array([t["x"], t["y"], t["z"]]),
+                    quat_to_matrix(np.array([q["w"], q["x"], q["y"], q["z"]])))  # fmt: skip
+
+    return pose("tcp").inverse() @ pose("object")
+
+
+def _assert_placed_as_commanded(dataset: Dataset, start) -> None:
+    """Every sample's true board pose within 2 mm and 0.5° of the commanded placement, and
+    the board really went somewhere else than where it started."""
+    true = np.array([s.truth[EYE_TO_HAND].board for s in dataset.samples])
+    commanded = np.array([s.placement for s in dataset.samples])
+    assert np.linalg.norm(true[:, :2] - commanded[:, :2], axis=1).max() < 0.002
+    assert np.degrees(np.abs(true[:, 5] - commanded[:, 2])).max() < 0.5
+    assert np.linalg.norm(true[:, :2] - np.array(start[:2]), axis=1).max() > 0.03
+
+
+def _assert_object_back_in_hand(mcap) -> None:
+    """At the end the object sits in the hand as at the start: as deep within 1.5 mm, and
+    tilted at most as far as the holder's clearance lets it lean while parked."""
+    tf = list(iter_messages(mcap, {"/tf"}))
+    dp, dr = _in_hand(tf[0]).distance(_in_hand(tf[-1]))
+    h = HolderGeometry()
+    assert dp < 0.0015 and dr < h.clearance / h.depth + np.radians(0.5), (dp, dr)
+
+
+@pytest.mark.slow
+def test_embodied_collection_places_the_board_and_calibrates(tmp_path, capsys) -> None:
+    """3 placements × 2 offsets of the peg task through the CLI: the board lies where it was
+    put, the peg is back in the hand, the offsets are the plan's, the recording validates, and
+    ``label --simulated`` and ``calibrate`` run on the dataset."""
+    home = ["--home", str(tmp_path)]
+    main([*home, "collect", "--task", "peg", "--points", "3", "--poses", "2", "--dataset", "e",
+          "--json"])  # fmt: skip
+    result = json.loads(capsys.readouterr().out)
+    dataset = Dataset.load(tmp_path / "datasets" / "e")
+    assert result["samples"] == len(dataset.samples) == 6
+    assert dataset.collection["method"] == "embodied" and dataset.collection["variation"]
+    _assert_placed_as_commanded(dataset, CollectionConfig(1, 1).start)
+    assert result["placement_error"]["max_mm"] < 2.0
+    offsets = np.array([s.offset for s in dataset.samples])
+    assert np.abs(offsets[:, :2]).max() <= 0.0065 and len(np.unique(offsets[:, 0])) == 6
+    counts = validate_mcap(result["recording"])
+    assert counts["/camera/eye_to_hand"] == counts["/camera/eye_in_hand"] == 6
+    assert counts["/skill"] > 100 and counts["/tf/board_estimate"] == 3
+    _assert_object_back_in_hand(result["recording"])
+    main([*home, "label", "--dataset", "e", "--simulated", "--k", "6", "--json"])
+    main([*home, "calibrate", "--dataset", "e", "--json"])
+    std = json.loads(capsys.readouterr().out.splitlines()[-1])["std"]
+    assert std["all"]["rTc_mm"] < 3.0 and std["all"]["J_px"] < 10.0, std
+
+
+@pytest.mark.slow
+def test_gear_goes_over_the_post_and_back_into_the_hand(tmp_path) -> None:
+    """One gear placement without scene variation: the gear parks on the post, the board is
+    placed, the gear is re-gripped as deep as it sat (the closing fingers' rise undone)."""
+    mcap = tmp_path / "c.mcap"
+    cfg = CollectionConfig(points=1, poses=1, seed=1)
+    dataset = collect(tmp_path / "d", load_builtin(TaskKind.GEAR), cfg, mcap)
+    _assert_placed_as_commanded(dataset, cfg.start)
+    _assert_object_back_in_hand(mcap)
+    assert set(dataset.samples[0].images) == {EYE_TO_HAND, EYE_IN_HAND}
