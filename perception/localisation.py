@@ -77,6 +77,8 @@ class DetectorPose:
     calibration: EyeToHandCalibration
     min_score: float = MIN_SCORE
     name: str = "detector"
+    #: The last image and its best box per class (for recordings and viewers).
+    last: tuple[np.ndarray, dict[str, Detection]] | None = field(default=None, init=False)
 
     def __post_init__(self) -> None:
         if self.detector.cfg.view != "global":
@@ -85,6 +87,7 @@ class DetectorPose:
     def locate(self, image: np.ndarray) -> np.ndarray | None:
         """``(x, y, rz)`` of the board in the base frame from an eye-to-hand image."""
         best = self.detector.best_per_class(image, self.min_score)
+        self.last = (image, best)
         return pose_from_detections(best, self.calibration)
 
     def estimate(self, cell: Workcell, spec) -> Pose | None:

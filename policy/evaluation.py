@@ -37,7 +37,7 @@ from policy.deployment import (
 from policy.methods import METHODS as RESIDUAL_METHODS
 from policy.scene_file import SceneFile, load_scene
 from policy.task_spec import TaskSpec, load_builtin
-from policy.telemetry import RecordedResidual, event_logger
+from policy.telemetry import RecordedPoseSource, RecordedResidual, event_logger
 from recordings import McapRecorder
 from workcell.errors import ConfigError
 from workcell.scene import TABLE_TEXTURES, BoardMode, SceneConfig
@@ -173,6 +173,7 @@ def run_trial(
             telemetry = CellTelemetry(rec, every=cfg.record_every, images=cfg.record_images)
             cell.observers.append(telemetry)
             ctx.residual = RecordedResidual(residual, rec)
+            ctx.pose_source = RecordedPoseSource(ctx.pose_source, rec)
             try:
                 result = deploy(ctx, subscribers=[event_logger(rec)], n4=n4)
             finally:
@@ -181,6 +182,9 @@ def run_trial(
                 "kind": "evaluate", "task": str(cfg.task), "method": cfg.method,
                 "pose_source": cfg.pose_source, "seed": str(cfg.seed), "trial": str(i),
                 "error_mm": str(cfg.error_mm), "outcome": str(result.outcome),
+                "cell": cfg.cell, "scene": str(cfg.scene), "model": str(cfg.model),
+                "detector": str(cfg.detector), "calibration": str(cfg.calibration),
+                "attention_detector": str(cfg.attention_detector),
             })  # fmt: skip
     else:
         result = deploy(ctx, n4=n4)

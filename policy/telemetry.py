@@ -64,18 +64,49 @@ def log_residual(recorder: Recorder, t: float, policy: str, action, F_d) -> None
     })  # fmt: skip
 
 
+def _boxes(t: float, boxes) -> dict:
+    """``foxglove.ImageAnnotations`` drawing each ``(u0, v0, u1, v1)`` as a red line loop."""
+    red = {"r": 1.0, "g": 0.15, "b": 0.15, "a": 1.0}
+    loops = []
+    for box in boxes:
+        u0, v0, u1, v1 = (float(v) for v in box)
+        points = [{"x": x, "y": y} for x, y in ((u0, v0), (u1, v0), (u1, v1), (u0, v1))]
+        loops.append({"timestamp": timestamp(t), "type": 2, "outline_color": red,
+                      "thickness": 2.0, "points": points})  # fmt: skip
+    return {"circles": [], "texts": [], "points": loops}
+
+
 def log_attention(recorder: Recorder, t: float, crop: np.ndarray, box) -> None:
     """The attention crop the policy saw (JPEG) and its box on the eye-in-hand image."""
     recorder.log("/camera/attention_crop", "foxglove.CompressedImage", t,
                  jpeg_image(t, "attention_crop", crop))  # fmt: skip
-    u0, v0, u1, v1 = (float(v) for v in box)
-    corners = [(u0, v0), (u1, v0), (u1, v1), (u0, v1)]
-    red = {"r": 1.0, "g": 0.15, "b": 0.15, "a": 1.0}
-    recorder.log("/camera/eye_in_hand/attention", "foxglove.ImageAnnotations", t, {
-        "circles": [], "texts": [],
-        "points": [{"timestamp": timestamp(t), "type": 2, "points": [
-            {"x": x, "y": y} for x, y in corners], "outline_color": red, "thickness": 2.0}],
-    })  # fmt: skip
+    recorder.log("/camera/eye_in_hand/attention", "foxglove.ImageAnnotations", t,
+                 _boxes(t, [box]))  # fmt: skip
+
+
+@dataclass
+class RecordedPoseSource:
+    """Wraps a pose source; when it is a detector, the eye-to-hand image it looked at and its
+    detections (one box per class) go to ``recorder``."""
+
+    inner: object
+    recorder: Recorder
+
+    @property
+    def name(self) -> str:
+        return self.inner.name
+
+    def estimate(self, cell, spec):
+        pose = self.inner.estimate(cell, spec)
+        seen = getattr(self.inner, "last", None)
+        if seen is not None:
+            image, best = seen
+            t = cell.time
+            self.recorder.log("/camera/eye_to_hand", "foxglove.CompressedImage", t,
+                              jpeg_image(t, "eye_to_hand", image))  # fmt: skip
+            self.recorder.log("/camera/eye_to_hand/detections", "foxglove.ImageAnnotations", t,
+                              _boxes(t, [d.box for d in best.values()]))  # fmt: skip
+        return pose
 
 
 @dataclass

@@ -115,3 +115,19 @@ def test_a_killed_run_resumes_and_a_changed_one_is_refused(home) -> None:
     (run / RUN).write_text((run / RUN).read_text().replace('"done"', '"running"'))
     with pytest.raises(DetectorError, match="not a readable detector checkpoint"):
         train_on_dataset(home, "task", "attention", train, S_UNCON, name="resume")
+
+
+def test_evaluation_with_the_detector_pose_records_what_it_saw(home, tmp_path) -> None:
+    from conftest import validate_mcap
+
+    from policy.evaluation import EvalConfig, evaluate
+
+    cfg = EvalConfig(task="peg", pose_source="detector", trials=1, seed=2,
+                     detector=str(home / "models" / "task-global"),
+                     calibration=str(home / "datasets" / "task" / CALIBRATION),
+                     record_dir=str(tmp_path))  # fmt: skip
+    trial = evaluate(cfg)["trials"][0]
+    assert trial["outcome"] in {"success", "timeout", "out_of_workspace", "excessive_force"}
+    (path,) = tmp_path.glob("*.mcap")
+    counts = validate_mcap(path)
+    assert counts["/camera/eye_to_hand"] == counts["/camera/eye_to_hand/detections"] == 1
