@@ -83,6 +83,8 @@ class LiveView:
         with gui.add_folder("Force / torque (last 10 s)"):
             self.wrench_plot = WrenchPlot(gui)
         with gui.add_folder("Cameras"):
+            stream = gui.add_checkbox("Stream camera images", initial_value=True)
+            stream.on_update(lambda _: send("images", on=bool(stream.value)))
             self.cameras = CameraPanels(gui)
         self.training = None
         if runs_dir is not None:

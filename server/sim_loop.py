@@ -29,7 +29,7 @@ from workcell.spatial import Pose
 from workcell.telemetry import CellTelemetry
 from workcell.workcell import Workcell, WorkcellConfig
 
-IMMEDIATE = ("pause", "resume", "step", "speed", "stop")
+IMMEDIATE = ("pause", "resume", "step", "speed", "stop", "images")
 POLICY_TICKS = 24  # one 5 Hz policy step of the 120 Hz controller: what "step" advances
 PATH_POINTS = 40
 PANEL_SIZE = (320, 240)  # the eye-to-hand panel is rendered at this size, not resized down
@@ -46,6 +46,7 @@ class SimLoop:
         self.speed, self.record_dir = speed, record_dir
         self.tasks_dir = Path(tasks_dir) if tasks_dir else None
         self.paused, self.running, self.in_trial, self.step_budget = False, True, False, 0
+        self.images = True
         self.pending: list[dict] = []  # commands that end a trial, applied after it unwinds
         self.rng = np.random.default_rng(0)
         self.recorder = None
@@ -143,6 +144,8 @@ class SimLoop:
             self._resync()
         elif op == "stop":
             self.running = False
+        elif op == "images":
+            self.images = bool(cmd["on"])  # rendering is the dearest part of a tick
 
     def _change(self, cmd: dict) -> None:
         op = cmd["op"]
@@ -254,7 +257,7 @@ class SimLoop:
             board_estimate=self.estimate,
             plan=self.plan,
         )
-        if now - self._last_image >= 1.0 / IMAGE_HZ:
+        if self.images and now - self._last_image >= 1.0 / IMAGE_HZ:
             self._last_image = now
             self._add_images(frame)
         try:

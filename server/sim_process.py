@@ -23,7 +23,7 @@ STREAM_HZ = 30.0  # state frames per second of wall time
 IMAGE_HZ = 3.0  # camera images per second of wall time
 OPS = (
     "pause", "resume", "step", "reset", "place", "task", "speed", "trial", "stop",
-    "jog", "gripper", "record", "save_spec",
+    "jog", "gripper", "record", "save_spec", "images",
 )  # fmt: skip
 
 

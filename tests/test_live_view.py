@@ -166,3 +166,22 @@ def test_training_curves_follow_the_newest_run(tmp_path) -> None:
         assert "peg_ours_s0" in curves.caption.content and "episode 12" in curves.caption.content
     finally:
         server.stop()
+
+
+def test_camera_streaming_can_be_switched_off_and_on() -> None:
+    commands, frames = queue.Queue(), queue.Queue()
+    loop = SimLoop(commands, frames, "peg", speed=1.0)
+    thread = threading.Thread(target=loop.run, daemon=True)
+    thread.start()
+    try:
+        _frame(frames, lambda f: bool(f.images))  # on by default
+        commands.put(command("images", on=False))
+        _frame(frames, lambda f: not loop.images)
+        # Frames go out at ≤ 30 Hz of wall time: 60 of them span ≥ 2 s, six image periods.
+        seen = [_frame(frames, lambda f: True) for _ in range(60)]
+        assert all(not f.images for f in seen)
+        commands.put(command("images", on=True))
+        _frame(frames, lambda f: bool(f.images), timeout=10)
+    finally:
+        commands.put(command("stop"))
+        thread.join(timeout=30)
