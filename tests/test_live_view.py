@@ -177,6 +177,8 @@ def test_camera_streaming_can_be_switched_off_and_on() -> None:
         _frame(frames, lambda f: bool(f.images))  # on by default
         commands.put(command("images", on=False))
         _frame(frames, lambda f: not loop.images)
+        while not frames.empty():  # frames made before the switch
+            frames.get_nowait()
         # Frames go out at ≤ 30 Hz of wall time: 60 of them span ≥ 2 s, six image periods.
         seen = [_frame(frames, lambda f: True) for _ in range(60)]
         assert all(not f.images for f in seen)
