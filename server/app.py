@@ -20,6 +20,8 @@ from server.labelling_api import labelling_routes
 from server.recording_list import BadRecordingPath, NoSuchRecording, list_recordings, recording_path
 from server.replay_host import ReplayError, ReplayHost
 from server.schemas import (
+    INVALID,
+    UNREADABLE_BODY,
     ErrorMessage,
     JobFiles,
     JobInfo,
@@ -86,7 +88,7 @@ def create_app(
 
     @app.post(
         "/api/jobs", response_model=JobInfo, status_code=201, dependencies=[Depends(authorised)],
-        responses={409: {"model": ErrorMessage}},
+        responses={409: {"model": ErrorMessage}, **UNREADABLE_BODY},
     )  # fmt: skip
     def start_job(request: Annotated[JobRequest, Body()]) -> JobInfo:
         try:
@@ -108,12 +110,12 @@ def create_app(
 
     @app.get(
         "/api/jobs/{job_id}/log",
-        response_class=PlainTextResponse,
-        responses={404: {"model": ErrorMessage}},
+        responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}}}, **missing},
     )
-    def job_log(job_id: str) -> str:
+    def job_log(job_id: str) -> PlainTextResponse:
+        """The job's output (text); a 404 answers in JSON like every refusal."""
         job_or_404(job_id)
-        return runner.log(job_id)
+        return PlainTextResponse(runner.log(job_id))
 
     @app.get("/api/jobs/{job_id}/files", response_model=JobFiles, responses=missing)
     def job_files(job_id: str) -> JobFiles:
@@ -137,7 +139,7 @@ def create_app(
 
     @app.post(
         "/api/replay", response_model=ReplayState, dependencies=[Depends(authorised)],
-        responses={404: {"model": ErrorMessage}, 422: {"model": ErrorMessage}},
+        responses={**missing, **INVALID, **UNREADABLE_BODY},
     )  # fmt: skip
     def open_replay(request: Annotated[ReplayRequest, Body()]) -> ReplayState:
         """Replay a recording in the replay 3D view (replacing the one open); where it is served."""

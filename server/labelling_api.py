@@ -23,6 +23,8 @@ from perception.workflow import calibrate_dataset
 from server import label_store as store
 from server.jobs import JobConflict, JobRunner
 from server.schemas import (
+    INVALID,
+    UNREADABLE_BODY,
     AutoLabels,
     CalibrationResult,
     DatasetList,
@@ -33,9 +35,12 @@ from server.schemas import (
     ToLabel,
 )
 
-DatasetName = Annotated[str, PathParam(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
-ImageId = Annotated[str, PathParam(max_length=300, description="the image's path in the dataset")]
-ERRORS = {404: {"model": ErrorMessage}, 409: {"model": ErrorMessage}, 422: {"model": ErrorMessage}}
+DatasetName = Annotated[
+    str, PathParam(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$", examples=["d"])
+]
+ImageId = Annotated[str, PathParam(max_length=300, description="the image's path in the dataset",
+                                   examples=["eye_to_hand/000000.png"])]  # fmt: skip
+ERRORS = {404: {"model": ErrorMessage}, 409: {"model": ErrorMessage}, **INVALID}
 
 
 @contextmanager
@@ -89,7 +94,8 @@ def labelling_routes(runner: JobRunner, authorised: Callable) -> APIRouter:
         with _refusals():
             return LabelsState(**store.read_labels(store.open_dataset(home, name)))
 
-    @r.put("/{name}/labels/{image_id:path}", response_model=SavedLabel, **writes)
+    @r.put("/{name}/labels/{image_id:path}", response_model=SavedLabel, responses=UNREADABLE_BODY,
+           **writes)  # fmt: skip
     def put_label(
         name: DatasetName, image_id: ImageId, marks: Annotated[ImageMarks, Body()]
     ) -> SavedLabel:
@@ -134,7 +140,8 @@ def labelling_routes(runner: JobRunner, authorised: Callable) -> APIRouter:
         with _refusals():
             store.set_rejected(writable(name), image_id, False)
 
-    @r.put("/{name}/corrections/{image_id:path}", response_model=SavedLabel, **writes)
+    @r.put("/{name}/corrections/{image_id:path}", response_model=SavedLabel,
+           responses=UNREADABLE_BODY, **writes)  # fmt: skip
     def correct(
         name: DatasetName, image_id: ImageId, marks: Annotated[ImageMarks, Body()]
     ) -> SavedLabel:

@@ -183,6 +183,17 @@ class ErrorMessage(BaseModel):
     detail: str
 
 
+class InvalidRequest(BaseModel):
+    """A 422 answer: the app's own message, or pydantic's list of what did not validate."""
+
+    detail: str | list[dict]
+
+
+#: How refusals are documented: 400 is FastAPI's answer to a body it cannot decode (not UTF-8).
+UNREADABLE_BODY = {400: {"model": ErrorMessage, "description": "a body that cannot be decoded"}}
+INVALID = {422: {"model": InvalidRequest}}
+
+
 class RecordingSummary(BaseModel):
     """One MCAP file of the workspace, from its metadata and summary."""
 
