@@ -46,6 +46,7 @@ from recordings import Recorder
 from workcell.errors import ConfigError
 from workcell.scene import EYE_IN_HAND, BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
+from workcell.telemetry import CellTelemetry
 from workcell.workcell import Workcell, WorkcellConfig
 
 
@@ -89,6 +90,9 @@ class InsertionEnv(gym.Env):
         self.limits = SafetyLimits(cr_steps=self.cfg.max_steps)
         self.observation_space = self.observer.space()
         self.action_space = gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
+        if recorder is not None:  # the cell's state at the policy rate: enough to replay
+            every = self.cell.cfg.ticks_per_policy_step
+            self.cell.observers.append(CellTelemetry(recorder, every, clock=lambda _: self.clock))
         self._monitors = [force_monitor, slip_monitor]
         self._approach = SkillGraph(
             [GlobalPerception(), Plan(), ContactFree(self.limits.cf_steps)], self._monitors

@@ -49,6 +49,9 @@ def test_short_run_writes_logs_checkpoint_and_a_deployable_model(tmp_path: Path)
     assert counts["/curriculum"] == counts["/progress"] == counts["/log"] == 3
     times = [e.time for e in iter_messages(tmp_path / "training-00000.mcap", {"/reward"})]
     assert np.all(np.diff(times) > 0)
+    # …and the cell's state at the policy rate (approach included), so the run can be replayed.
+    states = [e.time for e in iter_messages(tmp_path / "training-00000.mcap", {"/state"})]
+    assert len(states) > steps and np.all(np.diff(states) > 0)
     # The trained residual plugs into deployment; a recorded trial holds what it did and saw.
     result = evaluate(EvalConfig(task="peg", method="ours", model=str(tmp_path), trials=1,
                                  cell="classroom", record_dir=str(tmp_path / "rec")))  # fmt: skip

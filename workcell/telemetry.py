@@ -13,6 +13,7 @@ asked for, since rendering is the dearest part.
 from __future__ import annotations
 
 import base64
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -63,15 +64,22 @@ class CellTelemetry:
     """Observer for ``Workcell.observers``: logs the cell every ``every``-th controller tick
     (4: 30 Hz, the rate viewers stream at; 1: all 120 Hz, four times the cost)."""
 
-    def __init__(self, recorder: Recorder, every: int = 4, images: bool = False) -> None:
+    def __init__(
+        self,
+        recorder: Recorder,
+        every: int = 4,
+        images: bool = False,
+        clock: Callable[[Workcell], float] | None = None,
+    ) -> None:
         self.recorder, self.every, self.images = recorder, every, images
+        self.clock = clock or (lambda cell: cell.time)  # a session's clock may run on over resets
         self._tick = 0
 
     def __call__(self, cell: Workcell, sp: Setpoint) -> None:
         self._tick += 1
         if self._tick % self.every:
             return
-        t, d, rec = cell.time, cell.data, self.recorder
+        t, d, rec = self.clock(cell), cell.data, self.recorder
         stamp = timestamp(t)  # one per sample, shared by its messages
         rec.log("/state", "cm4rasse.JointState", t, {
             "timestamp": stamp, "qpos": d.qpos.copy(), "qvel": d.qvel.copy(), "act": d.act.copy(),
