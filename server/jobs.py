@@ -21,7 +21,8 @@ import time
 import uuid
 from pathlib import Path
 
-from server.schemas import JobInfo, JobRequest, JobState
+from perception.calibrate import CALIBRATION
+from server.schemas import JobInfo, JobRequest, JobState, View
 
 TERMINAL = {JobState.SUCCEEDED, JobState.FAILED, JobState.CANCELLED}
 
@@ -59,16 +60,68 @@ def _teach(request, home: Path, _job_dir: Path) -> Command:
     return ["teach", "--builtin", "--task", request.task, "--out", str(out)], {out}
 
 
+#: The built-in scenes of ``policy/scenes`` (a test keeps the two in step); any other scene
+#: name is a file ``HOME/scenes/NAME.json``.
+BUILTIN_SCENES = ("clean", "semi_structured")
+
+
+def _scene(home: Path, name: str) -> str:
+    return name if name in BUILTIN_SCENES else str(home / "scenes" / f"{name}.json")
+
+
 def _evaluate(request, home: Path, job_dir: Path) -> Command:
+    """Names become workspace paths: the residual's run, the detectors, the calibration of a
+    dataset, the scene file."""
     writes = {job_dir / "result.json"}
-    argv = ["evaluate", *_flags(request, {"record", "model"}), "--progress", "json"]
+    named = {"model", "detector", "calibration", "attention_detector", "scene"}
+    argv = ["evaluate", *_flags(request, {"record", *named}), "--progress", "json"]
     argv += ["--json", str(job_dir / "result.json")]
-    if request.model:
-        argv += ["--model", str(home / "policies" / request.model)]
+    paths = {
+        "model": home / "policies" / str(request.model),
+        "detector": home / "models" / str(request.detector),
+        "calibration": home / "datasets" / str(request.calibration) / CALIBRATION,
+        "attention_detector": home / "models" / str(request.attention_detector),
+        "scene": _scene(home, str(request.scene)),
+    }
+    for field, path in paths.items():
+        if getattr(request, field) is not None:
+            argv += ["--" + field.replace("_", "-"), str(path)]
     if request.record:
         writes.add(home / "recordings" / job_dir.name)
         argv += ["--record", str(home / "recordings" / job_dir.name)]
     return argv, writes
+
+
+def _collect(request, home: Path, _job_dir: Path) -> Command:
+    r = request
+    name = r.dataset or f"{r.task}_embodied_{r.points}x{r.poses}_s{r.seed}"  # the CLI's default
+    writes = {home / "datasets" / name}
+    if not request.no_record:
+        writes.add(home / "recordings" / f"collect_{name}.mcap")
+    argv = ["collect", *_flags(request, {"dataset", "scene"}), "--dataset", name]
+    argv += ["--scene", _scene(home, request.scene), "--progress", "json", "--json"]
+    return argv, writes
+
+
+#: What ``policy.reproduce`` pre-trains on, by ``quick``: its budgets' rendered-set sizes
+#: (samples, boards; a test keeps them in step).
+REPRODUCE_RENDERED = {True: (24, 4), False: (2000, 4)}
+
+
+def _reproduce(request, home: Path, _job_dir: Path) -> Command:
+    """Everything ``policy.reproduce`` writes: its dataset, both views' pre-trained and
+    fine-tuned detectors (the pre-trained ones shared by the tasks), the rendered set, the
+    residual run and the report."""
+    dataset = f"repro-{request.task}"
+    views = View.__args__
+    models = [f"repro-pretrained-{v}" for v in views] + [f"{dataset}-{v}" for v in views]
+    writes = {home / "models" / m for m in models} | {
+        home / "datasets" / dataset,
+        home / "datasets" / rendered_set(*REPRODUCE_RENDERED[request.quick], seed=0),
+        home / "policies" / f"repro-{request.task}-ours",
+        home / "reports" / f"reproduce-{request.task}",
+    }
+    return ["reproduce", *_flags(request, set()), "--progress", "json", "--json"], writes
 
 
 def _train_policy(request, home: Path, _job_dir: Path) -> Command:
@@ -87,16 +140,17 @@ def _detector_run(command: str, request, name: str) -> list[str]:
     return [command, *_flags(request, {"name"}), "--name", name, "--progress", "json", "--json"]
 
 
-def rendered_set(request) -> str:
-    """The rendered pre-training set a pretrain job writes unless it exists: the name
+def rendered_set(samples: int, boards: int, seed: int) -> str:
+    """The rendered pre-training set a pretrain writes unless it exists: the name
     ``perception.detector_workflow.synthetic_name`` gives it (a test keeps the two in step;
     importing it would load torch into the server)."""
-    return f"synthetic-{request.samples}x{request.boards}-seed{request.seed}"
+    return f"synthetic-{samples}x{boards}-seed{seed}"
 
 
 def _pretrain_detector(request, home: Path, _job_dir: Path) -> Command:
     name = request.name or f"pretrained-{request.view}"
-    writes = {home / "models" / name, home / "datasets" / rendered_set(request)}
+    rendered = rendered_set(request.samples, request.boards, request.seed)
+    writes = {home / "models" / name, home / "datasets" / rendered}
     return _detector_run("pretrain-detector", request, name), writes
 
 
@@ -115,6 +169,8 @@ def _eval_detector(request, _home: Path, job_dir: Path) -> Command:
 COMMANDS = {
     "teach": _teach,
     "evaluate": _evaluate,
+    "collect": _collect,
+    "reproduce": _reproduce,
     "train_policy": _train_policy,
     "label_simulated": _dataset_step,
     "calibrate": _dataset_step,

@@ -20,6 +20,8 @@ Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$", exampl
 ResidualMethod = Literal["ours", "b3", "b4", "b5"]
 View = Literal["global", "attention"]
 Threads = Annotated[int, Field(ge=1, le=8, description="torch threads")]
+#: A scene-variation setting: built-in (``policy/scenes``) or a file ``HOME/scenes/NAME.json``.
+Scene = Annotated[Name, Field(description="built-in (semi_structured, clean) or HOME/scenes/NAME")]
 
 
 class EvaluateJob(_Strict):
@@ -30,13 +32,48 @@ class EvaluateJob(_Strict):
     method: Literal["base", "b1", "b2"] | ResidualMethod = "base"
     model: Name | None = Field(None, description="a trained residual under HOME/policies")
     cell: Literal["semi_structured", "classroom"] = "semi_structured"
-    pose_source: Literal["oracle"] = "oracle"
+    pose_source: Literal["oracle", "detector"] = "oracle"
+    detector: Name | None = Field(None, description="global detector under HOME/models")
+    calibration: Name | None = Field(None, description="dataset whose calibration.json is used")
+    attention_detector: Name | None = Field(None, description="under HOME/models, for the crop")
+    scene: Scene | None = None
     error_mm: float = Field(0.0, ge=0.0, le=50.0)
     trials: int = Field(10, ge=1, le=1000)
     seed: int = Field(0, ge=0)
     workers: int = Field(1, ge=1, le=8)
     record: bool = False
     record_images: bool = Field(False, description="also record both cameras")
+
+    @model_validator(mode="after")
+    def _detector_pose(self) -> EvaluateJob:
+        if (self.pose_source == "detector") != (None not in (self.detector, self.calibration)):
+            raise ValueError("pose_source 'detector' needs detector and calibration, "
+                             "'oracle' neither")  # fmt: skip
+        return self
+
+
+class CollectJob(_Strict):
+    """``cm4rasse collect`` (eq. 9): writes ``HOME/datasets/DATASET`` (default
+    ``TASK_embodied_MxN_sSEED``) and, unless ``no_record``, its session MCAP
+    ``HOME/recordings/collect_DATASET.mcap``."""
+
+    kind: Literal["collect"]
+    task: Task
+    points: int = Field(ge=1, le=1000, description="board placements (m)")
+    poses: int = Field(ge=1, le=100, description="bottleneck offsets per placement (n)")
+    dataset: Name | None = None
+    seed: int = Field(0, ge=0)
+    scene: Scene = "semi_structured"
+    no_record: bool = False
+
+
+class ReproduceJob(_Strict):
+    """``cm4rasse reproduce``: the whole pipeline for TASK in the workspace (its ``repro-``
+    dataset, detectors, residual run and report); ``quick``: plumbing, not quality."""
+
+    kind: Literal["reproduce"]
+    task: Task
+    quick: bool = False
 
 
 class TeachJob(_Strict):
@@ -142,8 +179,8 @@ class EvalDetectorJob(_Strict):
 
 
 JobRequest = Annotated[
-    EvaluateJob | TeachJob | TrainPolicyJob | LabelSimulatedJob | CalibrateJob | AutolabelJob
-    | PretrainDetectorJob | TrainDetectorJob | EvalDetectorJob,
+    EvaluateJob | CollectJob | ReproduceJob | TeachJob | TrainPolicyJob | LabelSimulatedJob
+    | CalibrateJob | AutolabelJob | PretrainDetectorJob | TrainDetectorJob | EvalDetectorJob,
     Field(discriminator="kind"),
 ]  # fmt: skip
 

@@ -16,8 +16,8 @@ from policy.methods import METHODS
 from recordings import McapRecorder, timestamp
 from server.app import create_app
 from server.cli import build_parser
-from server.jobs import COMMANDS, JobRunner, rendered_set
-from server.schemas import JobRequest, PretrainDetectorJob, ResidualMethod
+from server.jobs import BUILTIN_SCENES, COMMANDS, REPRODUCE_RENDERED, JobRunner, rendered_set
+from server.schemas import JobRequest, ResidualMethod
 
 pytestmark = pytest.mark.slow
 
@@ -87,7 +87,14 @@ MINIMAL = {
         "cell": "classroom",
         "record": True,
         "record_images": True,
+        "pose_source": "detector",
+        "detector": "d-global",
+        "calibration": "d",
+        "attention_detector": "d-attention",
+        "scene": "mine",
     },
+    "collect": {"task": "peg", "points": 3, "poses": 2, "scene": "clean", "no_record": True},
+    "reproduce": {"task": "gear", "quick": True},
     "teach": {"task": "gear"},
     "train_policy": {"task": "peg", "method": "b4", "fresh": True},
     "label_simulated": {"dataset": "d", "k": 4},
@@ -99,13 +106,17 @@ MINIMAL = {
 }
 
 
-def test_the_api_knows_every_residual_method_and_the_rendered_sets_name() -> None:
+def test_the_api_knows_every_residual_method_scene_and_rendered_set() -> None:
     from perception.detector_workflow import synthetic_name
     from perception.synthetic import SyntheticConfig
+    from policy.reproduce import FULL, QUICK
+    from policy.scene_file import BUILTIN_DIR
 
     assert set(ResidualMethod.__args__) == set(METHODS)
-    request = PretrainDetectorJob(kind="pretrain_detector", view="global", samples=9, boards=3)
-    assert rendered_set(request) == synthetic_name(SyntheticConfig(9, 3, seed=0))
+    assert set(BUILTIN_SCENES) == {p.stem for p in BUILTIN_DIR.glob("*.json")}
+    assert rendered_set(9, 3, 0) == synthetic_name(SyntheticConfig(9, 3, seed=0))
+    for quick, budget in ((True, QUICK), (False, FULL)):  # as reproduce.detectors renders it
+        assert REPRODUCE_RENDERED[quick] == (budget.synthetic, min(4, budget.synthetic))
 
 
 @pytest.mark.parametrize("kind", sorted(COMMANDS))
@@ -113,10 +124,19 @@ def test_every_job_kind_is_a_command_line_the_cli_takes(kind, tmp_path) -> None:
     request = TypeAdapter(JobRequest).validate_python({"kind": kind, **MINIMAL[kind]})
     command, writes = COMMANDS[kind](request, tmp_path, tmp_path / "jobs" / "j")
     args = build_parser().parse_args(["--home", str(tmp_path), *command])
-    for field, value in request.model_dump(exclude={"kind", "name", "record", "model"}).items():
+    named = {"name", "record", "model", "detector", "calibration", "attention_detector", "scene"}
+    named |= {"dataset"} if kind == "collect" else set()  # its default name, made explicit
+    for field, value in request.model_dump(exclude={"kind", *named}).items():
         assert getattr(args, field) == value, field
     if kind == "evaluate":  # names in the workspace become its paths
         assert (args.model, args.record) == (tmp_path / "policies/run", tmp_path / "recordings/j")
+        models = str(tmp_path / "models/d-global"), str(tmp_path / "models/d-attention")
+        assert (args.detector, args.attention_detector) == models
+        assert args.calibration == tmp_path / "datasets/d/calibration.json"
+        assert args.scene == str(tmp_path / "scenes/mine.json")
+    if kind == "collect":  # a built-in scene by name
+        assert (args.dataset, args.scene) == ("peg_embodied_3x2_s0", "clean")
+        assert writes == {tmp_path / "datasets/peg_embodied_3x2_s0"}  # not recorded
     assert writes and all(tmp_path in w.parents for w in writes)
 
 
@@ -149,6 +169,21 @@ def idle(tmp_path):
          {"kind": "pretrain_detector", "view": "attention", "seed": 1}, False),
         ({"kind": "eval_detector", "dataset": "d", "model": "m"},
          {"kind": "eval_detector", "dataset": "d", "model": "m"}, False),
+        ({"kind": "collect", "task": "peg", "points": 3, "poses": 2},
+         {"kind": "collect", "task": "gear", "points": 1, "poses": 1,
+          "dataset": "peg_embodied_3x2_s0"}, True),
+        ({"kind": "collect", "task": "peg", "points": 3, "poses": 2, "dataset": "d"},
+         {"kind": "label_simulated", "dataset": "d"}, True),
+        ({"kind": "collect", "task": "peg", "points": 3, "poses": 2},
+         {"kind": "collect", "task": "peg", "points": 3, "poses": 2, "seed": 1}, False),
+        ({"kind": "reproduce", "task": "peg"}, {"kind": "reproduce", "task": "gear"},
+         True),  # the pre-trained detectors are shared
+        ({"kind": "reproduce", "task": "peg", "quick": True},
+         {"kind": "pretrain_detector", "view": "global", "samples": 24, "boards": 4}, True),
+        ({"kind": "reproduce", "task": "peg"},
+         {"kind": "train_policy", "task": "peg", "name": "repro-peg-ours"}, True),
+        ({"kind": "reproduce", "task": "peg"}, {"kind": "calibrate", "dataset": "repro-gear"},
+         False),
     ],
 )  # fmt: skip
 def test_jobs_that_write_the_same_output_are_refused(idle, first, second, refused) -> None:
@@ -184,6 +219,21 @@ def test_jobs_that_write_the_same_output_are_refused(idle, first, second, refuse
         ({"kind": "train_detector", "dataset": "d", "view": "global", "epochs": "many"}, "epochs"),
         ({"kind": "eval_detector", "dataset": "d", "model": "m", "split": "test"}, "split"),
         ({"kind": "eval_detector", "dataset": "d"}, "model"),
+        (
+            {"kind": "evaluate", "task": "peg", "pose_source": "detector", "detector": "m"},
+            "calibration",
+        ),
+        ({"kind": "evaluate", "task": "peg", "detector": "m", "calibration": "d"}, "'oracle'"),
+        ({"kind": "evaluate", "task": "peg", "pose_source": "camera"}, "pose_source"),
+        ({"kind": "evaluate", "task": "peg", "detector": "../m"}, "detector"),
+        ({"kind": "evaluate", "task": "peg", "attention_detector": "/abs"}, "attention_detector"),
+        ({"kind": "evaluate", "task": "peg", "scene": "a/b"}, "scene"),
+        ({"kind": "collect", "task": "peg", "points": 0, "poses": 2}, "points"),
+        ({"kind": "collect", "task": "peg", "points": 3}, "poses"),
+        ({"kind": "collect", "task": "peg", "points": 3, "poses": 2, "dataset": "../x"}, "dataset"),
+        ({"kind": "collect", "task": "peg", "points": 3, "poses": 2, "scene": ".."}, "scene"),
+        ({"kind": "reproduce", "task": "screw"}, "task"),
+        ({"kind": "reproduce", "task": "peg", "quick": "maybe"}, "quick"),
     ],
 )
 def test_bad_job_requests_are_refused(api, tmp_path, body, says) -> None:
