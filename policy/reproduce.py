@@ -81,19 +81,23 @@ PAPER = {
 
 
 class Stages:
-    """Runs and times the stages; results and wall-clock per stage."""
+    """Runs and times the stages; results and wall-clock per stage; ``progress`` gets each
+    stage's row with the fraction of ``total`` stages done (the jobs table's bar)."""
 
-    def __init__(self, progress: Callable[[dict], None] | None) -> None:
+    def __init__(self, progress: Callable[[dict], None] | None, total: int) -> None:
         self.results: dict[str, object] = {}
         self.wall: dict[str, float] = {}
         self.progress = progress
+        self.total = total
 
     def run(self, name: str, fn: Callable[[], object]) -> object:
         t0 = time.perf_counter()
         self.results[name] = fn()
         self.wall[name] = round(time.perf_counter() - t0, 1)
         if self.progress:
-            self.progress({"stage": name, "wall_s": self.wall[name], "done": len(self.wall)})
+            done = len(self.wall)
+            self.progress({"stage": name, "wall_s": self.wall[name], "done": done,
+                           "total": self.total, "progress": done / self.total})  # fmt: skip
         return self.results[name]
 
 
@@ -162,7 +166,7 @@ def reproduce(
 ) -> Path:
     """Run every stage in ``home``; return the report's path."""
     task, home = TaskKind(task), Path(home)
-    stages = Stages(progress)
+    stages = Stages(progress, total=7)
     dataset = stages.run("collect", lambda: collect(home, task, budget))
     name = dataset.root.name
     stages.run("label", lambda: workflow.label_simulated(dataset.root, budget.k))

@@ -15,8 +15,12 @@ STAGES = ["collect", "label", "calibrate", "autolabel", "detectors", "residual",
 
 
 def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, capsys) -> None:
-    assert main(["--home", str(tmp_path), "reproduce", "--task", "peg", "--quick", "--json"]) == 0
-    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["report"]
+    argv = ["--home", str(tmp_path), "reproduce", "--task", "peg", "--quick", "--progress", "json"]
+    assert main([*argv, "--json"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line[:1] == "{"]
+    report = rows[-1]["report"]
+    progress = [(r["stage"], r["progress"]) for r in rows if "stage" in r]  # the jobs table's bar
+    assert progress == [(s, (i + 1) / len(STAGES)) for i, s in enumerate(STAGES)]
     out = tmp_path / "reports" / "reproduce-peg"
     text = (out / "report.md").read_text()
     assert report == str(out / "report.md")
