@@ -13,9 +13,12 @@ run of the graph of :func:`placement_graph`, built from the pick-and-place node 
    table, lets go and retreats;
 4. ``take``: it grasps the object in the holder again, as deep as it sat in the hand before,
    and re-references slip and the sensor;
-5. ``sample{j}``: for each offset, at home it draws the scene's variation and takes the
-   eye-to-hand image, then moves to the bottleneck plus the offset (eq. 6's contact-free
-   motion) and takes the eye-in-hand image; finally back home.
+5. ``eye_to_hand{j}``: at home, n eye-to-hand images, the scene's variation drawn anew for
+   each; ``eye_in_hand{j}``: at the bottleneck plus each offset in turn (eq. 6's contact-free
+   motion, then short moves from offset to offset), an eye-in-hand image, the scene drawn
+   anew; finally back home. The paper too takes a point's global and local images apart; and
+   each round trip home ↔ bottleneck creeps the peg some 0.3 mm along the pads (the model's
+   soft contacts under the moves' accelerations), which n round trips would add up.
 
 A sample records ``(I_eth, [x, y, rz])`` with the *commanded* placement — what the robot
 believes; where the board really came to lie is the simulator's truth in the sample — and
@@ -100,6 +103,7 @@ class CollectionContext:
     motion: MotionConfig
     root: Path
     believed: Pose  # the board pose the robot believes (eq. 4's X_O): where it put it last
+    holder: HolderGeometry
     seat: Pose  # a parked object's frame in the holder, as the robot believes it holds it
     draws: SceneDraws | None = None
     recorder: Recorder | None = None
@@ -109,15 +113,14 @@ class CollectionContext:
     contacts: dict[str, Pose] = field(default_factory=dict)  # TCP where a descent felt contact
     peak_force: float = 0.0
     samples: list[Sample] = field(default_factory=list)
-    eye_to_hand: Shot | None = None  # the image waiting for its partner
+    eye_to_hand: dict[str, Shot] = field(default_factory=dict)  # waiting for their partners
 
 
 class Snap:
-    """Take one image of sample ``sid`` and keep it with its truth; condition: saved.
-
-    The eye-to-hand image (at home) first draws the sample's scene variation; the eye-in-hand
-    image (at the offset) completes the sample with the placement ``board`` the robot commanded
-    and the offset it measured from the bottleneck it believes."""
+    """Draw the scene's variation, take one image of sample ``sid`` and keep it with its truth;
+    condition: saved. The eye-in-hand image (at the offset) completes the sample with the
+    placement ``board`` the robot commanded and the offset it measured from the bottleneck it
+    believes."""
 
     condition_name = "saved"
     max_steps = 1
@@ -128,18 +131,19 @@ class Snap:
         )  # fmt: skip
 
     def enter(self, ctx: CollectionContext) -> None:
-        if self.camera == EYE_TO_HAND and ctx.draws:
+        if ctx.draws:
             ctx.draws.apply()
 
     def step(self, ctx: CollectionContext) -> None:
         record = ctx.draws.record if ctx.draws else None
         shot = snap(ctx.cell, ctx.root, self.camera, self.sid, record)
         if self.camera == EYE_TO_HAND:
-            ctx.eye_to_hand = shot
+            ctx.eye_to_hand[self.sid] = shot
         else:
             X_m = self.board @ ctx.spec.key_poses["bottleneck"]
             offset = self.board.R.T @ (ctx.cell.tcp_pose().p - X_m.p)
-            ctx.samples.append(new_sample(self.sid, self.placement, offset, ctx.eye_to_hand, shot))
+            eth = ctx.eye_to_hand.pop(self.sid)
+            ctx.samples.append(new_sample(self.sid, self.placement, offset, eth, shot))
         if ctx.recorder is not None:
             t = ctx.cell.time
             ctx.recorder.log(f"/camera/{self.camera}", "foxglove.CompressedImage", t,
@@ -162,53 +166,56 @@ def _handle(board: Callable[[CollectionContext], Pose]) -> Callable[[CollectionC
     return lambda ctx: board(ctx) @ ctx.spec.key_poses["grasp"]
 
 
-def _swap_nodes(m: MotionConfig, board: Pose) -> list:
+def _swap_nodes(m: MotionConfig, holder: HolderGeometry, board: Pose) -> list:
     """Park the object, pick the board where the robot believes it is, place it at ``board``,
-    take the object back."""
-    hover = m.lift - m.hover
+    take the object back. Descents start ``hover`` above the expected contact (the park's
+    above the sleeve or post as well: the robot knows its grasp of the object only nominally)
+    and give up ``descent_margin`` past it."""
+    park, place = holder.depth + m.hover, m.hover
     return [
-        Move("park_over", lambda c: raised(_park_pose(c), m.hover), approach=hover),
-        GuardedDescent("park_descend"),
+        Move("park_over", lambda c: raised(_park_pose(c), park), approach=m.lift - park),
+        GuardedDescent("park_descend", park),
         Grip("park_release", closed=False, body="object"),
-        Move("park_retreat", _up(m.lift), precise=False),
+        Move("park_retreat", _up(m.lift), precise=False, slow=True),
         Tare("park_tare"),
         Move("pick_over", _handle(lambda c: c.believed), approach=m.lift),
         Grip("pick_grip", closed=True, body="board"),
-        Move("pick_lift", _up(m.lift), precise=False),
+        Move("pick_lift", _up(m.lift), precise=False, slow=True),
         Tare("pick_tare"),
         Move(
             "place_over",
-            lambda c: raised(board @ c.spec.key_poses["grasp"], m.hover),
-            approach=hover,
+            lambda c: raised(board @ c.spec.key_poses["grasp"], place),
+            approach=m.lift - place,
             carry=True,
         ),  # fmt: skip
-        GuardedDescent("place_descend"),
+        GuardedDescent("place_descend", place),
         Grip("place_release", closed=False, body="board"),
-        Move("place_retreat", _up(m.lift), precise=False),
+        Move("place_retreat", _up(m.lift), precise=False, slow=True),
         Tare("place_tare"),
         Move("take_over", lambda c: c.contacts["park_descend"], approach=m.lift),
         Grip("take_grip", closed=True, body="object", settle=True),
-        Move("take_lift", _up(m.lift), precise=False),
+        Move("take_lift", _up(m.lift), precise=False, slow=True),
         Tare("take_tare"),
     ]
 
 
 def placement_graph(ctx: CollectionContext, plan: CollectionPlan, i: int) -> SkillGraph:
     """Eq. A-1 in collection mode for placement ``i``: move the board there, then take the
-    n samples (:mod:`module docs <policy.collection>`)."""
+    n samples (steps 1–5 of the module's docstring)."""
     m, spec = ctx.motion, ctx.spec
     placement = plan.placements[i]
     board = spec.board_pose(*placement)
     home = ctx.cell.cfg.home_pose
-    nodes = _swap_nodes(m, board)
-    for j, offset in enumerate(plan.offsets[i]):
-        sid = sample_id(plan, i, j)
+    nodes = _swap_nodes(m, ctx.holder, board)
+    nodes.append(Move("home_with_object", lambda c: home))
+    sids = [sample_id(plan, i, j) for j in range(len(plan.offsets[i]))]
+    nodes += [Snap(f"eye_to_hand{j}", EYE_TO_HAND, sid, board, placement)
+              for j, sid in enumerate(sids)]  # fmt: skip
+    for j, (sid, offset) in enumerate(zip(sids, plan.offsets[i], strict=True)):
         target = offset_pose(board, spec.key_poses["bottleneck"], offset)
         nodes += [
-            Move(f"sample{j}_home", lambda c: home, lift=APPROACH if j else 0.0),
-            Snap(f"sample{j}_eye_to_hand", EYE_TO_HAND, sid, board, placement),
-            Move(f"sample{j}_offset", lambda c, X=target: X, approach=APPROACH),
-            Snap(f"sample{j}_eye_in_hand", EYE_IN_HAND, sid, board, placement),
+            Move(f"offset{j}", lambda c, X=target: X, approach=0.0 if j else APPROACH),
+            Snap(f"eye_in_hand{j}", EYE_IN_HAND, sid, board, placement),
         ]
     nodes.append(Move("home", lambda c: home, lift=APPROACH))
     return SkillGraph(nodes, monitors=[force_monitor, held_monitor])
@@ -261,7 +268,7 @@ def collect(
         rng = np.random.default_rng(cfg.seed)
         draws = SceneDraws(Variator(cell), cfg.variation, rng) if cfg.variation else None
         ctx = CollectionContext(cell, spec, cfg.motion, root, spec.board_pose(*cfg.start),
-                                _seat(cell, cfg.holder), draws, rec)  # fmt: skip
+                                cfg.holder, _seat(cell, cfg.holder), draws, rec)  # fmt: skip
         for i in range(cfg.points):
             _run_placement(ctx, plan, i)
             if progress:

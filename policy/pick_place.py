@@ -47,7 +47,7 @@ class MotionConfig:
     lift: float = 0.08  # m: rise above a pick, place or park pose before moving across
     hover: float = 0.015  # m above the expected contact where a guarded descent starts
     descent_speed: float = 0.01  # m/s
-    descent_depth: float = 0.03  # m a guarded descent goes before it gives up
+    descent_margin: float = 0.015  # m past the expected contact a guarded descent gives up
     contact_rise: float = 5.0  # N of F_z rise that ends a guarded descent
     grip_time: float = 0.6  # s for the fingers to close or open
     open_stroke: float = 0.42  # of the 85 mm: ~36 mm between the pads, clear of the gear's shaft
@@ -56,7 +56,11 @@ class MotionConfig:
     loose: tuple[float, float] = (0.01, math.radians(3.0))  # before the sensor is re-zeroed
     rest_speed: float = 0.002  # rad/s: the arm's joints are at rest below this
     K: Vec6 = (3000.0, 3000.0, 3000.0, 80.0, 80.0, 80.0)  # K_cf of eq. 6
-    K_descent: Vec6 = (3000.0, 3000.0, 1000.0, 80.0, 80.0, 80.0)
+    #: A guarded descent: soft and lightly damped laterally, so that a chamfer can guide the
+    #: object sideways before the vertical force reaches the contact threshold; damped as a
+    #: contact along z.
+    K_descent: Vec6 = (1000.0, 1000.0, 1000.0, 80.0, 80.0, 80.0)
+    B_descent: Vec6 = (150.0, 150.0, 1000.0, 5.0, 5.0, 5.0)
     #: Admittance damping B while the hand touches something: the fingers closing on a board
     #: that rests on the table make a stiff contact chain, against which the 120 Hz force loop
     #: rings (tens of newtons) with the default B (``workcell.controller.Setpoint``).
@@ -66,7 +70,7 @@ class MotionConfig:
         speeds = (self.speed, self.carry_speed, self.turn_rate, self.descent_speed)
         if min(speeds) <= 0 or self.contact_rise <= 0 or self.grip_time <= 0:
             raise ConfigError("motion: speeds, contact rise and grip time must be positive")
-        if not 0 < self.hover < self.descent_depth:
+        if self.hover <= 0 or self.descent_margin <= 0:
             raise ConfigError("motion: a descent must start above its contact and reach past it")
 
 
@@ -96,9 +100,11 @@ def _at_rest(ctx: Any) -> bool:
 
 
 class Move:
-    """Contact-free motion to ``target(ctx)`` (:func:`transit`); condition: the trajectory has
-    run out and the TCP is within tolerance (``precise``: E_th; else the looser one a move right
-    after a change of payload needs, before the sensor is re-zeroed)."""
+    """Contact-free motion to ``target(ctx)`` (:func:`transit`) at the motion's speed (``carry``:
+    the speed with the board; ``slow``: a third of it, as for a straight lift out of a sleeve,
+    where a fast pull would turn the object in the hand); condition: the trajectory has run out
+    and the TCP is within tolerance (``precise``: E_th; else the looser one a move right after
+    a change of payload needs, before the sensor is re-zeroed)."""
 
     condition_name = "reached"
 
@@ -110,14 +116,15 @@ class Move:
         approach: float = 0.0,
         precise: bool = True,
         carry: bool = False,
+        slow: bool = False,
     ) -> None:
         self.name, self.target, self.lift, self.approach = name, target, lift, approach
-        self.precise, self.carry = precise, carry
+        self.precise, self.carry, self.slow = precise, carry, slow
         self.max_steps = 100
 
     def enter(self, ctx: Any) -> None:
         m = ctx.motion
-        speed = m.carry_speed if self.carry else m.speed
+        speed = (m.carry_speed if self.carry else m.speed) / (3.0 if self.slow else 1.0)
         start = ctx.cell.tcp_pose()
         self.tau = transit(start, self.target(ctx), self.lift, self.approach, m, speed)
         self.t0 = ctx.cell.time
@@ -137,20 +144,19 @@ class Move:
 class GuardedDescent:
     """Straight down at the descent speed until ``F_z`` has risen by the contact threshold over
     its value at the start, checked every controller tick; the tool then holds where it felt
-    the contact (kept in ``ctx.contacts``). Condition: contact (none within the descent depth:
-    the node times out)."""
+    the contact (kept in ``ctx.contacts``). The contact is expected ``hover`` below the start,
+    give or take the descent margin: none by then, the node times out; one sooner, something
+    is in the way (a peg on the rim of its sleeve) and the run aborts. Condition: contact."""
 
     condition_name = "contact"
 
-    def __init__(self, name: str) -> None:
-        self.name, self.max_steps = name, 1
+    def __init__(self, name: str, hover: float) -> None:
+        self.name, self.hover, self.max_steps = name, hover, 1
 
     def enter(self, ctx: Any) -> None:
         m, cell = ctx.motion, ctx.cell
-        start = cell.tcp_pose()
-        self.seg = Segment(
-            start, raised(start, -m.descent_depth), m.descent_depth / m.descent_speed
-        )
+        start, depth = cell.tcp_pose(), self.hover + m.descent_margin
+        self.seg = Segment(start, raised(start, -depth), depth / m.descent_speed)
         self.t0, self.f0, self.contact, self.rise = cell.time, float(cell.wrench()[2]), None, 0.0
         self.max_steps = math.ceil(5 * self.seg.duration) + 2
 
@@ -158,14 +164,18 @@ class GuardedDescent:
         cell, K = ctx.cell, ctx.motion.K_descent
         for _ in range(cell.cfg.ticks_per_policy_step):
             X_d = self.contact or self.seg.at(cell.time - self.t0)
-            cell.step(Setpoint(X_d, K=K, B=ctx.motion.B_contact))
+            cell.step(Setpoint(X_d, K=K, B=ctx.motion.B_descent))
             rise = float(cell.wrench()[2]) - self.f0
             if self.contact is None and rise > ctx.motion.contact_rise:
                 self.contact = ctx.contacts[self.name] = cell.tcp_pose()
                 self.rise = rise
 
     def condition(self, ctx: Any) -> Check:
-        return Check(self.contact is not None, {"F_z_rise": self.rise})
+        travel = float(self.seg.start.p[2] - ctx.cell.tcp_pose().p[2])
+        if self.contact is not None and travel < self.hover - ctx.motion.descent_margin:
+            early = 1e3 * (self.hover - travel)
+            raise Abort(Outcome.BLOCKED, f"contact {early:.1f} mm above where it was expected")
+        return Check(self.contact is not None, {"F_z_rise": self.rise, "travel": travel})
 
 
 class Grip:

@@ -28,6 +28,7 @@ class Outcome(StrEnum):
     EXCESSIVE_FORCE = "excessive_force"
     SLIP = "slip"
     OUT_OF_WORKSPACE = "out_of_workspace"
+    BLOCKED = "blocked"  # a guarded move felt contact well before it was expected
 
 
 @dataclass(frozen=True)

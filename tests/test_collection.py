@@ -45,7 +45,7 @@ def test_transit_lifts_crosses_and_descends() -> None:
     np.testing.assert_allclose(ends, [a.p + [0, 0, 0.05], b.p + [0, 0, 0.08], b.p])
     assert len(transit(a, b, 0.0, 0.0, cfg, 0.25).segments) == 1
     with pytest.raises(ConfigError):
-        MotionConfig(hover=0.05, descent_depth=0.03)
+        MotionConfig(hover=0.0)
     with pytest.raises(ConfigError):
         CollectionConfig(points=0, poses=2)
 
