@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from policy.coarse_planner import Segment, Trajectory, min_jerk_duration
+from policy.coarse_planner import Segment, Trajectory, interpolate, min_jerk_duration
 from policy.skill_graph import Abort, Check, Outcome
 from workcell.controller import Setpoint
 from workcell.errors import ConfigError
@@ -48,10 +48,11 @@ class MotionConfig:
     hover: float = 0.015  # m above the expected contact where a guarded descent starts
     descent_speed: float = 0.01  # m/s
     descent_margin: float = 0.015  # m past the expected contact a guarded descent gives up
-    contact_rise: float = 5.0  # N of F_z rise that ends a guarded descent
+    contact_rise: float = 5.0  # N of F_z rise that ends a guarded descent …
+    contact_ticks: int = 3  # … held for this many controller ticks (25 ms)
     grip_time: float = 0.6  # s for the fingers to close or open
     open_stroke: float = 0.42  # of the 85 mm: ~36 mm between the pads, clear of the gear's shaft
-    regrip_tolerance: float = 0.0005  # m the closing fingers may push the tool up the object
+    regrip_tolerance: float = 0.0002  # m the closing fingers may push the tool up the object
     reach: tuple[float, float] = (0.001, math.radians(1.0))  # precise moves: E_th
     loose: tuple[float, float] = (0.01, math.radians(3.0))  # before the sensor is re-zeroed
     rest_speed: float = 0.002  # rad/s: the arm's joints are at rest below this
@@ -142,11 +143,13 @@ class Move:
 
 
 class GuardedDescent:
-    """Straight down at the descent speed until ``F_z`` has risen by the contact threshold over
-    its value at the start, checked every controller tick; the tool then holds where it felt
-    the contact (kept in ``ctx.contacts``). The contact is expected ``hover`` below the start,
-    give or take the descent margin: none by then, the node times out; one sooner, something
-    is in the way (a peg on the rim of its sleeve) and the run aborts. Condition: contact."""
+    """Straight down at the constant descent speed until ``F_z`` has stayed risen by the
+    contact threshold over its value at the start for ``contact_ticks`` controller ticks (a
+    touch on a chamfer that then guides the object aside is not the contact); the tool then
+    holds where it felt the contact (kept in ``ctx.contacts``). The contact is expected
+    ``hover`` below the start, give or take the descent margin: none by then, the node times
+    out; one sooner, something is in the way (a peg on the rim of its sleeve) and the run
+    aborts. Condition: contact."""
 
     condition_name = "contact"
 
@@ -155,23 +158,26 @@ class GuardedDescent:
 
     def enter(self, ctx: Any) -> None:
         m, cell = ctx.motion, ctx.cell
-        start, depth = cell.tcp_pose(), self.hover + m.descent_margin
-        self.seg = Segment(start, raised(start, -depth), depth / m.descent_speed)
+        self.start, depth = cell.tcp_pose(), self.hover + m.descent_margin
+        self.end, self.duration = raised(self.start, -depth), depth / m.descent_speed
         self.t0, self.f0, self.contact, self.rise = cell.time, float(cell.wrench()[2]), None, 0.0
-        self.max_steps = math.ceil(5 * self.seg.duration) + 2
+        self.pressed = 0
+        self.max_steps = math.ceil(5 * self.duration) + 2
 
     def step(self, ctx: Any) -> None:
-        cell, K = ctx.cell, ctx.motion.K_descent
+        cell, m = ctx.cell, ctx.motion
         for _ in range(cell.cfg.ticks_per_policy_step):
-            X_d = self.contact or self.seg.at(cell.time - self.t0)
-            cell.step(Setpoint(X_d, K=K, B=ctx.motion.B_descent))
+            s = (cell.time - self.t0) / self.duration
+            X_d = self.contact or interpolate(self.start, self.end, min(1.0, s))
+            cell.step(Setpoint(X_d, K=m.K_descent, B=m.B_descent))
             rise = float(cell.wrench()[2]) - self.f0
-            if self.contact is None and rise > ctx.motion.contact_rise:
+            self.pressed = self.pressed + 1 if rise > m.contact_rise else 0
+            if self.contact is None and self.pressed >= m.contact_ticks:
                 self.contact = ctx.contacts[self.name] = cell.tcp_pose()
                 self.rise = rise
 
     def condition(self, ctx: Any) -> Check:
-        travel = float(self.seg.start.p[2] - ctx.cell.tcp_pose().p[2])
+        travel = float(self.start.p[2] - ctx.cell.tcp_pose().p[2])
         if self.contact is not None and travel < self.hover - ctx.motion.descent_margin:
             early = 1e3 * (self.hover - travel)
             raise Abort(Outcome.BLOCKED, f"contact {early:.1f} mm above where it was expected")

@@ -73,12 +73,12 @@ def _assert_placed_as_commanded(dataset: Dataset, start) -> None:
 
 
 def _assert_object_back_in_hand(mcap) -> None:
-    """At the end the object sits in the hand as at the start: as deep within 1.5 mm, and
-    tilted at most as far as the holder's clearance lets it lean while parked."""
+    """At the end the object sits in the hand as at the start: within 1.5 mm, its axis within
+    1° (it may have turned about its axis: the holder lets it)."""
     tf = list(iter_messages(mcap, {"/tf"}))
-    dp, dr = _in_hand(tf[0]).distance(_in_hand(tf[-1]))
-    h = HolderGeometry()
-    assert dp < 0.0015 and dr < h.clearance / h.depth + np.radians(0.5), (dp, dr)
+    first, last = _in_hand(tf[0]), _in_hand(tf[-1])
+    tilt = np.degrees(np.arccos(np.clip(first.R[:, 2] @ last.R[:, 2], -1.0, 1.0)))
+    assert np.linalg.norm(first.p - last.p) < 0.0015 and tilt < 1.0, (first.p - last.p, tilt)
 
 
 @pytest.mark.slow

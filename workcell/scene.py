@@ -673,14 +673,14 @@ def _holder(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
     )
     _surface(g, TABLE, phys, phys.metal_friction)
     if cfg.task is TaskKind.PEG:
-        fit = h.sleeve(cfg.slave.fit)
-        ring = bore(fit, fit.hole_radius + 0.004, h.height + h.depth, h.depth, entry_up=True)
+        fit, top = h.sleeve(cfg.slave.fit), h.height + h.depth
+        ring = bore(fit, fit.hole_radius + h.lead + 0.003, top, h.depth, True, chamfer=h.lead)
         grey = [0.45, 0.46, 0.48, 1]
         _add_box_set(spec, world, "holder_sleeve", _shifted(ring, h.xy), grey, TABLE, phys,
                      phys.metal_friction)  # fmt: skip
     else:
         radius = h.post_radius(cfg.slave.fit)
-        _shaft(spec, world, "holder_post", (x, y, h.height), radius, h.depth, h.chamfer, phys)
+        _shaft(spec, world, "holder_post", (x, y, h.height), radius, h.depth, h.lead, phys)
 
 
 def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:

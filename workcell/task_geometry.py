@@ -162,14 +162,19 @@ def chamfer_boxes(
 
 
 def bore(
-    fit: FitGeometry, r_outer: float, z_entry: float, length: float, entry_up: bool
+    fit: FitGeometry,
+    r_outer: float,
+    z_entry: float,
+    length: float,
+    entry_up: bool,
+    chamfer: float | None = None,
 ) -> list[Box]:
     """A chamfered round bore of ``length`` whose entrance face is at height ``z_entry``.
 
     ``entry_up``: the bore goes down from a top face (a hole in a board); otherwise it goes up
-    from a bottom face (the bore of a gear).
+    from a bottom face (the bore of a gear). ``chamfer``: the lead-in, if not the fit's.
     """
-    r, c, n = fit.hole_radius, fit.chamfer, fit.facets
+    r, c, n = fit.hole_radius, fit.chamfer if chamfer is None else chamfer, fit.facets
     s = 1.0 if entry_up else -1.0
     z_chamfer_end = z_entry - s * c
     z_far = z_entry - s * length
@@ -252,29 +257,30 @@ class SlaveGeometry:
 class HolderGeometry:
     """A parking holder for the slave object on the table, near home and outside the workspace
     (and out of the eye-to-hand camera's view): a square pedestal of half side ``half`` whose
-    top is at ``height``, carrying a chamfered sleeve ``clearance`` wider than the peg and
-    ``depth`` deep, or a post ``clearance`` narrower than the gear's bore and ``depth`` long.
-    A parked object's frame (its leading face centre) rests at ``(x, y, height)``, axis up."""
+    top is at ``height``, carrying a sleeve ``clearance`` wider than the peg and ``depth`` deep,
+    or a post ``clearance`` narrower than the gear's bore and ``depth`` long; ``lead`` is the
+    sleeve's 45° funnel and the post's tip chamfer, which take an object held a few millimetres
+    off to one side. A parked object's frame (its leading face centre) rests at
+    ``(x, y, height)``, axis up."""
 
     xy: tuple[float, float] = (0.30, -0.42)
     height: float = 0.04
     half: float = 0.03
-    clearance: float = 0.001
+    clearance: float = 0.002
     depth: float = 0.02
-    chamfer: float = 0.001
+    lead: float = 0.0025
 
     def __post_init__(self) -> None:
-        if not 0.0002 <= self.clearance <= 0.003 or not 0.0 < self.chamfer <= 0.001:
-            raise ConfigError("holder: clearance in [0.2, 3] mm, chamfer in (0, 1] mm")
+        if not 0.0002 <= self.clearance <= 0.003 or not 0.0 < self.lead <= 0.003:
+            raise ConfigError("holder: clearance in [0.2, 3] mm, lead in (0, 3] mm")
         if not 0.01 <= self.depth <= 0.025 or not 0.01 <= self.height <= 0.2:
             raise ConfigError("holder: depth in [10, 25] mm, height in [10, 200] mm")
 
     def sleeve(self, fit: FitGeometry) -> FitGeometry:
-        """The peg's sleeve as a (loose) fit: the same bore construction as the board's hole."""
+        """The peg's sleeve as a (loose) fit: built as the board's hole is (:func:`bore`)."""
         return FitGeometry(
             hole_diameter=fit.peg_diameter + self.clearance,
             peg_diameter=fit.peg_diameter,
-            chamfer=self.chamfer,
             tip_chamfer=fit.tip_chamfer,
         )
 
