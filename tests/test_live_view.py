@@ -122,11 +122,13 @@ def test_teaching_jogs_the_tool_records_key_poses_and_saves_a_spec(tmp_path) -> 
         board, spec = Pose.from_xyzrpy(first.board), load_builtin("peg")
         commands.put(command("record", name="home"))
         targets = {"bottleneck": board @ spec.key_poses["bottleneck"]}
-        targets["goal"] = Pose(targets["bottleneck"].p - [0, 0, 0.01], targets["bottleneck"].R)
+        # The "goal" is taught 3 mm under the bottleneck: above the entry, so no contact holds
+        # the tool off its target (a real goal would be taught by pushing in, as teach does).
+        targets["goal"] = Pose(targets["bottleneck"].p - [0, 0, 0.003], targets["bottleneck"].R)
         targets["grasp"] = Pose(targets["bottleneck"].p + [0.02, 0, 0.02], targets["goal"].R)
         for name, X in targets.items():
             commands.put(command("jog", pose=X.to_xyzrpy().tolist()))
-            _frame(frames, lambda f, X=X: Pose.from_xyzrpy(f.tcp).distance(X)[0] < 5e-4)
+            _frame(frames, lambda f, X=X: Pose.from_xyzrpy(f.tcp).distance(X)[0] < 5e-4, 180)
             commands.put(command("record", name=name))
             _frame(frames, lambda f, n=name: n in f.taught)
         commands.put(command("record", name="elbow"))
