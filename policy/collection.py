@@ -174,7 +174,7 @@ def _swap_nodes(m: MotionConfig, holder: HolderGeometry, board: Pose) -> list:
     park, place = holder.depth + m.hover, m.hover
     return [
         Move("park_over", lambda c: raised(_park_pose(c), park), approach=m.lift - park),
-        GuardedDescent("park_descend", park),
+        GuardedDescent("park_descend", park, guided=True),
         Grip("park_release", closed=False, body="object"),
         Move("park_retreat", _up(m.lift), precise=False, slow=True),
         Tare("park_tare"),
@@ -305,16 +305,21 @@ def _run_placement(ctx: CollectionContext, plan: CollectionPlan, i: int) -> None
 
 def placement_errors(dataset: Dataset) -> dict:
     """Commanded vs true board pose over a dataset's samples (the simulator's truth, as the
-    eye-to-hand image saw it): mean and max in mm (x, y) and degrees (rz)."""
+    eye-to-hand image saw it): mean and max in mm (x, y) and degrees (rz), and the mean
+    error in the commanded board's frame (mm: how the board lands off, if always alike)."""
     cmd = np.array([s.placement for s in dataset.samples])
     true = np.array([s.truth[EYE_TO_HAND].board for s in dataset.samples])
-    mm = 1000.0 * np.linalg.norm(cmd[:, :2] - true[:, :2], axis=1)
-    deg = np.degrees(np.abs(np.angle(np.exp(1j * (cmd[:, 2] - true[:, 5])))))
+    d = true[:, :2] - cmd[:, :2]
+    c, s = np.cos(cmd[:, 2]), np.sin(cmd[:, 2])
+    in_board = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+    mm = 1000.0 * np.linalg.norm(d, axis=1)
+    deg = np.degrees(np.abs(np.angle(np.exp(1j * (true[:, 5] - cmd[:, 2])))))
     return {
         "mean_mm": float(mm.mean()),
         "max_mm": float(mm.max()),
         "mean_deg": float(deg.mean()),
         "max_deg": float(deg.max()),
+        "bias_in_board_mm": (1000.0 * in_board.mean(axis=0)).round(3).tolist(),
     }
 
 

@@ -57,11 +57,13 @@ class MotionConfig:
     loose: tuple[float, float] = (0.01, math.radians(3.0))  # before the sensor is re-zeroed
     rest_speed: float = 0.002  # rad/s: the arm's joints are at rest below this
     K: Vec6 = (3000.0, 3000.0, 3000.0, 80.0, 80.0, 80.0)  # K_cf of eq. 6
-    #: A guarded descent: soft and lightly damped laterally, so that a chamfer can guide the
-    #: object sideways before the vertical force reaches the contact threshold; damped as a
-    #: contact along z.
-    K_descent: Vec6 = (1000.0, 1000.0, 1000.0, 80.0, 80.0, 80.0)
-    B_descent: Vec6 = (150.0, 150.0, 1000.0, 5.0, 5.0, 5.0)
+    #: A guarded descent: soft along z; ``guided`` (into a sleeve or onto a post) also soft
+    #: and lightly damped laterally, so that a chamfer can move the object sideways before
+    #: the vertical force reaches the contact threshold; otherwise (the board onto the table)
+    #: as stiff laterally as a move, so that the table's friction does not push it aside.
+    K_descent: Vec6 = (3000.0, 3000.0, 1000.0, 80.0, 80.0, 80.0)
+    K_guided: Vec6 = (1000.0, 1000.0, 1000.0, 80.0, 80.0, 80.0)
+    B_guided: Vec6 = (150.0, 150.0, 1000.0, 5.0, 5.0, 5.0)
     #: Admittance damping B while the hand touches something: the fingers closing on a board
     #: that rests on the table make a stiff contact chain, against which the 120 Hz force loop
     #: rings (tens of newtons) with the default B (``workcell.controller.Setpoint``).
@@ -153,8 +155,8 @@ class GuardedDescent:
 
     condition_name = "contact"
 
-    def __init__(self, name: str, hover: float) -> None:
-        self.name, self.hover, self.max_steps = name, hover, 1
+    def __init__(self, name: str, hover: float, guided: bool = False) -> None:
+        self.name, self.hover, self.guided, self.max_steps = name, hover, guided, 1
 
     def enter(self, ctx: Any) -> None:
         m, cell = ctx.motion, ctx.cell
@@ -166,10 +168,11 @@ class GuardedDescent:
 
     def step(self, ctx: Any) -> None:
         cell, m = ctx.cell, ctx.motion
+        K, B = (m.K_guided, m.B_guided) if self.guided else (m.K_descent, m.B_contact)
         for _ in range(cell.cfg.ticks_per_policy_step):
             s = (cell.time - self.t0) / self.duration
             X_d = self.contact or interpolate(self.start, self.end, min(1.0, s))
-            cell.step(Setpoint(X_d, K=m.K_descent, B=m.B_descent))
+            cell.step(Setpoint(X_d, K=K, B=B))
             rise = float(cell.wrench()[2]) - self.f0
             self.pressed = self.pressed + 1 if rise > m.contact_rise else 0
             if self.contact is None and self.pressed >= m.contact_ticks:
