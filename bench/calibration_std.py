@@ -43,6 +43,27 @@ def chosen(dataset: Dataset, k: int, selection: str, seed: int) -> list[str]:
     ]
 
 
+def std_rows(dataset: Dataset, ks, seeds: int, selections=("fps", "random")) -> list[dict]:
+    """Table I's rows: for each k and image choice, mean and std over annotator seeds of each
+    figure, on the manual labels and on all images."""
+    rows = []
+    for k in ks:
+        for selection in selections:
+            runs = []
+            for seed in range(seeds):
+                labels = SimulatedAnnotator(2.0, seed).label(
+                    dataset, chosen(dataset, k, selection, seed)
+                )
+                runs.append(calibration_std(calibrate(dataset, labels), dataset, labels))
+            row = {"k": k, "selection": selection}
+            for part in ("manual", "all"):
+                for f in FIGURES:
+                    v = [r[part][f] for r in runs]
+                    row[f"{part}.{f}"] = (float(np.mean(v)), float(np.std(v)))
+            rows.append(row)
+    return rows
+
+
 def stage(root: Path, task: TaskKind, m: int, n: int) -> tuple[Dataset, float]:
     spec = load_builtin(task)
     s = spec.s_uncon
@@ -64,21 +85,7 @@ def main() -> None:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         dataset, per_sample = stage(Path(tmp), TaskKind(args.task), args.points, args.poses)
-        rows = []
-        for k in args.ks:
-            for selection in ("fps", "random"):
-                runs = []
-                for seed in range(args.seeds):
-                    labels = SimulatedAnnotator(2.0, seed).label(
-                        dataset, chosen(dataset, k, selection, seed)
-                    )
-                    runs.append(calibration_std(calibrate(dataset, labels), dataset, labels))
-                row = {"k": k, "selection": selection}
-                for part in ("manual", "all"):
-                    for f in FIGURES:
-                        v = [r[part][f] for r in runs]
-                        row[f"{part}.{f}"] = (float(np.mean(v)), float(np.std(v)))
-                rows.append(row)
+        rows = std_rows(dataset, args.ks, args.seeds)
     n = len(dataset.samples)
     result = {"task": args.task, "samples": n, "seeds": args.seeds, "capture_s": per_sample}
     args.out.parent.mkdir(parents=True, exist_ok=True)
