@@ -109,7 +109,10 @@ def draw(model: Path, dataset: Dataset, camera: str, out: Path, n: int = 4) -> N
                         cv2.FONT_HERSHEY_SIMPLEX, 0.35, COLOURS[d.cls % 3], 1)  # fmt: skip
         tiles.append(image)
     rows = [np.hstack(tiles[i : i + 2]) for i in range(0, len(tiles), 2)]
-    cv2.imwrite(str(out), cv2.cvtColor(np.vstack(rows), cv2.COLOR_RGB2BGR))
+    tiled = np.vstack(rows)
+    h, w = tiled.shape[:2]  # 70 %: noisy scenes compress badly, keep the file under 1 MB
+    tiled = cv2.resize(tiled, (int(0.7 * w), int(0.7 * h)), interpolation=cv2.INTER_AREA)
+    cv2.imwrite(str(out), cv2.cvtColor(tiled, cv2.COLOR_RGB2BGR))
 
 
 def task_dataset(home: Path, task: TaskKind, m: int, n: int) -> tuple[str, dict]:
