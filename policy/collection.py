@@ -162,10 +162,6 @@ def _up(height: float) -> Callable[[CollectionContext], Pose]:
     return lambda ctx: raised(ctx.cell.tcp_pose(), height)
 
 
-def _handle(board: Callable[[CollectionContext], Pose]) -> Callable[[CollectionContext], Pose]:
-    return lambda ctx: board(ctx) @ ctx.spec.key_poses["grasp"]
-
-
 def _swap_nodes(m: MotionConfig, holder: HolderGeometry, board: Pose) -> list:
     """Park the object, pick the board where the robot believes it is, place it at ``board``,
     take the object back. Descents start ``hover`` above the expected contact (the park's
@@ -178,7 +174,7 @@ def _swap_nodes(m: MotionConfig, holder: HolderGeometry, board: Pose) -> list:
         Grip("park_release", closed=False, body="object"),
         Move("park_retreat", _up(m.lift), precise=False, slow=True),
         Tare("park_tare"),
-        Move("pick_over", _handle(lambda c: c.believed), approach=m.lift),
+        Move("pick_over", lambda c: c.believed @ c.spec.key_poses["grasp"], approach=m.lift),
         Grip("pick_grip", closed=True, body="board"),
         Move("pick_lift", _up(m.lift), precise=False, slow=True),
         Tare("pick_tare"),
@@ -187,7 +183,7 @@ def _swap_nodes(m: MotionConfig, holder: HolderGeometry, board: Pose) -> list:
             lambda c: raised(board @ c.spec.key_poses["grasp"], place),
             approach=m.lift - place,
             carry=True,
-        ),  # fmt: skip
+        ),
         GuardedDescent("place_descend", place),
         Grip("place_release", closed=False, body="board"),
         Move("place_retreat", _up(m.lift), precise=False, slow=True),
@@ -269,20 +265,24 @@ def collect(
         draws = SceneDraws(Variator(cell), cfg.variation, rng) if cfg.variation else None
         ctx = CollectionContext(cell, spec, cfg.motion, root, spec.board_pose(*cfg.start),
                                 cfg.holder, _seat(cell, cfg.holder), draws, rec)  # fmt: skip
-        for i in range(cfg.points):
-            _run_placement(ctx, plan, i)
-            if progress:
-                progress(len(ctx.samples), total)
+        outcome = "success"
+        try:
+            for i in range(cfg.points):
+                _run_placement(ctx, plan, i)
+                if progress:
+                    progress(len(ctx.samples), total)
+        except CollectionError as e:
+            outcome = str(e)
+            raise
+        finally:
+            if rec is not None:
+                rec.metadata("session", {"kind": "collect", "task": str(spec.task),
+                                         "dataset": str(root), "points": str(cfg.points),
+                                         "poses": str(cfg.poses), "seed": str(cfg.seed),
+                                         "outcome": outcome})  # fmt: skip
         extra = {"start": list(cfg.start), "holder": asdict(cfg.holder), "sim_time": cell.time}
-        dataset = save_dataset(
-            root, cell, ctx.samples, collection_metadata("embodied", plan, cfg.seed,
-                                                         cfg.variation, **extra)
-        )  # fmt: skip
-        if rec is not None:
-            rec.metadata("session", {"kind": "collect", "task": str(spec.task),
-                                     "dataset": str(root), "points": str(cfg.points),
-                                     "poses": str(cfg.poses), "seed": str(cfg.seed)})  # fmt: skip
-    return dataset
+        meta = collection_metadata("embodied", plan, cfg.seed, cfg.variation, **extra)
+        return save_dataset(root, cell, ctx.samples, meta)
 
 
 def _run_placement(ctx: CollectionContext, plan: CollectionPlan, i: int) -> None:

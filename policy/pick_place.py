@@ -13,9 +13,10 @@ Four motions, each a node whose ``step`` is one policy step (5 Hz) with the comp
 - :class:`Tare`: re-zero the wrist sensor at rest in free space after the payload changed.
 
 The nodes share a context with ``cell``, ``motion`` (:class:`MotionConfig`), ``holding`` (the
-body in the hand: ``object``, ``board`` or None) and ``grip_ref`` (its pose in the hand at the
-grip), ``contacts`` (the TCP pose where each guarded
-descent felt the contact, by node name) and, for the monitors, ``limits`` and ``peak_force``.
+body in the hand: ``object``, ``board`` or None), ``grip_ref`` (its pose in the hand at the
+grip), ``contacts`` (the TCP pose where each guarded descent felt the contact, by node name)
+and, for the monitors (:func:`held_monitor`, deployment's force monitor), ``limits`` and
+``peak_force``.
 """
 
 from __future__ import annotations
@@ -194,7 +195,8 @@ class Grip:
     travel towards the fingertips as they close); with ``settle`` the robot, which feels that
     rise in its own pose, opens and closes again that much lower, so that the object sits in the
     hand as deep as before it was put down. Condition: the fingers have had their time and hold
-    (or have let go of) ``body``; if they do not, the run aborts.
+    (or have let go of) ``body``; if they do not, the run aborts. A closed grip becomes the
+    reference that :func:`held_monitor` (and the cell's slip, for the object) measure from.
     """
 
     condition_name = "gripped"
@@ -277,12 +279,11 @@ def held_monitor(ctx: Any) -> None:
     on the pads' lower edges loses a pad's contact now and then as it touches the table)."""
     if ctx.holding is None:
         return
-    slip = ctx.cell.slip()
     if ctx.holding == "object":
+        slip = ctx.cell.slip()
         moved, lost = slip.offset, slip.slipped_out
     else:
-        moved, _ = ctx.grip_ref.distance(_in_hand(ctx, "board"))
-        lost = False
+        moved, lost = ctx.grip_ref.distance(_in_hand(ctx, "board"))[0], False
     if lost or moved > ctx.limits.max_slip:
         what = "left the hand" if lost else f"moved {1000 * moved:.1f} mm in the hand"
         raise Abort(Outcome.SLIP, f"the {ctx.holding} {what}", {"slip": moved})
