@@ -6,6 +6,7 @@ state to show and call :meth:`CellScene.publish` after changing it.
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import viser
 
@@ -44,6 +45,15 @@ class CellScene:
             )
             for name, cfg in ((EYE_TO_HAND, cams.eye_to_hand), (EYE_IN_HAND, cams.eye_in_hand))
         }
+
+    def show(self, qpos) -> None:
+        """Pose the cell at the joint state ``qpos`` (kinematics only, no physics) and publish."""
+        m, d = self.cell.model, self.cell.data
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_camlight(m, d)  # camera poses are not part of mj_kinematics
+        self.publish()
 
     def publish(self) -> None:
         """Send the current body and camera poses in one atomic update."""

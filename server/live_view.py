@@ -12,7 +12,6 @@ import threading
 import time
 from pathlib import Path
 
-import mujoco
 import viser
 
 from server.cell_scene import CellScene
@@ -111,12 +110,7 @@ class LiveView:
     def _draw(self, f: Frame) -> None:
         if f.task != self.task:
             self._show_task(f.task)
-        m, d = self.cell.model, self.cell.data
-        d.qpos[:] = f.qpos
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        mujoco.mj_camlight(m, d)
-        self.scene.publish()
+        self.scene.show(f.qpos)
         self.overlays.show(f.board, f.board_estimate, f.plan)
         self.wrench_plot.add(f.t, f.wrench)
         if f.images:

@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
-import mujoco
 import numpy as np
 import viser
 
@@ -182,12 +181,7 @@ class ReplayView:
             self.clock = t
             i = _last_at(self.times, t)
             self.t = self.times[i]
-            self.cell.data.qpos[:] = self.qpos[i]
-            m, d = self.cell.model, self.cell.data
-            mujoco.mj_kinematics(m, d)
-            mujoco.mj_comPos(m, d)
-            mujoco.mj_camlight(m, d)  # camera poses are not part of mj_kinematics
-            self.scene.publish()
+            self.scene.show(self.qpos[i])
             self._plot_to(self.t)
             self._show_images()
             self._timeline.value = round(self.t - self.times[0], 2)
