@@ -12,6 +12,7 @@ a c4 that the truth contradicts is reported as ``false_success``.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import multiprocessing as mp
@@ -53,6 +54,10 @@ CELLS = ("semi_structured", "classroom")
 SEATED_TOLERANCE = 0.0005  # m: ground truth, along and across the fit's axis
 
 
+#: Scene files are read once per process, not once per trial (a SceneFile is immutable).
+_scene = functools.lru_cache(maxsize=8)(load_scene)
+
+
 @dataclass(frozen=True)
 class EvalConfig:
     task: TaskKind
@@ -85,6 +90,7 @@ class EvalConfig:
             )
         if self.pose_source not in POSE_SOURCES:
             raise ConfigError(f"pose source must be one of {', '.join(POSE_SOURCES)}")
+        self.scene_file()  # a bad scene file fails here, before any worker starts
         if (self.pose_source == "detector") != bool(self.detector and self.calibration):
             raise ConfigError("pose source 'detector' needs --detector MODEL and --calibration "
                               "FILE (and the oracle neither)")  # fmt: skip
@@ -95,7 +101,7 @@ class EvalConfig:
         return TaskSpec.load(Path(self.spec_path)) if self.spec_path else load_builtin(self.task)
 
     def scene_file(self) -> SceneFile | None:
-        return None if self.scene is None else load_scene(self.scene)
+        return None if self.scene is None else _scene(self.scene)
 
 
 @dataclass(frozen=True)
