@@ -2,9 +2,12 @@
 
     E_r ← E_r + ε·1[s_r > β] − ε·1[s_r < α]                                         (eq. 14)
 
-``s_r`` is the success rate over a sliding window of the most recent episodes; after E_r moves,
-the window starts afresh so that the new difficulty is judged on its own episodes. The state is
-a plain dict, saved with every checkpoint.
+``s_r`` is the success rate over a sliding window of the most recent episodes, and eq. 14 is
+applied after every episode. The window is not cleared when E_r moves: a policy that keeps
+succeeding as E_r grows climbs by ε per episode, one that starts failing stops within a few
+episodes and falls back. (Clearing the window would cap the climb at ε per ``window`` episodes:
+2 → 20 mm in 0.5 mm steps would then need at least 36 × 10 = 360 episodes, more than the
+paper's 300.) The state is a plain dict, saved with every checkpoint.
 """
 
 from __future__ import annotations
@@ -57,9 +60,7 @@ class ErrorCurriculum:
             return self.E_r
         s_r = self.success_rate
         delta = self.cfg.step * ((s_r > self.cfg.beta) - (s_r < self.cfg.alpha))
-        if delta:
-            self.E_r = min(self.cfg.maximum, max(self.cfg.minimum, self.E_r + delta))
-            self.recent.clear()
+        self.E_r = min(self.cfg.maximum, max(self.cfg.minimum, self.E_r + delta))
         return self.E_r
 
     def state_dict(self) -> dict:

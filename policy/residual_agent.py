@@ -40,17 +40,32 @@ class AgentConfig:
     buffer_size: int = 40_000  # ≥ 300 episodes × 120 steps: nothing is ever dropped
     features_dim: int = 128
     net_arch: tuple[int, ...] = (128, 128)
+    # Entropy temperature α, tuned automatically from 0.1: SB3's default start of 1.0 takes
+    # ~50 episodes of 200 updates to decay, spent on near-uniform residuals.
+    ent_coef: str = "auto_0.1"
+    image_shift: int = 4  # px: random-shift augmentation of the image in updates (DrQ)
 
     def __post_init__(self) -> None:
         if self.batch_size < 1 or self.gradient_steps < 1 or self.buffer_size < self.batch_size:
             raise ConfigError("need batch_size ≥ 1, gradient_steps ≥ 1, buffer ≥ batch")
+        if self.image_shift < 0:
+            raise ConfigError("image_shift must be ≥ 0 px")
 
 
 class ResidualFeatures(BaseFeaturesExtractor):
-    """CNN(image) ⊕ LSTM(wrench history) ⊕ MLP(R_p) → MLP (paper §V-B-3)."""
+    """CNN(image) ⊕ LSTM(wrench history) ⊕ MLP(R_p) → MLP (paper §V-B-3).
 
-    def __init__(self, observation_space: gym.spaces.Dict, features_dim: int = 128) -> None:
+    In training mode (SAC's gradient updates, not acting) every image is shifted by a random
+    ``±image_shift`` px, edges replicated: the data augmentation of DrQ (Kostrikov et al.,
+    2020), which lets an image critic learn from a few thousand transitions. The crop's
+    content (tool against fit) moves as one, so what the policy must read is unchanged.
+    """
+
+    def __init__(
+        self, observation_space: gym.spaces.Dict, features_dim: int = 128, image_shift: int = 0
+    ) -> None:
         super().__init__(observation_space, features_dim)
+        self.image_shift = image_shift
         image = observation_space.spaces.get("image")
         self.cnn = None if image is None else _cnn(image.shape)
         cnn_dim = 0 if image is None else 64
@@ -64,8 +79,19 @@ class ResidualFeatures(BaseFeaturesExtractor):
         _, (h, _) = self.lstm(obs["wrench"])
         parts = [h[-1], self.pose(obs["relative_pose"])]
         if self.cnn is not None:
-            parts.insert(0, self.cnn(obs["image"]))  # SB3 hands images channel-first in [0, 1]
+            image = obs["image"]  # SB3 hands images channel-first in [0, 1]
+            if self.training and self.image_shift:
+                image = random_shift(image, self.image_shift)
+            parts.insert(0, self.cnn(image))
         return self.merge(torch.cat(parts, dim=1))
+
+
+def random_shift(images: torch.Tensor, pad: int) -> torch.Tensor:
+    """Each image of the batch translated by its own integer shift in ``[-pad, pad]`` px."""
+    n, c, h, w = images.shape
+    padded = nn.functional.pad(images, (pad, pad, pad, pad), mode="replicate")
+    shifts = torch.randint(0, 2 * pad + 1, (n, 2)).tolist()
+    return torch.stack([padded[i, :, y : y + h, x : x + w] for i, (y, x) in enumerate(shifts)])
 
 
 def _cnn(shape: tuple[int, ...]) -> nn.Sequential:
@@ -94,9 +120,13 @@ def make_sac(env: VecEnv, cfg: AgentConfig, seed: int, tensorboard_log: str | No
         gamma=cfg.gamma,
         train_freq=(1, "episode"),
         gradient_steps=cfg.gradient_steps,
+        ent_coef=cfg.ent_coef,
         policy_kwargs={
             "features_extractor_class": ResidualFeatures,
-            "features_extractor_kwargs": {"features_dim": cfg.features_dim},
+            "features_extractor_kwargs": {
+                "features_dim": cfg.features_dim,
+                "image_shift": cfg.image_shift,
+            },
             "net_arch": list(cfg.net_arch),
             "share_features_extractor": True,
         },

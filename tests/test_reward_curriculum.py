@@ -35,17 +35,23 @@ def test_reward_terms_are_the_normalised_norms_of_eq_13() -> None:
     assert weighted.total == pytest.approx(-2 * np.sqrt(2) + 50.0)
 
 
-def test_curriculum_moves_as_eq_14() -> None:
+def test_curriculum_moves_as_eq_14_after_every_episode() -> None:
     c = ErrorCurriculum(CurriculumConfig(window=4))
     assert c.E_r == 0.002
-    for ok in (True, True, True, True):  # s_r = 1 > β → harder
+    for ok in (True, True, True):  # window not yet full: no judgement
         c.record(ok)
-    assert c.E_r == pytest.approx(0.0025) and c.success_rate is None
-    for ok in (True, False, True, False):  # s_r = 0.5 ∈ [α, β] → unchanged
-        c.record(ok)
-    assert c.E_r == pytest.approx(0.0025)
-    c.record(False)  # window [F, T, F, F]: s_r = 0.25 < α → easier
     assert c.E_r == pytest.approx(0.002)
+    c.record(True)  # [T, T, T, T]: s_r = 1 > β → harder
+    assert c.E_r == pytest.approx(0.0025)
+    c.record(True)  # the window slides, still all successes → harder again
+    assert c.E_r == pytest.approx(0.003)
+    c.record(False)  # [T, T, T, F]: s_r = 0.75 > β → harder
+    assert c.E_r == pytest.approx(0.0035)
+    c.record(False)  # [T, T, F, F]: s_r = 0.5 ∈ [α, β] → unchanged
+    assert c.E_r == pytest.approx(0.0035)
+    c.record(False)  # [T, F, F, F]: s_r = 0.25 < α → easier
+    assert c.E_r == pytest.approx(0.003)
+    assert c.success_rate == pytest.approx(0.25)
 
 
 def test_curriculum_is_bounded_and_its_state_round_trips() -> None:
