@@ -161,3 +161,31 @@ def test_unreadable_spec_files(tmp_path) -> None:
     (tmp_path / "trunc.json").write_text('{"schema": "cm4rasse.task/1", "name"')
     with pytest.raises(SpecError, match="not valid JSON"):
         TaskSpec.load(tmp_path / "trunc.json")
+
+
+def test_image_shift_moves_whole_images_and_only_in_updates() -> None:
+    import gymnasium as gym
+    import torch
+
+    from policy.residual_agent import ResidualFeatures, random_shift
+
+    torch.manual_seed(0)
+    images = torch.rand(16, 3, 12, 12)
+    shifted = random_shift(images, 2)
+    padded = torch.nn.functional.pad(images, (2, 2, 2, 2), mode="replicate")
+    for img, pad in zip(shifted, padded, strict=True):  # each is one window of its padded self
+        windows = [pad[:, y : y + 12, x : x + 12] for y in range(5) for x in range(5)]
+        assert any(torch.equal(img, w) for w in windows)
+    assert not torch.equal(shifted, images)  # 16 draws of 25 shifts: not all zero
+
+    space = gym.spaces.Dict({
+        "image": gym.spaces.Box(0, 255, (3, 16, 16), np.uint8),
+        "wrench": gym.spaces.Box(-1, 1, (4, 6), np.float32),
+        "relative_pose": gym.spaces.Box(-1, 1, (6,), np.float32),
+    })  # fmt: skip
+    net = ResidualFeatures(space, image_shift=3)
+    obs = {k: torch.rand(8, *s.shape) for k, s in space.spaces.items()}
+    net.eval()  # acting: the image as seen
+    assert torch.equal(net(obs), net(obs))
+    net.train()  # gradient updates: a fresh shift each pass
+    assert not torch.equal(net(obs), net(obs))
