@@ -5,6 +5,7 @@ log lines of a training run."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,19 +26,21 @@ def _jsonable(v):
     return v.item() if hasattr(v, "item") else v
 
 
-def event_logger(recorder: Recorder) -> Subscriber:
-    """A skill-graph subscriber that logs every event on ``/skill``."""
+def event_logger(recorder: Recorder, offset: Callable[[], float] = lambda: 0.0) -> Subscriber:
+    """A skill-graph subscriber that logs every event on ``/skill``. ``offset`` is added to the
+    events' times: a session whose recording outlives cell resets (the live cell) passes the
+    sim time before the last reset, so the file's clock never runs backwards."""
 
     def log(e: Event) -> None:
-        data = _jsonable(e.data)
-        recorder.log("/skill", "cm4rasse.SkillEvent", e.time, {
-            "timestamp": timestamp(e.time), "kind": e.kind, "node": e.node, "data": data,
+        data, t = _jsonable(e.data), e.time + offset()
+        recorder.log("/skill", "cm4rasse.SkillEvent", t, {
+            "timestamp": timestamp(t), "kind": e.kind, "node": e.node, "data": data,
         })  # fmt: skip
         if "X_O" in data:
             pose = Pose.from_xyzrpy(data["X_O"])
             recorder.log(
-                "/tf/board_estimate", "foxglove.FrameTransform", e.time,
-                frame_transform(e.time, "world", "board_estimate", pose),
+                "/tf/board_estimate", "foxglove.FrameTransform", t,
+                frame_transform(t, "world", "board_estimate", pose),
             )  # fmt: skip
 
     return log

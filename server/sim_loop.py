@@ -2,6 +2,10 @@
 
 Commands are read between controller ticks, so pause, reset and stop act at once even in the
 middle of a trial (a reset or a new placement ends the trial as ``aborted by user``).
+
+The session's recording (one MCAP file per task loaded) runs on a session clock: the sim time
+since the task was loaded, which a cell reset (whose own clock restarts at 0) does not set
+back. Every command and every trial's outcome is a line on its ``/log`` channel.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from policy.observation import OracleAttention
 from policy.skill_graph import Event
 from policy.task_spec import load_builtin
 from policy.teaching import Teacher
-from policy.telemetry import event_logger
+from policy.telemetry import event_logger, log_line
 from recordings import McapRecorder
 from server.sim_process import IMAGE_HZ, STREAM_HZ, Frame
 from workcell.controller import Setpoint
@@ -66,15 +70,29 @@ class SimLoop:
         self.estimate, self.plan = None, None
         self.teacher, self.message = Teacher(self.cell), ""
         self.hold = self.jog_target = None
-        self.recorder = None
+        self.recorder, self.time_before_reset = None, 0.0
         if self.record_dir is not None:
             stamp = time.strftime("%Y%m%d-%H%M%S")
             self.recorder = McapRecorder(Path(self.record_dir) / f"live-{task}-{stamp}.mcap")
             self.recorder.metadata("session", {"kind": "live", "task": task})
-            self.cell.observers.append(CellTelemetry(self.recorder, every=4))
+            telemetry = CellTelemetry(self.recorder, every=4, clock=lambda _: self.session_time)
+            self.cell.observers.append(telemetry)
         self.cell.observers.append(self._on_tick)
         self._resync()
         self._last_frame = self._last_image = -1.0
+
+    @property
+    def session_time(self) -> float:
+        """The recording's clock: sim time since the task was loaded, across cell resets."""
+        return self.time_before_reset + self.cell.time
+
+    def _reset_cell(self, board_xyrz: tuple[float, float, float] | None = None) -> None:
+        self.time_before_reset += self.cell.time
+        self.cell.reset(board_xyrz)
+
+    def _log(self, message: str) -> None:
+        if self.recorder is not None:
+            log_line(self.recorder, self.session_time, message, name="live")
 
     def _resync(self) -> None:
         self._wall0, self._sim0 = time.perf_counter(), self.cell.time
@@ -119,6 +137,8 @@ class SimLoop:
                 cmd = self.commands.get_nowait()
             except queue.Empty:
                 break
+            args = (f"{k}={v}" for k, v in cmd.items() if k != "op")
+            self._log(" ".join(["command", cmd["op"], *args]))
             if cmd["op"] in IMMEDIATE:
                 self._immediate(cmd)
             elif not (cmd["op"] == "trial" and self.in_trial):
@@ -151,10 +171,10 @@ class SimLoop:
         op = cmd["op"]
         if op == "reset":
             self._clear_trial()
-            self.cell.reset()
+            self._reset_cell()
         elif op == "place":
             self._clear_trial()
-            self.cell.reset(tuple(cmd["pose"]) if cmd.get("pose") else self._random_pose())
+            self._reset_cell(tuple(cmd["pose"]) if cmd.get("pose") else self._random_pose())
         elif op == "task":
             self._load(str(cmd["task"]))
         elif op == "trial":
@@ -214,7 +234,7 @@ class SimLoop:
         )
         subscribers = [lambda e: self._on_event(e, ctx)]
         if self.recorder is not None:
-            subscribers.append(event_logger(self.recorder))
+            subscribers.append(event_logger(self.recorder, lambda: self.time_before_reset))
         self.node, self.in_trial = "starting", True
         try:
             result = deploy(ctx, subscribers=subscribers)
@@ -223,6 +243,7 @@ class SimLoop:
             self.outcome = "aborted by user"
         finally:
             self.in_trial = False
+        self._log(f"trial: {self.outcome}")
 
     def _on_event(self, e: Event, ctx: TrialContext) -> None:
         if e.kind == "enter":

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from policy.task_spec import TaskSpec, load_builtin
-from recordings import info
+from recordings import info, iter_messages
 from server.live_view import LiveView
 from server.sim_loop import SimLoop
 from server.sim_process import Frame, command
@@ -69,8 +69,15 @@ def test_live_view_runs_the_cell_in_its_own_process_and_obeys_the_controls(tmp_p
     assert not view.sim.process.is_alive()
     paths = sorted(tmp_path.glob("live-*.mcap"))
     assert [p.name.split("-")[1] for p in paths] == ["gear", "peg"]
-    rec = info(next(p for p in paths if "-peg-" in p.name))
+    peg = next(p for p in paths if "-peg-" in p.name)
+    rec = info(peg)
     assert rec.complete and rec.counts["/state"] > 10 and rec.counts["/skill"] > 4
+    # One clock over the whole session, though "place" restarted the cell's own at 0.
+    times = [m.time for m in iter_messages(peg)]
+    assert times == sorted(times)
+    lines = [m.message["message"] for m in iter_messages(peg) if m.topic == "/log"]
+    assert lines[:3] == ["command pause", "command step", "command place pose=[0.45, 0.05, 0.2]"]
+    assert "trial: success" in lines and lines[-1] == "command task task=gear"
 
 
 def test_replay_scrubs_to_the_recorded_state(tmp_path) -> None:
