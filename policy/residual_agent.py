@@ -40,9 +40,10 @@ class AgentConfig:
     buffer_size: int = 40_000  # ≥ 300 episodes × 120 steps: nothing is ever dropped
     features_dim: int = 128
     net_arch: tuple[int, ...] = (128, 128)
-    # Entropy temperature α, tuned automatically from 0.1: SB3's default start of 1.0 takes
-    # ~50 episodes of 200 updates to decay, spent on near-uniform residuals.
-    ent_coef: str = "auto_0.1"
+    # Entropy temperature α, tuned automatically from SB3's start of 1.0. Starting at 0.1 was
+    # tried (2026-12-13): the residual turned near-deterministic before the critic knew
+    # anything and pushed the peg off a 0.5 mm goal error in 19 of 20 episodes (b4, seed 0).
+    ent_coef: str = "auto"
     image_shift: int = 4  # px: random-shift augmentation of the image in updates (DrQ)
 
     def __post_init__(self) -> None:
