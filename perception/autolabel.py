@@ -30,7 +30,7 @@ from workcell.scene import EYE_IN_HAND, EYE_TO_HAND
 GLOBAL_CLASSES = ("board", "feature_1", "feature_2")
 ATTENTION_CLASSES = ("roi",)
 #: The labelled point at the centre of each global class's box.
-_CENTRE = {"board": "board_origin", "feature_1": "feature_1", "feature_2": "feature_2"}
+CENTRE_POINT = {"board": "board_origin", "feature_1": "feature_1", "feature_2": "feature_2"}
 #: A box clipped by the image border is kept if this fraction of its area is left.
 MIN_VISIBLE = 0.3
 
@@ -126,7 +126,9 @@ def global_boxes(
     e, p = cal.eye_to_hand, np.asarray(placement, dtype=float)
     pixels = {n: uv[0] for n, uv in e.pixels(p[None]).items()} if points is None else points
     centres = {
-        n: np.asarray(pixels[_CENTRE[n]]) for n in GLOBAL_CLASSES if pixels[_CENTRE[n]] is not None
+        n: np.asarray(pixels[CENTRE_POINT[n]])
+        for n in GLOBAL_CLASSES
+        if pixels[CENTRE_POINT[n]] is not None
     }
     linear = {"board": e.cTr.linear} | {n: f.linear[:, :2] for n, f in e.features.items()}
     return _global_boxes(centres, linear, p[2], footprints, size)
@@ -156,9 +158,9 @@ def true_boxes(truth: ImageTruth, footprints: Footprints | None = None) -> list[
         box = clip_box(0, truth.roi_box(), size)
         return [box] if box else []
     pixels = truth.pixels()
-    seen = [n for n in GLOBAL_CLASSES if _CENTRE[n] not in truth.hidden]
-    centres = {n: pixels[_CENTRE[n]] for n in seen}
-    linear = {n: _plane_jacobian(cam, truth.points[_CENTRE[n]]) for n in seen}
+    seen = [n for n in GLOBAL_CLASSES if CENTRE_POINT[n] not in truth.hidden]
+    centres = {n: pixels[CENTRE_POINT[n]] for n in seen}
+    linear = {n: _plane_jacobian(cam, truth.points[CENTRE_POINT[n]]) for n in seen}
     return _global_boxes(centres, linear, truth.board[5], footprints or Footprints(), size)
 
 

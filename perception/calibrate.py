@@ -47,6 +47,9 @@ class Calibration:
     eye_to_hand: EyeToHandCalibration
     J: AffineMap  # eq. 12
     labelled: dict[str, list[str]]
+    #: After refinement on a detector's boxes (``perception.workflow.refine_calibration``):
+    #: the detectors, how many images they were run on and how many points were rejected.
+    refined_with: dict | None = None
 
     def to_json(self) -> dict:
         e = self.eye_to_hand
@@ -58,6 +61,7 @@ class Calibration:
             "baseline": e.baseline,
             "J": self.J.matrix.tolist(),
             "labelled": self.labelled,
+            "refined_with": self.refined_with,
         }
 
     def save(self, path: Path) -> None:
@@ -75,7 +79,7 @@ class Calibration:
                 {n: AffineMap(m) for n, m in d["features"].items()},
                 float(d["baseline"]),
             )
-            return Calibration(e, AffineMap(d["J"]), d["labelled"])
+            return Calibration(e, AffineMap(d["J"]), d["labelled"], d.get("refined_with"))
         except (KeyError, TypeError, ValueError) as err:
             raise CalibrationError(f"{path}: malformed ({type(err).__name__}: {err})") from None
 

@@ -184,6 +184,52 @@ def fit_eye_in_hand(offsets: np.ndarray, boxes: np.ndarray) -> AffineMap:
     return fit_affine(offsets, boxes, "J (eq. 12)")
 
 
+#: Refinement drops a point whose residual (its length) exceeds this many times the RMS
+#: length (and ``REJECT_FLOOR_PX``): a distractor taken for the board, or the wrong feature.
+REJECT_SIGMAS, REJECT_FLOOR_PX = 3.0, 2.0
+
+
+def _inliers(residual: np.ndarray, finite: np.ndarray) -> np.ndarray:
+    """Rows of ``residual`` ``(N, d)`` within the rejection bound (False where not finite)."""
+    r = np.linalg.norm(np.where(finite[:, None], residual, 0.0), axis=1)
+    bound = max(REJECT_FLOOR_PX, REJECT_SIGMAS * rms(r[finite]))
+    return finite & (r <= bound)
+
+
+def refine_eye_to_hand(
+    placements: np.ndarray, pixels: dict[str, np.ndarray]
+) -> tuple[EyeToHandCalibration, dict[str, int]]:
+    """Eq. 10–11 and the feature maps refitted on *many* detected points (a detector's box
+    centres on every image of a dataset) instead of a person's k clicks.
+
+    The fit averages the detections' independent errors over N images rather than the clicks'
+    over k, and it is consistent with what localisation later reads (box centres, not the
+    points a person clicks). One fit, then a refit without the points beyond
+    ``REJECT_SIGMAS``× its RMS (wrong detections); returns the calibration and how many
+    points of each target were rejected.
+    """
+    p = np.atleast_2d(np.asarray(placements, dtype=float))
+    first = fit_eye_to_hand(p, pixels)
+    predicted = first.pixels(p)
+    kept, rejected = {}, {}
+    for n, uv in pixels.items():
+        finite = np.all(np.isfinite(uv), axis=1)
+        ok = _inliers(np.asarray(uv, dtype=float) - predicted[n], finite)
+        kept[n] = np.where(ok[:, None], uv, np.nan)
+        rejected[n] = int(finite.sum() - ok.sum())
+    return fit_eye_to_hand(p, kept), rejected
+
+
+def refine_eye_in_hand(offsets: np.ndarray, boxes: np.ndarray) -> tuple[AffineMap, int]:
+    """Eq. 12 refitted on detected ROI boxes ``(N, 4)`` (NaN rows: not found), with the same
+    one-step outlier rejection; returns ``J`` and the number of boxes rejected."""
+    x, y = np.asarray(offsets, dtype=float), np.asarray(boxes, dtype=float)
+    finite = np.all(np.isfinite(y), axis=1)
+    first = fit_eye_in_hand(x[finite], y[finite])
+    ok = _inliers(y - first(x), finite)
+    return fit_eye_in_hand(x[ok], y[ok]), int(finite.sum() - ok.sum())
+
+
 def farthest_point_order(points: np.ndarray, k: int) -> list[int]:
     """Indices of ``k`` points spread over their range, for a person to label.
 

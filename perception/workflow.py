@@ -6,13 +6,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from perception.annotator import SimulatedAnnotator
-from perception.autolabel import autolabel
+from perception.autolabel import CENTRE_POINT, autolabel
 from perception.calibrate import CALIBRATION, Calibration, calibrate, calibration_std, choose_images
+from perception.calibration import refine_eye_in_hand, refine_eye_to_hand
 from perception.dataset import MANUAL_LABELS, Dataset
 from perception.export import export_all
 from perception.labels import LabelSet
 from perception.review import REVIEW, Review, apply_review
+from workcell.scene import EYE_IN_HAND, EYE_TO_HAND
 
 
 def label_simulated(root: Path, k: int, sigma_px: float = 2.0, seed: int = 0) -> dict:
@@ -33,6 +37,56 @@ def calibrate_dataset(root: Path) -> dict:
     cal.save(dataset.root / CALIBRATION)
     std = calibration_std(cal, dataset, labels)
     return {"written": str(dataset.root / CALIBRATION), "annotator": labels.annotator, "std": std}
+
+
+def refine_calibration(
+    root: Path, global_model: Path, attention_model: Path | None = None, min_score: float = 0.3
+) -> dict:
+    """Refit ``calibration.json`` on a detector's boxes over every image of the dataset.
+
+    The detector (trained on this calibration's auto-labels) finds the board and its features
+    in every eye-to-hand image; their box centres against the commanded placements refit
+    ``cTr``, ``rTc`` and the feature maps (``perception.calibration.refine_eye_to_hand``); the
+    attention detector's ROI boxes against the offsets refit ``J``. The k manual labels stay
+    the only human input; the fit now averages over all N images. Returns Table I's STDs of
+    the refined calibration and what was rejected.
+    """
+    from perception.detector import Detector  # torch only for this step
+
+    dataset = Dataset.load(root)
+    labels = LabelSet.load(dataset.root / MANUAL_LABELS)
+    cal = Calibration.load(dataset.root / CALIBRATION)
+    samples = dataset.samples
+    found = _best_boxes(Detector.load(global_model), dataset, EYE_TO_HAND, min_score)
+    pixels = {point: np.array([_centre(f.get(cls)) for f in found])
+              for cls, point in CENTRE_POINT.items()}  # fmt: skip
+    placements = np.array([s.placement for s in samples])
+    eye_to_hand, rejected = refine_eye_to_hand(placements, pixels)
+    J, refined = cal.J, {"global": str(global_model), "images": len(samples),
+                         "rejected": rejected}  # fmt: skip
+    if attention_model is not None:
+        rois = _best_boxes(Detector.load(attention_model), dataset, EYE_IN_HAND, min_score)
+        boxes = np.array([f["roi"].box if "roi" in f else [np.nan] * 4 for f in rois])
+        J, refined["rejected"]["roi"] = refine_eye_in_hand([s.offset for s in samples], boxes)
+        refined["attention"] = str(attention_model)
+    new = Calibration(eye_to_hand, J, cal.labelled, refined)
+    new.save(dataset.root / CALIBRATION)
+    std = calibration_std(new, dataset, labels)
+    return {"written": str(dataset.root / CALIBRATION), "refined_with": refined, "std": std}
+
+
+def _best_boxes(detector, dataset: Dataset, camera: str, min_score: float) -> list[dict]:
+    """The best detection per class on each sample's ``camera`` image, in sample order."""
+    from perception.detector_data import load_image
+
+    return [
+        detector.best_per_class(load_image(dataset.root / s.images[camera]), min_score)
+        for s in dataset.samples
+    ]
+
+
+def _centre(detection) -> list[float]:
+    return [np.nan, np.nan] if detection is None else list(detection.centre)
 
 
 def autolabel_dataset(root: Path, val_fraction: float = 0.2, seed: int = 0) -> dict:

@@ -158,6 +158,12 @@ def _perception_step(args: argparse.Namespace) -> int:
                   "--simulated runs the simulated annotator instead", file=sys.stderr)  # fmt: skip
             return 2
         result = workflow.label_simulated(root, args.k, args.sigma, args.seed)
+    elif args.command == "calibrate" and args.refine_global:
+        from perception.detector_workflow import model_path
+
+        attention = args.refine_attention and model_path(args.home, args.refine_attention)
+        result = workflow.refine_calibration(root, model_path(args.home, args.refine_global),
+                                             attention or None)  # fmt: skip
     elif args.command == "calibrate":
         result = workflow.calibrate_dataset(root)
     else:
@@ -360,6 +366,17 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--sigma", type=float, default=2.0, help="click noise (px)")
         if name != "calibrate":
             s.add_argument("--seed", type=int, default=0)
+        else:
+            s.add_argument(
+                "--refine-global",
+                default=None,
+                metavar="MODEL",
+                help="refit cTr, rTc and the features on this global detector's "
+                "boxes over every image (after a first fit and fine-tuning)",
+            )
+            s.add_argument("--refine-attention", default=None, metavar="MODEL",
+                           help="with --refine-global: refit J on this attention detector's "
+                           "ROI boxes")  # fmt: skip
         if name == "autolabel":
             s.add_argument("--val-fraction", type=float, default=0.2)
 

@@ -13,6 +13,8 @@ from perception.calibration import (
     fit_affine,
     fit_eye_in_hand,
     fit_eye_to_hand,
+    refine_eye_in_hand,
+    refine_eye_to_hand,
     rms,
     wrap_angle,
 )
@@ -91,6 +93,35 @@ def test_noisy_clicks_average_out_over_the_workspace() -> None:
     est = cal.localise(truth["board_origin"], truth["feature_1"], truth["feature_2"])
     assert rms(est[:, :2] - test[:, :2]) < 0.002  # m
     assert np.abs(np.degrees(wrap_angle(est[:, 2] - test[:, 2]))).max() < 2.0
+
+
+def test_refinement_on_many_detections_beats_eight_clicks_and_drops_wrong_ones() -> None:
+    rng = np.random.default_rng(7)
+    clicked = placements(8, seed=8)
+    clicks = {n: uv + rng.normal(0, 2.0, uv.shape) for n, uv in true_pixels(clicked).items()}
+    manual = fit_eye_to_hand(clicked, clicks)
+    p = placements(120, seed=9)  # every image of a dataset, boxes 1 px off, 6 gross misses
+    found = {n: uv + rng.normal(0, 1.0, uv.shape) for n, uv in true_pixels(p).items()}
+    found["feature_1"][:3] = found["feature_2"][:3]  # the wrong one of the two features
+    found["board_origin"][3:6] += 40.0  # a distractor taken for the board
+    found["feature_2"][10] = np.nan  # not found
+    refined, rejected = refine_eye_to_hand(p, found)
+    assert rejected == {"board_origin": 3, "feature_1": 3, "feature_2": 0}
+    test = placements(500, seed=10)
+    truth = true_pixels(test)
+
+    def error_mm(cal) -> float:
+        est = cal.localise(truth["board_origin"], truth["feature_1"], truth["feature_2"])
+        return 1e3 * rms(est[:, :2] - test[:, :2])
+
+    assert error_mm(refined) < 0.5 < error_mm(manual)  # m: N = 120 averages; k = 8 does not
+    offsets = rng.uniform(-0.006, 0.006, (60, 3))
+    J = np.array([[900.0, 0, 0, 100], [0, 900, 40, 90], [900, 0, 0, 160], [0, 900, 40, 150]])
+    boxes = offsets @ J[:, :3].T + J[:, 3] + rng.normal(0, 1.0, (60, 4))
+    boxes[:2] += 30.0  # two wrong ROI boxes
+    boxes[5] = np.nan
+    fit, dropped = refine_eye_in_hand(offsets, boxes)
+    assert dropped == 2 and np.abs(fit.matrix[:, 3] - J[:, 3]).max() < 1.0
 
 
 def test_occluded_points_are_left_out_of_their_fit() -> None:
