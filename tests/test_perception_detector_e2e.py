@@ -131,3 +131,34 @@ def test_evaluation_with_the_detector_pose_records_what_it_saw(home, tmp_path) -
     (path,) = tmp_path.glob("*.mcap")
     counts = validate_mcap(path)
     assert counts["/camera/eye_to_hand"] == counts["/camera/eye_to_hand/detections"] == 1
+
+
+def test_refined_calibration_localises_from_the_detectors_boxes(home, capsys) -> None:
+    import json
+    import shutil
+
+    from server.cli import main
+
+    shutil.copytree(home / "datasets" / "task", home / "datasets" / "refined")
+    argv = ["--home", str(home), "calibrate", "--dataset", "refined", "--json",
+            "--refine-global", "task-global", "--refine-attention", "task-attention"]  # fmt: skip
+    assert main(argv) == 0
+    result = json.loads(capsys.readouterr().out)
+    refined = Calibration.load(home / "datasets" / "refined" / CALIBRATION)
+    assert refined.refined_with == result["refined_with"]
+    assert refined.refined_with["images"] == 6 and "roi" in refined.refined_with["rejected"]
+    assert refined.labelled == Calibration.load(home / "datasets" / "task" / CALIBRATION).labelled
+    assert result["std"]["all"]["rTc_mm"] < 5.0 and result["std"]["all"]["J_px"] < 5.0
+    figures = evaluate_on_dataset(
+        home,
+        "task",
+        "task-global",
+        split="train",
+        calibration=home / "datasets" / "refined" / CALIBRATION,
+    )
+    loc = figures["localisation"]  # fmt: skip
+    assert loc["not_found"] == 0 and loc["max_mm"] < 5.0, loc
+    before = (home / "datasets" / "refined" / CALIBRATION).read_bytes()
+    assert main([*argv[:-4], "--refine-global", "no-such-model"]) != 0
+    assert "no such detector model" in capsys.readouterr().err
+    assert (home / "datasets" / "refined" / CALIBRATION).read_bytes() == before  # untouched
