@@ -162,18 +162,33 @@ def run(home: Path, task: TaskKind, b: dict, threads: int) -> dict:
     for view in ("global", "attention"):
         pre_run = pretrain(home, view, synthetic, pre, s_uncon, bottlenecks)
         rows.append(_row(home, view, "pretrained only", None, f"pretrained-{view}", pre_run))
-        for name in datasets:
+        for name, figures in datasets.items():
             for label, init in (("pretrained + fine-tuned", f"pretrained-{view}"),
                                 ("from scratch", None)):  # fmt: skip
                 summary = train_on_dataset(home, name, view, fine, s_uncon, init=init)
                 model = f"{name}-{view}" + ("" if init else "-scratch")
                 rows.append(_row(home, view, label, name, model, summary))
+                if view == "global" and init:
+                    rows.append(refined_row(home, name, model, summary, test, figures))
         largest = f"{list(datasets)[-1]}-{view}"
         draw(home / "models" / largest, test, DETECTORS[view][0],
              Path(f"bench/results/detectors_{view}.png"))  # fmt: skip
     return {"task": str(task), "budget": b, "manual_labels_per_camera": 8,
             "render_s_per_sample": render_s,
             "datasets": datasets, "test_samples": len(test.samples), "rows": rows}  # fmt: skip
+
+
+def refined_row(home: Path, name: str, model: str, summary, test: Dataset, figures: dict) -> dict:
+    """The fine-tuned global detector again, localising with its dataset's calibration refined
+    on its own boxes over every image (``cm4rasse calibrate --refine-global``); the refined
+    calibration's Table I figures and floor go into the dataset's figures."""
+    t0 = time.perf_counter()
+    refined = workflow.refine_calibration(home / "datasets" / name, home / "models" / model)
+    figures["refined"] = {"std": refined["std"], "rejected": refined["refined_with"]["rejected"],
+                          "refine_s": time.perf_counter() - t0,
+                          "calibration_floor": calibration_floor(
+                              test, home / "datasets" / name / CALIBRATION)}  # fmt: skip
+    return _row(home, "global", "fine-tuned + refined calibration", name, model, summary)
 
 
 def _row(home: Path, view: str, label: str, dataset: str | None, model: str, summary) -> dict:
@@ -225,12 +240,14 @@ def main() -> None:
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(table(result))
     for name, d in result["datasets"].items():
-        f = d["calibration_floor"]
-        mm, deg = (
-            f"{f['mean_mm']:.2f} / {f['max_mm']:.2f}",
-            f"{f['mean_deg']:.2f} / {f['max_deg']:.2f}",
-        )
-        print(f"{name}: eq. 3-4 from the true pixels (the calibration alone): {mm} mm, {deg}°")
+        floors = {"8 clicks": d["calibration_floor"]}
+        if "refined" in d:
+            floors["refined"] = d["refined"]["calibration_floor"]
+        for which, f in floors.items():
+            mm = f"{f['mean_mm']:.2f} / {f['max_mm']:.2f}"
+            deg = f"{f['mean_deg']:.2f} / {f['max_deg']:.2f}"
+            print(f"{name}, {which}: eq. 3-4 from the true pixels (the calibration alone): "
+                  f"{mm} mm, {deg}°")  # fmt: skip
 
 
 if __name__ == "__main__":

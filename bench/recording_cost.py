@@ -1,15 +1,24 @@
-"""Cost of recording: the same deployment trials with and without full-rate MCAP recording.
+"""Cost of recording: the same deployment trials with and without MCAP recording.
 
 A recorded sample = the MuJoCo state, the transforms, the wrench and the setpoint; taken at
-30 Hz (the default, every 4th controller tick) or at all 120 Hz; plus every skill-graph event.
-Images are logged only where the stack renders them anyway, so they are not part of this figure.
+30 Hz (the default, every 4th controller tick) or at all 120 Hz (full rate); plus every
+skill-graph event. Two stacks:
+
+- ``base``: the base policy with the oracle pose, nothing rendered: physics, controller and
+  skill graph only, the cheapest step there is, so the worst case for the overhead;
+- ``ours``: the deployed method: the residual network on the attention crop of the
+  eye-in-hand image, rendered at every 5 Hz policy step, on a classroom trial with a 5 mm goal
+  error. The network is a 1-episode training run made here (a trained one costs the same).
+  Recording also logs the residual's actions and the images it saw (crop and eye-in-hand), as
+  ``cm4rasse evaluate --record`` does; no camera is rendered for the recording alone.
+
 Each trial runs under every variant back to back, in an order rotated from trial to trial, and
 the overhead is the median of the per-trial ratios: on a loaded machine, load drifts between
 trials far more than within one, and the pairing cancels it. Both clocks are reported: wall
 time (what a user waits; includes the fsyncs) and this process's CPU time (what recording
 costs in work; barely moved by other processes sharing the cores).
 
-    python bench/recording_cost.py [--trials 6] [--task peg]
+    python bench/recording_cost.py [--trials 6] [--task peg] [--stack base,ours]
 """
 
 from __future__ import annotations
@@ -21,46 +30,73 @@ from pathlib import Path
 
 import numpy as np
 
-from policy.evaluation import EvalConfig, _cell, run_trial
+from policy.evaluation import EvalConfig, _cell, _residual, run_trial
 from workcell.task_geometry import TaskKind
+
+
+def variants(stack: str, task: str, trials: int, tmp: str) -> dict[str, EvalConfig]:
+    """Plain, 30 Hz and 120 Hz recording of one stack's trials."""
+    extra = {}
+    if stack == "ours":
+        extra = {"method": "ours", "model": _tiny_model(task, tmp), "cell": "classroom",
+                 "error_mm": 5.0}  # fmt: skip
+    return {
+        "plain": EvalConfig(task=task, trials=trials, **extra),
+        "30 Hz": EvalConfig(task=task, trials=trials, record_dir=f"{tmp}/{stack}30", **extra),
+        "120 Hz": EvalConfig(
+            task=task, trials=trials, record_dir=f"{tmp}/{stack}120", record_every=1, **extra
+        ),  # fmt: skip
+    }
+
+
+def _tiny_model(task: str, tmp: str) -> str:
+    from policy.residual_agent import AgentConfig
+    from policy.training import TrainConfig, train
+
+    agent = AgentConfig(gradient_steps=2, learning_starts=4, batch_size=4)
+    train(TrainConfig(task=task, episodes=1, max_steps=4, agent=agent), Path(tmp) / "model")
+    return str(Path(tmp) / "model")
+
+
+def measure(stack: str, task: str, trials: int) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        cfgs = variants(stack, task, trials, tmp)
+        plain = cfgs["plain"]
+        cell, spec, residual = _cell(plain), plain.spec(), _residual(plain)
+        run_trial(cell, spec, plain, trials, residual=residual)  # warm-up: renderer, torch
+        per_sim = {k: {"wall": [], "CPU": []} for k in cfgs}
+        names = list(cfgs)
+        for i in range(trials):
+            for name in names[i % len(names) :] + names[: i % len(names)]:
+                t0, c0 = time.perf_counter(), time.process_time()
+                r = run_trial(cell, spec, cfgs[name], i, residual=residual)
+                per_sim[name]["wall"].append((time.perf_counter() - t0) / r.sim_time)
+                per_sim[name]["CPU"].append((time.process_time() - c0) / r.sim_time)
+        sizes = {k: sum(p.stat().st_size for p in Path(c.record_dir).glob("*.mcap")) / trials
+                 for k, c in cfgs.items() if c.record_dir}  # fmt: skip
+    for clock in ("wall", "CPU"):
+        base = np.array(per_sim["plain"][clock])
+        print(f"{task}, stack {stack}: {clock} time per sim second, median of {trials} trials")
+        for name, v in per_sim.items():
+            extra = ""
+            if name != "plain":
+                ratio = np.array(v[clock]) / base
+                q1, overhead, q3 = 100 * (np.percentile(ratio, [25, 50, 75]) - 1)
+                extra = f"  {overhead:+.1f} % (IQR {q1:+.1f} to {q3:+.1f}), "
+                extra += f"{sizes[name] / 1e6:.2f} MB per trial"
+            print(f"  {name:7} {1000 * np.median(v[clock]):6.1f} ms{extra}")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=6)
     ap.add_argument("--task", choices=list(map(str, TaskKind)), default="peg")
+    ap.add_argument("--stack", default="base,ours", help="comma-separated: base, ours")
     args = ap.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        variants = {
-            "plain": EvalConfig(task=args.task, trials=args.trials),
-            "30 Hz": EvalConfig(task=args.task, trials=args.trials, record_dir=f"{tmp}/a"),
-            "120 Hz": EvalConfig(
-                task=args.task, trials=args.trials, record_dir=f"{tmp}/b", record_every=1
-            ),
-        }
-        cell, spec = _cell(variants["plain"]), variants["plain"].spec()
-        per_sim = {k: {"wall": [], "CPU": []} for k in variants}
-        names = list(variants)
-        for i in range(args.trials):
-            for name in names[i % len(names) :] + names[: i % len(names)]:
-                cfg = variants[name]
-                t0, c0 = time.perf_counter(), time.process_time()
-                r = run_trial(cell, spec, cfg, i)
-                per_sim[name]["wall"].append((time.perf_counter() - t0) / r.sim_time)
-                per_sim[name]["CPU"].append((time.process_time() - c0) / r.sim_time)
-        sizes = {k: sum(p.stat().st_size for p in Path(f"{tmp}/{d}").glob("*.mcap")) / args.trials
-                 for k, d in (("30 Hz", "a"), ("120 Hz", "b"))}  # fmt: skip
-    for clock in ("wall", "CPU"):
-        plain = np.array(per_sim["plain"][clock])
-        print(f"{args.task}: {clock} time per sim second, median of {args.trials} paired trials")
-        for name, v in per_sim.items():
-            extra = ""
-            if name != "plain":
-                ratio = np.array(v[clock]) / plain
-                q1, overhead, q3 = 100 * (np.percentile(ratio, [25, 50, 75]) - 1)
-                extra = f"  {overhead:+.1f} % (IQR {q1:+.1f} to {q3:+.1f}), "
-                extra += f"{sizes[name] / 1e6:.2f} MB per trial"
-            print(f"  {name:7} {1000 * np.median(v[clock]):6.1f} ms{extra}")
+    for stack in args.stack.split(","):
+        if stack not in ("base", "ours"):
+            raise SystemExit(f"unknown stack {stack!r}: use base, ours")
+        measure(stack, args.task, args.trials)
 
 
 if __name__ == "__main__":
