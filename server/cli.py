@@ -251,6 +251,25 @@ def _replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _live_stack(args: argparse.Namespace):
+    """The live cell's detectors and policy from the serve flags, checked before starting."""
+    from server.sim_process import LiveStack
+
+    def under(folder: str, name: str | None) -> str | None:
+        if name is None:
+            return None
+        return str(name if Path(name).exists() else args.home / folder / name)
+
+    stack = LiveStack(
+        detector=under("models", args.detector),
+        calibration=args.calibration and str(args.calibration),
+        attention_detector=under("models", args.attention_detector),
+        policy=under("policies", args.policy),
+    )
+    stack.check()
+    return stack
+
+
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -262,12 +281,17 @@ def _serve(args: argparse.Namespace) -> int:
     if args.host not in ("127.0.0.1", "localhost", "::1") and not args.token:
         print(f"refusing to bind {args.host} without --token", file=sys.stderr)
         return 2
+    try:
+        stack = _live_stack(args)
+    except (ValueError, Cm4rasseError) as e:
+        print(f"cm4rasse serve: {e}", file=sys.stderr)
+        return 2
     record = None if args.no_record else args.home / "recordings"
     runner = JobRunner(args.home)
     tasks_dir = args.home / "tasks"
     live = LiveView(
         args.host, args.viser_port, TaskKind(args.task), args.speed, record, tasks_dir,
-        runs_dir=args.home / "policies",
+        runs_dir=args.home / "policies", stack=stack,
     )  # fmt: skip
     with live as view:
         replays = ReplayHost(args.host, args.replay_port)
@@ -445,6 +469,31 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--task", choices=list(map(str, TaskKind)), default=str(TaskKind.PEG))
     s.add_argument("--speed", type=float, default=1.0, help="simulation speed (× real time)")
     s.add_argument("--no-record", action="store_true", help="do not record the session to MCAP")
+    s.add_argument(
+        "--detector",
+        default=None,
+        metavar="MODEL",
+        help="global detector (name under HOME/models, or a path): live trials "
+        "localise the board with it, the eye-to-hand panel shows its boxes",
+    )
+    s.add_argument(
+        "--calibration",
+        default=None,
+        metavar="FILE",
+        help="the cell's calibration.json, with --detector",
+    )
+    s.add_argument(
+        "--attention-detector",
+        default=None,
+        metavar="MODEL",
+        help="attention detector: the eye-in-hand box and the policy's crop",
+    )
+    s.add_argument(
+        "--policy",
+        default=None,
+        metavar="RUN",
+        help="trained residual (name under HOME/policies, or a path) for live trials",
+    )
     s.set_defaults(func=_serve)
     return p
 

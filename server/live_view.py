@@ -22,7 +22,7 @@ from server.panels import (
     WrenchPlot,
     skill_graph_markdown,
 )
-from server.sim_process import Frame, SimProcess
+from server.sim_process import Frame, LiveStack, SimProcess
 from server.teach_panel import TeachPanel
 from workcell.scene import BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
@@ -43,8 +43,9 @@ class LiveView:
         record_dir: Path | None = None,
         tasks_dir: Path | None = None,
         runs_dir: Path | None = None,
+        stack: LiveStack | None = None,
     ) -> None:
-        self.sim = SimProcess(str(task), speed, record_dir, tasks_dir)
+        self.sim = SimProcess(str(task), speed, record_dir, tasks_dir, stack)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.task, self.cell, self.scene = None, None, None
         self.last: Frame | None = None
@@ -64,7 +65,7 @@ class LiveView:
             self._pause = gui.add_button("Pause")
             self._pause.on_click(lambda _: self._toggle_pause())
             gui.add_button("Step (one policy step)").on_click(lambda _: send("step"))
-            gui.add_button("Run trial (base policy, oracle pose)").on_click(lambda _: send("trial"))
+            gui.add_button("Run trial (Alg. 1)").on_click(lambda _: send("trial"))
             gui.add_button("Reset").on_click(lambda _: send("reset"))
             gui.add_button("Place board at random").on_click(lambda _: send("place"))
             self._pose = gui.add_vector3("Board x, y (m), rz (rad)", (0.5, 0.0, 0.0), step=0.005)
@@ -114,11 +115,11 @@ class LiveView:
         self.overlays.show(f.board, f.board_estimate, f.plan)
         self.wrench_plot.add(f.t, f.wrench)
         if f.images:
-            self.cameras.show(f.images, f.attention_box)
+            self.cameras.show(f.images, f.attention_box, f.detections)
         w = f.wrench
         state = "paused" if f.paused else f"running ×{f.speed:g}"
         self._status.content = (
-            f"**{f.task}** · {state} · **sim time** {f.t:7.2f} s  \n"
+            f"**{f.task}** · {state} · **sim time** {f.t:7.2f} s · trials: {f.stack}  \n"
             f"**force** [{w[0]:+.2f}, {w[1]:+.2f}, {w[2]:+.2f}] N · "
             f"**object depth** {f.depth_mm:+.2f} mm · in hand: {f.in_hand}"
         )
@@ -141,7 +142,7 @@ class LiveView:
                 for f in frames[:-1]:  # behind: plot every sample, draw only the newest
                     self.wrench_plot.add(f.t, f.wrench)
                     if f.images:
-                        self.cameras.show(f.images, f.attention_box)
+                        self.cameras.show(f.images, f.attention_box, f.detections)
                 self._draw(frames[-1])
 
     # ------------------------------------------------------------------ lifetime

@@ -73,9 +73,14 @@ class CameraPanels:
         self.eye_in_hand = gui.add_image(blank, label="eye-in-hand + attention box")
         self.crop = gui.add_image(blank, label="attention crop (what the policy sees)")
 
-    def show(self, images: dict[str, np.ndarray], box: tuple[int, int, int, int] | None) -> None:
+    def show(
+        self,
+        images: dict[str, np.ndarray],
+        box: tuple[int, int, int, int] | None,
+        detections: dict[str, tuple[float, tuple[float, float, float, float]]] | None = None,
+    ) -> None:
         if EYE_TO_HAND in images:
-            self.eye_to_hand.image = images[EYE_TO_HAND]
+            self.eye_to_hand.image = draw_detections(images[EYE_TO_HAND], detections or {})
         if EYE_IN_HAND in images:
             eih = images[EYE_IN_HAND]
             drawn = eih.copy()
@@ -85,6 +90,24 @@ class CameraPanels:
                 crop = attention_crop(eih, box, self.crop_size)
                 self.crop.image = cv2.resize(crop, (128, 128), interpolation=cv2.INTER_NEAREST)
             self.eye_in_hand.image = drawn
+
+
+#: Box colours of the global detector's classes (RGB), as in ``bench/detectors.py``'s tiles.
+CLASS_COLOURS = {"board": (0, 255, 0), "feature_1": (255, 60, 60), "feature_2": (60, 120, 255)}
+
+
+def draw_detections(image: np.ndarray, detections: dict) -> np.ndarray:
+    """A copy of ``image`` with each ``class → (score, box)`` drawn and labelled."""
+    if not detections:
+        return image
+    out = image.copy()
+    for cls, (score, box) in detections.items():
+        colour = CLASS_COLOURS.get(cls, (255, 255, 0))
+        u0, v0, u1, v1 = (int(round(v)) for v in box)
+        cv2.rectangle(out, (u0, v0), (u1, v1), colour, 1)
+        cv2.putText(out, f"{cls} {score:.2f}", (u0, max(8, v0 - 3)), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.3, colour, 1, cv2.LINE_AA)  # fmt: skip
+    return out
 
 
 class TrainingCurves:

@@ -14,17 +14,26 @@ import queue
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
+from perception.errors import CalibrationError, DetectorError
 from policy.coarse_planner import PlannerConfig
-from policy.deployment import NoResidual, OraclePose, SafetyLimits, TrialContext, deploy
+from policy.deployment import (
+    ContactRich,
+    NoResidual,
+    OraclePose,
+    SafetyLimits,
+    TrialContext,
+    deploy,
+)
 from policy.observation import OracleAttention
 from policy.skill_graph import Event
 from policy.task_spec import load_builtin
 from policy.teaching import Teacher
 from policy.telemetry import event_logger, log_line
 from recordings import McapRecorder
-from server.sim_process import IMAGE_HZ, STREAM_HZ, Frame
+from server.sim_process import IMAGE_HZ, STREAM_HZ, Frame, LiveStack
 from workcell.controller import Setpoint
 from workcell.errors import ConfigError
 from workcell.probes import depth_below_entry
@@ -45,7 +54,9 @@ class _Interrupt(Exception):
 
 
 class SimLoop:
-    def __init__(self, commands, frames, task, speed, record_dir=None, tasks_dir=None) -> None:
+    def __init__(
+        self, commands, frames, task, speed, record_dir=None, tasks_dir=None, stack=None
+    ) -> None:
         self.commands, self.frames = commands, frames
         self.speed, self.record_dir = speed, record_dir
         self.tasks_dir = Path(tasks_dir) if tasks_dir else None
@@ -55,6 +66,8 @@ class SimLoop:
         self.rng = np.random.default_rng(0)
         self.recorder = None
         self._load(task)
+        self.perception = LivePerception(stack or LiveStack())
+        self.message = self.perception.error
 
     # ------------------------------------------------------------------ set-up
     def _load(self, task: str) -> None:
@@ -229,15 +242,19 @@ class SimLoop:
     # ------------------------------------------------------------------ a trial (Alg. 1)
     def _trial(self) -> None:
         self._clear_trial()
+        p, limits = self.perception, SafetyLimits()
+        residual = p.residual_for(self.task) or NoResidual()
         ctx = TrialContext(
-            self.cell, self.spec, OraclePose(), NoResidual(), PlannerConfig(), SafetyLimits()
-        )
+            self.cell, self.spec, p.pose or OraclePose(), residual, PlannerConfig(), limits,
+            pose_uncertainty=p.trained_range(self.task),
+        )  # fmt: skip
         subscribers = [lambda e: self._on_event(e, ctx)]
         if self.recorder is not None:
             subscribers.append(event_logger(self.recorder, lambda: self.time_before_reset))
         self.node, self.in_trial = "starting", True
         try:
-            result = deploy(ctx, subscribers=subscribers)
+            n4 = ContactRich(limits.cr_steps, base=getattr(residual, "base", True))
+            result = deploy(ctx, subscribers=subscribers, n4=n4)
             self.outcome = str(result.outcome) + (f" ({result.reason})" if result.reason else "")
         except _Interrupt:
             self.outcome = "aborted by user"
@@ -277,6 +294,7 @@ class SimLoop:
             message=self.message,
             board_estimate=self.estimate,
             plan=self.plan,
+            stack=self.perception.describe(self.task),
         )
         if self.images and now - self._last_image >= 1.0 / IMAGE_HZ:
             self._last_image = now
@@ -287,13 +305,69 @@ class SimLoop:
             pass  # the viewer is behind: drop this frame, never stall the simulation
 
     def _add_images(self, frame: Frame) -> None:
+        p = self.perception
         eih = self.cell.render(EYE_IN_HAND)
-        box = OracleAttention().roi(self.cell, eih)
-        frame.attention_box = box
-        frame.images = {
-            EYE_TO_HAND: self.cell.render(EYE_TO_HAND, *PANEL_SIZE),
-            EYE_IN_HAND: eih,
-        }
+        frame.attention_box = (p.attention or OracleAttention()).roi(self.cell, eih)
+        if p.pose is None:  # nothing to detect: render the panel at its own size
+            eth = self.cell.render(EYE_TO_HAND, *PANEL_SIZE)
+        else:  # the detector sees the full image, the panel a reduced copy with its boxes
+            eth, frame.detections = p.detections(self.cell.render(EYE_TO_HAND), PANEL_SIZE)
+        frame.images = {EYE_TO_HAND: eth, EYE_IN_HAND: eih}
+
+
+class LivePerception:
+    """A :class:`LiveStack` loaded in the simulation process. A part that does not load is
+    left out (its error kept for the viewer) and the trial falls back to the oracle or the
+    base policy, so a bad model file never stops the live cell."""
+
+    def __init__(self, stack: LiveStack) -> None:
+        self.pose = self.attention = self.residual = None
+        self.error = ""
+        try:
+            self._load(stack)
+        except (ConfigError, DetectorError, CalibrationError, OSError, ValueError) as e:
+            self.error = f"error: live stack: {e}"
+
+    def _load(self, stack: LiveStack) -> None:
+        """Torch and the models only when the stack names some."""
+        if not (stack.attention_detector or stack.detector or stack.policy):
+            return
+        from perception.calibrate import Calibration
+        from perception.detector import Detector
+        from perception.localisation import DetectorAttention, DetectorPose
+        from policy.residual_agent import SacResidual
+
+        if stack.attention_detector:
+            self.attention = DetectorAttention(Detector.load(Path(stack.attention_detector)))
+        if stack.detector:
+            cal = Calibration.load(Path(stack.calibration)).eye_to_hand
+            self.pose = DetectorPose(Detector.load(Path(stack.detector)), cal)
+        if stack.policy:
+            self.residual = SacResidual(Path(stack.policy), self.attention)
+
+    def residual_for(self, task: str):
+        """The trained residual if it was trained for ``task``, else None (base policy)."""
+        r = self.residual
+        return r if r is not None and r.card.task == task else None
+
+    def trained_range(self, task: str) -> float:
+        """The pose uncertainty the planner is told: the E_r the residual was trained up to
+        (its W then matches training's), or none without a residual."""
+        r = self.residual_for(task)
+        return r.card.final_E_r if r else 0.0
+
+    def describe(self, task: str) -> str:
+        r = self.residual_for(task)
+        policy = f"residual {r.name}" if r else "base policy"
+        return f"{policy}, {'detector' if self.pose else 'oracle'} pose"
+
+    def detections(self, image: np.ndarray, size: tuple[int, int]):
+        """The panel copy of the eye-to-hand ``image`` and the best box per class in it."""
+        best = self.pose.detector.best_per_class(image, self.pose.min_score)
+        sx, sy = size[0] / image.shape[1], size[1] / image.shape[0]
+        scaled = {c: (d.score, (d.box[0] * sx, d.box[1] * sy, d.box[2] * sx, d.box[3] * sy))
+                  for c, d in best.items()}  # fmt: skip
+        return cv2.resize(image, size, interpolation=cv2.INTER_AREA), scaled
 
 
 def _plan_overlay(ctx: TrialContext) -> dict:

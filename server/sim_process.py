@@ -27,6 +27,33 @@ OPS = (
 )  # fmt: skip
 
 
+@dataclass(frozen=True)
+class LiveStack:
+    """What the live cell's trials and panels use beyond the base policy and the oracle: the
+    global detector with the cell's calibration (pose source of n1, detections on the
+    eye-to-hand panel), the attention detector (the eye-in-hand box), a trained residual
+    policy (node n4, for the task it was trained on). Paths; the child process loads them."""
+
+    detector: str | None = None
+    calibration: str | None = None
+    attention_detector: str | None = None
+    policy: str | None = None
+
+    def check(self) -> None:
+        """Refuse, naming the flag, a stack that cannot load (before any process starts)."""
+        from perception.calibrate import Calibration  # no torch
+
+        if bool(self.detector) != bool(self.calibration):
+            raise ValueError("--detector and --calibration go together")
+        if self.calibration:
+            Calibration.load(Path(self.calibration))
+        for flag, path, need in (("--detector", self.detector, "model.pt"),
+                                 ("--attention-detector", self.attention_detector, "model.pt"),
+                                 ("--policy", self.policy, "model.zip")):  # fmt: skip
+            if path and not (Path(path) / need).is_file():
+                raise ValueError(f"{flag} {path}: no {need} there")
+
+
 @dataclass
 class Frame:
     """One snapshot of the live cell, as the viewer needs it."""
@@ -49,6 +76,12 @@ class Frame:
     plan: dict[str, Any] | None = None  # X_g (xyzrpy), W, path (N × 3) of the current trial
     images: dict[str, np.ndarray] = field(default_factory=dict)
     attention_box: tuple[int, int, int, int] | None = None
+    #: The global detector's best box per class on the eye-to-hand panel image (its pixels):
+    #: class → (score, (u0, v0, u1, v1)); empty without a detector.
+    detections: dict[str, tuple[float, tuple[float, float, float, float]]] = field(
+        default_factory=dict
+    )
+    stack: str = "base policy, oracle pose"  # what a trial runs, in words
 
 
 def command(op: str, **args: Any) -> dict:
@@ -67,13 +100,14 @@ class SimProcess:
         speed: float = 1.0,
         record_dir: Path | None = None,
         tasks_dir: Path | None = None,
+        stack: LiveStack | None = None,
     ) -> None:
         ctx = mp.get_context("spawn")
         self._commands = ctx.Queue()
         self._frames = ctx.Queue(maxsize=8)
         self.process = ctx.Process(
             target=_main,
-            args=(self._commands, self._frames, task, speed, record_dir, tasks_dir),
+            args=(self._commands, self._frames, task, speed, record_dir, tasks_dir, stack),
             name="cm4rasse-sim",
             daemon=True,
         )
@@ -103,8 +137,8 @@ class SimProcess:
             self.process.join(timeout=5.0)
 
 
-def _main(commands, frames, task, speed, record_dir, tasks_dir) -> None:
+def _main(commands, frames, task, speed, record_dir, tasks_dir, stack) -> None:
     from server.sim_loop import SimLoop  # imported in the child only: MuJoCo lives here
 
     frames.cancel_join_thread()  # exit even if the viewer stopped reading (frames are disposable)
-    SimLoop(commands, frames, task, speed, record_dir, tasks_dir).run()
+    SimLoop(commands, frames, task, speed, record_dir, tasks_dir, stack).run()

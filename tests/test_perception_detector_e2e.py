@@ -5,6 +5,12 @@ resumes, a changed one is refused."""
 
 from __future__ import annotations
 
+import json
+import queue
+import shutil
+import threading
+import time
+
 import numpy as np
 import pytest
 import torch
@@ -23,7 +29,10 @@ from perception.localisation import DetectorAttention, DetectorPose
 from perception.synthetic import SyntheticConfig
 from policy.observation import OracleAttention
 from policy.task_spec import load_builtin
-from workcell.scene import EYE_IN_HAND, BoardMode, SceneConfig
+from server.cli import main
+from server.sim_loop import PANEL_SIZE, SimLoop
+from server.sim_process import LiveStack, command
+from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig
 
@@ -134,11 +143,6 @@ def test_evaluation_with_the_detector_pose_records_what_it_saw(home, tmp_path) -
 
 
 def test_refined_calibration_localises_from_the_detectors_boxes(home, capsys) -> None:
-    import json
-    import shutil
-
-    from server.cli import main
-
     shutil.copytree(home / "datasets" / "task", home / "datasets" / "refined")
     argv = ["--home", str(home), "calibrate", "--dataset", "refined", "--json",
             "--refine-global", "task-global", "--refine-attention", "task-attention"]  # fmt: skip
@@ -162,3 +166,56 @@ def test_refined_calibration_localises_from_the_detectors_boxes(home, capsys) ->
     assert main([*argv[:-4], "--refine-global", "no-such-model"]) != 0
     assert "no such detector model" in capsys.readouterr().err
     assert (home / "datasets" / "refined" / CALIBRATION).read_bytes() == before  # untouched
+
+
+def test_live_cell_localises_with_the_detector_and_shows_its_boxes(home, tmp_path) -> None:
+    stack = LiveStack(
+        detector=str(home / "models" / "task-global"),
+        calibration=str(home / "datasets" / "task" / CALIBRATION),
+        attention_detector=str(home / "models" / "task-attention"),
+    )
+    stack.check()
+    commands, frames = queue.Queue(), queue.Queue()
+    loop = SimLoop(commands, frames, "peg", speed=8.0, stack=stack)
+    thread = threading.Thread(target=loop.run, daemon=True)
+    thread.start()
+
+    def frame(predicate, timeout=120.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                f = frames.get(timeout=1.0)
+            except queue.Empty:
+                continue
+            if predicate(f):
+                return f
+        raise AssertionError("no frame satisfied the condition")
+
+    try:
+        x, y, rz = plan_collection(NEAR_CENTRE, 6, 1, seed=0).placements[2]
+        commands.put(command("place", pose=[x, y, rz]))
+        f = frame(lambda f: f.images and abs(f.board[0] - x) < 1e-3 and len(f.detections) == 3)
+        assert f.stack == "base policy, detector pose"
+        scale = PANEL_SIZE[0] / loop.cell.camera(EYE_TO_HAND).width
+        truth = scale * loop.cell.camera(EYE_TO_HAND).project(loop.cell.board_pose().p[None])[0]
+        u0, v0, u1, v1 = f.detections["board"][1]
+        assert np.hypot((u0 + u1) / 2 - truth[0], (v0 + v1) / 2 - truth[1]) < 6.0  # panel px
+        assert f.images[EYE_TO_HAND].shape[:2] == (PANEL_SIZE[1], PANEL_SIZE[0])
+        commands.put(command("trial"))
+        f = frame(lambda f: f.board_estimate is not None)
+        assert np.hypot(f.board_estimate[0] - x, f.board_estimate[1] - y) < 0.01
+    finally:
+        commands.put(command("stop"))
+        thread.join(timeout=60)
+    with pytest.raises(ValueError, match="--policy"):
+        LiveStack(policy=str(tmp_path)).check()
+    (tmp_path / "model.pt").write_bytes(b"not a model")
+    broken = SimLoop(
+        queue.Queue(),
+        queue.Queue(),
+        "peg",
+        1.0,
+        stack=LiveStack(detector=str(tmp_path), calibration=stack.calibration),
+    )
+    assert broken.message.startswith("error: live stack") and broken.perception.pose is None
+    broken.cell.close()
