@@ -1,20 +1,25 @@
 """Recorders: one small interface, two backends (an MCAP file and an in-memory list).
 
 ``McapRecorder`` writes with the official ``mcap`` writer, JSON-encoded messages on channels
-whose schemas come from :mod:`recordings.schemas`. Cost: a message is encoded when logged and
-handed to the writer with the others at the next flush, in one tight loop (the Python writer's
-per-message work costs about 6 µs so, some 15 µs interleaved with the simulation). Crash safety:
-the Python writer keeps the open chunk in memory, so the recorder writes what is pending, closes
-the chunk and fsyncs the file at least every ``flush_interval`` seconds of wall time; a process
-killed with SIGKILL loses at most that much, and the file reads back with
-:func:`recordings.reader.iter_messages` (a stream reader, since an unfinished file has no
-summary).
+whose schemas come from :mod:`recordings.schemas`. Cost: a message is encoded (orjson) when
+logged, in the caller's thread; everything else — the Python writer's per-message work (about
+6 µs a message), chunk compression, fsync — runs on the recorder's own writer thread, which
+takes the pending messages once per ``flush_interval``. MuJoCo releases the GIL while it
+steps, so on a machine with a free core that work runs beside the physics instead of in it.
+Crash safety: the Python writer keeps the open chunk in memory, so the writer thread writes
+what it was handed, closes the chunk and fsyncs the file at least every ``flush_interval``
+seconds of wall time; a process killed with SIGKILL loses at most about that much, and the
+file reads back with :func:`recordings.reader.iter_messages` (a stream reader, since an
+unfinished file has no summary). An error on the writer thread (a full disk) is raised by the
+next ``log``, ``metadata`` or ``close``.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import queue
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,7 +61,8 @@ class MemoryRecorder:
 
 
 class McapRecorder:
-    """An MCAP file of JSON messages, made crash-safe by periodic chunk flush + fsync."""
+    """An MCAP file of JSON messages, made crash-safe by periodic chunk flush + fsync, written
+    by a thread of its own (see the module's docstring)."""
 
     def __init__(self, path: Path, flush_interval: float = 1.0, compress: bool = True) -> None:
         self.path = Path(path)
@@ -66,61 +72,95 @@ class McapRecorder:
             self._file, compression=CompressionType.ZSTD if compress else CompressionType.NONE
         )
         self._writer.start(profile=PROFILE, library="cm4rasse")
-        self._schemas: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}  # writer thread only, as are the writer's calls
         self._channels: dict[str, int] = {}
-        self._pending: list[tuple[int, int, bytes]] = []  # encoded, not yet in a chunk
+        self._topics: dict[str, str] = {}  # topic → schema, checked in the caller's thread
+        self._pending: list[tuple] = []  # encoded, not yet handed to the writer thread
         self._flush_interval = flush_interval
         self._last_flush = time.monotonic()
         self._closed = False
-
-    def _channel(self, topic: str, schema: str) -> int:
-        if topic not in self._channels:
-            if schema not in SCHEMAS:
-                raise KeyError(f"unknown schema {schema!r}; known: {', '.join(SCHEMAS)}")
-            if schema not in self._schemas:
-                self._schemas[schema] = self._writer.register_schema(
-                    schema, "jsonschema", json.dumps(SCHEMAS[schema]).encode()
-                )
-            self._channels[topic] = self._writer.register_channel(
-                topic, "json", self._schemas[schema]
-            )
-        return self._channels[topic]
+        self._batches: queue.Queue[list[tuple] | None] = queue.Queue()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._write_batches, name="mcap-writer",
+                                        daemon=True)  # fmt: skip
+        self._thread.start()
 
     def log(self, topic: str, schema: str, t: float, message: dict[str, Any]) -> None:
-        """Encode now (the caller may reuse its arrays), write at the next flush."""
+        """Encode now (the caller may reuse its arrays), write on the writer thread."""
+        if self._topics.get(topic) != schema:
+            self._check_topic(topic, schema)
         ns = max(0, round(t * 1e9))
         data = orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
-        self._pending.append((self._channel(topic, schema), ns, data))
+        self._pending.append((topic, schema, ns, data))
         if time.monotonic() - self._last_flush >= self._flush_interval:
             self.flush()
 
-    def _write_pending(self) -> None:
-        """Hand the encoded messages to the writer in one tight loop (see the module's doc)."""
-        add = self._writer.add_message
-        for channel, ns, data in self._pending:
-            add(channel, ns, data, ns)
-        self._pending.clear()
+    def _check_topic(self, topic: str, schema: str) -> None:
+        if schema not in SCHEMAS:
+            raise KeyError(f"unknown schema {schema!r}; known: {', '.join(SCHEMAS)}")
+        if topic in self._topics:
+            raise KeyError(f"topic {topic!r} carries {self._topics[topic]}, not {schema}")
+        self._topics[topic] = schema
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
-        self._write_pending()
-        self._writer.add_metadata(name, {k: str(v) for k, v in values.items()})
+        self._pending.append((name, {k: str(v) for k, v in values.items()}))
 
     def flush(self) -> None:
-        """Close the open chunk and make everything so far durable on disk."""
-        self._write_pending()
-        self._writer.flush()
-        os.fsync(self._file.fileno())
+        """Hand everything so far to the writer thread, which writes it, closes the chunk and
+        fsyncs (without waiting for it)."""
+        self._raise_writer_error()
+        self._batches.put(self._pending)
+        self._pending = []
         self._last_flush = time.monotonic()
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
-        self._write_pending()
+        self._batches.put(self._pending)
+        self._batches.put(None)
+        self._thread.join()
+        self._raise_writer_error()
         self._writer.finish()
         self._file.flush()
         os.fsync(self._file.fileno())
         self._file.close()
+
+    # ------------------------------------------------------------------ writer thread
+    def _write_batches(self) -> None:
+        while (batch := self._batches.get()) is not None:
+            if self._error is not None:
+                continue  # keep draining so close() never waits on a full queue
+            try:
+                self._write(batch)
+                self._writer.flush()
+                os.fsync(self._file.fileno())
+            except BaseException as e:  # noqa: BLE001 - handed to the caller's thread
+                self._error = e
+
+    def _write(self, batch: list[tuple]) -> None:
+        add = self._writer.add_message
+        for item in batch:
+            if len(item) == 2:  # metadata, in order with the messages around it
+                self._writer.add_metadata(*item)
+                continue
+            topic, schema, ns, data = item
+            channel = self._channels.get(topic)
+            if channel is None:
+                channel = self._channel(topic, schema)
+            add(channel, ns, data, ns)
+
+    def _channel(self, topic: str, schema: str) -> int:
+        if schema not in self._schemas:
+            self._schemas[schema] = self._writer.register_schema(
+                schema, "jsonschema", json.dumps(SCHEMAS[schema]).encode()
+            )
+        self._channels[topic] = self._writer.register_channel(topic, "json", self._schemas[schema])
+        return self._channels[topic]
+
+    def _raise_writer_error(self) -> None:
+        if self._error is not None:
+            raise OSError(f"{self.path}: recording failed on its writer thread: {self._error}")
 
     def __enter__(self) -> McapRecorder:
         return self
