@@ -117,6 +117,14 @@ class GlobalPerception:
         return Check(True, values)
 
 
+def planner_uncertainty(error_range: float, residual: Residual) -> float:
+    """The lateral pose uncertainty the planner is told (m): the known error range, or the
+    range a trained residual was trained to correct (its ``trained_range``) if that is wider,
+    so that W — and the residual's observation ``R_p``, scaled by W — are what it was trained
+    on."""
+    return max(error_range, getattr(residual, "trained_range", 0.0))
+
+
 def planning_error_range(spec: TaskSpec, pose_uncertainty: float) -> np.ndarray:
     """Eq. 7's ``E_r`` for this trial: the taught range, widened laterally (x, y) to the known
     uncertainty of the board pose, so that ``W`` and ``K_cr = F_max·diag(W)⁻¹`` let the residual's

@@ -34,6 +34,7 @@ from policy.deployment import (
     SafetyLimits,
     TrialContext,
     deploy,
+    planner_uncertainty,
 )
 from policy.methods import METHODS as RESIDUAL_METHODS
 from policy.scene_file import SceneFile, load_scene
@@ -170,8 +171,9 @@ def run_trial(
     limits = limits or SafetyLimits()
     residual = residual or NoResidual()
     n4 = contact_rich_node(cfg.method, limits, residual)
+    told = planner_uncertainty(0.001 * cfg.error_mm, residual)
     ctx = TrialContext(cell, spec, pose_source or OraclePose(), residual, PlannerConfig(),
-                       limits, offset, pose_uncertainty=0.001 * cfg.error_mm)  # fmt: skip
+                       limits, offset, pose_uncertainty=told)  # fmt: skip
     if cfg.record_dir:
         with McapRecorder(
             Path(cfg.record_dir) / f"{cfg.task}_{cfg.method}_s{cfg.seed}_t{i:04d}.mcap"

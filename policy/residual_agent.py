@@ -172,6 +172,7 @@ class SacResidual:
     def __init__(self, directory: Path, attention: AttentionSource | None = None) -> None:
         self.card = PolicyCard.load(directory)
         self.name = self.card.method
+        self.trained_range = self.card.final_E_r  # the curriculum's E_r at the end (eq. 14)
         self.base = METHODS[self.card.method].base
         self.observer = Observer(ObservationConfig(**self.card.observation), attention)
         self.model = SAC.load(Path(directory) / MODEL_FILE, device="cpu")

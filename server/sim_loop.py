@@ -26,6 +26,7 @@ from policy.deployment import (
     SafetyLimits,
     TrialContext,
     deploy,
+    planner_uncertainty,
 )
 from policy.observation import OracleAttention
 from policy.skill_graph import Event
@@ -246,7 +247,7 @@ class SimLoop:
         residual = p.residual_for(self.task) or NoResidual()
         ctx = TrialContext(
             self.cell, self.spec, p.pose or OraclePose(), residual, PlannerConfig(), limits,
-            pose_uncertainty=p.trained_range(self.task),
+            pose_uncertainty=planner_uncertainty(0.0, residual),
         )  # fmt: skip
         subscribers = [lambda e: self._on_event(e, ctx)]
         if self.recorder is not None:
@@ -349,12 +350,6 @@ class LivePerception:
         """The trained residual if it was trained for ``task``, else None (base policy)."""
         r = self.residual
         return r if r is not None and r.card.task == task else None
-
-    def trained_range(self, task: str) -> float:
-        """The pose uncertainty the planner is told: the E_r the residual was trained up to
-        (its W then matches training's), or none without a residual."""
-        r = self.residual_for(task)
-        return r.card.final_E_r if r else 0.0
 
     def describe(self, task: str) -> str:
         r = self.residual_for(task)

@@ -189,3 +189,13 @@ def test_image_shift_moves_whole_images_and_only_in_updates() -> None:
     assert torch.equal(net(obs), net(obs))
     net.train()  # gradient updates: a fresh shift each pass
     assert not torch.equal(net(obs), net(obs))
+
+
+def test_planner_is_told_the_wider_of_the_error_range_and_the_trained_range() -> None:
+    from types import SimpleNamespace
+
+    from policy.deployment import NoResidual, planner_uncertainty
+
+    assert planner_uncertainty(0.01, NoResidual()) == 0.01
+    trained = SimpleNamespace(trained_range=0.02)
+    assert planner_uncertainty(0.01, trained) == 0.02 and planner_uncertainty(0.03, trained) == 0.03
