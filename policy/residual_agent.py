@@ -12,7 +12,7 @@ whether the base policy moves underneath.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import gymnasium as gym
@@ -25,6 +25,7 @@ from torch import nn
 
 from policy.methods import METHODS
 from policy.observation import AttentionSource, ObservationConfig, Observer
+from policy.residual_env import WRENCH_AXES, full_action
 from workcell.errors import ConfigError
 
 
@@ -151,6 +152,7 @@ class PolicyCard:
     seed: int
     episodes: int
     final_E_r: float
+    axes: list[str] = field(default_factory=lambda: list(WRENCH_AXES))  # of F_d it sets
 
     def save(self, directory: Path) -> None:
         (directory / CARD_FILE).write_text(json.dumps(asdict(self), indent=2) + "\n")
@@ -183,4 +185,4 @@ class SacResidual:
     def act(self, ctx) -> np.ndarray:
         obs = self.observer.observe(ctx.cell, ctx.spec, ctx.plan)
         action, _ = self.model.predict(obs, deterministic=True)
-        return np.asarray(action, dtype=float) * ctx.spec.F_max
+        return full_action(action, tuple(self.card.axes)) * ctx.spec.F_max

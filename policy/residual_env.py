@@ -5,11 +5,12 @@ Each episode runs n1–n3 of the skill graph (pose source, plan with a random go
 hands node n4 to the agent: one
 ``step`` is one 5 Hz policy step of the contact-rich trajectory through the compliance
 controller, with the agent's action as the residual desired wrench ``F_d = a ⊙ F_max``
-(eq. 8). Observation: eq. 8's inputs, built by :class:`policy.observation.Observer`. Reward and
-termination: eq. 13 and c4; ``info["is_success"]`` is c4. The guidance term of eq. 13 measures
-the distance to the *true* goal, which the classroom knows (the simulator's board pose); the
-observation ``R_p`` is relative to the *planned* goal, which is all the robot knows. Guiding
-toward the planned goal would penalise exactly the correction the residual must learn.
+(eq. 8) on the axes it is given (forces only by default, ``FORCE_AXES``). Observation: eq. 8's
+inputs, built by :class:`policy.observation.Observer`. Reward and termination: eq. 13 and c4;
+``info["is_success"]`` is c4. The guidance term of eq. 13 measures the distance to the *true*
+goal, which the classroom knows (the simulator's board pose); the observation ``R_p`` is
+relative to the *planned* goal, which is all the robot knows. Guiding toward the planned goal
+would penalise exactly the correction the residual must learn.
 
 Classroom: the board fixtured at the taught pose. Semi-structured: a free board placed at random
 in ``S_uncon``. ``base=False`` removes the base policy's motion (the paper's baseline 3).
@@ -49,6 +50,27 @@ from workcell.task_geometry import TaskKind
 from workcell.telemetry import CellTelemetry
 from workcell.workcell import Workcell, WorkcellConfig
 
+#: The six axes of a wrench, in ``F_d``'s order.
+WRENCH_AXES = ("x", "y", "z", "rx", "ry", "rz")
+#: The axes the residual pushes along by default: forces only. With torques too, SAC saturates
+#: them (|a| ≈ 0.8 of the 0.1 N·m bound, measured on a 225-episode run) and tilts the peg into
+#: jamming even at a 0.5 mm goal error; the compliance controller keeps the tool aligned.
+FORCE_AXES = ("x", "y", "z")
+
+
+def axis_indices(axes: tuple[str, ...]) -> list[int]:
+    """Indices of ``axes`` in ``WRENCH_AXES``; refuses unknown or repeated names."""
+    if not axes or len(set(axes)) != len(axes) or not set(axes) <= set(WRENCH_AXES):
+        raise ConfigError(f"residual axes must be distinct names from {WRENCH_AXES}, got {axes}")
+    return [WRENCH_AXES.index(a) for a in axes]
+
+
+def full_action(action: np.ndarray, axes: tuple[str, ...]) -> np.ndarray:
+    """The 6-vector ``a`` of eq. 8 from the policy's output on ``axes`` (zero elsewhere)."""
+    full = np.zeros(6)
+    full[axis_indices(axes)] = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+    return full
+
 
 @dataclass(frozen=True)
 class EnvConfig:
@@ -59,9 +81,12 @@ class EnvConfig:
     base: bool = True  # the base policy's contact-rich motion underneath (False: baseline 3)
     max_steps: int = 120
     weights: RewardWeights = PAPER_WEIGHTS
+    axes: tuple[str, ...] = FORCE_AXES  # the components of F_d the agent sets (eq. 8)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", TaskKind(self.task))
+        object.__setattr__(self, "axes", tuple(self.axes))
+        axis_indices(self.axes)
         if self.mode not in ("classroom", "semi_structured"):
             raise ConfigError("mode must be 'classroom' or 'semi_structured'")
         if self.E_r < 0 or self.max_steps < 1:
@@ -89,7 +114,7 @@ class InsertionEnv(gym.Env):
         self.cell = Workcell(WorkcellConfig(scene=SceneConfig(task=self.cfg.task, board_mode=mode)))
         self.limits = SafetyLimits(cr_steps=self.cfg.max_steps)
         self.observation_space = self.observer.space()
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (len(self.cfg.axes),), np.float32)
         if recorder is not None:  # the cell's state at the policy rate: enough to replay
             every = self.cell.cfg.ticks_per_policy_step
             self.cell.observers.append(CellTelemetry(recorder, every, clock=lambda _: self.clock))
@@ -134,7 +159,7 @@ class InsertionEnv(gym.Env):
         return self._observation(), {"E_r": E_r, "goal_offset": offset.tolist()}
 
     def step(self, action: np.ndarray):
-        self._action = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+        self._action = full_action(action, self.cfg.axes)
         self._n4.step(self.ctx)
         self.steps += 1
         aborted = None

@@ -33,7 +33,7 @@ from policy.curriculum import CurriculumConfig, ErrorCurriculum
 from policy.methods import method
 from policy.observation import ObservationConfig
 from policy.residual_agent import MODEL_FILE, AgentConfig, PolicyCard, make_sac
-from policy.residual_env import EnvConfig, InsertionEnv
+from policy.residual_env import FORCE_AXES, EnvConfig, InsertionEnv
 from policy.telemetry import log_line, log_scalars
 from recordings import McapRecorder, Recorder
 from workcell.errors import ConfigError
@@ -51,11 +51,13 @@ class TrainConfig:
     checkpoint_every: int = 25
     max_steps: int = 120
     image_size: int = 64
+    axes: tuple[str, ...] = FORCE_AXES  # the components of F_d the residual sets
     agent: AgentConfig = field(default_factory=AgentConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", TaskKind(self.task))
+        object.__setattr__(self, "axes", tuple(self.axes))
         method(self.method)  # raises on an unknown method
         if self.episodes < 1 or self.checkpoint_every < 1:
             raise ConfigError("episodes and checkpoint_every must be ≥ 1")
@@ -75,12 +77,14 @@ class TrainConfig:
             observation=self.observation(),
             base=method(self.method).base,
             max_steps=self.max_steps,
+            axes=self.axes,
         )
 
     def to_json(self) -> dict:
         d = asdict(self)
         d["task"] = str(self.task)
         d["agent"]["net_arch"] = list(self.agent.net_arch)
+        d["axes"] = list(self.axes)
         return d
 
 
@@ -287,6 +291,7 @@ def train(
         seed=cfg.seed,
         episodes=cfg.episodes,
         final_E_r=curriculum.E_r,
+        axes=list(cfg.axes),
     ).save(run.root)  # fmt: skip
     env.close()
     recorder.close()

@@ -130,6 +130,7 @@ def _train_policy(args: argparse.Namespace) -> int:
         seed=args.seed,
         checkpoint_every=args.checkpoint_every,
         max_steps=args.max_steps,
+        axes=tuple(a.strip() for a in args.axes.split(",")),
         agent=agent,
     )
     out = args.out or args.home / "policies" / f"{cfg.task}_{cfg.method}_s{cfg.seed}"
@@ -372,6 +373,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-steps", type=int, default=120, help="policy steps per episode")
     s.add_argument("--gradient-steps", type=int, default=200, help="SAC updates per episode")
     s.add_argument("--learning-starts", type=int, default=600, help="random steps first")
+    s.add_argument("--axes", default="x,y,z",
+                   help="components of F_d the residual sets (of x,y,z,rx,ry,rz)")  # fmt: skip
     s.add_argument("--progress", choices=["bar", "json"], default="bar")
     s.set_defaults(func=_train_policy)
 

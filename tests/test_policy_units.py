@@ -199,3 +199,15 @@ def test_planner_is_told_the_wider_of_the_error_range_and_the_trained_range() ->
     assert planner_uncertainty(0.01, NoResidual()) == 0.01
     trained = SimpleNamespace(trained_range=0.02)
     assert planner_uncertainty(0.01, trained) == 0.02 and planner_uncertainty(0.03, trained) == 0.03
+
+
+def test_residual_actions_map_onto_the_chosen_wrench_axes() -> None:
+    from policy.residual_env import EnvConfig, full_action
+
+    np.testing.assert_array_equal(
+        full_action(np.array([0.5, -2.0, 1.0]), ("x", "y", "z")), [0.5, -1.0, 1.0, 0, 0, 0]
+    )
+    np.testing.assert_array_equal(full_action(np.array([0.3]), ("rz",)), [0, 0, 0, 0, 0, 0.3])
+    for bad in (("x", "q"), ("x", "x"), ()):
+        with pytest.raises(ConfigError, match="residual axes"):
+            EnvConfig(axes=bad)

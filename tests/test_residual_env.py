@@ -30,7 +30,7 @@ def test_zero_residual_without_error_seats_and_is_a_success(env) -> None:
     assert obs["image"].shape == (64, 64, 3) and obs["wrench"].shape == (8, 6)
     total, done = 0.0, False
     while not done:
-        obs, r, terminated, truncated, info = env.step(np.zeros(6, np.float32))
+        obs, r, terminated, truncated, info = env.step(np.zeros(3, np.float32))
         total += r
         done = terminated or truncated
     assert terminated and info["is_success"] and r >= 90.0  # the bonus of eq. 13
@@ -40,7 +40,7 @@ def test_zero_residual_without_error_seats_and_is_a_success(env) -> None:
 def test_large_goal_error_is_truncated_without_success(env) -> None:
     env.reset(seed=2, options={"E_r": 0.006})
     for _ in range(80):
-        *_, terminated, truncated, info = env.step(np.zeros(6, np.float32))
+        *_, terminated, truncated, info = env.step(np.zeros(3, np.float32))
         if terminated or truncated:
             break
     assert truncated and not info["is_success"]
@@ -69,11 +69,11 @@ def test_the_right_residual_wrench_compensates_an_18_mm_goal_error(env) -> None:
     _, info = env.reset(seed=seed, options={"E_r": E_r})
     offset = np.array(info["goal_offset"])
     assert np.linalg.norm(offset) > 0.015 and np.allclose(env.ctx.plan.W[:2], E_r, atol=1e-3)
-    action = np.zeros(6)
+    action = np.zeros(3)  # forces only (FORCE_AXES)
     action[:2] = offset[:2] / E_r
     info = _episode(env, action, seed, E_r)
     assert info["is_success"] and ground_truth_seated(env.cell)
     # Eq. 13's guidance is measured to the true goal (known in the classroom): ~0 when seated,
     # although the planned goal is 18 mm away.
     assert info["reward_terms"]["guide"] < 0.1
-    assert not _episode(env, np.zeros(6), seed, E_r)["is_success"]
+    assert not _episode(env, np.zeros(3), seed, E_r)["is_success"]
