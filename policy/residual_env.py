@@ -52,9 +52,10 @@ from workcell.workcell import Workcell, WorkcellConfig
 
 #: The six axes of a wrench, in ``F_d``'s order.
 WRENCH_AXES = ("x", "y", "z", "rx", "ry", "rz")
-#: The axes the residual pushes along by default: forces only. With torques too, SAC saturates
-#: them (|a| ≈ 0.8 of the 0.1 N·m bound, measured on a 225-episode run) and tilts the peg into
-#: jamming even at a 0.5 mm goal error; the compliance controller keeps the tool aligned.
+#: The axes the residual pushes along by default: forces only. With torques too, a 275-episode
+#: force-only-observation run (b4) held them at 0.5–0.85 of the 0.1 N·m bound in every
+#: episode, 0.5 mm error or 3 mm (``bench/residual_actions.py``): three more dimensions to
+#: explore that an axisymmetric peg does not need; the compliance controller keeps it aligned.
 FORCE_AXES = ("x", "y", "z")
 
 
