@@ -52,8 +52,8 @@ def main() -> None:
             wins += info["is_success"]
             steps.append(len(actions))
             mean_abs.append(np.mean(actions, axis=0))
-        per_axis = ", ".join(
-            f"{n} {v:.2f}" for n, v in zip(cfg.axes, np.mean(mean_abs, 0), strict=False)
+        means = np.mean(mean_abs, axis=0)
+        per_axis = ", ".join(f"{n} {v:.2f}" for n, v in zip(cfg.axes, means, strict=True))
         )
         print(f"  E_r {1000 * E_r:4.1f} mm: success {wins}/{args.episodes}, "
               f"steps {np.mean(steps):5.1f}, mean |a|: {per_axis}")  # fmt: skip
