@@ -54,7 +54,6 @@ def main() -> None:
             mean_abs.append(np.mean(actions, axis=0))
         means = np.mean(mean_abs, axis=0)
         per_axis = ", ".join(f"{n} {v:.2f}" for n, v in zip(cfg.axes, means, strict=True))
-        )
         print(f"  E_r {1000 * E_r:4.1f} mm: success {wins}/{args.episodes}, "
               f"steps {np.mean(steps):5.1f}, mean |a|: {per_axis}")  # fmt: skip
     env.close()
