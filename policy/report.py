@@ -20,16 +20,20 @@ def _f(v, digits: int = 3) -> str:
     return "—" if v is None else f"{v:.{digits}f}"
 
 
-def table1(std: dict, k: int, paper: dict) -> list[str]:
-    m, a = std["manual"], std.get("all", {})
+def table1(stds: dict[str, dict], k: int, paper: dict) -> list[str]:
+    """One row per fit (``label → std``: the k clicks, then the refined one)."""
     p = paper.get(k)
     rows = [
-        "| k | cTr manual (px) | cTr all (px) | J manual (px) | J all (px) | rTc manual (mm) | "
+        "| fit | cTr manual (px) | cTr all (px) | J manual (px) | J all (px) | rTc manual (mm) | "
         "rTc all (mm) |",
-        "|---:|---:|---:|---:|---:|---:|---:|",
-        f"| {k} | {_f(m['cTr_px'], 2)} | {_f(a.get('cTr_px'), 2)} | {_f(m['J_px'], 2)} | "
-        f"{_f(a.get('J_px'), 2)} | {_f(m['rTc_mm'], 2)} | {_f(a.get('rTc_mm'), 2)} |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
+    for label, std in stds.items():
+        m, a = std["manual"], std.get("all", {})
+        rows.append(
+            f"| {label} | {_f(m['cTr_px'], 2)} | {_f(a.get('cTr_px'), 2)} | {_f(m['J_px'], 2)} | "
+            f"{_f(a.get('J_px'), 2)} | {_f(m['rTc_mm'], 2)} | {_f(a.get('rTc_mm'), 2)} |"
+        )
     if p:
         rows.append(f"| paper, k = {k} (its units) | {p[0]} | {p[1]} | {p[2]} | {p[3]} | "
                     f"{p[4]} | — |")  # fmt: skip
@@ -44,8 +48,10 @@ def table2(rows: dict, paper: dict) -> list[str]:
         ms = r.get("inference_ms")
         out.append(f"| {view} | {_f(r['precision'])} | {_f(r['recall'])} | {_f(r['mAP50'])} | "
                    f"{_f(r['mAP50_95'])} | {_f(loc, 2)} | {_f(ms, 1)} |")  # fmt: skip
-        p = paper[view]
-        out.append(f"| paper, {view}, 384 samples | {p[0]} | {p[1]} | {p[2]} | {p[3]} | — | — |")
+        p = paper.get(view)
+        if p:
+            out.append(f"| paper, {view}, 384 samples | {p[0]} | {p[1]} | {p[2]} | {p[3]} | — "
+                       "| — |")  # fmt: skip
     return out
 
 
@@ -60,6 +66,13 @@ def table3(summaries: dict, paper: dict) -> list[str]:
         out.append(f"| {method} | {s['trials']} | {s['success_rate']:.2f} ({lo:.2f}–{hi:.2f}) | "
                    f"{steps} | {s['failures'] or '—'} | {p[0]} | {p[1]} |")  # fmt: skip
     return out
+
+
+def _placement(collect: dict) -> str:
+    e = collect.get("placement_error")
+    if not e:
+        return "— (dataset reused)"
+    return f"{e['mean_mm']:.2f} mm mean, {e['max_mm']:.2f} mm max"
 
 
 def fig7(curves: list[dict], path: Path) -> None:
@@ -82,21 +95,32 @@ def write_report(out: Path, task, budget, stages, curves: list[dict], paper: dic
     out.mkdir(parents=True, exist_ok=True)
     fig7(curves, out / "fig7.png")
     r = stages.results
+    fits, detectors = {f"k = {budget.k} clicks": r["calibrate"]["std"]}, dict(r["detectors"])
+    if "skipped" in r["refine"]:
+        refined_note = f"No refinement on the detectors' boxes: {r['refine']['skipped']}."
+    else:
+        fits["refined on the detectors' boxes"] = r["refine"]["std"]
+        detectors["global, refined calibration"] = r["refine"]["global"]
+        refined_note = ("Refined: `cTr`, `rTc`, the features and `J` refitted on the fine-tuned "
+                        "detectors' boxes over every image of the dataset.")  # fmt: skip
     wall = " · ".join(f"{k} {v:.0f} s" for k, v in stages.wall.items())
     lines = [
         f"# Reproduction report: {task}",
         "",
         f"Budget: `{json.dumps(asdict(budget))}`. Wall-clock per stage: {wall} "
-        f"(total {sum(stages.wall.values()):.0f} s). Collection is staged (the board "
-        "teleported to each placement) until the robot's own pick-and-place collection exists.",
+        f"(total {sum(stages.wall.values()):.0f} s). Collection is embodied: the robot picks "
+        "the board by its handle and places it (`cm4rasse collect`); placement error against "
+        f"the simulator: {_placement(r['collect'])}.",
         "",
         "## Table I — calibration from k manual labels (simulated annotator, 2 px clicks)",
         "",
-        *table1(r["calibrate"]["std"], budget.k, paper["table1"]),
+        *table1(fits, budget.k, paper["table1"]),
+        "",
+        refined_note,
         "",
         "## Table II — detectors (pre-trained on the rendered set, fine-tuned on auto-labels)",
         "",
-        *table2(r["detectors"], paper["table2"]),
+        *table2(detectors, paper["table2"]),
         "",
         "## Fig. 7 — residual training (ours)",
         "",

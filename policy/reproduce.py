@@ -1,16 +1,15 @@
 """One-command reproduction of the paper's pipeline for a task, from an empty workspace to an
 evaluated policy, with a report (issue 6).
 
-Stages, each timed: collect (the dataset of eq. 9) → label (the simulated annotator on the k
-images per camera the calibration asks for) → calibrate (eq. 10–12, Table I) → auto-label and
-export → detectors (pre-train on the rendered set, fine-tune on the auto-labels, COCO
-evaluation: Table II) → residual (SAC with the curriculum: Fig. 7) → evaluate every method with
-the detector's pose in the semi-structured cell (Table III). The report (Markdown + PNG) sets
-each figure next to the paper's. ``QUICK`` is the same code path on a tiny budget (plumbing,
-not quality); ``FULL`` is the budget whose figures mean something.
-
-Collection is staged (the board teleported to each placement) until the robot's own
-pick-and-place collection exists; the report says so.
+Stages, each timed: collect (eq. 9: the robot itself picks the board by its handle and places
+it at m points, ``cm4rasse collect``) → label (the simulated annotator on the k images per
+camera the calibration asks for) → calibrate (eq. 10–12, Table I) → auto-label and export →
+detectors (pre-train on the rendered set, fine-tune on the auto-labels, COCO evaluation:
+Table II) → refine (the calibration refitted on the fine-tuned detectors' boxes over every
+image) → residual (SAC with the curriculum: Fig. 7) → evaluate every method with the
+detector's pose in the semi-structured cell (Table III). The report (Markdown + PNG) sets each
+figure next to the paper's. ``QUICK`` is the same code path on a tiny budget (plumbing, not
+quality); ``FULL`` is the budget whose figures mean something.
 """
 
 from __future__ import annotations
@@ -23,20 +22,19 @@ from pathlib import Path
 
 from perception import workflow
 from perception.calibrate import CALIBRATION
-from perception.collection import plan_collection, write_staged_dataset
 from perception.dataset import Dataset
 from perception.detector_train import TrainConfig as DetectorTraining
 from perception.detector_workflow import evaluate_on_dataset, pretrain, train_on_dataset
+from perception.errors import CalibrationError
 from perception.synthetic import SyntheticConfig
+from policy.collection import CollectionConfig, run_collection
 from policy.evaluation import EvalConfig, evaluate
 from policy.residual_agent import AgentConfig
 from policy.scene_file import load_scene
 from policy.task_spec import load_builtin
 from policy.training import TrainConfig, train
 from workcell.errors import ConfigError
-from workcell.scene import TABLE_TEXTURES, BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
-from workcell.workcell import Workcell, WorkcellConfig
 
 SCENE = "semi_structured"
 VIEWS = ("global", "attention")
@@ -106,18 +104,14 @@ def _s_uncon(task: TaskKind) -> tuple:
     return ((s.x.lo, s.x.hi), (s.y.lo, s.y.hi), (s.rz.lo, s.rz.hi))
 
 
-def collect(home: Path, task: TaskKind, b: Budget) -> Dataset:
-    """Eq. 9's dataset, varied as the semi-structured cell is (staged placements for now)."""
-    root = home / "datasets" / f"repro-{task}"
-    if (root / "dataset.json").exists():
-        return Dataset.load(root)
-    variation = load_scene(SCENE).variation
-    slots = {"distractors": variation.distractors, "table_textures": len(TABLE_TEXTURES)}
-    scene = SceneConfig(task=task, board_mode=BoardMode.FREE, **slots)
-    plan = plan_collection(_s_uncon(task), b.placements, b.offsets, seed=0)
-    bottleneck = load_builtin(task).key_poses["bottleneck"]
-    with Workcell(WorkcellConfig(scene=scene)) as cell:
-        return write_staged_dataset(root, cell, plan, bottleneck, seed=0, variation=variation)
+def collect(home: Path, task: TaskKind, b: Budget) -> dict:
+    """Eq. 9's dataset by the robot's own pick-and-place, varied as the semi-structured cell
+    is; its figures (seconds per sample, placement error). A dataset already there is kept."""
+    name = f"repro-{task}"
+    if (home / "datasets" / name / "dataset.json").exists():
+        return {"written": str(home / "datasets" / name), "reused": True}
+    cfg = CollectionConfig(b.placements, b.offsets, seed=0, variation=load_scene(SCENE).variation)
+    return run_collection(home, task, cfg, name)
 
 
 def detectors(home: Path, task: TaskKind, dataset: str, b: Budget) -> dict:
@@ -136,6 +130,21 @@ def detectors(home: Path, task: TaskKind, dataset: str, b: Budget) -> dict:
                          init=pre, name=name)  # fmt: skip
         rows[view] = evaluate_on_dataset(home, dataset, name)
     return rows
+
+
+def refine(home: Path, dataset: str) -> dict:
+    """The calibration refitted on the fine-tuned detectors' boxes (Table I's STDs), and the
+    global detector's figures again with it (its localisation). When the detectors find too
+    little to refit from (a tiny budget), the k-click calibration stays and the result says
+    why."""
+    models = home / "models"
+    try:
+        result = workflow.refine_calibration(home / "datasets" / dataset,
+                                             models / f"{dataset}-global",
+                                             models / f"{dataset}-attention")  # fmt: skip
+    except CalibrationError as e:
+        return {"skipped": str(e)}
+    return {**result, "global": evaluate_on_dataset(home, dataset, f"{dataset}-global")}
 
 
 def residual(home: Path, task: TaskKind, b: Budget) -> dict:
@@ -166,13 +175,15 @@ def reproduce(
 ) -> Path:
     """Run every stage in ``home``; return the report's path."""
     task, home = TaskKind(task), Path(home)
-    stages = Stages(progress, total=7)
-    dataset = stages.run("collect", lambda: collect(home, task, budget))
+    stages = Stages(progress, total=8)
+    stages.run("collect", lambda: collect(home, task, budget))
+    dataset = Dataset.load(home / "datasets" / f"repro-{task}")
     name = dataset.root.name
     stages.run("label", lambda: workflow.label_simulated(dataset.root, budget.k))
     stages.run("calibrate", lambda: workflow.calibrate_dataset(dataset.root))
     stages.run("autolabel", lambda: workflow.autolabel_dataset(dataset.root))
     stages.run("detectors", lambda: detectors(home, task, name, budget))
+    stages.run("refine", lambda: refine(home, name))
     stages.run("residual", lambda: residual(home, task, budget))
     stages.run("evaluate", lambda: evaluate_methods(home, task, name, budget))
     from policy.report import write_report  # matplotlib only when the report is written

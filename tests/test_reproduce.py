@@ -11,7 +11,8 @@ from server.cli import main
 
 pytestmark = pytest.mark.slow
 
-STAGES = ["collect", "label", "calibrate", "autolabel", "detectors", "residual", "evaluate"]
+STAGES = ["collect", "label", "calibrate", "autolabel", "detectors", "refine", "residual",
+          "evaluate"]  # fmt: skip
 
 
 def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, capsys) -> None:
@@ -32,3 +33,14 @@ def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, cap
     assert (out / "fig7.png").stat().st_size > 1000
     assert (tmp_path / "policies" / "repro-peg-ours" / "model.zip").is_file()
     assert (tmp_path / "models" / "repro-peg-global" / "model.pt").is_file()
+    # The robot collected the dataset itself (embodied), and the session is recorded.
+    collect = results["results"]["collect"]
+    assert collect["samples"] == 18 and collect["placement_error"]["max_mm"] < 3.0
+    assert (tmp_path / "recordings" / "collect_repro-peg.mcap").is_file()
+    assert "embodied" in text
+    # A one-epoch detector may find too little to refit from: then the report says why.
+    refine = results["results"]["refine"]
+    if "skipped" in refine:
+        assert "No refinement on the detectors' boxes" in text
+    else:
+        assert refine["refined_with"]["images"] == 18 and "refined on the detectors'" in text
