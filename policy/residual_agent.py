@@ -2,7 +2,8 @@
 
 Network (paper §V-B-3): a CNN over the image (the attention crop, or the raw eye-in-hand image
 for baseline 5), an LSTM over the wrench history, an MLP over the relative pose ``R_p``, merged
-by an MLP into the features that SAC's actor and critics share. The methods (``ours`` and the
+by an MLP into the features on which SAC's actor and its critics build (each its own copy of
+this extractor, trained by its own loss). The methods (``ours`` and the
 paper's baselines 3, 4, 5, see :mod:`policy.methods`) differ only in what the policy sees and
 whether the base policy moves underneath.
 
@@ -130,7 +131,10 @@ def make_sac(env: VecEnv, cfg: AgentConfig, seed: int, tensorboard_log: str | No
                 "image_shift": cfg.image_shift,
             },
             "net_arch": list(cfg.net_arch),
-            "share_features_extractor": True,
+            # Actor and critics each have their own extractor. Shared, SB3 trains it through
+            # the actor's loss only (the critic's forward runs with gradients off), so the
+            # TD error never shapes the image or wrench features.
+            "share_features_extractor": False,
         },
         tensorboard_log=tensorboard_log,
         seed=seed,
