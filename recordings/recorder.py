@@ -2,25 +2,25 @@
 
 ``McapRecorder`` writes with the official ``mcap`` writer, JSON-encoded messages on channels
 whose schemas come from :mod:`recordings.schemas`. Cost: a message is encoded (orjson) when
-logged, in the caller's thread; everything else — the Python writer's per-message work (about
-6 µs a message), chunk compression, fsync — runs on the recorder's own writer thread, which
-takes the pending messages once per ``flush_interval``. MuJoCo releases the GIL while it
-steps, so on a machine with a free core that work runs beside the physics instead of in it.
-Crash safety: the Python writer keeps the open chunk in memory, so the writer thread writes
-what it was handed, closes the chunk and fsyncs the file at least every ``flush_interval``
-seconds of wall time; a process killed with SIGKILL loses at most about that much, and the
-file reads back with :func:`recordings.reader.iter_messages` (a stream reader, since an
-unfinished file has no summary). An error on the writer thread (a full disk) is raised by the
-next ``log``, ``metadata`` or ``close``.
+logged, in the caller's thread, and appended to a pending list; everything else — the Python
+writer's per-message work (about 6 µs a message), chunk compression, fsync — runs on the
+recorder's own writer thread, which takes the pending list every ``flush_interval`` seconds
+of wall time whether or not anything is logged (a paused live cell's log lines too). MuJoCo
+releases the GIL while it steps, so on a machine with a free core that work runs beside the
+physics instead of in it. Crash safety: the Python writer keeps the open chunk in memory, so
+the writer thread writes what it took, closes the chunk and fsyncs the file each time; a
+process killed with SIGKILL loses at most about one interval, and the file reads back with
+:func:`recordings.reader.iter_messages` (a stream reader, since an unfinished file has no
+summary). A recorder left open is closed at interpreter exit. An error on the writer thread
+(a full disk) is raised by the next ``log``, ``metadata`` or ``close``.
 """
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
-import queue
 import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -75,25 +75,26 @@ class McapRecorder:
         self._schemas: dict[str, int] = {}  # writer thread only, as are the writer's calls
         self._channels: dict[str, int] = {}
         self._topics: dict[str, str] = {}  # topic → schema, checked in the caller's thread
-        self._pending: list[tuple] = []  # encoded, not yet handed to the writer thread
+        self._pending: list[tuple] = []  # encoded, not yet taken by the writer thread
+        self._lock = threading.Lock()  # guards _pending
         self._flush_interval = flush_interval
-        self._last_flush = time.monotonic()
         self._closed = False
-        self._batches: queue.Queue[list[tuple] | None] = queue.Queue()
+        self._stop = threading.Event()
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._write_batches, name="mcap-writer",
-                                        daemon=True)  # fmt: skip
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
+        atexit.register(self.close)
 
     def log(self, topic: str, schema: str, t: float, message: dict[str, Any]) -> None:
-        """Encode now (the caller may reuse its arrays), write on the writer thread."""
+        """Encode now (the caller may reuse its arrays); the writer thread writes it."""
+        if self._error is not None:
+            self._raise_writer_error()
         if self._topics.get(topic) != schema:
             self._check_topic(topic, schema)
         ns = max(0, round(t * 1e9))
         data = orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
-        self._pending.append((topic, schema, ns, data))
-        if time.monotonic() - self._last_flush >= self._flush_interval:
-            self.flush()
+        with self._lock:
+            self._pending.append((topic, schema, ns, data))
 
     def _check_topic(self, topic: str, schema: str) -> None:
         if schema not in SCHEMAS:
@@ -103,40 +104,45 @@ class McapRecorder:
         self._topics[topic] = schema
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
-        self._pending.append((name, {k: str(v) for k, v in values.items()}))
-
-    def flush(self) -> None:
-        """Hand everything so far to the writer thread, which writes it, closes the chunk and
-        fsyncs (without waiting for it)."""
+        """A metadata record, written in order with the messages around it."""
         self._raise_writer_error()
-        self._batches.put(self._pending)
-        self._pending = []
-        self._last_flush = time.monotonic()
+        with self._lock:
+            self._pending.append((name, {k: str(v) for k, v in values.items()}))
 
     def close(self) -> None:
+        """Write what is pending, finish the file (summary, footer) and close it."""
         if self._closed:
             return
         self._closed = True
-        self._batches.put(self._pending)
-        self._batches.put(None)
+        atexit.unregister(self.close)
+        self._stop.set()
         self._thread.join()
-        self._raise_writer_error()
-        self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
+        try:
+            self._raise_writer_error()
+            self._writer.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        finally:
+            self._file.close()
 
     # ------------------------------------------------------------------ writer thread
-    def _write_batches(self) -> None:
-        while (batch := self._batches.get()) is not None:
-            if self._error is not None:
-                continue  # keep draining so close() never waits on a full queue
-            try:
-                self._write(batch)
-                self._writer.flush()
-                os.fsync(self._file.fileno())
-            except BaseException as e:  # noqa: BLE001 - handed to the caller's thread
-                self._error = e
+    def _run(self) -> None:
+        """Every interval (and once more when stopped): take the pending list, write it,
+        close the chunk, fsync. After an error, stop writing and keep it for the caller."""
+        while True:
+            stopping = self._stop.wait(self._flush_interval)
+            with self._lock:
+                batch, self._pending = self._pending, []
+            if self._error is None and (batch or stopping):
+                try:
+                    self._write(batch)
+                    if not stopping:  # close() finishes the file instead
+                        self._writer.flush()
+                        os.fsync(self._file.fileno())
+                except BaseException as e:  # noqa: BLE001 - handed to the caller's thread
+                    self._error = e
+            if stopping:
+                return
 
     def _write(self, batch: list[tuple]) -> None:
         add = self._writer.add_message

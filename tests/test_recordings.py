@@ -216,3 +216,23 @@ def test_a_cut_file_is_listed_as_truncated(tmp_path, cut) -> None:
     path.write_bytes(data[: len(data) // 2 if cut == "half" else cut])
     got = info(path)
     assert got.truncated and not got.complete
+
+
+def test_an_idle_recorder_still_makes_its_last_message_durable(tmp_path) -> None:
+    """A paused live cell logs a line and then nothing: the line must reach the disk anyway."""
+    path = tmp_path / "idle.mcap"
+    rec = McapRecorder(path, flush_interval=0.2)
+    try:
+        rec.log("/log", "foxglove.Log", 0.5, {
+            "timestamp": timestamp(0.5), "level": 2, "message": "command pause",
+            "name": "live", "file": "", "line": 0,
+        })  # fmt: skip
+        deadline = time.monotonic() + 10.0
+        entries = []
+        while not entries and time.monotonic() < deadline:
+            time.sleep(0.05)  # polling the file with a deadline, not a fixed wait
+            entries = list(iter_messages(path))
+        assert [e.message["message"] for e in entries] == ["command pause"]
+    finally:
+        rec.close()
+    assert info(path).complete
