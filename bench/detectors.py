@@ -66,6 +66,7 @@ BUDGETS = {
                   fine_epochs=30),
 }  # fmt: skip
 COLOURS = [(0, 255, 0), (255, 60, 60), (60, 120, 255)]
+REFINED = "calibration-refined.json"
 
 
 def s_uncon_of(task: TaskKind):
@@ -183,19 +184,22 @@ def refined_row(home: Path, name: str, model: str, summary, test: Dataset, figur
     on its own boxes over every image (``cm4rasse calibrate --refine-global``); the refined
     calibration's Table I figures and floor go into the dataset's figures."""
     t0 = time.perf_counter()
-    refined = workflow.refine_calibration(home / "datasets" / name, home / "models" / model)
+    out = home / "datasets" / name / REFINED  # beside the 8-click one, which the others use
+    refined = workflow.refine_calibration(home / "datasets" / name, home / "models" / model,
+                                          out=out)  # fmt: skip
     figures["refined"] = {"std": refined["std"], "rejected": refined["refined_with"]["rejected"],
                           "refine_s": time.perf_counter() - t0,
-                          "calibration_floor": calibration_floor(
-                              test, home / "datasets" / name / CALIBRATION)}  # fmt: skip
-    return _row(home, "global", "fine-tuned + refined calibration", name, model, summary)
+                          "calibration_floor": calibration_floor(test, out)}  # fmt: skip
+    return _row(home, "global", "fine-tuned + refined calibration", name, model, summary, out)
 
 
-def _row(home: Path, view: str, label: str, dataset: str | None, model: str, summary) -> dict:
-    """Table II's figures of one model on the test set; localisation with the calibration of
-    the dataset it was trained on (for the pre-trained one: of the largest task dataset)."""
+def _row(home: Path, view: str, label: str, dataset: str | None, model: str, summary,
+         calibration: Path | None = None) -> dict:  # fmt: skip
+    """Table II's figures of one model on the test set; localisation with ``calibration``, by
+    default the 8-click one of the dataset it was trained on (for the pre-trained one: of the
+    largest task dataset)."""
     names = sorted((home / "datasets").glob("task-*/calibration.json"))
-    cal = home / "datasets" / dataset / "calibration.json" if dataset else names[-1]
+    cal = calibration or (home / "datasets" / dataset / CALIBRATION if dataset else names[-1])
     figures = evaluate_on_dataset(home, "test", model, "val", calibration=cal)
     return {"view": view, "training": label, "dataset": dataset, "train_s": summary["seconds"],
             "train_images": summary["images"], **figures}  # fmt: skip

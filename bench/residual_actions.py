@@ -27,7 +27,9 @@ def load(run: Path) -> tuple[SAC, TrainConfig]:
     if not model.is_file():
         model = run / json.loads((run / "latest.json").read_text())["folder"] / "model.zip"
     axes = tuple(cfg.get("axes", WRENCH_AXES))  # runs from before --axes set all six
-    return SAC.load(model, device="cpu"), TrainConfig(cfg["task"], cfg["method"], axes=axes)
+    train = TrainConfig(cfg["task"], cfg["method"], max_steps=cfg["max_steps"],
+                        image_size=cfg["image_size"], axes=axes)  # fmt: skip
+    return SAC.load(model, device="cpu"), train
 
 
 def main() -> None:

@@ -40,7 +40,11 @@ def calibrate_dataset(root: Path) -> dict:
 
 
 def refine_calibration(
-    root: Path, global_model: Path, attention_model: Path | None = None, min_score: float = 0.3
+    root: Path,
+    global_model: Path,
+    attention_model: Path | None = None,
+    min_score: float = 0.3,
+    out: Path | None = None,
 ) -> dict:
     """Refit ``calibration.json`` on a detector's boxes over every image of the dataset.
 
@@ -48,8 +52,9 @@ def refine_calibration(
     in every eye-to-hand image; their box centres against the commanded placements refit
     ``cTr``, ``rTc`` and the feature maps (``perception.calibration.refine_eye_to_hand``); the
     attention detector's ROI boxes against the offsets refit ``J``. The k manual labels stay
-    the only human input; the fit now averages over all N images. Returns Table I's STDs of
-    the refined calibration and what was rejected.
+    the only human input; the fit now averages over all N images. Writes ``out`` (default:
+    the dataset's ``calibration.json``, replaced). Returns Table I's STDs of the refined
+    calibration and what was rejected.
     """
     from perception.detector import Detector  # torch only for this step
 
@@ -70,9 +75,10 @@ def refine_calibration(
         J, refined["rejected"]["roi"] = refine_eye_in_hand([s.offset for s in samples], boxes)
         refined["attention"] = str(attention_model)
     new = Calibration(eye_to_hand, J, cal.labelled, refined)
-    new.save(dataset.root / CALIBRATION)
+    out = Path(out) if out else dataset.root / CALIBRATION
+    new.save(out)
     std = calibration_std(new, dataset, labels)
-    return {"written": str(dataset.root / CALIBRATION), "refined_with": refined, "std": std}
+    return {"written": str(out), "refined_with": refined, "std": std}
 
 
 def _best_boxes(detector, dataset: Dataset, camera: str, min_score: float) -> list[dict]:

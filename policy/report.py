@@ -68,11 +68,16 @@ def table3(summaries: dict, paper: dict) -> list[str]:
     return out
 
 
-def _placement(collect: dict) -> str:
+def _collection(collect: dict) -> str:
+    """How the dataset was made, in words (a reused dataset may predate embodied collection)."""
+    reused = " (a dataset already in the workspace, reused)" if collect.get("reused") else ""
+    if collect.get("method") != "embodied":
+        return f"Collection: {collect.get('method')}{reused}."
     e = collect.get("placement_error")
-    if not e:
-        return "— (dataset reused)"
-    return f"{e['mean_mm']:.2f} mm mean, {e['max_mm']:.2f} mm max"
+    error = (f"; placement error against the simulator {e['mean_mm']:.2f} mm mean, "
+             f"{e['max_mm']:.2f} mm max" if e else "")  # fmt: skip
+    return ("Collection is embodied: the robot picks the board by its handle and places it "
+            f"(`cm4rasse collect`){reused}{error}.")  # fmt: skip
 
 
 def fig7(curves: list[dict], path: Path) -> None:
@@ -100,7 +105,7 @@ def write_report(out: Path, task, budget, stages, curves: list[dict], paper: dic
         refined_note = f"No refinement on the detectors' boxes: {r['refine']['skipped']}."
     else:
         fits["refined on the detectors' boxes"] = r["refine"]["std"]
-        detectors["global, refined calibration"] = r["refine"]["global"]
+        detectors["global, refined calibration (in-sample)"] = r["refine"]["global"]
         refined_note = ("Refined: `cTr`, `rTc`, the features and `J` refitted on the fine-tuned "
                         "detectors' boxes over every image of the dataset.")  # fmt: skip
     wall = " · ".join(f"{k} {v:.0f} s" for k, v in stages.wall.items())
@@ -108,9 +113,7 @@ def write_report(out: Path, task, budget, stages, curves: list[dict], paper: dic
         f"# Reproduction report: {task}",
         "",
         f"Budget: `{json.dumps(asdict(budget))}`. Wall-clock per stage: {wall} "
-        f"(total {sum(stages.wall.values()):.0f} s). Collection is embodied: the robot picks "
-        "the board by its handle and places it (`cm4rasse collect`); placement error against "
-        f"the simulator: {_placement(r['collect'])}.",
+        f"(total {sum(stages.wall.values()):.0f} s). {_collection(r['collect'])}",
         "",
         "## Table I — calibration from k manual labels (simulated annotator, 2 px clicks)",
         "",

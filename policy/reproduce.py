@@ -25,7 +25,7 @@ from perception.calibrate import CALIBRATION
 from perception.dataset import Dataset
 from perception.detector_train import TrainConfig as DetectorTraining
 from perception.detector_workflow import evaluate_on_dataset, pretrain, train_on_dataset
-from perception.errors import CalibrationError
+from perception.errors import CalibrationError, DetectorError
 from perception.synthetic import SyntheticConfig
 from policy.collection import CollectionConfig, run_collection
 from policy.evaluation import EvalConfig, evaluate
@@ -109,9 +109,10 @@ def collect(home: Path, task: TaskKind, b: Budget) -> dict:
     is; its figures (seconds per sample, placement error). A dataset already there is kept."""
     name = f"repro-{task}"
     if (home / "datasets" / name / "dataset.json").exists():
-        return {"written": str(home / "datasets" / name), "reused": True}
+        method = Dataset.load(home / "datasets" / name).collection.get("method", "unknown")
+        return {"written": str(home / "datasets" / name), "reused": True, "method": method}
     cfg = CollectionConfig(b.placements, b.offsets, seed=0, variation=load_scene(SCENE).variation)
-    return run_collection(home, task, cfg, name)
+    return {**run_collection(home, task, cfg, name), "method": "embodied"}
 
 
 def detectors(home: Path, task: TaskKind, dataset: str, b: Budget) -> dict:
@@ -134,15 +135,16 @@ def detectors(home: Path, task: TaskKind, dataset: str, b: Budget) -> dict:
 
 def refine(home: Path, dataset: str) -> dict:
     """The calibration refitted on the fine-tuned detectors' boxes (Table I's STDs), and the
-    global detector's figures again with it (its localisation). When the detectors find too
-    little to refit from (a tiny budget), the k-click calibration stays and the result says
-    why."""
+    global detector's figures again with it (its localisation, on the dataset's validation
+    split: images whose boxes the refit used, so an in-sample figure). When the detectors find
+    too little to refit from (a tiny budget) or do not load, the k-click calibration stays and
+    the result says why."""
     models = home / "models"
     try:
         result = workflow.refine_calibration(home / "datasets" / dataset,
                                              models / f"{dataset}-global",
                                              models / f"{dataset}-attention")  # fmt: skip
-    except CalibrationError as e:
+    except (CalibrationError, DetectorError) as e:
         return {"skipped": str(e)}
     return {**result, "global": evaluate_on_dataset(home, dataset, f"{dataset}-global")}
 

@@ -157,6 +157,9 @@ class PolicyCard:
     episodes: int
     final_E_r: float
     axes: list[str] = field(default_factory=lambda: list(WRENCH_AXES))  # of F_d it sets
+    #: The error range it was trained to correct: the median curriculum E_r over the last
+    #: episodes (the last E_r alone jumps by ε every episode). None on older cards.
+    trained_range: float | None = None
 
     def save(self, directory: Path) -> None:
         (directory / CARD_FILE).write_text(json.dumps(asdict(self), indent=2) + "\n")
@@ -178,10 +181,13 @@ class SacResidual:
     def __init__(self, directory: Path, attention: AttentionSource | None = None) -> None:
         self.card = PolicyCard.load(directory)
         self.name = self.card.method
-        self.trained_range = self.card.final_E_r  # the curriculum's E_r at the end (eq. 14)
+        self.trained_range = self.card.trained_range or self.card.final_E_r
         self.base = METHODS[self.card.method].base
         self.observer = Observer(ObservationConfig(**self.card.observation), attention)
         self.model = SAC.load(Path(directory) / MODEL_FILE, device="cpu")
+        if self.model.action_space.shape != (len(self.card.axes),):
+            raise ConfigError(f"{directory}: the model acts on {self.model.action_space.shape} "
+                              f"axes, its card names {self.card.axes}")  # fmt: skip
 
     def reset(self) -> None:
         self.observer.reset()

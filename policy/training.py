@@ -292,6 +292,7 @@ def train(
         episodes=cfg.episodes,
         final_E_r=curriculum.E_r,
         axes=list(cfg.axes),
+        trained_range=trained_range(run),
     ).save(run.root)  # fmt: skip
     env.close()
     recorder.close()
@@ -312,6 +313,12 @@ def _check_same_config(path: Path, cfg: TrainConfig) -> None:
                 f"{path.parent} holds a run with another config; pass --fresh or another --out"
             )
     _write_atomic(path, json.dumps(cfg.to_json(), indent=2) + "\n")
+
+
+def trained_range(run: RunDir, last: int = 50) -> float:
+    """Median of the curriculum's E_r over the run's last ``last`` episodes (m)."""
+    rows = list(csv.DictReader(run.csv.open()))[-last:]
+    return float(np.median([float(r["E_r"]) for r in rows]))
 
 
 def _last_wall(run: RunDir) -> float:

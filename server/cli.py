@@ -159,6 +159,9 @@ def _perception_step(args: argparse.Namespace) -> int:
                   "--simulated runs the simulated annotator instead", file=sys.stderr)  # fmt: skip
             return 2
         result = workflow.label_simulated(root, args.k, args.sigma, args.seed)
+    elif args.command == "calibrate" and args.refine_attention and not args.refine_global:
+        print("cm4rasse calibrate: --refine-attention needs --refine-global", file=sys.stderr)
+        return 2
     elif args.command == "calibrate" and args.refine_global:
         from perception.detector_workflow import model_path
 

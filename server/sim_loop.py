@@ -17,7 +17,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from perception.errors import CalibrationError, DetectorError
 from policy.coarse_planner import PlannerConfig
 from policy.deployment import (
     ContactRich,
@@ -191,6 +190,7 @@ class SimLoop:
             self._reset_cell(tuple(cmd["pose"]) if cmd.get("pose") else self._random_pose())
         elif op == "task":
             self._load(str(cmd["task"]))
+            self.message = self.perception.error
         elif op == "trial":
             self._trial()
         else:
@@ -326,8 +326,9 @@ class LivePerception:
         self.error = ""
         try:
             self._load(stack)
-        except (ConfigError, DetectorError, CalibrationError, OSError, ValueError) as e:
-            self.error = f"error: live stack: {e}"
+        except Exception as e:  # noqa: BLE001 - any damaged model file: report, fall back
+            self.pose = self.attention = self.residual = None
+            self.error = f"error: live stack: {type(e).__name__}: {e}"
 
     def _load(self, stack: LiveStack) -> None:
         """Torch and the models only when the stack names some."""
