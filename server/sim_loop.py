@@ -280,7 +280,7 @@ class SimLoop:
         cell = self.cell
         frame = Frame(
             task=self.task,
-            t=cell.time,
+            t=self.session_time,  # continuous across resets, as the recording
             qpos=cell.data.qpos.copy(),
             wrench=cell.wrench(),
             paused=self.paused,

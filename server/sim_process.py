@@ -59,7 +59,7 @@ class Frame:
     """One snapshot of the live cell, as the viewer needs it."""
 
     task: str
-    t: float
+    t: float  # sim time since the task was loaded (a reset does not set it back)
     qpos: np.ndarray
     wrench: np.ndarray
     paused: bool
