@@ -39,7 +39,7 @@ from policy.deployment import (
 from policy.methods import METHODS as RESIDUAL_METHODS
 from policy.scene_file import SceneFile, load_scene
 from policy.task_spec import TaskSpec, load_builtin
-from policy.telemetry import RecordedPoseSource, RecordedResidual, event_logger
+from policy.telemetry import RecordedPoseSource, RecordedResidual, event_logger, log_line
 from recordings import McapRecorder
 from workcell.errors import ConfigError
 from workcell.scene import TABLE_TEXTURES, BoardMode, SceneConfig
@@ -186,6 +186,8 @@ def run_trial(
                 result = deploy(ctx, subscribers=[event_logger(rec)], n4=n4)
             finally:
                 cell.observers.remove(telemetry)
+            why = f" ({result.reason})" if result.reason else ""
+            log_line(rec, cell.time, f"trial {i}: {result.outcome}{why}", name="evaluate")
             rec.metadata("session", {
                 "kind": "evaluate", "task": str(cfg.task), "method": cfg.method,
                 "pose_source": cfg.pose_source, "seed": str(cfg.seed), "trial": str(i),

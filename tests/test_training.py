@@ -60,7 +60,7 @@ def test_short_run_writes_logs_checkpoint_and_a_deployable_model(tmp_path: Path)
     (path,) = (tmp_path / "rec").glob("*.mcap")
     counts = validate_mcap(path)
     assert counts["/residual"] == counts["/camera/attention_crop"] == trial["steps"]
-    assert counts["/camera/eye_in_hand/attention"] == trial["steps"]
+    assert counts["/camera/eye_in_hand/attention"] == trial["steps"] and counts["/log"] == 1
 
 
 def test_baseline_4_sees_no_image_and_baseline_3_has_no_base_motion(tmp_path: Path) -> None:
