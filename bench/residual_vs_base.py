@@ -6,7 +6,7 @@ at a fixed injected goal error in the classroom (issue 5).
                                      [--out bench/results]
 
 Both arms play the same trials (same seed: same error directions) at each error. Writes
-``residual_vs_base_TASK.json`` with both summaries per error.
+``residual_vs_base_TASK_METHOD.json`` with both summaries per error.
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def main() -> None:
         for e in errors
     }}  # fmt: skip
     a.out.mkdir(parents=True, exist_ok=True)
-    path = a.out / f"residual_vs_base_{a.task}.json"
+    path = a.out / f"residual_vs_base_{a.task}_{card.method}.json"
     path.write_text(json.dumps(result, indent=2) + "\n")
     print(path)
 
