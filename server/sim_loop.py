@@ -3,6 +3,9 @@
 Commands are read between controller ticks, so pause, reset and stop act at once even in the
 middle of a trial (a reset or a new placement ends the trial as ``aborted by user``).
 
+The loop stops by itself when the process that started it dies (killed, so it never sent
+"stop"): an orphaned simulation would otherwise run on, a core busy, for ever.
+
 The session's recording (one MCAP file per task loaded) runs on a session clock: the sim time
 since the task was loaded, which a cell reset (whose own clock restarts at 0) does not set
 back. Every command and every trial's outcome is a line on its ``/log`` channel.
@@ -10,6 +13,7 @@ back. Every command and every trial's outcome is a line on its ``/log`` channel.
 
 from __future__ import annotations
 
+import os
 import queue
 import time
 from pathlib import Path
@@ -55,8 +59,9 @@ class _Interrupt(Exception):
 
 class SimLoop:
     def __init__(
-        self, commands, frames, task, speed, record_dir=None, tasks_dir=None, stack=None
-    ) -> None:
+        self, commands, frames, task, speed, record_dir=None, tasks_dir=None, stack=None,
+        parent: int | None = None,
+    ) -> None:  # fmt: skip
         self.commands, self.frames = commands, frames
         self.speed, self.record_dir = speed, record_dir
         self.tasks_dir = Path(tasks_dir) if tasks_dir else None
@@ -65,6 +70,7 @@ class SimLoop:
         self.pending: list[dict] = []  # commands that end a trial, applied after it unwinds
         self.rng = np.random.default_rng(0)
         self.recorder = None
+        self._parent = parent or os.getppid()  # the pid whose death stops the loop
         self._load(task)
         self.perception = LivePerception(stack or LiveStack())
         self.message = self.perception.error
@@ -277,6 +283,9 @@ class SimLoop:
         if now - self._last_frame < 1.0 / STREAM_HZ:
             return
         self._last_frame = now
+        if os.getppid() != self._parent:  # the viewer's process died without stopping us
+            self.running = False
+            return
         cell = self.cell
         frame = Frame(
             task=self.task,

@@ -12,6 +12,7 @@ task spec) goes through the same commands.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import queue
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -107,7 +108,16 @@ class SimProcess:
         self._frames = ctx.Queue(maxsize=8)
         self.process = ctx.Process(
             target=_main,
-            args=(self._commands, self._frames, task, speed, record_dir, tasks_dir, stack),
+            args=(
+                self._commands,
+                self._frames,
+                task,
+                speed,
+                record_dir,
+                tasks_dir,
+                stack,
+                os.getpid(),
+            ),  # fmt: skip
             name="cm4rasse-sim",
             daemon=True,
         )
@@ -137,8 +147,8 @@ class SimProcess:
             self.process.join(timeout=5.0)
 
 
-def _main(commands, frames, task, speed, record_dir, tasks_dir, stack) -> None:
+def _main(commands, frames, task, speed, record_dir, tasks_dir, stack, parent) -> None:
     from server.sim_loop import SimLoop  # imported in the child only: MuJoCo lives here
 
     frames.cancel_join_thread()  # exit even if the viewer stopped reading (frames are disposable)
-    SimLoop(commands, frames, task, speed, record_dir, tasks_dir, stack).run()
+    SimLoop(commands, frames, task, speed, record_dir, tasks_dir, stack, parent).run()

@@ -5,6 +5,9 @@ from __future__ import annotations
 import os
 import queue
 import socket
+import subprocess
+import sys
+import textwrap
 import threading
 import time
 import urllib.request
@@ -196,3 +199,40 @@ def test_camera_streaming_can_be_switched_off_and_on() -> None:
     finally:
         commands.put(command("stop"))
         thread.join(timeout=30)
+
+
+VIEWER = textwrap.dedent(
+    """
+    import time
+    from server.sim_process import SimProcess
+    sim = SimProcess("peg")
+    while not sim.frames(timeout=1.0):  # the simulation runs
+        pass
+    print(sim.process.pid, flush=True)
+    time.sleep(600)  # until killed
+    """
+)
+
+
+def _state(pid: int) -> str | None:
+    """The process's state letter (Z: exited, not yet reaped), None once it is gone."""
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return None
+
+
+def test_the_simulation_stops_when_its_viewer_is_killed() -> None:
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    viewer = subprocess.Popen([sys.executable, "-c", VIEWER], stdout=subprocess.PIPE, text=True,
+                              env=env)  # fmt: skip
+    try:
+        sim_pid = int(viewer.stdout.readline())
+        assert _state(sim_pid) not in (None, "Z")
+    finally:
+        viewer.kill()  # SIGKILL: no "stop" is ever sent
+        viewer.wait()
+    deadline = time.monotonic() + 60
+    while _state(sim_pid) not in (None, "Z") and time.monotonic() < deadline:
+        time.sleep(0.05)  # polling the process table with a deadline
+    assert _state(sim_pid) in (None, "Z"), "the orphaned simulation is still running"
