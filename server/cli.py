@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -302,11 +303,21 @@ def _serve(args: argparse.Namespace) -> int:
         app = create_app(runner, args.token, view.server.get_port(), replays)
         print(f"cm4rasse dashboard on http://{args.host}:{args.port}  (3D view on port "
               f"{view.server.get_port()}; Ctrl-C to stop)", flush=True)  # fmt: skip
+        # SIGTERM stops like Ctrl-C: uvicorn shuts down, then re-raises the signal it caught,
+        # and this handler turns it into KeyboardInterrupt so that the jobs, the live cell and
+        # its recording are closed here rather than killed by the default handler.
+        signal.signal(signal.SIGTERM, _interrupt)
         try:
             uvicorn.run(app, host=args.host, port=args.port, log_level="warning")
+        except KeyboardInterrupt:
+            pass
         finally:
             runner.shutdown()
     return 0
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -236,3 +236,31 @@ def test_the_simulation_stops_when_its_viewer_is_killed() -> None:
     while _state(sim_pid) not in (None, "Z") and time.monotonic() < deadline:
         time.sleep(0.05)  # polling the process table with a deadline
     assert _state(sim_pid) in (None, "Z"), "the orphaned simulation is still running"
+
+
+def test_serve_stops_cleanly_on_sigterm_and_finishes_its_recording(tmp_path) -> None:
+    import signal
+
+    port = _free_port()
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    ports = ["--port", str(port), "--viser-port", str(_free_port()),
+             "--replay-port", str(_free_port())]  # fmt: skip
+    argv = [sys.executable, "-m", "server.cli", "--home", str(tmp_path), "serve", *ports]
+    srv = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                           env=env)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while True:  # until the API answers
+            try:
+                urllib.request.urlopen(f"http://127.0.0.1:{port}/api/jobs", timeout=5)
+                break
+            except OSError:
+                assert time.monotonic() < deadline and srv.poll() is None, "serve did not start"
+                time.sleep(0.1)  # polling a port with a deadline
+        srv.send_signal(signal.SIGTERM)
+        assert srv.wait(timeout=60) == 0
+    finally:
+        if srv.poll() is None:
+            srv.kill()
+    (path,) = (tmp_path / "recordings").glob("live-*.mcap")
+    assert info(path).complete  # closed by the live cell, not cut off
