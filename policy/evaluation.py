@@ -39,7 +39,13 @@ from policy.deployment import (
 from policy.methods import METHODS as RESIDUAL_METHODS
 from policy.scene_file import SceneFile, load_scene
 from policy.task_spec import TaskSpec, load_builtin
-from policy.telemetry import RecordedPoseSource, RecordedResidual, event_logger, log_line
+from policy.telemetry import (
+    RecordedPoseSource,
+    RecordedResidual,
+    event_logger,
+    log_line,
+    model_versions,
+)
 from recordings import McapRecorder
 from workcell.errors import ConfigError
 from workcell.scene import TABLE_TEXTURES, BoardMode, SceneConfig
@@ -195,6 +201,8 @@ def run_trial(
                 "cell": cfg.cell, "scene": str(cfg.scene), "model": str(cfg.model),
                 "detector": str(cfg.detector), "calibration": str(cfg.calibration),
                 "attention_detector": str(cfg.attention_detector),
+                **model_versions(model=cfg.model, detector=cfg.detector,
+                                 attention_detector=cfg.attention_detector),
             })  # fmt: skip
     else:
         result = deploy(ctx, n4=n4)

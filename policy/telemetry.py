@@ -5,8 +5,11 @@ log lines of a training run."""
 
 from __future__ import annotations
 
+import functools
+import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -50,6 +53,28 @@ def log_scalars(recorder: Recorder, topic: str, t: float, values: dict[str, floa
     recorder.log(topic, "cm4rasse.Scalars", t, {
         "timestamp": timestamp(t), "values": {k: float(v) for k, v in values.items()},
     })  # fmt: skip
+
+
+def model_versions(**files: str | None) -> dict[str, str]:
+    """``NAME_version`` → the first 12 hex digits of the SHA-256 of each model file given (a
+    run or model directory stands for its ``model.zip`` / ``model.pt``), and the project's
+    own version: what a recording's metadata needs to say which models made it."""
+    from importlib.metadata import version
+
+    out = {"cm4rasse_version": version("cm4rasse")}
+    for name, path in files.items():
+        if not path:
+            continue
+        f = Path(path)
+        if f.is_dir():
+            f = next((f / n for n in ("model.zip", "model.pt") if (f / n).is_file()), f)
+        out[f"{name}_version"] = _digest(f) if f.is_file() else "missing"
+    return out
+
+
+@functools.lru_cache(maxsize=32)
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:12]
 
 
 def log_line(recorder: Recorder, t: float, message: str, name: str = "cm4rasse") -> None:

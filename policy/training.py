@@ -34,7 +34,7 @@ from policy.methods import method
 from policy.observation import ObservationConfig
 from policy.residual_agent import MODEL_FILE, AgentConfig, PolicyCard, make_sac
 from policy.residual_env import FORCE_AXES, EnvConfig, InsertionEnv
-from policy.telemetry import log_line, log_scalars
+from policy.telemetry import log_line, log_scalars, model_versions
 from recordings import McapRecorder, Recorder
 from workcell.errors import ConfigError
 from workcell.task_geometry import TaskKind
@@ -244,7 +244,7 @@ def _recorder(run: RunDir, cfg: TrainConfig, start_episode: int) -> McapRecorder
     rec = McapRecorder(run.root / f"training-{start_episode:05d}.mcap")
     rec.metadata("session", {
         "kind": "train", "task": str(cfg.task), "method": cfg.method, "seed": str(cfg.seed),
-        "start_episode": str(start_episode), "episodes": str(cfg.episodes),
+        "start_episode": str(start_episode), "episodes": str(cfg.episodes), **model_versions(),
     })  # fmt: skip
     return rec
 

@@ -35,7 +35,7 @@ from policy.observation import OracleAttention
 from policy.skill_graph import Event
 from policy.task_spec import load_builtin
 from policy.teaching import Teacher
-from policy.telemetry import event_logger, log_line
+from policy.telemetry import event_logger, log_line, model_versions
 from recordings import McapRecorder
 from server.sim_process import IMAGE_HZ, STREAM_HZ, Frame, LiveStack
 from workcell.controller import Setpoint
@@ -71,8 +71,9 @@ class SimLoop:
         self.rng = np.random.default_rng(0)
         self.recorder = None
         self._parent = parent or os.getppid()  # the pid whose death stops the loop
+        self.stack = stack or LiveStack()
         self._load(task)
-        self.perception = LivePerception(stack or LiveStack())
+        self.perception = LivePerception(self.stack)
         self.message = self.perception.error
 
     # ------------------------------------------------------------------ set-up
@@ -93,7 +94,13 @@ class SimLoop:
         if self.record_dir is not None:
             stamp = time.strftime("%Y%m%d-%H%M%S")
             self.recorder = McapRecorder(Path(self.record_dir) / f"live-{task}-{stamp}.mcap")
-            self.recorder.metadata("session", {"kind": "live", "task": task})
+            stack = self.stack
+            self.recorder.metadata("session", {
+                "kind": "live", "task": task, "detector": str(stack.detector),
+                "calibration": str(stack.calibration), "policy": str(stack.policy),
+                **model_versions(detector=stack.detector, policy=stack.policy,
+                                 attention_detector=stack.attention_detector),
+            })  # fmt: skip
             telemetry = CellTelemetry(self.recorder, every=4, clock=lambda _: self.session_time)
             self.cell.observers.append(telemetry)
         self.cell.observers.append(self._on_tick)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import os
 import signal
@@ -18,7 +19,7 @@ from policy.evaluation import EvalConfig, evaluate
 from policy.observation import ImageInput
 from policy.residual_agent import AgentConfig, PolicyCard, SacResidual
 from policy.training import TrainConfig, train
-from recordings import iter_messages
+from recordings import info, iter_messages
 from workcell.errors import ConfigError
 
 pytestmark = pytest.mark.slow
@@ -61,6 +62,9 @@ def test_short_run_writes_logs_checkpoint_and_a_deployable_model(tmp_path: Path)
     counts = validate_mcap(path)
     assert counts["/residual"] == counts["/camera/attention_crop"] == trial["steps"]
     assert counts["/camera/eye_in_hand/attention"] == trial["steps"] and counts["/log"] == 1
+    session = info(path).metadata["session"]  # which model made it, by content
+    digest = hashlib.sha256((tmp_path / "model.zip").read_bytes()).hexdigest()[:12]
+    assert session["model_version"] == digest and session["cm4rasse_version"]
 
 
 def test_baseline_4_sees_no_image_and_baseline_3_has_no_base_motion(tmp_path: Path) -> None:
