@@ -333,9 +333,9 @@ class SimLoop:
 
 
 class LivePerception:
-    """A :class:`LiveStack` loaded in the simulation process. A part that does not load is
-    left out (its error kept for the viewer) and the trial falls back to the oracle or the
-    base policy, so a bad model file never stops the live cell."""
+    """A :class:`LiveStack` loaded in the simulation process. If any part fails to load, the
+    whole stack is left out (its error kept for the viewer) and trials fall back to the oracle
+    and the base policy, so a bad model file never stops the live cell."""
 
     def __init__(self, stack: LiveStack) -> None:
         self.pose = self.attention = self.residual = None
