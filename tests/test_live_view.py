@@ -250,13 +250,15 @@ def test_serve_stops_cleanly_on_sigterm_and_finishes_its_recording(tmp_path) -> 
                            env=env)  # fmt: skip
     try:
         deadline = time.monotonic() + 120
-        while True:  # until the API answers
+        while True:  # until the API answers and the live cell (its own process) records
             try:
                 urllib.request.urlopen(f"http://127.0.0.1:{port}/api/jobs", timeout=5)
-                break
+                if list((tmp_path / "recordings").glob("live-*.mcap")):
+                    break
             except OSError:
-                assert time.monotonic() < deadline and srv.poll() is None, "serve did not start"
-                time.sleep(0.1)  # polling a port with a deadline
+                pass
+            assert time.monotonic() < deadline and srv.poll() is None, "serve did not start"
+            time.sleep(0.1)  # polling a port and a folder with a deadline
         srv.send_signal(signal.SIGTERM)
         assert srv.wait(timeout=60) == 0
     finally:
