@@ -1,5 +1,7 @@
 import os
+import queue
 import shutil
+import time
 from pathlib import Path
 
 import pytest
@@ -80,3 +82,17 @@ def true_marks(root: Path, image_id: str) -> dict:
             for n in POINTS}  # fmt: skip
     return {"points": {n: {"uv": pixels[n].tolist()} if seen[n] else {"occluded": True}
                        for n in POINTS}}  # fmt: skip
+
+
+def next_frame(frames: queue.Queue, predicate, timeout: float = 60.0):
+    """The first live-cell frame from ``frames`` that satisfies ``predicate`` (a deadline,
+    not a fixed wait)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            f = frames.get(timeout=1.0)
+        except queue.Empty:
+            continue
+        if predicate(f):
+            return f
+    raise AssertionError("no frame satisfied the condition")

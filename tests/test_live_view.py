@@ -14,12 +14,13 @@ import urllib.request
 
 import numpy as np
 import pytest
+from conftest import next_frame
 
 from policy.task_spec import TaskSpec, load_builtin
 from recordings import info, iter_messages
 from server.live_view import LiveView
 from server.sim_loop import SimLoop
-from server.sim_process import Frame, command
+from server.sim_process import command
 from workcell.spatial import Pose
 
 pytestmark = pytest.mark.slow
@@ -110,25 +111,13 @@ def test_replay_scrubs_to_the_recorded_state(tmp_path) -> None:
         s.bind(("127.0.0.1", port))
 
 
-def _frame(frames: queue.Queue, predicate, timeout: float = 60.0) -> Frame:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            f = frames.get(timeout=1.0)
-        except queue.Empty:
-            continue
-        if predicate(f):
-            return f
-    raise AssertionError("no frame satisfied the condition")
-
-
 def test_teaching_jogs_the_tool_records_key_poses_and_saves_a_spec(tmp_path) -> None:
     commands, frames = queue.Queue(), queue.Queue()
     loop = SimLoop(commands, frames, "peg", speed=20.0, tasks_dir=tmp_path)
     thread = threading.Thread(target=loop.run, daemon=True)
     thread.start()
     try:
-        first = _frame(frames, lambda f: True)
+        first = next_frame(frames, lambda f: True)
         board, spec = Pose.from_xyzrpy(first.board), load_builtin("peg")
         commands.put(command("record", name="home"))
         targets = {"bottleneck": board @ spec.key_poses["bottleneck"]}
@@ -138,15 +127,16 @@ def test_teaching_jogs_the_tool_records_key_poses_and_saves_a_spec(tmp_path) -> 
         targets["grasp"] = Pose(targets["bottleneck"].p + [0.02, 0, 0.02], targets["goal"].R)
         for name, X in targets.items():
             commands.put(command("jog", pose=X.to_xyzrpy().tolist()))
-            _frame(frames, lambda f, X=X: Pose.from_xyzrpy(f.tcp).distance(X)[0] < 5e-4, 180)
+            next_frame(frames, lambda f, X=X: Pose.from_xyzrpy(f.tcp).distance(X)[0] < 5e-4, 180)
             commands.put(command("record", name=name))
-            _frame(frames, lambda f, n=name: n in f.taught)
+            next_frame(frames, lambda f, n=name: n in f.taught)
         commands.put(command("record", name="elbow"))
-        assert "unknown key pose" in _frame(frames, lambda f: f.message.startswith("error")).message
+        error = next_frame(frames, lambda f: f.message.startswith("error"))
+        assert "unknown key pose" in error.message
         commands.put(command("save_spec", name="bad name!"))
-        _frame(frames, lambda f: "use letters" in f.message)
+        next_frame(frames, lambda f: "use letters" in f.message)
         commands.put(command("save_spec", name="my_peg"))
-        _frame(frames, lambda f: f.message.startswith("saved"))
+        next_frame(frames, lambda f: f.message.startswith("saved"))
     finally:
         commands.put(command("stop"))
         thread.join(timeout=30)
@@ -186,16 +176,16 @@ def test_camera_streaming_can_be_switched_off_and_on() -> None:
     thread = threading.Thread(target=loop.run, daemon=True)
     thread.start()
     try:
-        _frame(frames, lambda f: bool(f.images))  # on by default
+        next_frame(frames, lambda f: bool(f.images))  # on by default
         commands.put(command("images", on=False))
-        _frame(frames, lambda f: not loop.images)
+        next_frame(frames, lambda f: not loop.images)
         while not frames.empty():  # frames made before the switch
             frames.get_nowait()
         # Frames go out at ≤ 30 Hz of wall time: 60 of them span ≥ 2 s, six image periods.
-        seen = [_frame(frames, lambda f: True) for _ in range(60)]
+        seen = [next_frame(frames, lambda f: True) for _ in range(60)]
         assert all(not f.images for f in seen)
         commands.put(command("images", on=True))
-        _frame(frames, lambda f: bool(f.images), timeout=10)
+        next_frame(frames, lambda f: bool(f.images), timeout=10)
     finally:
         commands.put(command("stop"))
         thread.join(timeout=30)

@@ -9,11 +9,11 @@ import json
 import queue
 import shutil
 import threading
-import time
 
 import numpy as np
 import pytest
 import torch
+from conftest import next_frame
 
 from perception import workflow
 from perception.boxes import box_iou
@@ -180,21 +180,11 @@ def test_live_cell_localises_with_the_detector_and_shows_its_boxes(home, tmp_pat
     thread = threading.Thread(target=loop.run, daemon=True)
     thread.start()
 
-    def frame(predicate, timeout=120.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                f = frames.get(timeout=1.0)
-            except queue.Empty:
-                continue
-            if predicate(f):
-                return f
-        raise AssertionError("no frame satisfied the condition")
-
     try:
         x, y, rz = plan_collection(NEAR_CENTRE, 6, 1, seed=0).placements[2]
         commands.put(command("place", pose=[x, y, rz]))
-        f = frame(lambda f: f.images and abs(f.board[0] - x) < 1e-3 and len(f.detections) == 3)
+        placed = lambda f: f.images and abs(f.board[0] - x) < 1e-3 and len(f.detections) == 3  # noqa: E731
+        f = next_frame(frames, placed, 120.0)
         assert f.stack == "base policy, detector pose"
         scale = PANEL_SIZE[0] / loop.cell.camera(EYE_TO_HAND).width
         truth = scale * loop.cell.camera(EYE_TO_HAND).project(loop.cell.board_pose().p[None])[0]
@@ -202,7 +192,7 @@ def test_live_cell_localises_with_the_detector_and_shows_its_boxes(home, tmp_pat
         assert np.hypot((u0 + u1) / 2 - truth[0], (v0 + v1) / 2 - truth[1]) < 6.0  # panel px
         assert f.images[EYE_TO_HAND].shape[:2] == (PANEL_SIZE[1], PANEL_SIZE[0])
         commands.put(command("trial"))
-        f = frame(lambda f: f.board_estimate is not None)
+        f = next_frame(frames, lambda f: f.board_estimate is not None, 120.0)
         assert np.hypot(f.board_estimate[0] - x, f.board_estimate[1] - y) < 0.01
     finally:
         commands.put(command("stop"))
