@@ -2,7 +2,8 @@
 
 Every request is validated by the models of :mod:`server.schemas`; bad input gets a 4xx with a
 message that says what is wrong, and changes nothing. Mutating requests need the token when the
-server was started with one (binding anything but loopback requires it).
+server was started with one (binding anything but loopback requires it), and so do the 3D
+views, which the app relays from loopback (:mod:`server.viser_proxy`).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from server.schemas import (
     ReplayRequest,
     ReplayState,
 )
+from server.viser_proxy import viser_routes
 
 WEB_ASSETS = Path(__file__).resolve().parents[1] / "web_assets"
 MAX_BODY = 64 * 1024  # bytes: no job request is anywhere near this
@@ -42,7 +44,8 @@ def create_app(
     viser_port: int = 8080,
     replays: ReplayHost | None = None,
 ) -> FastAPI:
-    """The app; ``replays`` serves the replay view (default: loopback, a port the OS picks)."""
+    """The app; ``viser_port`` is the live 3D view's on loopback, ``replays`` serves the replay
+    view (default: loopback, a port the OS picks); both are relayed under ``/viser/``."""
     replays = replays or ReplayHost()
 
     @asynccontextmanager
@@ -67,6 +70,10 @@ def create_app(
 
     missing = {404: {"model": ErrorMessage}}
 
+    def replay_port() -> int | None:
+        state = replays.state()
+        return None if state is None else state.port
+
     def job_or_404(job_id: str) -> JobInfo:
         try:
             return runner.get(job_id)
@@ -79,8 +86,9 @@ def create_app(
 
     @app.get("/api/config")
     def config() -> dict:
-        """What the pages need to know: where the 3D view is served."""
-        return {"viser_port": viser_port, "token_required": token is not None}
+        """What the pages need to know: where the 3D views are relayed, whether a token is due."""
+        return {"live_view": "/viser/live/", "replay_view": "/viser/replay/",
+                "token_required": token is not None}  # fmt: skip
 
     @app.get("/api/jobs", response_model=JobList)
     def list_jobs() -> JobList:
@@ -160,6 +168,7 @@ def create_app(
         return state
 
     app.include_router(labelling_routes(runner, authorised))
+    app.include_router(viser_routes(token, {"live": lambda: viser_port, "replay": replay_port}))
     if WEB_ASSETS.is_dir():
         app.mount("/", StaticFiles(directory=WEB_ASSETS, html=True), name="web")
     return app

@@ -294,15 +294,17 @@ def _serve(args: argparse.Namespace) -> int:
     record = None if args.no_record else args.home / "recordings"
     runner = JobRunner(args.home)
     tasks_dir = args.home / "tasks"
+    # The 3D views listen on loopback only: other machines reach them through the app's
+    # token-checked relay (server.viser_proxy), as viser has no authentication of its own.
     live = LiveView(
-        args.host, args.viser_port, TaskKind(args.task), args.speed, record, tasks_dir,
+        "127.0.0.1", args.viser_port, TaskKind(args.task), args.speed, record, tasks_dir,
         runs_dir=args.home / "policies", stack=stack,
     )  # fmt: skip
     with live as view:
-        replays = ReplayHost(args.host, args.replay_port)
+        replays = ReplayHost("127.0.0.1", args.replay_port)
         app = create_app(runner, args.token, view.server.get_port(), replays)
-        print(f"cm4rasse dashboard on http://{args.host}:{args.port}  (3D view on port "
-              f"{view.server.get_port()}; Ctrl-C to stop)", flush=True)  # fmt: skip
+        print(f"cm4rasse dashboard on http://{args.host}:{args.port}  (3D view at /viser/live/,"
+              " Ctrl-C to stop)", flush=True)  # fmt: skip
         # SIGTERM stops like Ctrl-C: uvicorn shuts down, then re-raises the signal it caught,
         # and this handler turns it into KeyboardInterrupt so that the jobs, the live cell and
         # its recording are closed here rather than killed by the default handler.
@@ -480,8 +482,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("serve", help="the dashboard: REST API, pages, live 3D view (viser)")
     s.add_argument("--host", default="127.0.0.1")
     s.add_argument("--port", type=int, default=8000, help="the dashboard and its API")
-    s.add_argument("--viser-port", type=int, default=8080, help="the live 3D view")
-    s.add_argument("--replay-port", type=int, default=8081, help="the replay 3D view")
+    s.add_argument("--viser-port", type=int, default=8080, help="live 3D view (loopback)")
+    s.add_argument("--replay-port", type=int, default=8081, help="replay 3D view (loopback)")
     s.add_argument("--token", default=None, help="required to bind a non-loopback address")
     s.add_argument("--task", choices=list(map(str, TaskKind)), default=str(TaskKind.PEG))
     s.add_argument("--speed", type=float, default=1.0, help="simulation speed (× real time)")

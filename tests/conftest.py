@@ -1,6 +1,7 @@
 import os
 import queue
 import shutil
+import socket
 import time
 from pathlib import Path
 
@@ -96,3 +97,10 @@ def next_frame(frames: queue.Queue, predicate, timeout: float = 60.0):
         if predicate(f):
             return f
     raise AssertionError("no frame satisfied the condition")
+
+
+def free_port() -> int:
+    """A loopback TCP port nothing listens on now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

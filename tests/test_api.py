@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import true_marks
+from conftest import free_port, true_marks
 from fastapi.testclient import TestClient
 from pydantic import TypeAdapter
 
@@ -299,6 +299,32 @@ def test_token_is_required_when_set(tmp_path) -> None:
         assert client.post("/api/datasets/d/calibrate").status_code == 401
         assert client.get("/api/jobs").status_code == 200
         assert client.get("/openapi.json").status_code == 200
+
+
+def test_the_3d_views_are_relayed_behind_the_token(tmp_path) -> None:
+    import viser
+    from starlette.websockets import WebSocketDisconnect
+
+    live = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    protocol = [f"viser-v{viser.__version__}"]
+    app = create_app(JobRunner(tmp_path), token="s3cret", viser_port=live.get_port())
+    try:
+        with TestClient(app) as client:
+            with pytest.raises(WebSocketDisconnect) as refused:
+                with client.websocket_connect("/viser/live", subprotocols=protocol):
+                    pass
+            assert refused.value.code == 1008
+            assert client.get("/viser/live/").status_code == 401
+            assert client.get("/viser/live/?token=wrong").status_code == 401
+            r = client.get("/viser/live/?token=s3cret")
+            assert r.status_code == 200 and "<title>Viser</title>" in r.text
+            assert "cm4rasse_token" in client.cookies  # the page's websocket carries it
+            with client.websocket_connect("/viser/live", subprotocols=protocol) as ws:
+                assert ws.accepted_subprotocol == protocol[0]
+                assert len(ws.receive_bytes()) > 0  # viser's first message, relayed
+            assert client.get("/viser/replay/").status_code == 404  # no replay open
+    finally:
+        live.stop()
 
 
 def _recording(path, session: dict[str, str], n: int = 50) -> bytes:

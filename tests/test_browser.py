@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import threading
 import urllib.request
 from pathlib import Path
@@ -15,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import uvicorn
+from conftest import free_port
 
 from recordings import iter_messages
 from server.app import create_app
@@ -30,12 +30,6 @@ FLAGS = [
 ]  # fmt: skip
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def home(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("home")
@@ -46,9 +40,9 @@ def dashboard(home):
     if not Path(CHROMIUM).exists():
         pytest.fail("Debian's chromium is missing: `make test` installs it (apt-get)")
     runner = JobRunner(home)
-    with LiveView(port=_free_port(), record_dir=None) as view:
+    with LiveView(port=free_port(), record_dir=None) as view:
         app = create_app(runner, viser_port=view.server.get_port())
-        port = _free_port()
+        port = free_port()
         server = uvicorn.Server(
             uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning")
         )
@@ -78,9 +72,10 @@ def shots(tmp_path: Path) -> Path:
     return d
 
 
-def test_3d_view_connects(dashboard, page, tmp_path) -> None:
-    _, view = dashboard
-    page.goto(f"http://127.0.0.1:{view.server.get_port()}/")
+def test_3d_view_connects_through_the_dashboard_relay(dashboard, page, tmp_path) -> None:
+    url, view = dashboard
+    page.goto(url)
+    page.click("text=3D view of the live workcell")  # /viser/live/, relayed from loopback
     page.get_by_text("Connected").wait_for(timeout=30000)
     page.get_by_text("cm4rasse workcell").wait_for(timeout=10000)
     page.screenshot(path=shots(tmp_path) / "viser_live_view.png")

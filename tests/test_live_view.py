@@ -14,7 +14,7 @@ import urllib.request
 
 import numpy as np
 import pytest
-from conftest import next_frame
+from conftest import free_port, next_frame
 
 from policy.task_spec import TaskSpec, load_builtin
 from recordings import info, iter_messages
@@ -24,12 +24,6 @@ from server.sim_process import command
 from workcell.spatial import Pose
 
 pytestmark = pytest.mark.slow
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _until(view: LiveView, predicate, timeout: float = 60.0):
@@ -44,7 +38,7 @@ def _until(view: LiveView, predicate, timeout: float = 60.0):
 
 
 def test_live_view_runs_the_cell_in_its_own_process_and_obeys_the_controls(tmp_path) -> None:
-    port = _free_port()
+    port = free_port()
     with LiveView(port=port, record_dir=tmp_path, speed=4.0) as view:
         assert view.sim.process.pid != os.getpid() and view.sim.process.is_alive()
         assert urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10).status == 200
@@ -91,7 +85,7 @@ def test_replay_scrubs_to_the_recorded_state(tmp_path) -> None:
 
     assert main(["evaluate", "--task", "peg", "--trials", "1", "--record", str(tmp_path)]) == 0
     (path,) = tmp_path.glob("*.mcap")
-    port = _free_port()
+    port = free_port()
     with ReplayView(path, port=port) as view:
         middle = view.times[0] + view.duration / 2
         view.seek(middle)
@@ -157,7 +151,7 @@ def test_training_curves_follow_the_newest_run(tmp_path) -> None:
     rows += [f"{i},{-10 + i},50,{i % 2},{0.002 + 0.0005 * (i // 5)},0.002,{i},{50 * i}"
              for i in range(1, 13)]  # fmt: skip
     (run / "episodes.csv").write_text("\n".join(rows) + "\n")
-    server = viser.ViserServer(port=_free_port(), verbose=False)
+    server = viser.ViserServer(port=free_port(), verbose=False)
     try:
         curves = TrainingCurves(server.gui, tmp_path)
         curves.refresh()
@@ -231,10 +225,10 @@ def test_the_simulation_stops_when_its_viewer_is_killed() -> None:
 def test_serve_stops_cleanly_on_sigterm_and_finishes_its_recording(tmp_path) -> None:
     import signal
 
-    port = _free_port()
+    port = free_port()
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    ports = ["--port", str(port), "--viser-port", str(_free_port()),
-             "--replay-port", str(_free_port())]  # fmt: skip
+    ports = ["--port", str(port), "--viser-port", str(free_port()),
+             "--replay-port", str(free_port())]  # fmt: skip
     argv = [sys.executable, "-m", "server.cli", "--home", str(tmp_path), "serve", *ports]
     srv = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                            env=env)  # fmt: skip

@@ -22,4 +22,13 @@ async function api(path, { method = "GET", body } = {}) {
   return data;
 }
 
+/** A 3D view relayed by the dashboard (``/viser/…``), with the tab's token when it has one:
+ *  the relay then sets the cookie that the view's websocket carries. */
+function viewUrl(path, params = {}) {
+  const query = new URLSearchParams(params);
+  if (TOKEN) query.set("token", TOKEN);
+  const q = query.toString();
+  return q ? `${path}?${q}` : path;
+}
+
 const esc = s => String(s ?? "—").replace(/[&<>"']/g, c => `&#${c.charCodeAt(0)};`);

@@ -1,0 +1,105 @@
+"""The 3D views (viser) through the dashboard's own port, behind its token.
+
+Viser's server has no authentication of its own, so ``cm4rasse serve`` binds it (and the
+replay's) to loopback only and relays it here: ``GET /viser/NAME/`` serves viser's client page
+and ``/viser/NAME`` (the URL that page opens by default: its own address, slash dropped) is a
+websocket relayed message for message to the viser server on loopback. A browser on another
+machine therefore reaches a 3D view only through this relay, which needs the dashboard's
+token when the server has one: as ``?token=`` on the page (the relay then sets an HttpOnly
+cookie that the page's websocket carries) or as ``?token=`` on the websocket itself.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import secrets
+from collections.abc import Callable
+from pathlib import Path
+
+import anyio
+import viser
+import websockets
+from fastapi import APIRouter, HTTPException, Request, WebSocket
+from fastapi.responses import HTMLResponse
+from starlette.websockets import WebSocketDisconnect
+
+#: viser's stock client, one self-contained HTML file in the installed package.
+CLIENT_PAGE = Path(viser.__file__).parent / "client" / "build" / "index.html"
+COOKIE = "cm4rasse_token"
+MAX_MESSAGE = 50 * 1024 * 1024  # bytes: viser's own limit on its websocket
+#: websocket close codes (RFC 6455): policy violation, try again later.
+WS_POLICY, WS_TRY_AGAIN = 1008, 1013
+#: what either side raises once the other has gone: the relay then ends.
+CLOSED = (websockets.ConnectionClosed, WebSocketDisconnect, RuntimeError, OSError)
+
+
+def viser_routes(token: str | None, upstreams: dict[str, Callable[[], int | None]]) -> APIRouter:
+    """Page and relay for each ``name → port()`` (``None``: nothing served there now)."""
+    router = APIRouter(tags=["3d views"])
+
+    def allowed(given: str | None) -> bool:
+        return token is None or (given is not None and secrets.compare_digest(given, token))
+
+    for name, port in upstreams.items():
+        _add_view(router, name, port, allowed, token)
+    return router
+
+
+def _add_view(router: APIRouter, name: str, port: Callable[[], int | None], allowed, token) -> None:
+    @router.get(f"/viser/{name}/", response_class=HTMLResponse, summary=f"the {name} 3D view")
+    def page(request: Request) -> HTMLResponse:
+        given = request.query_params.get("token")
+        if not allowed(given or request.cookies.get(COOKIE)):
+            raise HTTPException(401, "open the 3D view with ?token=… (the dashboard's token)")
+        if port() is None:
+            raise HTTPException(404, f"no {name} 3D view is open")
+        response = HTMLResponse(CLIENT_PAGE.read_text())
+        if token is not None and given is not None:
+            response.set_cookie(COOKIE, given, httponly=True, samesite="strict", path="/viser")
+        return response
+
+    @router.websocket(f"/viser/{name}")
+    async def relay(ws: WebSocket) -> None:
+        if not allowed(ws.query_params.get("token") or ws.cookies.get(COOKIE)):
+            await ws.close(WS_POLICY, "missing or wrong token")
+            return
+        upstream = port()
+        if upstream is None:
+            await ws.close(WS_TRY_AGAIN, f"no {name} 3D view is open")
+            return
+        await _relay(ws, upstream)
+
+
+async def _relay(ws: WebSocket, port: int) -> None:
+    """Relay every message both ways until either side closes (then both are closed)."""
+    protocols = ws.scope.get("subprotocols") or None
+    try:
+        upstream = await websockets.connect(
+            f"ws://127.0.0.1:{port}", subprotocols=protocols, max_size=MAX_MESSAGE,
+            compression=None, open_timeout=10,
+        )  # fmt: skip
+    except (OSError, websockets.WebSocketException, TimeoutError):
+        await ws.close(WS_TRY_AGAIN, "the 3D view is not answering")
+        return
+    async with upstream:
+        await ws.accept(subprotocol=upstream.subprotocol)
+        async with anyio.create_task_group() as both:
+
+            async def down() -> None:
+                with contextlib.suppress(*CLOSED):
+                    async for message in upstream:
+                        if isinstance(message, bytes):
+                            await ws.send_bytes(message)
+                        else:
+                            await ws.send_text(message)
+                    await ws.close()
+                both.cancel_scope.cancel()
+
+            async def up() -> None:
+                with contextlib.suppress(*CLOSED):
+                    while (message := await ws.receive())["type"] != "websocket.disconnect":
+                        await upstream.send(message.get("bytes") or message.get("text") or b"")
+                both.cancel_scope.cancel()
+
+            both.start_soon(down)
+            both.start_soon(up)
