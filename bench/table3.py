@@ -1,0 +1,79 @@
+"""Table III of the paper (issue 6): every method in the semi-structured cell on the same
+trials, the board pose from the global detector, next to the paper's figures.
+
+    python bench/table3.py --task peg --detector HOME/models/D-global \
+        --calibration HOME/datasets/D/calibration.json --attention-detector HOME/models/D-attention
+        [--methods base,b1,b2,b4,b5,ours] [--policies cm4rasse-home/policies] [--run-seed 0]
+        [--trials 100] [--seed 11] [--scene semi_structured] [--workers 2] [--out bench/results]
+
+The residual methods (b4, b5, ours) use the trained run ``POLICIES/TASK_METHOD_sRUNSEED``; ours
+crops with the attention detector. Each method's summary is written to ``table3_TASK.json`` as
+soon as it is done, and a method already there with the same settings is not run again, so an
+interrupted table continues where it stopped. ``table3_TASK.md`` holds the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from policy.evaluation import EvalConfig, evaluate
+from policy.report import table3
+from policy.reproduce import PAPER
+
+RESIDUAL = ("b4", "b5", "ours")
+
+
+def method_config(a: argparse.Namespace, method: str) -> EvalConfig:
+    extra = {}
+    if method in RESIDUAL:
+        extra["model"] = str(a.policies / f"{a.task}_{method}_s{a.run_seed}")
+    if method == "ours":
+        extra["attention_detector"] = a.attention_detector
+    return EvalConfig(task=a.task, method=method, pose_source="detector", trials=a.trials,
+                      seed=a.seed, scene=a.scene, detector=a.detector,
+                      calibration=a.calibration, **extra)  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--task", default="peg")
+    ap.add_argument("--methods", default="base,b1,b2,b4,b5,ours")
+    ap.add_argument("--detector", required=True)
+    ap.add_argument("--calibration", required=True)
+    ap.add_argument("--attention-detector", default=None, help="needed for ours")
+    ap.add_argument("--policies", type=Path, default=Path("cm4rasse-home/policies"))
+    ap.add_argument("--run-seed", type=int, default=0, help="training seed of the residual runs")
+    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--scene", default="semi_structured")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=Path("bench/results"))
+    a = ap.parse_args()
+    a.out.mkdir(parents=True, exist_ok=True)
+    path = a.out / f"table3_{a.task}.json"
+    done = json.loads(path.read_text())["methods"] if path.is_file() else {}
+    for method in a.methods.split(","):
+        cfg = method_config(a, method)
+        settings = json.loads(json.dumps(asdict(cfg), default=str))
+        if done.get(method, {}).get("config") == settings:
+            print(f"{method}: already in {path}", flush=True)
+            continue
+        t0 = time.monotonic()
+        summary = evaluate(cfg, a.workers)["summary"]
+        wall = round(time.monotonic() - t0, 1)
+        done[method] = {"config": settings, "summary": summary, "wall_s": wall,
+                        "workers": a.workers}  # fmt: skip
+        path.write_text(json.dumps({"task": a.task, "methods": done}, indent=1) + "\n")
+        print(f"{method}: success {summary['success_rate']:.2f} {summary['success_ci95']} steps "
+              f"{summary['steps_mean']} failures {summary['failures']}", flush=True)  # fmt: skip
+    rows = table3({m: r["summary"] for m, r in done.items()}, PAPER["table3"])
+    (a.out / f"table3_{a.task}.md").write_text("\n".join(rows) + "\n")
+    print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()
