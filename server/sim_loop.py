@@ -47,6 +47,29 @@ from workcell.telemetry import CellTelemetry
 from workcell.workcell import Workcell, WorkcellConfig
 
 IMMEDIATE = ("pause", "resume", "step", "speed", "stop", "images")
+
+
+class Pacer:
+    """``due(now)`` is true at most ``hz`` times per second on average, on a fixed schedule.
+
+    Frames can only go out between controller ticks, so "at least 1/hz since the last one"
+    would round every interval up to the tick grid (30 Hz on 120 Hz ticks: 5 ticks, 24 Hz).
+    The schedule instead advances by exactly 1/hz, so early and late ticks average out; after
+    a stall it restarts from now rather than sending a burst to catch up.
+    """
+
+    def __init__(self, hz: float) -> None:
+        self.period = 1.0 / hz
+        self._next = -float("inf")
+
+    def due(self, now: float) -> bool:
+        if now < self._next:
+            return False
+        late = now - self._next
+        self._next = (self._next if late < self.period else now) + self.period
+        return True
+
+
 POLICY_TICKS = 24  # one 5 Hz policy step of the 120 Hz controller: what "step" advances
 PATH_POINTS = 40
 PANEL_SIZE = (320, 240)  # the eye-to-hand panel is rendered at this size, not resized down
@@ -105,7 +128,7 @@ class SimLoop:
             self.cell.observers.append(telemetry)
         self.cell.observers.append(self._on_tick)
         self._resync()
-        self._last_frame = self._last_image = -1.0
+        self._frame_pace, self._image_pace = Pacer(STREAM_HZ), Pacer(IMAGE_HZ)
 
     @property
     def session_time(self) -> float:
@@ -287,9 +310,8 @@ class SimLoop:
     # ------------------------------------------------------------------ frames
     def _send(self) -> None:
         now = time.perf_counter()
-        if now - self._last_frame < 1.0 / STREAM_HZ:
+        if not self._frame_pace.due(now):
             return
-        self._last_frame = now
         if os.getppid() != self._parent:  # the viewer's process died without stopping us
             self.running = False
             return
@@ -313,8 +335,7 @@ class SimLoop:
             plan=self.plan,
             stack=self.perception.describe(self.task),
         )
-        if self.images and now - self._last_image >= 1.0 / IMAGE_HZ:
-            self._last_image = now
+        if self.images and self._image_pace.due(now):
             self._add_images(frame)
         try:
             self.frames.put_nowait(frame)
