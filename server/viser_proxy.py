@@ -23,6 +23,8 @@ from fastapi import APIRouter, HTTPException, Request, WebSocket
 from fastapi.responses import HTMLResponse
 from starlette.websockets import WebSocketDisconnect
 
+from server.schemas import ErrorMessage
+
 #: viser's stock client, one self-contained HTML file in the installed package.
 CLIENT_PAGE = Path(viser.__file__).parent / "client" / "build" / "index.html"
 COOKIE = "cm4rasse_token"
@@ -46,7 +48,11 @@ def viser_routes(token: str | None, upstreams: dict[str, Callable[[], int | None
 
 
 def _add_view(router: APIRouter, name: str, port: Callable[[], int | None], allowed, token) -> None:
-    @router.get(f"/viser/{name}/", response_class=HTMLResponse, summary=f"the {name} 3D view")
+    @router.get(
+        f"/viser/{name}/", summary=f"the {name} 3D view (viser's page)",
+        responses={200: {"content": {"text/html": {"schema": {"type": "string"}}}},
+                   401: {"model": ErrorMessage}, 404: {"model": ErrorMessage}},
+    )  # fmt: skip
     def page(request: Request) -> HTMLResponse:
         given = request.query_params.get("token")
         if not allowed(given or request.cookies.get(COOKIE)):
