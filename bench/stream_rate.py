@@ -1,20 +1,24 @@
 """What a connected viewer really receives from the live view, while a training job runs beside
 it (issue 7): pose stream rate, image panel update rate, and the simulation's real-time factor.
 
-    python bench/stream_rate.py [--seconds 30] [--no-training] [--out bench/results]
+    python bench/stream_rate.py [--seconds 30] [--no-training] [--direct] [--note TEXT]
+                                [--out bench/results]
 
 The live view is started in this process (its simulation in its own process, as ``serve``
 does); a websocket client speaking viser's wire protocol (zstd-compressed msgpack) connects and
 counts, per second of wall time, the position updates of the wrist body and the updates of the
 eye-in-hand image panel, while the robot runs trials of Alg. 1 back to back. Unless
 ``--no-training``, a ``cm4rasse train-policy`` process trains the residual alongside, so the
-machine is as loaded as a user's would be. Writes ``stream_rate.json``.
+machine is as loaded as a user's would be. The client connects as a browser does, through the
+dashboard's relay (``/viser/live``, the app running in this process as ``serve`` runs it), or
+with ``--direct`` to viser's own port. Writes ``stream_rate.json``.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import socket
 import subprocess
@@ -26,10 +30,13 @@ from pathlib import Path
 
 import msgspec
 import numpy as np
+import uvicorn
 import viser
 import websockets
 import zstandard
 
+from server.app import create_app
+from server.jobs import JobRunner
 from server.live_view import LiveView
 from workcell.task_geometry import TaskKind
 
@@ -49,13 +56,11 @@ def decode(raw: bytes) -> list[dict]:
     return msgspec.msgpack.decode(inner)["messages"]
 
 
-async def watch(port: int, seconds: float, image_uuid: str) -> dict[str, list[float]]:
+async def watch(url: str, seconds: float, image_uuid: str) -> dict[str, list[float]]:
     """Arrival times (wall clock) of wrist pose updates and eye-in-hand image updates."""
     times: dict[str, list[float]] = {"pose": [], "image": []}
     protocol = f"viser-v{viser.__version__}"
-    async with websockets.connect(
-        f"ws://127.0.0.1:{port}", subprotocols=[protocol], max_size=None
-    ) as ws:
+    async with websockets.connect(url, subprotocols=[protocol], max_size=None) as ws:
         end = time.monotonic() + seconds
         while (left := end - time.monotonic()) > 0:
             try:
@@ -97,16 +102,39 @@ def training_job(home: Path) -> subprocess.Popen:
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
+@contextlib.contextmanager
+def dashboard(view: LiveView):
+    """The dashboard app on a loopback port, in this process as ``serve`` runs it; its URL."""
+    app = create_app(JobRunner(Path(tempfile.mkdtemp(prefix="cm4rasse-jobs-"))),
+                     viser_port=view.server.get_port())  # fmt: skip
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=free_port(),
+                                           log_level="warning"))  # fmt: skip
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    while not server.started:  # uvicorn sets this once it listens
+        thread.join(0.05)
+    try:
+        yield f"127.0.0.1:{server.config.port}"
+    finally:
+        server.should_exit = True
+        thread.join(10)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=30.0)
     p.add_argument("--no-training", action="store_true")
+    p.add_argument("--direct", action="store_true", help="viser's own port, not the relay")
+    p.add_argument("--note", default="", help="other load on the machine, for the record")
     p.add_argument("--out", type=Path, default=Path("bench/results"))
     a = p.parse_args()
     home = Path(tempfile.mkdtemp(prefix="cm4rasse-stream-"))
     job = None if a.no_training else training_job(home)
     port = free_port()
-    with LiveView(port=port, task=TaskKind.PEG, record_dir=home / "recordings") as view:
+    with (
+        LiveView(port=port, task=TaskKind.PEG, record_dir=home / "recordings") as view,
+        dashboard(view) as app,
+    ):
         while view.last is None:
             time.sleep(0.05)  # waiting for the simulation process to send its first frame
         view.sim.send("trial")
@@ -115,7 +143,8 @@ def main() -> None:
         busy.start()
         sim0, wall0 = view.last.t, time.monotonic()
         image_uuid = view.cameras.eye_in_hand._impl.uuid
-        times = asyncio.run(watch(port, a.seconds, image_uuid))
+        url = f"ws://127.0.0.1:{port}" if a.direct else f"ws://{app}/viser/live"
+        times = asyncio.run(watch(url, a.seconds, image_uuid))
         rtf = (view.last.t - sim0) / (time.monotonic() - wall0)
         stop.set()
         busy.join()
@@ -124,6 +153,8 @@ def main() -> None:
     result = {
         "seconds": a.seconds,
         "training_alongside": job is not None,
+        "path": "viser's port" if a.direct else "the dashboard's relay (/viser/live)",
+        "note": a.note,
         "pose_stream": rate(times["pose"]),
         "image_panel": rate(times["image"]),
         "real_time_factor": rtf,
