@@ -1,10 +1,12 @@
 """The dashboard in a real browser (Debian's Chromium driven by Playwright): the 3D view
-connects; a job started from the page reaches 100 % and shows its result; a long job is
-cancelled from the page; a recorded trial is listed, replayed, played and scrubbed to the
-middle. Screenshots go to $CM4RASSE_SCREENSHOTS (default: the test's tmp dir)."""
+connects through the dashboard's relay, and with a token only from a page that has it; a job
+started from the page reaches 100 % and shows its result; a long job is cancelled from the page;
+a recorded trial is listed, replayed, played and scrubbed to the middle. Screenshots go to
+$CM4RASSE_SCREENSHOTS (default: the test's tmp dir)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import threading
@@ -14,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import uvicorn
+import viser
 from conftest import free_port
 
 from recordings import iter_messages
@@ -35,24 +38,30 @@ def home(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("home")
 
 
+@contextlib.contextmanager
+def serving(app):
+    """``app`` served by uvicorn on a loopback port; its URL."""
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    while not server.started:  # uvicorn sets this once it listens
+        thread.join(0.05)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(10)
+
+
 @pytest.fixture(scope="module")
 def dashboard(home):
     if not Path(CHROMIUM).exists():
         pytest.fail("Debian's chromium is missing: `make test` installs it (apt-get)")
     runner = JobRunner(home)
     with LiveView(port=free_port(), record_dir=None) as view:
-        app = create_app(runner, viser_port=view.server.get_port())
-        port = free_port()
-        server = uvicorn.Server(
-            uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning")
-        )
-        thread = threading.Thread(target=server.run, daemon=True)
-        thread.start()
-        while not server.started:  # uvicorn sets this once it listens
-            thread.join(0.05)
-        yield f"http://127.0.0.1:{port}", view
-        server.should_exit = True
-        thread.join(10)
+        with serving(create_app(runner, viser_port=view.server.get_port())) as url:
+            yield url, view
     runner.shutdown()
 
 
@@ -79,6 +88,23 @@ def test_3d_view_connects_through_the_dashboard_relay(dashboard, page, tmp_path)
     page.get_by_text("Connected").wait_for(timeout=30000)
     page.get_by_text("cm4rasse workcell").wait_for(timeout=10000)
     page.screenshot(path=shots(tmp_path) / "viser_live_view.png")
+
+
+def test_with_a_token_the_3d_view_opens_only_from_a_page_that_has_it(page, tmp_path) -> None:
+    live = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    live.gui.add_markdown("a token-guarded view")
+    runner = JobRunner(tmp_path)
+    try:
+        with serving(create_app(runner, token="s3cret", viser_port=live.get_port())) as url:
+            assert page.goto(f"{url}/viser/live/").status == 401
+            page.goto(f"{url}/?token=s3cret")  # once: the tab keeps it
+            page.click("text=3D view of the live workcell")
+            page.get_by_text("Connected").wait_for(timeout=30000)
+            page.get_by_text("a token-guarded view").wait_for(timeout=10000)
+            page.screenshot(path=shots(tmp_path) / "viser_with_token.png")
+    finally:
+        live.stop()
+        runner.shutdown()
 
 
 def start_evaluation(page, url: str, trials: int):
