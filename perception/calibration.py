@@ -26,6 +26,8 @@ from perception.errors import CalibrationError
 
 #: Smallest ratio of the design matrix's singular values (inputs centred and scaled) accepted.
 MIN_CONDITION = 1e-6
+#: Iterations of the joint localisation: the model is nearly linear, 3 reach 1e-12 px.
+GAUSS_NEWTON_STEPS = 4
 
 
 @dataclass(frozen=True)
@@ -137,6 +139,40 @@ class EyeToHandCalibration:
         xy = self.rTc(np.atleast_2d(origin))
         rz = board_rz(self.rTc(np.atleast_2d(f1)), self.rTc(np.atleast_2d(f2)), self.baseline)
         return np.column_stack([xy, rz])
+
+    def target_map(self, name: str) -> np.ndarray:
+        """Target ``name``'s pixel as the 2 × 5 map of ``(x, y, cos rz, sin rz, 1)``."""
+        if name == "board_origin":
+            M = self.cTr.matrix
+            return np.column_stack([M[:, :2], np.zeros((2, 2)), M[:, 2]])
+        return self.features[name].matrix
+
+    def localise_joint(self, found: dict[str, np.ndarray]) -> tuple[np.ndarray, float] | None:
+        """The board's ``(x, y, rz)`` that best explains every target found, and the fit's RMS
+        pixel residual; ``None`` with fewer than two targets.
+
+        Beyond eq. 3–4, which takes ``(x, y)`` from the origin alone and rz from the features
+        alone: all the found pixels at once, by least squares over the forward maps
+        (:meth:`target_map`). Any two targets fix the pose (four equations, three unknowns), so
+        a board whose origin box or one feature box was missed is still found, and three
+        average each other's noise. Linear in ``(x, y, cos rz, sin rz)``: that solution starts
+        Gauss-Newton on ``(x, y, rz)``.
+        """
+        if len(found) < 2:
+            return None
+        M = np.vstack([self.target_map(n) for n in found])
+        uv = np.concatenate([np.asarray(found[n], dtype=float).reshape(2) for n in found])
+        z, _, rank, _ = np.linalg.lstsq(M[:, :4], uv - M[:, 4], rcond=None)
+        if rank < 4:
+            return None
+        x = np.array([z[0], z[1], math.atan2(z[3], z[2])])
+        for _ in range(GAUSS_NEWTON_STEPS):
+            c, sn = math.cos(x[2]), math.sin(x[2])
+            r = M[:, :4] @ [x[0], x[1], c, sn] + M[:, 4] - uv
+            J = np.column_stack([M[:, 0], M[:, 1], M[:, 3] * c - M[:, 2] * sn])
+            x = x - np.linalg.lstsq(J, r, rcond=None)[0]
+        r = M[:, :4] @ [x[0], x[1], math.cos(x[2]), math.sin(x[2])] + M[:, 4] - uv
+        return np.array([x[0], x[1], float(wrap_angle(x[2]))]), rms(r)
 
 
 def fit_feature(A: np.ndarray, placements: np.ndarray, uv: np.ndarray, what: str) -> AffineMap:

@@ -105,16 +105,18 @@ def localisation_errors(
     classes: tuple[str, ...],
     cal: EyeToHandCalibration,
     dataset: Dataset,
+    fit: str = "joint",
     min_score: float = MIN_SCORE,
 ) -> dict:
-    """Eq. 3–4 from the global detections of eye-to-hand images against the true board pose:
-    position error (mm) and rz error (deg), mean / 95th percentile / max; boards not found."""
+    """The board pose from the global detections of eye-to-hand images (``fit``: see
+    :func:`~perception.localisation.pose_from_detections`) against the true one: position
+    error (mm) and rz error (deg), mean / 95th percentile / max; boards not found."""
     by_image = dataset.samples_by_image(EYE_TO_HAND)
     if not dataset.has_truth:
         raise DetectorError(f"{dataset.root}: no ground truth to measure localisation against")
     mm, deg, missed = [], [], 0
     for image_id, dets in detections.items():
-        xyrz = pose_from_detections(best_per_class(dets, classes, min_score), cal)
+        xyrz = pose_from_detections(best_per_class(dets, classes, min_score), cal, fit)
         if xyrz is None:
             missed += 1
             continue

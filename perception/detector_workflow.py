@@ -121,8 +121,9 @@ def evaluate_on_dataset(
     home: Path, dataset_name: str, model: str | Path, split: str = "val", calibration=None
 ) -> dict:
     """Table II's figures of a detector on a split of a dataset's export; for the global
-    detector on a simulated dataset also the localisation error (eq. 3–4), with the dataset's
-    calibration or ``calibration`` (a ``calibration.json`` of the cell)."""
+    detector on a simulated dataset also the localisation error (the joint fit, and the
+    paper's eq. 3–4 as ``localisation_eq34``), with the dataset's calibration or
+    ``calibration`` (a ``calibration.json`` of the cell)."""
     detector = Detector.load(model_path(home, model))
     view = detector.cfg.view
     dataset = Dataset.load(Path(home) / "datasets" / dataset_name)
@@ -132,7 +133,6 @@ def evaluate_on_dataset(
     cal_file = Path(calibration) if calibration else dataset.root / CALIBRATION
     if view == "global" and dataset.has_truth and cal_file.exists():
         cal = Calibration.load(cal_file).eye_to_hand
-        figures["localisation"] = localisation_errors(
-            detections, detector.cfg.classes, cal, dataset
-        )
+        for key, fit in (("localisation", "joint"), ("localisation_eq34", "eq34")):
+            figures[key] = localisation_errors(detections, detector.cfg.classes, cal, dataset, fit)
     return {"model": str(model_path(home, model)), "view": view, "split": split} | figures

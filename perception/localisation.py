@@ -2,8 +2,9 @@
 
 :class:`DetectorPose` is a pose source (the shape of ``policy.deployment.PoseSource``): the
 global detector's best board, feature_1 and feature_2 boxes on the eye-to-hand image, their
-centres mapped to the robot frame by the calibration's ``rTc`` (eq. 3), and
-``X_O = [x0', y0', z_con, rx_con, ry_con, atan2(y2 − y1, x2 − x1) − baseline]`` (eq. 4).
+centres mapped to the robot frame: by the paper's eq. 3–4 (the origin's pixel through ``rTc``,
+``rz = atan2(y2 − y1, x2 − x1) − baseline``), or by default jointly, every box found through the
+calibration's forward maps at once, which needs only two of the three boxes.
 :class:`DetectorAttention` is an attention source (``policy.observation.AttentionSource``):
 the attention detector's best ROI box on the eye-in-hand image, rounded out to whole pixels as
 the oracle's box is. Both live here because perception must not import policy; they match
@@ -32,6 +33,11 @@ from workcell.workcell import Workcell
 BOARD_REACH = 0.11
 #: A detection counts for eq. 3–4 and eq. 5 at or above this confidence.
 MIN_SCORE = 0.3
+#: The global detector's classes → the calibration's targets.
+TARGET_OF = {"board": "board_origin", "feature_1": "feature_1", "feature_2": "feature_2"}
+#: RMS residual (px) of the joint fit above which the three boxes are taken to disagree; the
+#: small detector's fits on 100 semi-structured trials: median 0.7 px, max 1.8 px.
+INCONSISTENT_PX = 4.0
 
 
 def global_crop(
@@ -59,14 +65,25 @@ def camera_to_pixel(camera: CameraModel, height: float) -> Callable[[np.ndarray]
 
 
 def pose_from_detections(
-    best: dict[str, Detection], cal: EyeToHandCalibration
+    best: dict[str, Detection], cal: EyeToHandCalibration, fit: str = "joint"
 ) -> np.ndarray | None:
-    """Eq. 3–4: the board's ``(x, y, rz)`` from the centres of its three boxes, or None when
-    one of them was not found."""
-    if any(n not in best for n in ("board", "feature_1", "feature_2")):
-        return None
-    c = {n: d.centre for n, d in best.items()}
-    return cal.localise(c["board"], c["feature_1"], c["feature_2"])[0]
+    """The board's ``(x, y, rz)`` from the centres of its boxes, or None when too few were
+    found. ``fit="eq34"``: the paper's eq. 3–4, all three boxes needed. ``"joint"``: every box
+    found at once (:meth:`EyeToHandCalibration.localise_joint`), any two suffice; when the
+    three disagree by more than ``INCONSISTENT_PX`` (a distractor taken for one of them), the
+    most consistent pair is kept."""
+    c = {TARGET_OF[n]: d.centre for n, d in best.items() if n in TARGET_OF}
+    if fit == "eq34":
+        if len(c) < 3:
+            return None
+        return cal.localise(c["board_origin"], c["feature_1"], c["feature_2"])[0]
+    if fit != "joint":
+        raise ValueError(f"fit must be 'joint' or 'eq34', got {fit!r}")
+    fits = [cal.localise_joint(c)]
+    if len(c) == 3 and fits[0] is not None and fits[0][1] > INCONSISTENT_PX:
+        fits += [cal.localise_joint({n: uv for n, uv in c.items() if n != drop}) for drop in c]
+    fits = [f for f in fits if f is not None]
+    return min(fits, key=lambda f: f[1])[0] if fits else None
 
 
 @dataclass
@@ -76,6 +93,7 @@ class DetectorPose:
     detector: Detector
     calibration: EyeToHandCalibration
     min_score: float = MIN_SCORE
+    fit: str = "joint"  # or "eq34", the paper's (see pose_from_detections)
     name: str = "detector"
     #: The last image and its best box per class (for recordings and viewers).
     last: tuple[np.ndarray, dict[str, Detection]] | None = field(default=None, init=False)
@@ -88,7 +106,7 @@ class DetectorPose:
         """``(x, y, rz)`` of the board in the base frame from an eye-to-hand image."""
         best = self.detector.best_per_class(image, self.min_score)
         self.last = (image, best)
-        return pose_from_detections(best, self.calibration)
+        return pose_from_detections(best, self.calibration, self.fit)
 
     def estimate(self, cell: Workcell, spec) -> Pose | None:
         """``X_O`` (eq. 4) with the constrained part from the task spec; None if not found."""

@@ -3,6 +3,8 @@ synthetic data: exact without noise, bounded with noise, clear refusals when deg
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -18,7 +20,9 @@ from perception.calibration import (
     rms,
     wrap_angle,
 )
+from perception.detector_targets import Detection
 from perception.errors import CalibrationError
+from perception.localisation import TARGET_OF, pose_from_detections
 from workcell.cameras import CameraModel
 from workcell.spatial import Pose, rpy_to_matrix
 
@@ -27,6 +31,7 @@ DOWN = Pose(np.array([0.5, 0.0, 0.95]), np.diag([1.0, -1.0, -1.0]))
 CAMERA = CameraModel("eye_to_hand", 640, 480, 40.0, DOWN)
 ORIGIN_Z, FEATURE_Z = 0.045, 0.031
 FEATURES = {"feature_1": (-0.07, 0.03), "feature_2": (0.07, 0.03)}
+TARGETS = ("board_origin", "feature_1", "feature_2")
 
 
 def placements(n: int, seed: int = 0) -> np.ndarray:
@@ -93,6 +98,51 @@ def test_noisy_clicks_average_out_over_the_workspace() -> None:
     est = cal.localise(truth["board_origin"], truth["feature_1"], truth["feature_2"])
     assert rms(est[:, :2] - test[:, :2]) < 0.002  # m
     assert np.abs(np.degrees(wrap_angle(est[:, 2] - test[:, 2]))).max() < 2.0
+
+
+def test_joint_localisation_is_exact_from_any_two_targets() -> None:
+    p = placements(8)
+    cal = fit_eye_to_hand(p, true_pixels(p))
+    test = placements(50, seed=5)
+    truth = true_pixels(test)
+    for names in (TARGETS, *itertools.combinations(TARGETS, 2)):
+        for i, (x, y, rz) in enumerate(test):
+            est, residual = cal.localise_joint({n: truth[n][i] for n in names})
+            np.testing.assert_allclose(est[:2], [x, y], atol=1e-9)
+            assert abs(wrap_angle(est[2] - rz)) < 1e-9 and residual < 1e-6, names
+    assert cal.localise_joint({"feature_1": truth["feature_1"][0]}) is None  # one: not enough
+
+
+def test_joint_localisation_beats_eq_3_4_on_noisy_boxes() -> None:
+    """The same 1 px box-centre noise: all three pixels at once estimate (x, y) from the
+    features too (and rz from the origin, which adds little), so both errors drop below eq.
+    3-4's."""
+    p = placements(19, seed=2)
+    cal = fit_eye_to_hand(p, true_pixels(p))
+    test = placements(500, seed=6)
+    rng = np.random.default_rng(7)
+    noisy = {n: uv + rng.normal(0, 1.0, uv.shape) for n, uv in true_pixels(test).items()}
+    eq34 = cal.localise(noisy["board_origin"], noisy["feature_1"], noisy["feature_2"])
+    joint = np.array([cal.localise_joint({n: noisy[n][i] for n in TARGETS})[0]
+                      for i in range(len(test))])  # fmt: skip
+    xy = [rms(e[:, :2] - test[:, :2]) for e in (joint, eq34)]
+    rz = [rms(wrap_angle(e[:, 2] - test[:, 2])) for e in (joint, eq34)]
+    assert xy[0] < 0.8 * xy[1] and rz[0] < rz[1]  # 0.83 vs 1.30 mm, 0.84 vs 0.87°
+
+
+def test_a_box_that_disagrees_with_the_other_two_is_dropped() -> None:
+    p = placements(8)
+    cal = fit_eye_to_hand(p, true_pixels(p))
+    x, y, rz = placements(1, seed=9)[0]
+    truth = {n: uv[0] for n, uv in true_pixels(np.array([[x, y, rz]])).items()}
+    box = lambda uv: Detection(0, 0.9, (uv[0] - 5, uv[1] - 5, uv[0] + 5, uv[1] + 5))  # noqa: E731
+    best = {cls: box(truth[target]) for cls, target in TARGET_OF.items()}
+    best["feature_2"] = box(truth["feature_2"] + [40.0, -25.0])  # a distractor taken for it
+    est = pose_from_detections(best, cal)
+    np.testing.assert_allclose(est, [x, y, rz], atol=1e-9)
+    assert pose_from_detections(best, cal, "eq34")[2] != pytest.approx(rz, abs=0.05)
+    del best["board"]
+    assert pose_from_detections(best, cal, "eq34") is None  # eq. 3-4 needs all three
 
 
 def test_refinement_on_many_detections_beats_eight_clicks_and_drops_wrong_ones() -> None:
