@@ -4,7 +4,8 @@ trials, the board pose from the global detector, next to the paper's figures.
     python bench/table3.py --task peg --detector HOME/models/D-global \
         --calibration HOME/datasets/D/calibration.json --attention-detector HOME/models/D-attention
         [--methods base,b1,b2,b4,b5,ours] [--policies cm4rasse-home/policies] [--run-seed 0]
-        [--trials 100] [--seed 11] [--scene semi_structured] [--workers 2] [--out bench/results]
+        [--trials 100] [--seed 11] [--scene semi_structured] [--localisation joint|eq34]
+        [--workers 2] [--out bench/results]
 
 The residual methods (b4, b5, ours) use the trained run ``POLICIES/TASK_METHOD_sRUNSEED``; ours
 crops with the attention detector. Each method's summary is written to ``table3_TASK.json`` as
@@ -35,7 +36,8 @@ def method_config(a: argparse.Namespace, method: str) -> EvalConfig:
         extra["attention_detector"] = a.attention_detector
     return EvalConfig(task=a.task, method=method, pose_source="detector", trials=a.trials,
                       seed=a.seed, scene=a.scene, detector=a.detector,
-                      calibration=a.calibration, **extra)  # fmt: skip
+                      calibration=a.calibration, localisation=a.localisation,
+                      **extra)  # fmt: skip
 
 
 def main() -> None:
@@ -50,11 +52,13 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=100)
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--scene", default="semi_structured")
+    ap.add_argument("--localisation", choices=["joint", "eq34"], default="joint")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("bench/results"))
     a = ap.parse_args()
     a.out.mkdir(parents=True, exist_ok=True)
-    path = a.out / f"table3_{a.task}.json"
+    suffix = "" if a.localisation == "joint" else f"_{a.localisation}"
+    path = a.out / f"table3_{a.task}{suffix}.json"
     done = json.loads(path.read_text())["methods"] if path.is_file() else {}
     for method in a.methods.split(","):
         cfg = method_config(a, method)
@@ -71,7 +75,7 @@ def main() -> None:
         print(f"{method}: success {summary['success_rate']:.2f} {summary['success_ci95']} steps "
               f"{summary['steps_mean']} failures {summary['failures']}", flush=True)  # fmt: skip
     rows = table3({m: r["summary"] for m, r in done.items()}, PAPER["table3"])
-    (a.out / f"table3_{a.task}.md").write_text("\n".join(rows) + "\n")
+    (a.out / f"table3_{a.task}{suffix}.md").write_text("\n".join(rows) + "\n")
     print("\n".join(rows))
 
 

@@ -57,6 +57,7 @@ from workcell.workcell import Workcell, WorkcellConfig
 MODEL_FREE = ("base", "b1", "b2")  # the base policy alone, open-loop, spiral search
 METHODS = (*MODEL_FREE, *RESIDUAL_METHODS)
 POSE_SOURCES = ("oracle", "detector")
+LOCALISATIONS = ("joint", "eq34")
 CELLS = ("semi_structured", "classroom")
 SEATED_TOLERANCE = 0.0005  # m: ground truth, along and across the fit's axis
 
@@ -83,6 +84,9 @@ class EvalConfig:
     calibration: str | None = None  # calibration.json of the cell (pose source "detector")
     attention_detector: str | None = None  # attention detector for the residual's crop
     scene: str | None = None  # scene-variation file or built-in name (None: no variation)
+    #: How the detector's boxes become the board pose: "joint" (every box at once, two of
+    #: three suffice) or "eq34" (the paper's eq. 3-4); see perception.localisation.
+    localisation: str = "joint"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", TaskKind(self.task))
@@ -97,6 +101,8 @@ class EvalConfig:
             )
         if self.pose_source not in POSE_SOURCES:
             raise ConfigError(f"pose source must be one of {', '.join(POSE_SOURCES)}")
+        if self.localisation not in LOCALISATIONS:
+            raise ConfigError(f"localisation must be one of {', '.join(LOCALISATIONS)}")
         self.scene_file()  # a bad scene file fails here, before any worker starts
         if (self.pose_source == "detector") != bool(self.detector and self.calibration):
             raise ConfigError("pose source 'detector' needs --detector MODEL and --calibration "
@@ -274,7 +280,7 @@ def _pose_source(cfg: EvalConfig) -> PoseSource:
     from perception.localisation import DetectorPose
 
     calibration = Calibration.load(Path(cfg.calibration)).eye_to_hand
-    return DetectorPose(Detector.load(Path(cfg.detector)), calibration)
+    return DetectorPose(Detector.load(Path(cfg.detector)), calibration, fit=cfg.localisation)
 
 
 _WORKER: dict = {}  # per worker process: its cell, spec, slots and config, built once

@@ -103,6 +103,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         calibration=str(args.calibration) if args.calibration else None,
         attention_detector=_model(args, args.attention_detector),
         scene=args.scene,
+        localisation=args.localisation,
     )
     result = evaluate(cfg, workers=args.workers, progress=_progress(args.progress))
     if args.json:
@@ -365,6 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--detector", default=None, help="global detector (name in HOME/models)")
     s.add_argument("--calibration", type=Path, default=None, help="the cell's calibration.json")
     s.add_argument("--attention-detector", default=None, help="attention detector for the crop")
+    s.add_argument("--localisation", choices=["joint", "eq34"], default="joint",
+                   help="board pose from every box at once, or the paper's eq. 3-4")  # fmt: skip
     s.add_argument("--scene", default=None, help="scene-variation file, or semi_structured|clean")
     s.add_argument("--error-mm", type=float, default=0.0, help="injected goal error (mm)")
     s.add_argument("--trials", type=int, default=100)

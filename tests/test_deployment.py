@@ -14,6 +14,7 @@ from policy.skill_graph import Outcome
 from policy.task_spec import load_builtin
 from policy.teaching import teach_builtin
 from server.cli import main
+from workcell.errors import ConfigError
 from workcell.spatial import Pose
 from workcell.task_geometry import TaskKind
 
@@ -107,6 +108,8 @@ def test_evaluate_command_writes_trials_and_summary(tmp_path, capsys) -> None:
     assert bad.value.code == 2
     assert main(["evaluate", "--task", "peg", "--pose-source", "detector"]) == 1
     assert "needs --detector" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="localisation must be one of joint, eq34"):
+        EvalConfig(task="peg", localisation="centroid")
 
 
 def test_ground_truth_needs_the_object_on_the_fit_axis(setup) -> None:
