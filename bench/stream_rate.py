@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import json
 import socket
 import subprocess
@@ -30,12 +29,11 @@ from pathlib import Path
 
 import msgspec
 import numpy as np
-import uvicorn
 import viser
 import websockets
 import zstandard
 
-from server.app import create_app
+from server.app import create_app, serving
 from server.jobs import JobRunner
 from server.live_view import LiveView
 from workcell.task_geometry import TaskKind
@@ -102,24 +100,6 @@ def training_job(home: Path) -> subprocess.Popen:
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
-@contextlib.contextmanager
-def dashboard(view: LiveView):
-    """The dashboard app on a loopback port, in this process as ``serve`` runs it; its URL."""
-    app = create_app(JobRunner(Path(tempfile.mkdtemp(prefix="cm4rasse-jobs-"))),
-                     viser_port=view.server.get_port())  # fmt: skip
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=free_port(),
-                                           log_level="warning"))  # fmt: skip
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    while not server.started:  # uvicorn sets this once it listens
-        thread.join(0.05)
-    try:
-        yield f"127.0.0.1:{server.config.port}"
-    finally:
-        server.should_exit = True
-        thread.join(10)
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=30.0)
@@ -133,7 +113,7 @@ def main() -> None:
     port = free_port()
     with (
         LiveView(port=port, task=TaskKind.PEG, record_dir=home / "recordings") as view,
-        dashboard(view) as app,
+        serving(create_app(JobRunner(home), viser_port=view.server.get_port())) as app,
     ):
         while view.last is None:
             time.sleep(0.05)  # waiting for the simulation process to send its first frame
@@ -143,7 +123,7 @@ def main() -> None:
         busy.start()
         sim0, wall0 = view.last.t, time.monotonic()
         image_uuid = view.cameras.eye_in_hand._impl.uuid
-        url = f"ws://127.0.0.1:{port}" if a.direct else f"ws://{app}/viser/live"
+        url = f"ws://127.0.0.1:{port}" if a.direct else f"{app.replace('http', 'ws')}/viser/live"
         times = asyncio.run(watch(url, a.seconds, image_uuid))
         rtf = (view.last.t - sim0) / (time.monotonic() - wall0)
         stop.set()

@@ -8,6 +8,9 @@ views, which the app relays from loopback (:mod:`server.viser_proxy`).
 
 from __future__ import annotations
 
+import contextlib
+import threading
+from collections.abc import Iterator
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Annotated
@@ -172,3 +175,24 @@ def create_app(
     if WEB_ASSETS.is_dir():
         app.mount("/", StaticFiles(directory=WEB_ASSETS, html=True), name="web")
     return app
+
+
+@contextlib.contextmanager
+def serving(app: FastAPI, host: str = "127.0.0.1") -> Iterator[str]:
+    """``app`` served by uvicorn on a port the OS picks, on a thread of this process (for
+    benchmarks and tests; ``cm4rasse serve`` runs uvicorn itself); yields its base URL."""
+    import uvicorn
+
+    server = uvicorn.Server(uvicorn.Config(app, host=host, port=0, log_level="warning"))
+    thread = threading.Thread(target=server.run, name="uvicorn", daemon=True)
+    thread.start()
+    while not server.started:  # uvicorn sets this once it listens
+        thread.join(0.05)
+        if not thread.is_alive():
+            raise RuntimeError("uvicorn stopped before it listened")
+    port = server.servers[0].sockets[0].getsockname()[1]
+    try:
+        yield f"http://{host}:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(10)

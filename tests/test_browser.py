@@ -6,21 +6,18 @@ $CM4RASSE_SCREENSHOTS (default: the test's tmp dir)."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import threading
 import urllib.request
 from pathlib import Path
 
 import numpy as np
 import pytest
-import uvicorn
 import viser
 from conftest import free_port
 
 from recordings import iter_messages
-from server.app import create_app
+from server.app import create_app, serving
 from server.jobs import JobRunner
 from server.live_view import LiveView
 
@@ -36,22 +33,6 @@ FLAGS = [
 @pytest.fixture(scope="module")
 def home(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("home")
-
-
-@contextlib.contextmanager
-def serving(app):
-    """``app`` served by uvicorn on a loopback port; its URL."""
-    port = free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    while not server.started:  # uvicorn sets this once it listens
-        thread.join(0.05)
-    try:
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        server.should_exit = True
-        thread.join(10)
 
 
 @pytest.fixture(scope="module")
