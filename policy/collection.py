@@ -53,7 +53,7 @@ from perception.collection import (
     snap,
 )
 from perception.dataset import Dataset, Sample
-from policy.deployment import SafetyLimits, force_monitor
+from policy.deployment import SafetyLimits, force_monitor, physics_monitor
 from policy.pick_place import Grip, GuardedDescent, MotionConfig, Move, Tare, held_monitor, raised
 from policy.skill_graph import Check, Outcome, SkillGraph
 from policy.task_spec import TaskSpec, load_builtin
@@ -214,7 +214,7 @@ def placement_graph(ctx: CollectionContext, plan: CollectionPlan, i: int) -> Ski
             Snap(f"eye_in_hand{j}", EYE_IN_HAND, sid, board, placement),
         ]
     nodes.append(Move("home", lambda c: home, lift=APPROACH))
-    return SkillGraph(nodes, monitors=[force_monitor, held_monitor])
+    return SkillGraph(nodes, monitors=[physics_monitor, force_monitor, held_monitor])
 
 
 def collection_cell(task, cfg: CollectionConfig) -> Workcell:

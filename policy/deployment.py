@@ -248,12 +248,22 @@ def slip_monitor(ctx: TrialContext) -> None:
         )
 
 
+def physics_monitor(ctx: TrialContext) -> None:
+    """Ends a trial whose simulation diverged: it would go on from MuJoCo's reset state."""
+    if ctx.cell.diverged():
+        raise Abort(Outcome.DIVERGED, "the simulation diverged and MuJoCo reset its state")
+
+
+#: Checked after every policy step, by the skill graph and the training environment alike.
+MONITORS = (physics_monitor, force_monitor, slip_monitor)
+
+
 def deployment_graph(limits: SafetyLimits, n4: ContactRich | None = None) -> SkillGraph:
     """Eq. A-1 with the deployment node bodies and the safety monitors; ``n4`` replaces the
     contact-rich node (a baseline's)."""
     n4 = n4 or ContactRich(limits.cr_steps)
     nodes = [GlobalPerception(), Plan(), ContactFree(limits.cf_steps), n4]
-    return SkillGraph(nodes, monitors=[force_monitor, slip_monitor])
+    return SkillGraph(nodes, monitors=list(MONITORS))
 
 
 def deploy(

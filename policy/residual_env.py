@@ -26,6 +26,7 @@ import numpy as np
 
 from policy.coarse_planner import PlannerConfig
 from policy.deployment import (
+    MONITORS,
     ContactFree,
     ContactRich,
     GlobalPerception,
@@ -34,9 +35,7 @@ from policy.deployment import (
     Plan,
     SafetyLimits,
     TrialContext,
-    force_monitor,
     seated_condition,
-    slip_monitor,
 )
 from policy.observation import AttentionSource, ObservationConfig, Observer
 from policy.reward import PAPER_WEIGHTS, RewardWeights, reward
@@ -119,7 +118,7 @@ class InsertionEnv(gym.Env):
         if recorder is not None:  # the cell's state at the policy rate: enough to replay
             every = self.cell.cfg.ticks_per_policy_step
             self.cell.observers.append(CellTelemetry(recorder, every, clock=lambda _: self.clock))
-        self._monitors = [force_monitor, slip_monitor]
+        self._monitors = list(MONITORS)
         self._approach = SkillGraph(
             [GlobalPerception(), Plan(), ContactFree(self.limits.cf_steps)], self._monitors
         )

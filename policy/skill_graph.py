@@ -29,6 +29,7 @@ class Outcome(StrEnum):
     SLIP = "slip"
     OUT_OF_WORKSPACE = "out_of_workspace"
     BLOCKED = "blocked"  # a guarded move felt contact well before it was expected
+    DIVERGED = "physics_diverged"  # MuJoCo found NaN/Inf in the state and reset it
 
 
 @dataclass(frozen=True)

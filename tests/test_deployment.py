@@ -96,6 +96,17 @@ def test_board_outside_the_workspace_aborts_at_global_perception(setup) -> None:
     assert [e.kind for e in events] == ["enter", "abort", "end"] and r.steps["n3_contact_free"] == 0
 
 
+def test_a_diverged_simulation_ends_the_trial_instead_of_going_on_from_a_reset(setup) -> None:
+    cell, spec, _ = setup
+    cell.reset()
+    cell.data.qvel[0] = np.inf  # MuJoCo warns at the next step and resets the whole state
+    ctx = TrialContext(cell, spec, OraclePose(), NoResidual(), PlannerConfig(), SafetyLimits())
+    r = deploy(ctx)
+    assert r.outcome == Outcome.DIVERGED and cell.diverged()
+    cell.reset()
+    assert not cell.diverged()
+
+
 def test_evaluate_command_writes_trials_and_summary(tmp_path, capsys) -> None:
     out = tmp_path / "eval.json"
     argv = ["evaluate", "--task", "peg", "--trials", "2", "--seed", "3", "--json", str(out)]

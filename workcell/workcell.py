@@ -29,6 +29,13 @@ TickObserver = Callable[["Workcell", Setpoint], None]
 #: Tool pointing straight down (TCP z along −world z), fingers closing along world x (TCP y).
 TOOL_DOWN = rpy_to_matrix(np.pi, 0.0, np.pi / 2)
 
+#: MuJoCo's warnings for a state it had to reset (mj_checkPos / mj_checkVel / mj_checkAcc).
+DIVERGENCE_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)
+
 
 @dataclass(frozen=True)
 class GraspConfig:
@@ -353,6 +360,12 @@ class Workcell:
         """Take the object's present pose in the hand as the grasp :meth:`slip` measures from:
         at reset, and after the robot has put the object down and grasped it again."""
         self._grasp_ref = self.tcp_pose().inverse() @ self.object_pose()
+
+    def diverged(self) -> bool:
+        """Whether the physics blew up since the last reset: MuJoCo then warns (NaN, Inf or a
+        huge value in qpos, qvel or qacc) and resets the state itself, so what follows would
+        no longer be the trial that was running."""
+        return any(self.data.warning[w].number > 0 for w in DIVERGENCE_WARNINGS)
 
     def slip(self) -> SlipState:
         """Object motion in the hand since the grasp was referenced; whether both fingers
