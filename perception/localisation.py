@@ -38,6 +38,8 @@ TARGET_OF = {"board": "board_origin", "feature_1": "feature_1", "feature_2": "fe
 #: RMS residual (px) of the joint fit above which the three boxes are taken to disagree; the
 #: small detector's fits on 100 semi-structured trials: median 0.7 px, max 1.8 px.
 INCONSISTENT_PX = 4.0
+#: A second pair fitting this well makes the choice between two poses a guess.
+AMBIGUOUS_PX = 1.0
 
 
 def global_crop(
@@ -69,9 +71,11 @@ def pose_from_detections(
 ) -> np.ndarray | None:
     """The board's ``(x, y, rz)`` from the centres of its boxes, or None when too few were
     found. ``fit="eq34"``: the paper's eq. 3–4, all three boxes needed. ``"joint"``: every box
-    found at once (:meth:`EyeToHandCalibration.localise_joint`), any two suffice; when the
-    three disagree by more than ``INCONSISTENT_PX`` (a distractor taken for one of them), the
-    most consistent pair is kept."""
+    found at once (:meth:`EyeToHandCalibration.localise_joint`), any two suffice. A fit whose
+    boxes disagree by more than ``INCONSISTENT_PX`` is not a pose: of three boxes (a distractor
+    taken for one), the one consistent pair is kept; two that disagree, or two pairs that each
+    fit (a pair has one redundant equation, so a distractor can fit by chance), give None:
+    "not found" is safe, a wrong pose is not."""
     c = {TARGET_OF[n]: d.centre for n, d in best.items() if n in TARGET_OF}
     if fit == "eq34":
         if len(c) < 3:
@@ -79,11 +83,18 @@ def pose_from_detections(
         return cal.localise(c["board_origin"], c["feature_1"], c["feature_2"])[0]
     if fit != "joint":
         raise ValueError(f"fit must be 'joint' or 'eq34', got {fit!r}")
-    fits = [cal.localise_joint(c)]
-    if len(c) == 3 and fits[0] is not None and fits[0][1] > INCONSISTENT_PX:
-        fits += [cal.localise_joint({n: uv for n, uv in c.items() if n != drop}) for drop in c]
-    fits = [f for f in fits if f is not None]
-    return min(fits, key=lambda f: f[1])[0] if fits else None
+    fit = cal.localise_joint(c)
+    if fit is None or fit[1] <= INCONSISTENT_PX:
+        return None if fit is None else fit[0]
+    if len(c) < 3:  # two boxes that disagree: no way to tell which is wrong
+        return None
+    pairs = [cal.localise_joint({n: uv for n, uv in c.items() if n != drop}) for drop in c]
+    pairs = sorted((f for f in pairs if f is not None), key=lambda f: f[1])
+    if not pairs or pairs[0][1] > INCONSISTENT_PX:
+        return None
+    if len(pairs) > 1 and pairs[1][1] <= AMBIGUOUS_PX:  # two pairs, two poses: refuse to guess
+        return None
+    return pairs[0][0]
 
 
 @dataclass

@@ -143,6 +143,7 @@ def test_a_box_that_disagrees_with_the_other_two_is_dropped() -> None:
     assert pose_from_detections(best, cal, "eq34")[2] != pytest.approx(rz, abs=0.05)
     del best["board"]
     assert pose_from_detections(best, cal, "eq34") is None  # eq. 3-4 needs all three
+    assert pose_from_detections(best, cal) is None  # two that disagree: not a pose
 
 
 def test_refinement_on_many_detections_beats_eight_clicks_and_drops_wrong_ones() -> None:
