@@ -123,7 +123,8 @@ def main() -> None:
         busy.start()
         sim0, wall0 = view.last.t, time.monotonic()
         image_uuid = view.cameras.eye_in_hand._impl.uuid
-        url = f"ws://127.0.0.1:{port}" if a.direct else f"{app.replace('http', 'ws')}/viser/live"
+        direct = f"ws://127.0.0.1:{view.server.get_port()}"
+        url = direct if a.direct else f"{app.replace('http', 'ws')}/viser/live"
         times = asyncio.run(watch(url, a.seconds, image_uuid))
         rtf = (view.last.t - sim0) / (time.monotonic() - wall0)
         stop.set()

@@ -19,6 +19,7 @@ from fastapi import Body, Depends, FastAPI, Header, HTTPException
 from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 
+from server.auth import token_matches
 from server.jobs import JobConflict, JobRunner, NotAJobFile, UnknownJob
 from server.labelling_api import labelling_routes
 from server.recording_list import BadRecordingPath, NoSuchRecording, list_recordings, recording_path
@@ -61,7 +62,7 @@ def create_app(
     )
 
     def authorised(x_cm4rasse_token: str | None = Header(default=None)) -> None:
-        if token is not None and x_cm4rasse_token != token:
+        if not token_matches(x_cm4rasse_token, token):
             raise HTTPException(401, "missing or wrong X-Cm4rasse-Token header")
 
     @app.middleware("http")

@@ -12,9 +12,9 @@ cookie that the page's websocket carries) or as ``?token=`` on the websocket its
 from __future__ import annotations
 
 import contextlib
-import secrets
 from collections.abc import Callable
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import anyio
 import viser
@@ -23,14 +23,18 @@ from fastapi import APIRouter, HTTPException, Request, WebSocket
 from fastapi.responses import HTMLResponse
 from starlette.websockets import WebSocketDisconnect
 
+from server.auth import cookie_value, token_matches
 from server.schemas import ErrorMessage
 
 #: viser's stock client, one self-contained HTML file in the installed package.
 CLIENT_PAGE = Path(viser.__file__).parent / "client" / "build" / "index.html"
+PAGE_HTML = CLIENT_PAGE.read_bytes()
 COOKIE = "cm4rasse_token"
 MAX_MESSAGE = 50 * 1024 * 1024  # bytes: viser's own limit on its websocket
 #: websocket close codes (RFC 6455): policy violation, try again later.
 WS_POLICY, WS_TRY_AGAIN = 1008, 1013
+#: Close codes a close frame must not carry (RFC 6455 §7.4.1); "going away" stands in.
+UNSENDABLE = (None, 1005, 1006, 1015)
 #: what either side raises once the other has gone: the relay then ends.
 CLOSED = (websockets.ConnectionClosed, WebSocketDisconnect, RuntimeError, OSError)
 
@@ -38,36 +42,41 @@ CLOSED = (websockets.ConnectionClosed, WebSocketDisconnect, RuntimeError, OSErro
 def viser_routes(token: str | None, upstreams: dict[str, Callable[[], int | None]]) -> APIRouter:
     """Page and relay for each ``name → port()`` (``None``: nothing served there now)."""
     router = APIRouter(tags=["3d views"])
-
-    def allowed(given: str | None) -> bool:
-        return token is None or (given is not None and secrets.compare_digest(given, token))
-
     for name, port in upstreams.items():
-        _add_view(router, name, port, allowed, token)
+        _add_view(router, name, port, token)
     return router
 
 
-def _add_view(router: APIRouter, name: str, port: Callable[[], int | None], allowed, token) -> None:
-    @router.get(
-        f"/viser/{name}/", summary=f"the {name} 3D view (viser's page)",
-        responses={200: {"content": {"text/html": {"schema": {"type": "string"}}}},
-                   401: {"model": ErrorMessage}, 404: {"model": ErrorMessage}},
-    )  # fmt: skip
+def _add_view(router: APIRouter, name: str, port: Callable[[], int | None], token) -> None:
+    def cookie_ok(value: str | None) -> bool:
+        return token is None or (value is not None and token_matches(value, cookie_value(token)))
+
     def page(request: Request) -> HTMLResponse:
         given = request.query_params.get("token")
-        if not allowed(given or request.cookies.get(COOKIE)):
+        if not (token_matches(given, token) or cookie_ok(request.cookies.get(COOKIE))):
             raise HTTPException(401, "open the 3D view with ?token=… (the dashboard's token)")
         if port() is None:
             raise HTTPException(404, f"no {name} 3D view is open")
-        response = HTMLResponse(CLIENT_PAGE.read_text())
+        response = HTMLResponse(PAGE_HTML)
         if token is not None and given is not None:
-            response.set_cookie(COOKIE, given, httponly=True, samesite="strict", path="/viser")
+            response.set_cookie(COOKIE, cookie_value(token), httponly=True, samesite="strict",
+                                path="/viser")  # fmt: skip
         return response
+
+    for path in (f"/viser/{name}/", f"/viser/{name}"):  # the websocket's URL is the page's too
+        router.get(
+            path, summary=f"the {name} 3D view (viser's page)", include_in_schema=path[-1] == "/",
+            responses={200: {"content": {"text/html": {"schema": {"type": "string"}}}},
+                       401: {"model": ErrorMessage}, 404: {"model": ErrorMessage}},
+        )(page)  # fmt: skip
 
     @router.websocket(f"/viser/{name}")
     async def relay(ws: WebSocket) -> None:
-        if not allowed(ws.query_params.get("token") or ws.cookies.get(COOKIE)):
-            await ws.close(WS_POLICY, "missing or wrong token")
+        given = ws.query_params.get("token")
+        if not _same_origin(ws) or not (
+            token_matches(given, token) or cookie_ok(ws.cookies.get(COOKIE))
+        ):
+            await ws.close(WS_POLICY, "missing or wrong token, or a page of another origin")
             return
         upstream = port()
         if upstream is None:
@@ -76,8 +85,15 @@ def _add_view(router: APIRouter, name: str, port: Callable[[], int | None], allo
         await _relay(ws, upstream)
 
 
+def _same_origin(ws: WebSocket) -> bool:
+    """A browser names the page that opens a websocket; other clients send no Origin."""
+    origin = ws.headers.get("origin")
+    return origin is None or urlsplit(origin).netloc == ws.headers.get("host")
+
+
 async def _relay(ws: WebSocket, port: int) -> None:
-    """Relay every message both ways until either side closes (then both are closed)."""
+    """Relay every message both ways until either side closes; then close the other side with
+    the closing side's code (viser's 1002 "version mismatch" reaches the browser)."""
     protocols = ws.scope.get("subprotocols") or None
     try:
         upstream = await websockets.connect(
@@ -98,14 +114,20 @@ async def _relay(ws: WebSocket, port: int) -> None:
                             await ws.send_bytes(message)
                         else:
                             await ws.send_text(message)
-                    await ws.close()
                 both.cancel_scope.cancel()
 
             async def up() -> None:
                 with contextlib.suppress(*CLOSED):
                     while (message := await ws.receive())["type"] != "websocket.disconnect":
-                        await upstream.send(message.get("bytes") or message.get("text") or b"")
+                        if message.get("bytes") is not None:
+                            await upstream.send(message["bytes"])
+                        else:
+                            await upstream.send(message.get("text") or "")
                 both.cancel_scope.cancel()
 
             both.start_soon(down)
             both.start_soon(up)
+    code = upstream.close_code
+    code, reason = (code, upstream.close_reason) if code not in UNSENDABLE else (1001, "")
+    with contextlib.suppress(*CLOSED):  # the browser may be gone already
+        await ws.close(code, reason or "")

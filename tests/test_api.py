@@ -316,12 +316,19 @@ def test_the_3d_views_are_relayed_behind_the_token(tmp_path) -> None:
             assert refused.value.code == 1008
             assert client.get("/viser/live/").status_code == 401
             assert client.get("/viser/live/?token=wrong").status_code == 401
+            assert client.get("/viser/live/?token=%C3%A9").status_code == 401  # not a 500
             r = client.get("/viser/live/?token=s3cret")
             assert r.status_code == 200 and "<title>Viser</title>" in r.text
-            assert "cm4rasse_token" in client.cookies  # the page's websocket carries it
+            assert "s3cret" not in client.cookies["cm4rasse_token"]  # a digest of it
             with client.websocket_connect("/viser/live", subprotocols=protocol) as ws:
-                assert ws.accepted_subprotocol == protocol[0]
+                assert ws.accepted_subprotocol == protocol[0]  # the cookie let it in
                 assert len(ws.receive_bytes()) > 0  # viser's first message, relayed
+            elsewhere = {"origin": "http://127.0.0.1:9999"}  # a page of another port
+            with pytest.raises(WebSocketDisconnect) as refused:
+                with client.websocket_connect("/viser/live", protocol, headers=elsewhere):
+                    pass
+            assert refused.value.code == 1008
+            assert client.get("/viser/live").status_code == 200  # the websocket's URL too
             assert client.get("/viser/replay/").status_code == 404  # no replay open
     finally:
         live.stop()
