@@ -32,7 +32,7 @@ from policy.deployment import (
     planner_uncertainty,
 )
 from policy.observation import OracleAttention
-from policy.skill_graph import Event
+from policy.skill_graph import Event, Outcome
 from policy.task_spec import load_builtin
 from policy.teaching import Teacher
 from policy.telemetry import event_logger, log_line, model_versions
@@ -114,6 +114,7 @@ class SimLoop:
         self.teacher, self.message = Teacher(self.cell), ""
         self.hold = self.jog_target = None
         self.recorder, self.time_before_reset = None, 0.0
+        self._cell_time, self._divergence_seen = 0.0, False  # the clock before MuJoCo resets
         if self.record_dir is not None:
             stamp = time.strftime("%Y%m%d-%H%M%S")
             self.recorder = McapRecorder(Path(self.record_dir) / f"live-{task}-{stamp}.mcap")
@@ -126,7 +127,7 @@ class SimLoop:
             })  # fmt: skip
             telemetry = CellTelemetry(self.recorder, every=4, clock=lambda _: self.session_time)
             self.cell.observers.append(telemetry)
-        self.cell.observers.append(self._on_tick)
+        self.cell.observers.insert(0, self._on_tick)  # first: a divergence is noted before logging
         self._resync()
         self._frame_pace, self._image_pace = Pacer(STREAM_HZ), Pacer(IMAGE_HZ)
 
@@ -138,6 +139,17 @@ class SimLoop:
     def _reset_cell(self, board_xyrz: tuple[float, float, float] | None = None) -> None:
         self.time_before_reset += self.cell.time
         self.cell.reset(board_xyrz)
+        self._divergence_seen = False
+
+    def _note_divergence(self) -> None:
+        """MuJoCo reset a diverged state itself, its clock too: keep the session's clock going
+        and say so. A trial then ends as physics_diverged; the loop resets the cell after it."""
+        if self._divergence_seen:
+            return
+        self._divergence_seen = True
+        self.time_before_reset += self._cell_time
+        self._resync()
+        self._log("the simulation diverged (NaN/Inf in the state); MuJoCo reset it")
 
     def _log(self, message: str) -> None:
         if self.recorder is not None:
@@ -156,6 +168,9 @@ class SimLoop:
                     time.sleep(1.0 / STREAM_HZ)  # idle while paused: frame pacing only
                     self._resync()
                     continue
+                if self.cell.diverged():  # idle (jogging, holding): start the cell afresh
+                    self._reset_cell()
+                    self._resync()
                 self.cell.step(Setpoint(self._hold_pose()), ticks=12)
         finally:
             self.cell.close()
@@ -164,6 +179,9 @@ class SimLoop:
 
     def _on_tick(self, cell: Workcell, _sp: Setpoint) -> None:
         """After every controller tick: commands, pausing, real-time pacing, frames."""
+        if cell.diverged():
+            self._note_divergence()
+        self._cell_time = cell.time
         self._drain(in_tick=True)
         if self.step_budget > 0:
             self.step_budget -= 1
@@ -293,6 +311,9 @@ class SimLoop:
             n4 = ContactRich(limits.cr_steps, base=getattr(residual, "base", True))
             result = deploy(ctx, subscribers=subscribers, n4=n4)
             self.outcome = str(result.outcome) + (f" ({result.reason})" if result.reason else "")
+            if result.outcome is Outcome.DIVERGED:
+                self._reset_cell()
+                self._resync()
         except _Interrupt:
             self.outcome = "aborted by user"
         finally:

@@ -105,6 +105,35 @@ def test_replay_scrubs_to_the_recorded_state(tmp_path) -> None:
         s.bind(("127.0.0.1", port))
 
 
+def test_a_diverged_simulation_is_reset_and_the_session_clock_runs_on(tmp_path) -> None:
+    commands, frames = queue.Queue(), queue.Queue()
+    loop = SimLoop(commands, frames, "peg", speed=20.0, record_dir=tmp_path)
+    ticks = []
+
+    def blow_up(cell, _sp) -> None:  # in the loop's thread, as the physics would
+        ticks.append(cell.time)
+        if len(ticks) == 60:
+            cell.data.qvel[0] = np.inf  # MuJoCo warns at the next step and resets the state
+
+    loop.cell.observers.append(blow_up)
+    thread = threading.Thread(target=loop.run, daemon=True)
+    thread.start()
+    try:
+        seen = [next_frame(frames, lambda f: True)]
+        while seen[-1].t < 2.0:  # well past the divergence at tick 60 (0.5 s)
+            seen.append(next_frame(frames, lambda f: True))
+    finally:
+        commands.put(command("stop"))
+        thread.join(timeout=30)
+    assert min(ticks[60:]) < 0.1  # MuJoCo did restart its clock
+    assert np.all(np.diff([f.t for f in seen]) >= 0) and not loop.cell.diverged()
+    (path,) = tmp_path.glob("*.mcap")
+    times = [m.time for m in iter_messages(path, {"/state"})]
+    assert np.all(np.diff(times) > 0)  # the session's clock never ran back
+    lines = [m.message["message"] for m in iter_messages(path, {"/log"})]
+    assert any("diverged" in line for line in lines)
+
+
 def test_teaching_jogs_the_tool_records_key_poses_and_saves_a_spec(tmp_path) -> None:
     commands, frames = queue.Queue(), queue.Queue()
     loop = SimLoop(commands, frames, "peg", speed=20.0, tasks_dir=tmp_path)
