@@ -9,6 +9,7 @@ oracle and no residual here; the detector and the SAC residual plug into the sam
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -72,6 +73,10 @@ class SafetyLimits:
     max_torque: float = 4.0  # N·m about the TCP
     max_slip: float = 0.005  # m of object motion in the hand
     cf_steps: int = 60  # policy steps (5 Hz) allowed for n3
+    #: c1 takes an estimate this far outside S_uncon (m, rad) as a board at its edge, within
+    #: the detector's error (p95 4.1 mm, 1.0°): without it, 4 of 100 semi-structured boards,
+    #: all inside, were refused for an rz estimate 0.1–0.6° beyond the limit.
+    workspace_margin: tuple[float, float] = (0.005, math.radians(1.0))
     cr_steps: int = 120  # policy steps allowed for n4 (the paper's episode length)
 
 
@@ -110,7 +115,7 @@ class GlobalPerception:
             raise Abort(Outcome.OUT_OF_WORKSPACE, "board not found")
         xyzrpy = ctx.X_O.to_xyzrpy()
         x, y, rz = xyzrpy[0], xyzrpy[1], xyzrpy[5]
-        inside = ctx.spec.s_uncon.contains(x, y, rz)
+        inside = ctx.spec.s_uncon.contains(x, y, rz, ctx.limits.workspace_margin)
         values = {"x": float(x), "y": float(y), "rz": float(rz), "X_O": xyzrpy.tolist()}
         if not inside:
             raise Abort(Outcome.OUT_OF_WORKSPACE, "board outside S_uncon", values)

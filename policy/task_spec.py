@@ -42,8 +42,8 @@ class Range:
     def centre(self) -> float:
         return (self.lo + self.hi) / 2.0
 
-    def contains(self, v: float) -> bool:
-        return self.lo <= v <= self.hi
+    def contains(self, v: float, margin: float = 0.0) -> bool:
+        return self.lo - margin <= v <= self.hi + margin
 
     def sample(self, rng: np.random.Generator) -> float:
         return float(rng.uniform(self.lo, self.hi))
@@ -57,8 +57,10 @@ class Unconstrained:
     y: Range
     rz: Range
 
-    def contains(self, x: float, y: float, rz: float) -> bool:
-        return self.x.contains(x) and self.y.contains(y) and self.rz.contains(rz)
+    def contains(self, x: float, y: float, rz: float, margin: tuple[float, float] = (0, 0)) -> bool:
+        """Whether ``(x, y, rz)`` lies in S_uncon grown by ``margin = (m, rad)``."""
+        m, a = margin
+        return self.x.contains(x, m) and self.y.contains(y, m) and self.rz.contains(rz, a)
 
     @property
     def bounds(self) -> tuple[tuple[float, float], ...]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -94,6 +95,19 @@ def test_board_outside_the_workspace_aborts_at_global_perception(setup) -> None:
     r = deploy(ctx, subscribers=[events.append])
     assert r.outcome == Outcome.OUT_OF_WORKSPACE
     assert [e.kind for e in events] == ["enter", "abort", "end"] and r.steps["n3_contact_free"] == 0
+
+
+def test_an_estimate_just_past_the_workspace_edge_is_a_board_at_the_edge(setup) -> None:
+    """c1 allows the detector's error: 0.5° beyond the rz limit is a board at the limit."""
+    cell, spec, _ = setup
+    events = []
+    cell.reset((spec.s_uncon.x.centre, 0.0, spec.s_uncon.rz.hi + math.radians(0.5)))
+    ctx = TrialContext(cell, spec, OraclePose(), NoResidual(), PlannerConfig(), SafetyLimits())
+    deploy(ctx, subscribers=[events.append])
+    assert [e.node for e in events if e.kind == "enter"][:2] == ["n1_global_perception", "n2_plan"]
+    strict = SafetyLimits(workspace_margin=(0.0, 0.0))
+    ctx = TrialContext(cell, spec, OraclePose(), NoResidual(), PlannerConfig(), strict)
+    assert deploy(ctx).outcome == Outcome.OUT_OF_WORKSPACE
 
 
 def test_a_diverged_simulation_ends_the_trial_instead_of_going_on_from_a_reset(setup) -> None:
