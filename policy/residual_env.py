@@ -18,7 +18,7 @@ in ``S_uncon``. ``base=False`` removes the base policy's motion (the paper's bas
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import gymnasium as gym
@@ -46,7 +46,7 @@ from recordings import Recorder
 from workcell.errors import ConfigError
 from workcell.scene import EYE_IN_HAND, BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
-from workcell.telemetry import CellTelemetry
+from workcell.telemetry import CellTelemetry, SessionClock
 from workcell.workcell import Workcell, WorkcellConfig
 
 #: The six axes of a wrench, in ``F_d``'s order.
@@ -56,6 +56,8 @@ WRENCH_AXES = ("x", "y", "z", "rx", "ry", "rz")
 #: episode, 0.5 mm error or 3 mm (``bench/residual_actions.py``): three more dimensions to
 #: explore that an axisymmetric peg does not need; the compliance controller keeps it aligned.
 FORCE_AXES = ("x", "y", "z")
+#: Approaches to the bottleneck tried in ``reset`` when the simulation diverges on the way.
+APPROACH_TRIES = 3
 
 
 def axis_indices(axes: tuple[str, ...]) -> list[int]:
@@ -107,11 +109,11 @@ class InsertionEnv(gym.Env):
     ) -> None:
         self.cfg = cfg or EnvConfig(**kwargs)
         self.recorder = recorder  # residual actions and rewards, on the session clock
-        self.session_time = 0.0  # sim time of all earlier episodes (the recording's clock)
         self.observer = Observer(self.cfg.observation, attention)
         self.spec_task = load_builtin(self.cfg.task)
         mode = BoardMode.FIXTURED if self.cfg.mode == "classroom" else BoardMode.FREE
         self.cell = Workcell(WorkcellConfig(scene=SceneConfig(task=self.cfg.task, board_mode=mode)))
+        self.session = SessionClock(self.cell)  # the recording's clock, over all episodes
         self.limits = SafetyLimits(cr_steps=self.cfg.max_steps)
         self.observation_space = self.observer.space()
         self.action_space = gym.spaces.Box(-1.0, 1.0, (len(self.cfg.axes),), np.float32)
@@ -133,23 +135,19 @@ class InsertionEnv(gym.Env):
         rng = self.np_random
         spec = self.spec_task
         E_r = float((options or {}).get("E_r", self.cfg.E_r))
-        self.session_time += self.cell.time  # the reset below sets the cell's clock to 0
-        if self.cfg.mode == "classroom":
-            self.cell.reset()
-        else:
-            self.cell.reset(spec.s_uncon.sample(rng))
-        offset = np.append(rng.uniform(-E_r, E_r, size=2), 0.0)
-        self.ctx = TrialContext(
-            self.cell,
-            spec,
-            OraclePose(),
-            _ActionResidual(self),
-            PlannerConfig(),
-            self.limits,
-            offset,
-            pose_uncertainty=E_r,
-        )
-        run = self._approach.run(self.ctx, clock=lambda: self.cell.time)
+        for _ in range(APPROACH_TRIES):  # a diverged simulation is tried again, afresh
+            self.session.before_reset()
+            if self.cfg.mode == "classroom":
+                self.cell.reset()
+            else:
+                self.cell.reset(spec.s_uncon.sample(rng))
+            offset = np.append(rng.uniform(-E_r, E_r, size=2), 0.0)
+            self.ctx = TrialContext(self.cell, spec, OraclePose(), _ActionResidual(self),
+                                    PlannerConfig(), self.limits, offset,
+                                    pose_uncertainty=E_r)  # fmt: skip
+            run = self._approach.run(self.ctx, clock=lambda: self.cell.time)
+            if run.outcome is not Outcome.DIVERGED:
+                break
         if run.outcome is not Outcome.SUCCESS:
             raise RuntimeError(f"could not reach the bottleneck: {run.outcome} ({run.reason})")
         self._n4.enter(self.ctx)
@@ -173,6 +171,8 @@ class InsertionEnv(gym.Env):
         seated = aborted is None and seated_condition(X, F, plan, spec).holds
         X_g_true = spec.in_base("goal", OraclePose().estimate(cell, spec))
         r = reward(X, X_g_true, plan.W, F, spec.F_max, seated, self.cfg.weights)
+        if aborted is Outcome.DIVERGED:  # MuJoCo's reset state says nothing of this action
+            r = replace(r, guide=0.0, force=0.0, total=0.0)
         terminated = seated or aborted is not None
         truncated = not terminated and self.steps >= self.cfg.max_steps
         info = {
@@ -187,7 +187,7 @@ class InsertionEnv(gym.Env):
     @property
     def clock(self) -> float:
         """Sim time since the first episode began: monotonic across resets."""
-        return self.session_time + self.cell.time
+        return self.session.now()
 
     def _record(self, r) -> None:
         t, F_max = self.clock, self.ctx.spec.F_max

@@ -43,7 +43,7 @@ from workcell.errors import ConfigError
 from workcell.probes import depth_below_entry
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, BoardMode, SceneConfig
 from workcell.spatial import Pose
-from workcell.telemetry import CellTelemetry
+from workcell.telemetry import CellTelemetry, SessionClock
 from workcell.workcell import Workcell, WorkcellConfig
 
 IMMEDIATE = ("pause", "resume", "step", "speed", "stop", "images")
@@ -113,8 +113,8 @@ class SimLoop:
         self.estimate, self.plan = None, None
         self.teacher, self.message = Teacher(self.cell), ""
         self.hold = self.jog_target = None
-        self.recorder, self.time_before_reset = None, 0.0
-        self._cell_time, self._divergence_seen = 0.0, False  # the clock before MuJoCo resets
+        self.recorder, self.clock = None, SessionClock(self.cell)
+        self._divergence_seen = False
         if self.record_dir is not None:
             stamp = time.strftime("%Y%m%d-%H%M%S")
             self.recorder = McapRecorder(Path(self.record_dir) / f"live-{task}-{stamp}.mcap")
@@ -127,29 +127,27 @@ class SimLoop:
             })  # fmt: skip
             telemetry = CellTelemetry(self.recorder, every=4, clock=lambda _: self.session_time)
             self.cell.observers.append(telemetry)
-        self.cell.observers.insert(0, self._on_tick)  # first: a divergence is noted before logging
+        self.cell.observers.insert(1, self._on_tick)  # after the clock, before the telemetry
         self._resync()
         self._frame_pace, self._image_pace = Pacer(STREAM_HZ), Pacer(IMAGE_HZ)
 
     @property
     def session_time(self) -> float:
         """The recording's clock: sim time since the task was loaded, across cell resets."""
-        return self.time_before_reset + self.cell.time
+        return self.clock.now()
 
     def _reset_cell(self, board_xyrz: tuple[float, float, float] | None = None) -> None:
-        self.time_before_reset += self.cell.time
+        self.clock.before_reset()
         self.cell.reset(board_xyrz)
         self._divergence_seen = False
 
     def _note_divergence(self) -> None:
-        """MuJoCo reset a diverged state itself, its clock too: keep the session's clock going
-        and say so. A trial then ends as physics_diverged; the loop resets the cell after it."""
-        if self._divergence_seen:
-            return
-        self._divergence_seen = True
-        self.time_before_reset += self._cell_time
-        self._resync()
-        self._log("the simulation diverged (NaN/Inf in the state); MuJoCo reset it")
+        """MuJoCo reset a diverged state itself, its clock too (the session clock runs on):
+        say so once. A trial then ends as physics_diverged; the loop resets the cell after."""
+        if not self._divergence_seen:
+            self._divergence_seen = True
+            self._resync()
+            self._log("the simulation diverged (NaN/Inf in the state); MuJoCo reset it")
 
     def _log(self, message: str) -> None:
         if self.recorder is not None:
@@ -181,7 +179,6 @@ class SimLoop:
         """After every controller tick: commands, pausing, real-time pacing, frames."""
         if cell.diverged():
             self._note_divergence()
-        self._cell_time = cell.time
         self._drain(in_tick=True)
         if self.step_budget > 0:
             self.step_budget -= 1
@@ -305,7 +302,7 @@ class SimLoop:
         )  # fmt: skip
         subscribers = [lambda e: self._on_event(e, ctx)]
         if self.recorder is not None:
-            subscribers.append(event_logger(self.recorder, lambda: self.time_before_reset))
+            subscribers.append(event_logger(self.recorder, lambda: self.clock.offset))
         self.node, self.in_trial = "starting", True
         try:
             n4 = ContactRich(limits.cr_steps, base=getattr(residual, "base", True))

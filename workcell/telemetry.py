@@ -60,6 +60,30 @@ def jpeg_image(t: float, frame: str, rgb: np.ndarray, quality: int = 85) -> dict
     }
 
 
+class SessionClock:
+    """Sim time over a whole session of one cell, whose own clock restarts at 0 on every
+    reset and when MuJoCo resets a diverged state by itself. A tick observer: put it first in
+    ``Workcell.observers``; call :meth:`before_reset` just before each ``cell.reset``."""
+
+    def __init__(self, cell: Workcell) -> None:
+        self.cell, self.offset = cell, 0.0
+        self._last, self._diverged = 0.0, False
+        cell.observers.insert(0, self)
+
+    def __call__(self, cell: Workcell, _sp: Setpoint) -> None:
+        if cell.diverged() and not self._diverged:  # MuJoCo restarted the cell's clock
+            self._diverged = True
+            self.offset += self._last
+        self._last = cell.time
+
+    def before_reset(self) -> None:
+        self.offset += self.cell.time
+        self._last, self._diverged = 0.0, False
+
+    def now(self) -> float:
+        return self.offset + self.cell.time
+
+
 class CellTelemetry:
     """Observer for ``Workcell.observers``: logs the cell every ``every``-th controller tick
     (4: 30 Hz, the rate viewers stream at; 1: all 120 Hz, four times the cost)."""
