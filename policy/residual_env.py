@@ -18,7 +18,7 @@ in ``S_uncon``. ``base=False`` removes the base policy's motion (the paper's bas
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -38,7 +38,7 @@ from policy.deployment import (
     seated_condition,
 )
 from policy.observation import AttentionSource, ObservationConfig, Observer
-from policy.reward import PAPER_WEIGHTS, RewardWeights, reward
+from policy.reward import PAPER_WEIGHTS, RewardTerms, RewardWeights, reward
 from policy.skill_graph import Abort, Outcome, SkillGraph
 from policy.task_spec import load_builtin
 from policy.telemetry import log_residual, log_scalars
@@ -154,7 +154,8 @@ class InsertionEnv(gym.Env):
         self.observer.reset()
         self._action = np.zeros(6)
         self.steps = 0
-        return self._observation(), {"E_r": E_r, "goal_offset": offset.tolist()}
+        self._last_obs = self._observation()  # what a diverged step hands back again
+        return self._last_obs, {"E_r": E_r, "goal_offset": offset.tolist()}
 
     def step(self, action: np.ndarray):
         self._action = full_action(action, self.cfg.axes)
@@ -166,13 +167,15 @@ class InsertionEnv(gym.Env):
                 monitor(self.ctx)
         except Abort as a:
             aborted = a.outcome
-        cell, plan, spec = self.cell, self.ctx.plan, self.ctx.spec
-        X, F = cell.tcp_pose(), cell.wrench()
-        seated = aborted is None and seated_condition(X, F, plan, spec).holds
-        X_g_true = spec.in_base("goal", OraclePose().estimate(cell, spec))
-        r = reward(X, X_g_true, plan.W, F, spec.F_max, seated, self.cfg.weights)
         if aborted is Outcome.DIVERGED:  # MuJoCo's reset state says nothing of this action
-            r = replace(r, guide=0.0, force=0.0, total=0.0)
+            r, seated = RewardTerms(0.0, 0.0, 0.0, 0.0, True), False
+        else:
+            cell, plan, spec = self.cell, self.ctx.plan, self.ctx.spec
+            X, F = cell.tcp_pose(), cell.wrench()
+            seated = aborted is None and seated_condition(X, F, plan, spec).holds
+            X_g_true = spec.in_base("goal", OraclePose().estimate(cell, spec))
+            r = reward(X, X_g_true, plan.W, F, spec.F_max, seated, self.cfg.weights)
+            self._last_obs = self._observation()
         terminated = seated or aborted is not None
         truncated = not terminated and self.steps >= self.cfg.max_steps
         info = {
@@ -182,7 +185,7 @@ class InsertionEnv(gym.Env):
         }
         if self.recorder is not None:
             self._record(r)
-        return self._observation(), float(r.total), terminated, truncated, info
+        return self._last_obs, float(r.total), terminated, truncated, info
 
     @property
     def clock(self) -> float:

@@ -353,7 +353,7 @@ class SimLoop:
             plan=self.plan,
             stack=self.perception.describe(self.task),
         )
-        if self.images and self._image_pace.due(now):
+        if self.images and not self.cell.diverged() and self._image_pace.due(now):
             self._add_images(frame)
         try:
             self.frames.put_nowait(frame)

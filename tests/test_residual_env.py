@@ -46,6 +46,18 @@ def test_large_goal_error_is_truncated_without_success(env) -> None:
     assert truncated and not info["is_success"]
 
 
+def test_a_diverged_step_ends_the_episode_scored_zero_and_the_clock_runs_on(env) -> None:
+    env.reset(seed=3)
+    env.step(np.zeros(3, np.float32))
+    before = env.clock
+    env.cell.data.qvel[0] = np.inf  # MuJoCo warns at the next step and resets the state
+    _, r, terminated, _, info = env.step(np.zeros(3, np.float32))
+    assert terminated and info["abort"] == "physics_diverged" and r == 0.0
+    assert env.clock > before  # though the cell's own clock restarted at 0
+    env.reset(seed=4)
+    assert not env.cell.diverged() and env.clock > before
+
+
 def test_registered_ids() -> None:
     register()
     assert (

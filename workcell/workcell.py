@@ -278,7 +278,10 @@ class Workcell:
             for _ in range(n):
                 mujoco.mj_step(self.model, self.data)
                 acc += self.data.sensordata
-            self._raw_wrench = self._read_raw(acc / n)
+            # A substep that diverged (MuJoCo then resets the state) leaves NaN in the sum:
+            # the reading of the reset state stands in, so no NaN reaches a policy or a plot.
+            finite = np.isfinite(acc).all()
+            self._raw_wrench = self._read_raw(acc / n if finite else None)
             for observer in self.observers:
                 observer(self, sp)
 
