@@ -86,11 +86,11 @@ class Setpoint:
     def __post_init__(self) -> None:
         object.__setattr__(self, "F_d", _vec6(self.F_d, "F_d"))
         object.__setattr__(self, "K", _vec6(self.K, "K"))
-        if np.any(self.K < 0):
+        if (self.K < 0).any():  # the method: np.any's dispatch costs more on 6 numbers
             raise ConfigError("stiffness K must be non-negative")
         if self.B is not None:
             object.__setattr__(self, "B", _vec6(self.B, "B"))
-            if np.any(self.B <= 0):
+            if (self.B <= 0).any():
                 raise ConfigError("damping B must be positive")
 
 
@@ -119,7 +119,7 @@ def admittance_update(
 def damped_pinv_solve(J: np.ndarray, v: np.ndarray, damping: float) -> np.ndarray:
     """Damped least squares ``q̇ = Jᵀ (J Jᵀ + λ² I)⁻¹ v``: a ``J⁻¹`` bounded at singularities."""
     JJt = J @ J.T
-    JJt[np.diag_indices_from(JJt)] += damping**2
+    JJt.flat[:: len(JJt) + 1] += damping**2  # the diagonal (half the cost of diag_indices)
     return J.T @ np.linalg.solve(JJt, v)
 
 

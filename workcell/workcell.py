@@ -399,15 +399,9 @@ class Workcell:
 
     def _touches_both_pads(self, held: int | None = None) -> bool:
         held = self._object_body if held is None else held
-        touched = set()
-        body = self.model.geom_bodyid
-        for c in self.data.contact[: self.data.ncon]:
-            b1, b2 = body[c.geom1], body[c.geom2]
-            if held in (b1, b2):
-                other = b2 if b1 == held else b1
-                if other in self._pad_bodies:
-                    touched.add(other)
-        return touched == self._pad_bodies
+        bodies = self.model.geom_bodyid[self.data.contact.geom[: self.data.ncon]]  # (ncon, 2)
+        with_held = bodies[(bodies == held).any(axis=1)]
+        return self._pad_bodies <= set(with_held.ravel().tolist())
 
     # ------------------------------------------------------------------ cameras
     def camera(self, name: str) -> CameraModel:
