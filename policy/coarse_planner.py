@@ -12,6 +12,7 @@ force once the object bottoms out. Everything here is pure math on poses and arr
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -27,9 +28,10 @@ def min_jerk(s: float) -> float:
     return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
 
 
-def interpolate(a: Pose, b: Pose, s: float) -> Pose:
-    """Straight line in position, geodesic in orientation, at fraction ``s``."""
-    e = a.error_to(b)
+def interpolate(a: Pose, b: Pose, s: float, e: np.ndarray | None = None) -> Pose:
+    """Straight line in position, geodesic in orientation, at fraction ``s``; ``e`` is
+    ``a.error_to(b)`` if the caller has it."""
+    e = a.error_to(b) if e is None else e
     return Pose(a.p + s * e[:3], rotvec_to_matrix(s * e[3:]) @ a.R)
 
 
@@ -41,8 +43,13 @@ class Segment:
     goal: Pose
     duration: float
 
+    @cached_property
+    def error(self) -> np.ndarray:
+        """``start.error_to(goal)``, once per segment rather than once per 120 Hz tick."""
+        return self.start.error_to(self.goal)
+
     def at(self, t: float) -> Pose:
-        return interpolate(self.start, self.goal, min_jerk(t / self.duration))
+        return interpolate(self.start, self.goal, min_jerk(t / self.duration), self.error)
 
 
 @dataclass(frozen=True)
