@@ -155,12 +155,18 @@ def vary_scene(cell: Workcell, variator: Variator, scene: SceneFile, cfg: EvalCo
     cell.image_filter = (lambda image: camera_noise(image, sigma, rng)) if sigma > 0 else None
 
 
-def ground_truth_seated(cell: Workcell) -> bool:
-    """The simulator's verdict: the object's frame at the true seat (depth and axis), in hand."""
+def seat_offset(cell: Workcell) -> tuple[float, float]:
+    """Where the object's frame is from the true seat (m): along the fit's axis (positive: short
+    of it) and across it."""
     _, seat = cell.fit_frames()
     d = seat.inverse().apply(cell.object_pose().p)  # in the seat frame: z along the fit's axis
-    on_axis = float(np.hypot(d[0], d[1])) <= SEATED_TOLERANCE
-    return bool(abs(d[2]) <= SEATED_TOLERANCE and on_axis and cell.slip().in_hand)
+    return float(d[2]), float(np.hypot(d[0], d[1]))
+
+
+def ground_truth_seated(cell: Workcell) -> bool:
+    """The simulator's verdict: the object's frame at the true seat (depth and axis), in hand."""
+    along, across = seat_offset(cell)
+    return bool(max(abs(along), across) <= SEATED_TOLERANCE and cell.slip().in_hand)
 
 
 def run_trial(
@@ -215,7 +221,11 @@ def run_trial(
     outcome, reason = str(result.outcome), result.reason
     success = result.outcome == "success" and ground_truth_seated(cell)
     if result.outcome == "success" and not success:
-        outcome, reason = "false_success", "c4 held but the object is not seated"
+        along, across = seat_offset(cell)
+        outcome = "false_success"
+        reason = (f"c4 held but the object is {1000 * along:+.2f} mm along the axis from the "
+                  f"seat, {1000 * across:.2f} mm off it; {1000 * cell.slip().offset:.2f} mm "
+                  "moved in the hand")  # fmt: skip
     return TrialResult(
         index=i,
         success=success,
