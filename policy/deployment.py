@@ -96,6 +96,7 @@ class TrialContext:
     plan: CoarsePlan | None = None
     node_t0: float = 0.0
     peak_force: float = 0.0
+    last_depth: float | None = None  # c4's depth error at the previous step of n4
 
 
 # ---------------------------------------------------------------------- node bodies
@@ -202,7 +203,7 @@ class ContactRich:
         self.base = base
 
     def enter(self, ctx: TrialContext) -> None:
-        ctx.node_t0 = ctx.cell.time
+        ctx.node_t0, ctx.last_depth = ctx.cell.time, None
         ctx.residual.reset()
 
     def step(self, ctx: TrialContext) -> None:
@@ -216,20 +217,43 @@ class ContactRich:
         ctx.cell.step_policy(setpoint)
 
     def condition(self, ctx: TrialContext) -> Check:
-        return seated_condition(ctx.cell.tcp_pose(), ctx.cell.wrench(), ctx.plan, ctx.spec)
+        check = seated_condition(
+            ctx.cell.tcp_pose(), ctx.cell.wrench(), ctx.plan, ctx.spec, ctx.last_depth
+        )
+        ctx.last_depth = check.values["depth_error"]
+        return check
 
 
-def seated_condition(X: Pose, F: np.ndarray, plan: CoarsePlan, spec: TaskSpec) -> Check:
+#: c4's settle test (m per policy step): the tool moved less than this along the axis since
+#: the previous step. Friction while the peg still slides in lifts F_z past F_z^max within
+#: 1 mm of the goal: without the test, 6 of 100 trials (classroom, 10 mm) ended 0.5–1.0 mm
+#: short of the seat; one more step of pushing seated each of the two looked at.
+SETTLED = 0.0001
+#: Pressing with this × F_z^max needs no settling: a stiff open-loop push (baseline 1) bottoms
+#: out and passes the force limit within one step, while sliding friction stays near F_z^max.
+FIRM = 2.0
+
+
+def seated_condition(
+    X: Pose, F: np.ndarray, plan: CoarsePlan, spec: TaskSpec, last_depth: float | None = None
+) -> Check:
     """c4 as a pure function: along the approach axis within E_th of the goal, laterally inside
-    the exploration space, and pressing with more than F_z^max."""
+    the exploration space, pressing with more than F_z^max (the paper's three), and, beyond the
+    paper, pressing firmly (``FIRM``) or settled: ``last_depth`` (the previous step's
+    ``depth_error``; None on the first step of n4) within ``SETTLED`` of this one."""
     axis = plan.X_g.R[:, 2]
     d = X.p - plan.X_g.p
     along = float(axis @ d)
     lateral = float(np.linalg.norm(d - along * axis))
+    settled = last_depth is not None and abs(along - last_depth) <= SETTLED
     holds = (
-        abs(along) <= spec.E_th[0] and lateral <= float(np.max(plan.W[:2])) and F[2] > spec.fz_seat
+        abs(along) <= spec.E_th[0]
+        and lateral <= float(np.max(plan.W[:2]))
+        and F[2] > spec.fz_seat
+        and (settled or F[2] > FIRM * spec.fz_seat)
     )
-    return Check(holds, {"depth_error": along, "lateral": lateral, "F_z": float(F[2])})
+    values = {"depth_error": along, "lateral": lateral, "F_z": float(F[2]), "settled": settled}
+    return Check(holds, values)
 
 
 # ---------------------------------------------------------------------- safety monitors

@@ -172,7 +172,9 @@ class InsertionEnv(gym.Env):
         else:
             cell, plan, spec = self.cell, self.ctx.plan, self.ctx.spec
             X, F = cell.tcp_pose(), cell.wrench()
-            seated = aborted is None and seated_condition(X, F, plan, spec).holds
+            c4 = seated_condition(X, F, plan, spec, self.ctx.last_depth)
+            self.ctx.last_depth = c4.values["depth_error"]
+            seated = aborted is None and c4.holds
             X_g_true = spec.in_base("goal", OraclePose().estimate(cell, spec))
             r = reward(X, X_g_true, plan.W, F, spec.F_max, seated, self.cfg.weights)
             self._last_obs = self._observation()

@@ -68,18 +68,23 @@ def test_plan_reaches_the_bottleneck_from_above_and_presses_past_the_goal() -> N
     assert peak == pytest.approx(cfg.cr_speed, rel=0.01)
 
 
-def test_c4_needs_depth_lateral_window_and_force() -> None:
+def test_c4_needs_depth_lateral_window_force_and_a_settled_tool() -> None:
     spec = load_builtin(TaskKind.PEG)
     X_m = Pose(np.array([0.5, 0.0, 0.08]), DOWN)
     X_g = Pose(np.array([0.5, 0.0, 0.055]), DOWN)
     plan = plan_coarse_operation(X_m, X_m, X_g, spec.E_r, spec.F_max, spec.fz_seat, PlannerConfig())
     F = np.array([0, 0, 6.0, 0, 0, 0])
-    assert seated_condition(X_g, F, plan, spec).holds
-    assert not seated_condition(X_g, F * 0.5, plan, spec).holds  # not pressing hard enough
+    assert seated_condition(X_g, F, plan, spec, last_depth=0.00005).holds
+    assert not seated_condition(X_g, F * 0.5, plan, spec, 0.0).holds  # not pressing hard enough
     above = Pose(X_g.p + [0, 0, 0.002], X_g.R)
-    assert not seated_condition(above, F, plan, spec).holds  # 2 mm short of the goal depth
+    assert not seated_condition(above, F, plan, spec, 0.002).holds  # 2 mm short of the goal
     aside = Pose(X_g.p + [0.003, 0, 0], X_g.R)
-    assert not seated_condition(aside, F, plan, spec).holds  # outside the exploration space
+    assert not seated_condition(aside, F, plan, spec, 0.0).holds  # outside the exploration space
+    # Still sliding in (friction lifts F_z within 1 mm of the goal): 0.6 mm since the last step.
+    sliding = Pose(X_g.p + [0, 0, -0.0006], X_g.R)  # along the approach axis, which points down
+    assert not seated_condition(X_g, F, plan, spec, last_depth=-0.0006).holds
+    assert not seated_condition(sliding, F, plan, spec).holds  # n4's first step: no history
+    assert seated_condition(X_g, 2.5 * F, plan, spec).holds  # pressing firmly: no need to wait
 
 
 class FakeNode:
