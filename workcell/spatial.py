@@ -8,7 +8,6 @@ eq. 1 multiplies by the rotational stiffness.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import mujoco
@@ -29,16 +28,13 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula: rotation by ``|w|`` about ``w / |w|`` (through MuJoCo's axis-angle
-    quaternion: half the cost of numpy's, on the 120 Hz path)."""
+    """Rodrigues' formula: rotation by ``|w|`` about ``w / |w|``."""
     w = np.asarray(w, dtype=float)
-    theta = math.sqrt(float(w @ w))
+    theta = float(np.linalg.norm(w))
     if theta < 1e-12:
         return np.eye(3) + skew(w)
-    q, R = np.empty(4), np.empty(9)
-    mujoco.mju_axisAngle2Quat(q, w / theta, theta)
-    mujoco.mju_quat2Mat(R, q)
-    return R.reshape(3, 3)
+    k = skew(w / theta)
+    return np.eye(3) + np.sin(theta) * k + (1.0 - np.cos(theta)) * (k @ k)
 
 
 def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
