@@ -113,8 +113,8 @@ class SimLoop:
         self.estimate, self.plan = None, None
         self.teacher, self.message = Teacher(self.cell), ""
         self.hold = self.jog_target = None
-        self.recorder, self.clock = None, SessionClock(self.cell)
-        self._divergence_seen = False
+        self.recorder = None
+        self.clock = SessionClock(self.cell, on_divergence=self._note_divergence)
         if self.record_dir is not None:
             stamp = time.strftime("%Y%m%d-%H%M%S")
             self.recorder = McapRecorder(Path(self.record_dir) / f"live-{task}-{stamp}.mcap")
@@ -139,15 +139,12 @@ class SimLoop:
     def _reset_cell(self, board_xyrz: tuple[float, float, float] | None = None) -> None:
         self.clock.before_reset()
         self.cell.reset(board_xyrz)
-        self._divergence_seen = False
 
     def _note_divergence(self) -> None:
         """MuJoCo reset a diverged state itself, its clock too (the session clock runs on):
-        say so once. A trial then ends as physics_diverged; the loop resets the cell after."""
-        if not self._divergence_seen:
-            self._divergence_seen = True
-            self._resync()
-            self._log("the simulation diverged (NaN/Inf in the state); MuJoCo reset it")
+        say so. A trial then ends as physics_diverged; the loop resets the cell after it."""
+        self._resync()
+        self._log("the simulation diverged (NaN/Inf in the state); MuJoCo reset it")
 
     def _log(self, message: str) -> None:
         if self.recorder is not None:
@@ -166,7 +163,7 @@ class SimLoop:
                     time.sleep(1.0 / STREAM_HZ)  # idle while paused: frame pacing only
                     self._resync()
                     continue
-                if self.cell.diverged():  # idle (jogging, holding): start the cell afresh
+                if self.clock.diverged:  # idle (jogging, holding): start the cell afresh
                     self._reset_cell()
                     self._resync()
                 self.cell.step(Setpoint(self._hold_pose()), ticks=12)
@@ -177,8 +174,6 @@ class SimLoop:
 
     def _on_tick(self, cell: Workcell, _sp: Setpoint) -> None:
         """After every controller tick: commands, pausing, real-time pacing, frames."""
-        if cell.diverged():
-            self._note_divergence()
         self._drain(in_tick=True)
         if self.step_budget > 0:
             self.step_budget -= 1
@@ -353,7 +348,7 @@ class SimLoop:
             plan=self.plan,
             stack=self.perception.describe(self.task),
         )
-        if self.images and not self.cell.diverged() and self._image_pace.due(now):
+        if self.images and not self.clock.diverged and self._image_pace.due(now):
             self._add_images(frame)
         try:
             self.frames.put_nowait(frame)

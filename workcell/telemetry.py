@@ -65,20 +65,22 @@ class SessionClock:
     reset and when MuJoCo resets a diverged state by itself. A tick observer: put it first in
     ``Workcell.observers``; call :meth:`before_reset` just before each ``cell.reset``."""
 
-    def __init__(self, cell: Workcell) -> None:
-        self.cell, self.offset = cell, 0.0
-        self._last, self._diverged = 0.0, False
+    def __init__(self, cell: Workcell, on_divergence: Callable[[], None] | None = None) -> None:
+        self.cell, self.offset, self.on_divergence = cell, 0.0, on_divergence
+        self._last, self.diverged = 0.0, False  # diverged: since the last reset
         cell.observers.insert(0, self)
 
     def __call__(self, cell: Workcell, _sp: Setpoint) -> None:
-        if cell.diverged() and not self._diverged:  # MuJoCo restarted the cell's clock
-            self._diverged = True
+        if not self.diverged and cell.diverged():  # MuJoCo restarted the cell's clock
+            self.diverged = True
             self.offset += self._last
+            if self.on_divergence is not None:
+                self.on_divergence()
         self._last = cell.time
 
     def before_reset(self) -> None:
         self.offset += self.cell.time
-        self._last, self._diverged = 0.0, False
+        self._last, self.diverged = 0.0, False
 
     def now(self) -> float:
         return self.offset + self.cell.time
