@@ -24,6 +24,9 @@ from server.live_view import LiveView
 pytestmark = pytest.mark.slow
 
 CHROMIUM = "/usr/bin/chromium"
+#: the viser page in headless Chromium (software WebGL) shows its first GUI 1.5-5 s after
+#: "Connected" on an idle box and 7-9 s with both cores busy, as on CI: wait up to 30 s.
+VIEW_MS = 30000
 FLAGS = [
     "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
     "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -66,8 +69,8 @@ def test_3d_view_connects_through_the_dashboard_relay(dashboard, page, tmp_path)
     url, view = dashboard
     page.goto(url)
     page.click("text=3D view of the live workcell")  # /viser/live/, relayed from loopback
-    page.get_by_text("Connected").wait_for(timeout=30000)
-    page.get_by_text("cm4rasse workcell").wait_for(timeout=10000)
+    page.get_by_text("Connected").wait_for(timeout=VIEW_MS)
+    page.get_by_text("cm4rasse workcell").wait_for(timeout=VIEW_MS)
     page.screenshot(path=shots(tmp_path) / "viser_live_view.png")
 
 
@@ -80,8 +83,8 @@ def test_with_a_token_the_3d_view_opens_only_from_a_page_that_has_it(page, tmp_p
             assert page.goto(f"{url}/viser/live/").status == 401
             page.goto(f"{url}/?token=s3cret")  # once: the tab keeps it
             page.click("text=3D view of the live workcell")
-            page.get_by_text("Connected").wait_for(timeout=30000)
-            page.get_by_text("a token-guarded view").wait_for(timeout=10000)
+            page.get_by_text("Connected").wait_for(timeout=VIEW_MS)
+            page.get_by_text("a token-guarded view").wait_for(timeout=VIEW_MS)
             page.screenshot(path=shots(tmp_path) / "viser_with_token.png")
     finally:
         live.stop()
