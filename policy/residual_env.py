@@ -35,7 +35,6 @@ from policy.deployment import (
     Plan,
     SafetyLimits,
     TrialContext,
-    seated_condition,
 )
 from policy.observation import AttentionSource, ObservationConfig, Observer
 from policy.reward import PAPER_WEIGHTS, RewardTerms, RewardWeights, reward
@@ -172,9 +171,7 @@ class InsertionEnv(gym.Env):
         else:
             cell, plan, spec = self.cell, self.ctx.plan, self.ctx.spec
             X, F = cell.tcp_pose(), cell.wrench()
-            c4 = seated_condition(X, F, plan, spec, self.ctx.last_depth)
-            self.ctx.last_depth = c4.values["depth_error"]
-            seated = aborted is None and c4.holds
+            seated = aborted is None and self._n4.condition(self.ctx).holds
             X_g_true = spec.in_base("goal", OraclePose().estimate(cell, spec))
             r = reward(X, X_g_true, plan.W, F, spec.F_max, seated, self.cfg.weights)
             self._last_obs = self._observation()
