@@ -26,7 +26,7 @@ from workcell.spatial import (
     rotvec_to_matrix,
 )
 from workcell.task_geometry import Box, FitGeometry, bore, chamfer_boxes, ring_boxes
-from workcell.wrench import Payload, WrenchZero, payload_reading, shift_to_point
+from workcell.wrench import Payload, WrenchZero, payload_reading
 
 vec3 = st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3).map(np.array)
 
@@ -176,15 +176,32 @@ def test_payload_is_cancelled_at_any_orientation(w, mass, com) -> None:
     R0, R1 = rotvec_to_matrix(w), rotvec_to_matrix(w[::-1])
     bias = np.array([0.3, -0.2, 0.1, 0.01, 0.0, -0.02])
     zero = WrenchZero.tare(payload_reading(payload, R0) + bias, payload, R0)
+    p = np.array([0.1, 0.2, 0.3])
     np.testing.assert_allclose(
-        zero.external(payload_reading(payload, R1) + bias, R1), 0.0, atol=1e-9
+        zero.external_at(payload_reading(payload, R1) + bias, R1, p, p), 0.0, atol=1e-9
     )
 
 
-def test_shift_to_point_moves_the_moment() -> None:
-    w = np.array([0.0, 0.0, -10.0, 0.0, 0.0, 0.0])  # 10 N down at the sensor
-    out = shift_to_point(w, np.eye(3), np.array([0.1, 0.0, 0.0]), np.zeros(3))
+def test_the_moment_is_taken_about_the_point() -> None:
+    no_payload = WrenchZero(Payload(0.0, np.zeros(3)), np.zeros(6))
+    raw = np.array([0.0, 0.0, 10.0, 0.0, 0.0, 0.0])  # the reading of 10 N pushing down
+    out = no_payload.external_at(raw, np.eye(3), np.array([0.1, 0.0, 0.0]), np.zeros(3))
     np.testing.assert_allclose(out, [0, 0, -10.0, 0, 1.0, 0])
+
+
+@given(vec3, vec3, st.floats(0.1, 3.0), vec3, vec3)
+@settings(max_examples=50)
+def test_external_wrench_is_the_negated_change_rotated_and_shifted(w, raw_f, mass, com, d):
+    """The scalar form equals the vector equations it writes out."""
+    payload, R = Payload(mass, com * 0.05), rotvec_to_matrix(w)
+    zero = WrenchZero(payload, np.array([0.3, -0.2, 0.1, 0.01, 0.0, -0.02]))
+    raw = np.concatenate([raw_f, raw_f[::-1] * 0.1])
+    site = -(raw - payload_reading(payload, R) - zero.offset)
+    f = R @ site[:3]
+    tau = R @ site[3:] + np.cross(d * 0.1, f)
+    p_point = np.array([0.4, 0.1, 0.3])
+    out = zero.external_at(raw, R, p_point + d * 0.1, p_point)
+    np.testing.assert_allclose(out, np.concatenate([f, tau]), atol=1e-9)
 
 
 def test_pose_toward_is_rate_limited_and_reaches_the_target() -> None:

@@ -21,7 +21,7 @@ from workcell.errors import ConfigError
 from workcell.kinematics import site_jacobian, site_pose, solve_ik
 from workcell.spatial import Pose, rpy_to_matrix
 from workcell.task_geometry import TaskKind
-from workcell.wrench import Payload, WrenchZero, shift_to_point
+from workcell.wrench import Payload, WrenchZero
 
 SetpointSource = Setpoint | Callable[[float], Setpoint]
 TickObserver = Callable[["Workcell", Setpoint], None]
@@ -301,6 +301,11 @@ class Workcell:
         """True pose of the board frame O (the simulator's ground truth)."""
         return site_pose(self.data, self._board_site)
 
+    def frame_sites(self) -> dict[str, int]:
+        """The site ids behind :meth:`tcp_pose`, :meth:`object_pose` and :meth:`board_pose`,
+        for a caller that reads many frames at once (a recording at 120 Hz)."""
+        return {"tcp": self._tcp, "object": self._object_site, "board": self._board_site}
+
     def fit_frames(self) -> tuple[Pose, Pose]:
         """True entry and seat frames of the fit (where the object frame is at the entrance and
         when fully inserted), oriented like the board."""
@@ -356,8 +361,9 @@ class Workcell:
     def wrench(self) -> np.ndarray:
         """``F``: external wrench on the tool, base frame, moment about the TCP (zeroed)."""
         R = self.data.site_xmat[self._ft].reshape(3, 3)
-        ext = self._zero.external(self._raw_wrench, R)
-        return shift_to_point(ext, R, self.data.site_xpos[self._ft], self.data.site_xpos[self._tcp])
+        return self._zero.external_at(
+            self._raw_wrench, R, self.data.site_xpos[self._ft], self.data.site_xpos[self._tcp]
+        )
 
     def reference_grasp(self) -> None:
         """Take the object's present pose in the hand as the grasp :meth:`slip` measures from:

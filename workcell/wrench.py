@@ -35,15 +35,6 @@ def payload_reading(payload: Payload, R_sensor: np.ndarray) -> np.ndarray:
     return np.concatenate([f, cross3(payload.com, f)])
 
 
-def shift_to_point(
-    wrench: np.ndarray, R_sensor: np.ndarray, p_sensor: np.ndarray, p_point: np.ndarray
-) -> np.ndarray:
-    """Express a site-frame wrench in the base frame, with the moment taken about ``p_point``."""
-    f = R_sensor @ wrench[:3]
-    tau = R_sensor @ wrench[3:] + cross3(p_sensor - p_point, f)
-    return np.concatenate([f, tau])
-
-
 @dataclass
 class WrenchZero:
     """Tare state: the residual reading (site frame) after the payload model was taken out."""
@@ -56,6 +47,28 @@ class WrenchZero:
         """Zero the sensor now (free space, at rest); what the payload model misses goes here."""
         return WrenchZero(payload, raw - payload_reading(payload, R_sensor))
 
-    def external(self, raw: np.ndarray, R_sensor: np.ndarray) -> np.ndarray:
-        """External wrench on the tool in the site frame: the reading's change, negated."""
-        return -(raw - payload_reading(self.payload, R_sensor) - self.offset)
+    def external_at(
+        self, raw: np.ndarray, R_sensor: np.ndarray, p_sensor: np.ndarray, p_point: np.ndarray
+    ) -> np.ndarray:
+        """The external wrench on the tool in the base frame, moment about ``p_point``.
+
+        In the site frame it is the reading's change, negated: ``w = −(raw − r_p(R) − offset)``
+        with the payload's reading ``r_p = [f_p; c × f_p]``, ``f_p = −Rᵀ m g``
+        (:func:`payload_reading`). In the base frame ``f = R w_f`` and
+        ``τ = R w_τ + (p_sensor − p_point) × f``. Written out in scalars: for 3-vectors numpy's
+        cost per call dominates (10 µs against 2.3 µs), and this runs at every 120 Hz tick.
+        """
+        r = R_sensor.ravel().tolist()  # row-major
+        mg = -self.payload.mass * GRAVITY[2]
+        fx, fy, fz = mg * r[6], mg * r[7], mg * r[8]  # f_p = −Rᵀ m g, g along −z
+        cx, cy, cz = self.payload.com.tolist()
+        o, w = self.offset.tolist(), raw.tolist()
+        e = (fx + o[0] - w[0], fy + o[1] - w[1], fz + o[2] - w[2],
+             cy * fz - cz * fy + o[3] - w[3], cz * fx - cx * fz + o[4] - w[4],
+             cx * fy - cy * fx + o[5] - w[5])  # fmt: skip
+        f = [r[k] * e[0] + r[k + 1] * e[1] + r[k + 2] * e[2] for k in (0, 3, 6)]
+        t = [r[k] * e[3] + r[k + 1] * e[4] + r[k + 2] * e[5] for k in (0, 3, 6)]
+        (sx, sy, sz), (px, py, pz) = p_sensor.tolist(), p_point.tolist()
+        dx, dy, dz = sx - px, sy - py, sz - pz
+        return np.array([f[0], f[1], f[2], t[0] + dy * f[2] - dz * f[1],
+                         t[1] + dz * f[0] - dx * f[2], t[2] + dx * f[1] - dy * f[0]])  # fmt: skip
