@@ -55,8 +55,10 @@ WRENCH_AXES = ("x", "y", "z", "rx", "ry", "rz")
 #: episode, 0.5 mm error or 3 mm (``bench/residual_actions.py``): three more dimensions to
 #: explore that an axisymmetric peg does not need; the compliance controller keeps it aligned.
 FORCE_AXES = ("x", "y", "z")
-#: Approaches to the bottleneck tried in ``reset`` when the simulation diverges on the way.
-APPROACH_TRIES = 3
+#: Approaches to the bottleneck tried in ``reset``, each with a fresh goal offset and board
+#: pose, when one fails: the simulation diverged on the way, or (gear, E_r ≳ 25 mm: 1 of 40
+#: resets at 27.5 mm) the offset bottleneck put the gear down on a feature structure.
+APPROACH_TRIES = 5
 
 
 def axis_indices(axes: tuple[str, ...]) -> list[int]:
@@ -134,7 +136,7 @@ class InsertionEnv(gym.Env):
         rng = self.np_random
         spec = self.spec_task
         E_r = float((options or {}).get("E_r", self.cfg.E_r))
-        for _ in range(APPROACH_TRIES):  # a diverged simulation is tried again, afresh
+        for tries in range(1, APPROACH_TRIES + 1):  # noqa: B007 - a failed approach: afresh
             self.session.before_reset()
             if self.cfg.mode == "classroom":
                 self.cell.reset()
@@ -145,16 +147,17 @@ class InsertionEnv(gym.Env):
                                     PlannerConfig(), self.limits, offset,
                                     pose_uncertainty=E_r)  # fmt: skip
             run = self._approach.run(self.ctx, clock=lambda: self.cell.time)
-            if run.outcome is not Outcome.DIVERGED:
+            if run.outcome is Outcome.SUCCESS:
                 break
-        if run.outcome is not Outcome.SUCCESS:
-            raise RuntimeError(f"could not reach the bottleneck: {run.outcome} ({run.reason})")
+        else:
+            raise RuntimeError(f"could not reach the bottleneck in {APPROACH_TRIES} tries, the "
+                               f"last: {run.outcome} ({run.reason})")  # fmt: skip
         self._n4.enter(self.ctx)
         self.observer.reset()
         self._action = np.zeros(6)
         self.steps = 0
         self._last_obs = self._observation()  # what a diverged step hands back again
-        return self._last_obs, {"E_r": E_r, "goal_offset": offset.tolist()}
+        return self._last_obs, {"E_r": E_r, "goal_offset": offset.tolist(), "approaches": tries}
 
     def step(self, action: np.ndarray):
         self._action = full_action(action, self.cfg.axes)

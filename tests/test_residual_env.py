@@ -9,6 +9,7 @@ from gymnasium.utils.env_checker import check_env
 
 from policy.evaluation import ground_truth_seated
 from policy.residual_env import EnvConfig, InsertionEnv, register
+from policy.skill_graph import Outcome, RunResult
 from workcell.task_geometry import TaskKind
 
 pytestmark = pytest.mark.slow
@@ -56,6 +57,26 @@ def test_a_diverged_step_ends_the_episode_scored_zero_and_the_clock_runs_on(env)
     assert env.clock > before  # though the cell's own clock restarted at 0
     env.reset(seed=4)
     assert not env.cell.diverged() and env.clock > before
+
+
+def test_a_failed_approach_is_tried_again_with_a_fresh_offset(env, monkeypatch) -> None:
+    """As when a large gear offset puts the gear down on a feature: the episode starts anyway."""
+    real, calls = env._approach.run, []
+
+    def first_times_out(ctx, clock):
+        calls.append(ctx.goal_offset.copy())
+        if len(calls) == 1:
+            return RunResult(Outcome.TIMEOUT, "c3 not reached in 60 steps", {}, [])
+        return real(ctx, clock)
+
+    monkeypatch.setattr(env._approach, "run", first_times_out)
+    _, info = env.reset(seed=5, options={"E_r": 0.004})
+    assert info["approaches"] == 2 and len(calls) == 2
+    assert not np.allclose(calls[0], calls[1]) and np.allclose(info["goal_offset"], calls[1])
+    monkeypatch.setattr(env._approach, "run", lambda ctx, clock: RunResult(
+        Outcome.TIMEOUT, "c3 not reached in 60 steps", {}, []))  # fmt: skip
+    with pytest.raises(RuntimeError, match="in 5 tries"):
+        env.reset(seed=6)
 
 
 def test_registered_ids() -> None:
