@@ -12,7 +12,7 @@ distractors; board localisation error (eq. 3–4); training and inference time.
    the same training from scratch for comparison. All are evaluated on the one test set by
    pycocotools (``eval-detector``); the global ones also localise the test boards with their
    dataset's calibration. Detections of the models of the largest dataset on test images are
-   drawn to ``bench/results/detectors_{global,attention}.png``.
+   drawn beside the JSON: ``bench/results/detectors_{global,attention}.png`` by default.
 
 Budgets (``BUDGETS``): the default is the full run (about 2 h of one core for pre-training
 and 8 min per fine-tuning of the 120-sample set); ``--small`` is a run of a few minutes. A run
@@ -113,7 +113,9 @@ def draw(model: Path, dataset: Dataset, camera: str, out: Path, n: int = 4) -> N
     tiled = np.vstack(rows)
     h, w = tiled.shape[:2]  # 70 %: noisy scenes compress badly, keep the file under 1 MB
     tiled = cv2.resize(tiled, (int(0.7 * w), int(0.7 * h)), interpolation=cv2.INTER_AREA)
-    cv2.imwrite(str(out), cv2.cvtColor(tiled, cv2.COLOR_RGB2BGR))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out), cv2.cvtColor(tiled, cv2.COLOR_RGB2BGR)):
+        raise OSError(f"could not write {out}")
 
 
 def task_dataset(home: Path, task: TaskKind, m: int, n: int) -> tuple[str, dict]:
@@ -145,7 +147,7 @@ def calibration_floor(test: Dataset, calibration: Path) -> dict:
             "mean_deg": float(np.mean(deg)), "max_deg": float(np.max(deg))}  # fmt: skip
 
 
-def run(home: Path, task: TaskKind, b: dict, threads: int) -> dict:
+def run(home: Path, task: TaskKind, b: dict, threads: int, out: Path) -> dict:
     torch.set_num_threads(threads)
     test = test_set(home, task, b["test"])
     s_uncon = s_uncon_of(task)
@@ -173,7 +175,7 @@ def run(home: Path, task: TaskKind, b: dict, threads: int) -> dict:
                     rows.append(refined_row(home, name, model, summary, test, figures))
         largest = f"{list(datasets)[-1]}-{view}"
         draw(home / "models" / largest, test, DETECTORS[view][0],
-             Path(f"bench/results/detectors_{view}.png"))  # fmt: skip
+             out.with_name(f"{out.stem}_{view}.png"))  # fmt: skip
     return {"task": str(task), "budget": b, "manual_labels_per_camera": 8,
             "render_s_per_sample": render_s,
             "datasets": datasets, "test_samples": len(test.samples), "rows": rows}  # fmt: skip
@@ -238,7 +240,7 @@ def main() -> None:
     args = ap.parse_args()
     budget = BUDGETS["small" if args.small else "full"]
     with tempfile.TemporaryDirectory() as tmp:
-        result = run(args.home or Path(tmp), TaskKind(args.task), budget, args.threads)
+        result = run(args.home or Path(tmp), TaskKind(args.task), budget, args.threads, args.out)
     result |= {"budget_name": "small" if args.small else "full", "threads": args.threads}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
