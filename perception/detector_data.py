@@ -74,7 +74,12 @@ def load_image(path: Path) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Augment:
-    """Random changes per training image: shift (px, image), mirror, photometric, noise."""
+    """Random changes per training image: shift (px, image), mirror, photometric, noise.
+
+    ``exposure``: the whole image scaled by a log-uniform factor in this range, then clipped,
+    as a dimmer or brighter cell scales (and saturates) what the camera sees. Without it the
+    small detector found no board at 0.3× light and misplaced a box at 2.5× (BENCHMARKS.md,
+    robustness sweeps), where ±25 % brightness was all it had seen."""
 
     shift: float = 12.0
     flip: bool = True
@@ -82,6 +87,7 @@ class Augment:
     contrast: float = 0.25
     colour: float = 0.1
     noise: float = 4.0
+    exposure: tuple[float, float] = (0.4, 2.0)
 
 
 def input_affine(cfg: DetectorConfig, shift=(0.0, 0.0), flip: bool = False) -> np.ndarray:
@@ -117,6 +123,8 @@ def photometric(image: np.ndarray, a: Augment, rng: np.random.Generator) -> np.n
     gain = (1 + rng.uniform(-a.contrast, a.contrast)) * (1 + rng.uniform(-a.colour, a.colour, 3))
     mean = x.mean()
     x = (x - mean) * gain + mean * (1 + rng.uniform(-a.brightness, a.brightness))
+    lo, hi = a.exposure
+    x *= np.exp(rng.uniform(np.log(lo), np.log(hi)))
     x += rng.normal(0.0, a.noise, x.shape)
     return np.clip(x, 0, 255).astype(np.uint8)
 

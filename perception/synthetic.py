@@ -46,7 +46,9 @@ class SyntheticConfig:
 
     samples: int = 2000
     boards: int = 6
-    variation: SceneVariation = field(default_factory=SceneVariation)
+    #: lights from dim to saturating (the semi-structured cell draws 0.6–1.5×), so that the
+    #: detector also finds the board in a darker or a brighter cell than the task's own
+    variation: SceneVariation = field(default_factory=lambda: SceneVariation(light=(0.3, 2.5)))
     offsets: OffsetRange = field(default_factory=_wide_offsets)
     seed: int = 0
 

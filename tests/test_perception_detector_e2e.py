@@ -42,7 +42,9 @@ S = SPEC.s_uncon
 S_UNCON = ((S.x.lo, S.x.hi), (S.y.lo, S.y.hi), (S.rz.lo, S.rz.hi))
 #: Placements of the task dataset: the middle of the workspace, so that few images suffice.
 NEAR_CENTRE = ((0.47, 0.53), (-0.03, 0.03), (-0.3, 0.3))
-STILL = Augment(shift=0.0, flip=False, brightness=0.0, contrast=0.0, colour=0.0, noise=0.0)
+STILL = Augment(
+    shift=0.0, flip=False, brightness=0.0, contrast=0.0, colour=0.0, noise=0.0, exposure=(1.0, 1.0)
+)
 
 
 @pytest.fixture(scope="module")
