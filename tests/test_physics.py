@@ -44,6 +44,17 @@ def test_misaligned_object_does_not_enter(cell: Workcell) -> None:
     assert object_board_penetration(cell) < 1e-5
 
 
+@pytest.mark.parametrize("offset_mm", [6.0, 10.0, 18.0])
+def test_far_off_axis_object_stays_on_top(cell: Workcell, offset_mm: float) -> None:
+    """Far off the axis the peg rests on the plate, the gear on the shaft's top, through the hub
+    or the disk: no part of the gear lets the shaft pass (the gear used to seat 10 mm off)."""
+    cell.reset()
+    go_above_entry(cell, 0.003, (0.001 * offset_mm, 0.0))
+    push_down(cell, 10.0, K_lateral=20000.0, seconds=2.0, K_rot=60.0)
+    assert cell.wrench()[2] == pytest.approx(10.0, abs=0.5)
+    assert depth_below_entry(cell) < 0.0005
+
+
 def test_aligned_object_enters_full_depth(cell: Workcell) -> None:
     """Aligned within 0.03 mm and compliant laterally, 10 N push: seated at full depth."""
     cell.reset()

@@ -641,8 +641,7 @@ def _slave(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
         )
         for hull in (hub, disk):
             _surface(hull, OBJECT, phys, phys.metal_friction)
-        looks = ring_boxes(fit.hole_radius + 0.002, R, 0.0, h_disk, fit.facets)
-        looks += ring_boxes(fit.hole_radius + 0.002, r_hub, h_disk, H, fit.facets)
+        looks = []
         for k in range(geo.gear_teeth):
             a = 2 * math.pi * k / geo.gear_teeth
             c, s_ = math.cos(a), math.sin(a)
@@ -653,7 +652,11 @@ def _slave(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
                     (0.0015, 0.0016, h_disk / 2),
                 )
             )
-        bore_boxes = bore(fit, fit.hole_radius + 0.002, 0.0, H, entry_up=False)
+        # What the shaft meets: the bore's walls out to the hub's radius and the disk beyond
+        # it, so that no part of the gear lets the shaft through. Walls only 2 mm thick let a
+        # gear 10 mm off the axis drop down over the shaft and "seat" beside it.
+        bore_boxes = bore(fit, r_hub, 0.0, H, entry_up=False)
+        bore_boxes += ring_boxes(r_hub, R, 0.0, h_disk, fit.facets)
         _add_box_set(spec, body, "gear", bore_boxes, metal, BORE, phys, phys.metal_friction, looks)
     body.add_site(name="object_tip", pos=[0, 0, 0], group=4)
 
