@@ -66,6 +66,9 @@ CAMERA_GEOM_GROUPS = {EYE_TO_HAND: (0, 1, 2, ARM_VISUAL_GROUP), EYE_IN_HAND: (0,
 # The gear task splits its fit off: the gear's outer hull (two cylinders, cheap to grasp and to
 # rest on the plate) ignores the shaft (SHAFT), and only the gear's bore boxes (BORE) touch it.
 ROBOT, OBJECT, BOARD, TABLE, SHAFT, BORE = 1, 2, 4, 8, 16, 32
+#: Sides of the ring that stops the shaft under a gear's disk, beyond the hub: it meets the
+#: shaft only when the gear is more than the hub's radius off the axis, so it need not be fine.
+DISK_FACETS = 12
 #: Height (m) between drawn faces that would otherwise be flush (no z-fighting in the cameras).
 VISUAL_GAP = 5e-5
 _AFFINITY = {
@@ -656,7 +659,7 @@ def _slave(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
         # it, so that no part of the gear lets the shaft through. Walls only 2 mm thick let a
         # gear 10 mm off the axis drop down over the shaft and "seat" beside it.
         bore_boxes = bore(fit, r_hub, 0.0, H, entry_up=False)
-        bore_boxes += ring_boxes(r_hub, R, 0.0, h_disk, fit.facets)
+        bore_boxes += ring_boxes(r_hub, R, 0.0, h_disk, DISK_FACETS)
         _add_box_set(spec, body, "gear", bore_boxes, metal, BORE, phys, phys.metal_friction, looks)
     body.add_site(name="object_tip", pos=[0, 0, 0], group=4)
 
