@@ -63,8 +63,9 @@ ARM_VISUAL_GROUP = 4
 CAMERA_GEOM_GROUPS = {EYE_TO_HAND: (0, 1, 2, ARM_VISUAL_GROUP), EYE_IN_HAND: (0, 1, 2)}
 
 # Collision classes as contype bits; each class collides with the classes in its affinity.
-# The gear task splits its fit off: the gear's outer hull (two cylinders, cheap to grasp and to
-# rest on the plate) ignores the shaft (SHAFT), and only the gear's bore boxes (BORE) touch it.
+# The gear task splits its fit off: the gear's outer hull (a cylinder and a plate, cheap to
+# grasp and to rest on the plate) ignores the shaft (SHAFT); the gear's BORE boxes, the bore's
+# walls out to the hub and a ring under the disk, are what the shaft meets.
 ROBOT, OBJECT, BOARD, TABLE, SHAFT, BORE = 1, 2, 4, 8, 16, 32
 #: Sides of the ring that stops the shaft under a gear's disk, beyond the hub: it meets the
 #: shaft only when the gear is more than the hub's radius off the axis, so it need not be fine.
