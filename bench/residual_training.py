@@ -9,7 +9,8 @@ Each (method, seed) is one ``cm4rasse train-policy`` run in HOME/policies/, ``wo
 time, each on one torch thread. Runs resume from their last checkpoint, so an interrupted
 benchmark continues where it stopped when started again. Writes ``residual_training_TASK.json``
 (per run: episodes, wall-clock, first episode at E_r ≥ 20 mm, replay-buffer memory) and
-``residual_training_TASK.png`` to ``--out`` from whatever the runs have logged so far.
+``residual_training_TASK.png`` to ``--out`` from every run of the task that has logged an
+episode, whether or not this invocation trained it.
 """
 
 from __future__ import annotations
@@ -52,6 +53,17 @@ def train(home: Path, task: str, method: str, seed: int, episodes: int) -> int:
         rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
     print(f"{task} {method} seed {seed}: exit {rc}", flush=True)
     return rc
+
+
+def logged_runs(home: Path, task: str) -> dict[str, list[int]]:
+    """method → seeds of the runs in HOME/policies that have logged an episode, in the plot's
+    method order."""
+    found: dict[str, list[int]] = {}
+    for csv_path in sorted((home / "policies").glob(f"{task}_*_s*/episodes.csv")):
+        method, _, seed = csv_path.parent.name[len(task) + 1 :].rpartition("_s")
+        if method in LABELS and seed.isdigit():
+            found.setdefault(method, []).append(int(seed))
+    return {m: sorted(found[m]) for m in LABELS if m in found}
 
 
 def read_rows(path: Path) -> list[dict]:
@@ -113,15 +125,16 @@ def main() -> None:
     if not a.plot_only:
         with ThreadPoolExecutor(a.workers) as pool:
             list(pool.map(lambda j: train(a.home, a.task, j[0], j[1], a.episodes), jobs))
-    curves = {m: [read_rows(run_dir(a.home, a.task, m, s) / "episodes.csv") for s in seeds]
-              for m in methods}  # fmt: skip
+    logged = logged_runs(a.home, a.task)  # every run of the task, not only those asked for
+    curves = {m: [read_rows(run_dir(a.home, a.task, m, s) / "episodes.csv") for s in ss]
+              for m, ss in logged.items()}  # fmt: skip
     result = {
         "task": a.task,
         "episodes": a.episodes,
         "runs": {
             f"{m}_s{s}": run_summary(curves[m][i], run_dir(a.home, a.task, m, s))
-            for m in methods
-            for i, s in enumerate(seeds)
+            for m, ss in logged.items()
+            for i, s in enumerate(ss)
         },  # fmt: skip
     }
     a.out.mkdir(parents=True, exist_ok=True)
