@@ -72,13 +72,21 @@ def _assert_placed_as_commanded(dataset: Dataset, start) -> None:
     assert np.linalg.norm(true[:, :2] - np.array(start[:2]), axis=1).max() > 0.03
 
 
+#: How far the re-gripped object may sit from where it sat in the hand: the holder's radial
+#: play (its sleeve or post leaves ``clearance / 2`` around the object) plus 1 mm of pick error.
+#: The gear measured 1.68 mm, of which its 1 mm play on the post is most; a bound of 1.5 mm
+#: had flipped on 1e-16 changes and on the gear's collision boxes.
+BACK_IN_HAND = HolderGeometry().clearance / 2 + 0.001
+
+
 def _assert_object_back_in_hand(mcap) -> None:
-    """At the end the object sits in the hand as at the start: within 1.5 mm, its axis within
-    1° (it may have turned about its axis: the holder lets it)."""
+    """At the end the object sits in the hand as at the start: within ``BACK_IN_HAND``, its
+    axis within 1° (it may have turned about its axis: the holder lets it)."""
     tf = list(iter_messages(mcap, {"/tf"}))
     first, last = _in_hand(tf[0]), _in_hand(tf[-1])
     tilt = np.degrees(np.arccos(np.clip(first.R[:, 2] @ last.R[:, 2], -1.0, 1.0)))
-    assert np.linalg.norm(first.p - last.p) < 0.0015 and tilt < 1.0, (first.p - last.p, tilt)
+    offset = np.linalg.norm(first.p - last.p)
+    assert offset < BACK_IN_HAND and tilt < 1.0, (first.p - last.p, tilt)
 
 
 @pytest.mark.slow
