@@ -55,9 +55,10 @@ WRENCH_AXES = ("x", "y", "z", "rx", "ry", "rz")
 #: episode, 0.5 mm error or 3 mm (``bench/residual_actions.py``): three more dimensions to
 #: explore that an axisymmetric peg does not need; the compliance controller keeps it aligned.
 FORCE_AXES = ("x", "y", "z")
-#: Approaches to the bottleneck tried in ``reset``, each with a fresh goal offset and board
-#: pose, when one fails: the simulation diverged on the way, or (gear, E_r ≳ 25 mm: 1 of 40
-#: resets at 27.5 mm) the offset bottleneck put the gear down on a feature structure.
+#: Approaches to the bottleneck tried in ``reset``, each with a fresh goal offset (and board
+#: pose, when the board is free), when one fails: the simulation diverged on the way, or
+#: (gear, E_r ≳ 25 mm: 1 of 40 resets at 27.5 mm) the offset bottleneck put the gear down on
+#: a feature structure.
 APPROACH_TRIES = 5
 
 
