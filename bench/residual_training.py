@@ -9,8 +9,8 @@ Each (method, seed) is one ``cm4rasse train-policy`` run in HOME/policies/, ``wo
 time, each on one torch thread. Runs resume from their last checkpoint, so an interrupted
 benchmark continues where it stopped when started again. Writes ``residual_training_TASK.json``
 (per run: episodes, wall-clock, first episode at E_r ≥ 20 mm, replay-buffer memory) and
-``residual_training_TASK.png`` to ``--out`` from every run of the task that has logged an
-episode, whether or not this invocation trained it.
+``residual_training_TASK.png`` to ``--out`` from every run of the task that has an episode
+log, whether or not this invocation trained it.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def train(home: Path, task: str, method: str, seed: int, episodes: int) -> int:
 
 
 def logged_runs(home: Path, task: str) -> dict[str, list[int]]:
-    """method → seeds of the runs in HOME/policies that have logged an episode, in the plot's
+    """method → seeds of the runs in HOME/policies that have an episode log, in the plot's
     method order."""
     found: dict[str, list[int]] = {}
     for csv_path in sorted((home / "policies").glob(f"{task}_*_s*/episodes.csv")):

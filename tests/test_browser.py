@@ -24,8 +24,8 @@ from server.live_view import LiveView
 pytestmark = pytest.mark.slow
 
 CHROMIUM = "/usr/bin/chromium"
-#: the viser page in headless Chromium (software WebGL) shows its first GUI 1.5-5 s after
-#: "Connected" on an idle box and 7-9 s with both cores busy, as on CI: wait up to 30 s.
+#: the viser page in headless Chromium (software WebGL) shows its first GUI a few seconds
+#: after "Connected", close to 10 s with both cores busy (CI failed at 10 s): wait up to 30 s.
 VIEW_MS = 30000
 FLAGS = [
     "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",

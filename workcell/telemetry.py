@@ -16,7 +16,6 @@ import base64
 from collections.abc import Callable
 
 import cv2
-import mujoco
 import numpy as np
 
 from recordings import Recorder, timestamp
@@ -101,8 +100,6 @@ class CellTelemetry:
         self.recorder, self.every, self.images = recorder, every, images
         self.clock = clock or (lambda cell: cell.time)  # a session's clock may run on over resets
         self._tick = 0
-        self._sites: tuple | None = None  # (cell, frame names, their site ids), once per cell
-        self._quat = np.empty(4)
 
     def __call__(self, cell: Workcell, sp: Setpoint) -> None:
         self._tick += 1
@@ -113,12 +110,16 @@ class CellTelemetry:
         rec.log("/state", "cm4rasse.JointState", t, {
             "timestamp": stamp, "qpos": d.qpos.copy(), "qvel": d.qvel.copy(), "act": d.act.copy(),
         })  # fmt: skip
-        rec.log("/tf", "foxglove.FrameTransforms", t, {"transforms": self._transforms(cell, stamp)})
-        F = cell.wrench().tolist()
+        frames = (
+            ("tcp", cell.tcp_pose()),
+            ("object", cell.object_pose()),
+            ("board", cell.board_pose()),
+        )
+        transforms = [frame_transform(t, "world", child, pose, stamp) for child, pose in frames]
+        rec.log("/tf", "foxglove.FrameTransforms", t, {"transforms": transforms})
+        F = cell.wrench()
         rec.log("/wrench", "cm4rasse.Wrench", t, {
-            "timestamp": stamp, "frame_id": "tcp",
-            "force": {"x": F[0], "y": F[1], "z": F[2]},
-            "torque": {"x": F[3], "y": F[4], "z": F[5]},
+            "timestamp": stamp, "frame_id": "tcp", "force": _xyz(F[:3]), "torque": _xyz(F[3:]),
         })  # fmt: skip
         rec.log("/setpoint", "cm4rasse.Setpoint", t, {
             "timestamp": stamp, "position": _xyz(sp.X_d.p), "rotation": _xyzw(sp.X_d.quat),
@@ -133,22 +134,3 @@ class CellTelemetry:
                     t,
                     jpeg_image(t, cam, cell.render(cam)),
                 )
-
-    def _transforms(self, cell: Workcell, stamp: dict[str, int]) -> list[dict]:
-        """The TCP, object and true board frames as ``foxglove.FrameTransform`` dicts, read in
-        one go from MuJoCo's site arrays (what :func:`frame_transform` builds, 3× cheaper)."""
-        if self._sites is None or self._sites[0] is not cell:
-            names = ("tcp", "object", "board")
-            ids = cell.frame_sites()
-            self._sites = (cell, names, np.array([ids[n] for n in names]))
-        _, names, ids = self._sites
-        d, q, out = cell.data, self._quat, []
-        for name, site, (x, y, z) in zip(names, ids, d.site_xpos[ids].tolist(), strict=True):
-            mujoco.mju_mat2Quat(q, d.site_xmat[site])
-            w, qx, qy, qz = (q if q[0] >= 0 else -q).tolist()  # w ≥ 0, as Pose.quat
-            out.append({
-                "timestamp": stamp, "parent_frame_id": "world", "child_frame_id": name,
-                "translation": {"x": x, "y": y, "z": z},
-                "rotation": {"x": qx, "y": qy, "z": qz, "w": w},
-            })  # fmt: skip
-        return out

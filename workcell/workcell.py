@@ -301,11 +301,6 @@ class Workcell:
         """True pose of the board frame O (the simulator's ground truth)."""
         return site_pose(self.data, self._board_site)
 
-    def frame_sites(self) -> dict[str, int]:
-        """The site ids behind :meth:`tcp_pose`, :meth:`object_pose` and :meth:`board_pose`,
-        for a caller that reads many frames at once (a recording at 120 Hz)."""
-        return {"tcp": self._tcp, "object": self._object_site, "board": self._board_site}
-
     def fit_frames(self) -> tuple[Pose, Pose]:
         """True entry and seat frames of the fit (where the object frame is at the entrance and
         when fully inserted), oriented like the board."""

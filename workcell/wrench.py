@@ -55,11 +55,12 @@ class WrenchZero:
         In the site frame it is the reading's change, negated: ``w = −(raw − r_p(R) − offset)``
         with the payload's reading ``r_p = [f_p; c × f_p]``, ``f_p = −Rᵀ m g``
         (:func:`payload_reading`). In the base frame ``f = R w_f`` and
-        ``τ = R w_τ + (p_sensor − p_point) × f``. Written out in scalars: for 3-vectors numpy's
-        cost per call dominates (10 µs against 2.3 µs), and this runs at every 120 Hz tick.
+        ``τ = R w_τ + (p_sensor − p_point) × f``. Written out in Python floats: on 3-vectors
+        numpy's cost per call dominates, and this runs at every 120 Hz tick (the gain is in
+        ``bench/sim_throughput.py``'s figures).
         """
         r = R_sensor.ravel().tolist()  # row-major
-        mg = -self.payload.mass * GRAVITY[2]
+        mg = -self.payload.mass * float(GRAVITY[2])  # a float: numpy scalars cost more
         fx, fy, fz = mg * r[6], mg * r[7], mg * r[8]  # f_p = −Rᵀ m g, g along −z
         cx, cy, cz = self.payload.com.tolist()
         o, w = self.offset.tolist(), raw.tolist()
