@@ -4,13 +4,16 @@ residual and baselines 3, 4, 5 on the same environment and budget (issue 5).
     python bench/residual_training.py [--task gear] [--methods ours,b3,b4,b5] [--seeds 0,1]
                                       [--episodes 300] [--workers 2] [--home cm4rasse-home]
                                       [--out bench/results] [--plot-only]
+                                      [--attention-detector MODEL]
 
 Each (method, seed) is one ``cm4rasse train-policy`` run in HOME/policies/, ``workers`` at a
 time, each on one torch thread. Runs resume from their last checkpoint, so an interrupted
 benchmark continues where it stopped when started again. Writes ``residual_training_TASK.json``
 (per run: episodes, wall-clock, first episode at E_r ≥ 20 mm, replay-buffer memory) and
 ``residual_training_TASK.png`` to ``--out`` from every run of the task that has an episode
-log, whether or not this invocation trained it.
+log, whether or not this invocation trained it. With ``--attention-detector``, our residual
+trains on that detector's crops, as it is deployed (the paper's setting); without, on the
+simulator's box.
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from policy.methods import method as method_spec  # noqa: E402
+from policy.observation import ImageInput  # noqa: E402
 from policy.training import trailing_mean  # noqa: E402
 
 TARGET_E_R = 0.020  # m: the issue's goal, reached within 200 episodes
@@ -42,11 +47,14 @@ def run_dir(home: Path, task: str, method: str, seed: int) -> Path:
     return home / "policies" / f"{task}_{method}_s{seed}"
 
 
-def train(home: Path, task: str, method: str, seed: int, episodes: int) -> int:
+def train(home: Path, task: str, method: str, seed: int, episodes: int,
+          attention_detector: str | None = None) -> int:  # fmt: skip
     out = run_dir(home, task, method, seed)
     cmd = [sys.executable, "-m", "server.cli", "--home", str(home), "train-policy",
            "--task", task, "--method", method, "--seed", str(seed), "--episodes", str(episodes),
            "--out", str(out), "--progress", "json"]  # fmt: skip
+    if attention_detector and method_spec(method).image is ImageInput.ATTENTION:
+        cmd += ["--attention-detector", attention_detector]
     out.mkdir(parents=True, exist_ok=True)
     with (out / "train.log").open("a") as log:
         env = {"LP_NUM_THREADS": "1", **os.environ}  # one core per run, renderer included
@@ -119,12 +127,19 @@ def main() -> None:
     p.add_argument("--home", type=Path, default=Path("cm4rasse-home"))
     p.add_argument("--out", type=Path, default=Path("bench/results"))
     p.add_argument("--plot-only", action="store_true", help="do not train, plot what exists")
+    p.add_argument(
+        "--attention-detector",
+        default=None,
+        metavar="MODEL",
+        help="our residual crops with this detector (default: the simulator's box)",
+    )
     a = p.parse_args()
     methods, seeds = a.methods.split(","), [int(s) for s in a.seeds.split(",")]
     jobs = [(m, s) for s in seeds for m in methods]
     if not a.plot_only:
         with ThreadPoolExecutor(a.workers) as pool:
-            list(pool.map(lambda j: train(a.home, a.task, j[0], j[1], a.episodes), jobs))
+            list(pool.map(lambda j: train(a.home, a.task, *j, a.episodes, a.attention_detector),
+                          jobs))  # fmt: skip
     logged = logged_runs(a.home, a.task)  # every run of the task, not only those asked for
     curves = {m: [read_rows(run_dir(a.home, a.task, m, s) / "episodes.csv") for s in ss]
               for m, ss in logged.items()}  # fmt: skip

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -137,6 +138,11 @@ class DetectorAttention:
     def __post_init__(self) -> None:
         if self.detector.cfg.view != "attention":
             raise DetectorError(f"roi needs the attention detector, got {self.detector.cfg.view}")
+
+    @classmethod
+    def load(cls, model: str | Path) -> DetectorAttention:
+        """The attention source of the detector saved at ``model``."""
+        return cls(Detector.load(Path(model)))
 
     def roi(self, cell: Workcell, image: np.ndarray) -> tuple[int, int, int, int]:
         best = self.detector.best_per_class(image, self.min_score).get("roi")

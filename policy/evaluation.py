@@ -268,10 +268,9 @@ def _residual(cfg: EvalConfig) -> Residual:
 
     attention = None
     if cfg.attention_detector:
-        from perception.detector import Detector
         from perception.localisation import DetectorAttention
 
-        attention = DetectorAttention(Detector.load(Path(cfg.attention_detector)))
+        attention = DetectorAttention.load(cfg.attention_detector)
     residual = SacResidual(Path(cfg.model), attention)
     if residual.card.task != str(cfg.task) or residual.card.method != cfg.method:
         raise ConfigError(

@@ -160,6 +160,8 @@ class PolicyCard:
     #: The error range it was trained to correct: the median curriculum E_r over the last
     #: episodes (the last E_r alone jumps by ε every episode). None on older cards.
     trained_range: float | None = None
+    #: The attention detector whose crops it was trained on; None: the simulator's box.
+    attention_detector: str | None = None
 
     def save(self, directory: Path) -> None:
         (directory / CARD_FILE).write_text(json.dumps(asdict(self), indent=2) + "\n")

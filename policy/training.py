@@ -31,7 +31,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from policy.curriculum import CurriculumConfig, ErrorCurriculum
 from policy.methods import method
-from policy.observation import ObservationConfig
+from policy.observation import AttentionSource, ImageInput, ObservationConfig
 from policy.residual_agent import MODEL_FILE, AgentConfig, PolicyCard, make_sac
 from policy.residual_env import FORCE_AXES, EnvConfig, InsertionEnv
 from policy.telemetry import log_line, log_scalars, model_versions
@@ -54,6 +54,9 @@ class TrainConfig:
     axes: tuple[str, ...] = FORCE_AXES  # the components of F_d the residual sets
     agent: AgentConfig = field(default_factory=AgentConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    #: The attention detector whose box crops the image, as at deployment (the paper trains on
+    #: its detector's crops); None: the simulator's box (``OracleAttention``).
+    attention_detector: str | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", TaskKind(self.task))
@@ -61,6 +64,8 @@ class TrainConfig:
         method(self.method)  # raises on an unknown method
         if self.episodes < 1 or self.checkpoint_every < 1:
             raise ConfigError("episodes and checkpoint_every must be ≥ 1")
+        if self.attention_detector and method(self.method).image is not ImageInput.ATTENTION:
+            raise ConfigError(f"{self.method} sees no attention crop: no attention detector")
 
     def sized_agent(self) -> AgentConfig:
         """The agent with a replay buffer just big enough to keep every transition of the run."""
@@ -229,14 +234,25 @@ class EpisodeLog(BaseCallback):
 
 
 # ---------------------------------------------------------------------- training
-def _env(
+def training_env(
     cfg: TrainConfig, curriculum: ErrorCurriculum, recorder: Recorder | None = None
 ) -> DummyVecEnv:
+    """The classroom env of n4 the run trains in, its E_r set by the curriculum, cropping
+    with the run's attention detector when it names one."""
+
     def make() -> gym.Env:
-        env = InsertionEnv(cfg.env_config(), recorder=recorder)
+        env = InsertionEnv(cfg.env_config(), attention=_attention(cfg), recorder=recorder)
         return Monitor(CurriculumWrapper(env, curriculum))
 
     return DummyVecEnv([make])
+
+
+def _attention(cfg: TrainConfig) -> AttentionSource | None:
+    if not cfg.attention_detector:
+        return None
+    from perception.localisation import DetectorAttention
+
+    return DetectorAttention.load(cfg.attention_detector)
 
 
 def _recorder(run: RunDir, cfg: TrainConfig, start_episode: int) -> McapRecorder:
@@ -262,7 +278,7 @@ def train(
     curriculum = ErrorCurriculum(cfg.curriculum)
     state = run.checkpoint_state()
     recorder = _recorder(run, cfg, 0 if state is None else state["episodes"])
-    env = _env(cfg, curriculum, recorder)
+    env = training_env(cfg, curriculum, recorder)
     if state is None:
         model = make_sac(env, cfg.sized_agent(), cfg.seed)
         episodes, wall0 = 0, 0.0
@@ -293,6 +309,7 @@ def train(
         final_E_r=curriculum.E_r,
         axes=list(cfg.axes),
         trained_range=trained_range(run),
+        attention_detector=cfg.attention_detector,
     ).save(run.root)  # fmt: skip
     env.close()
     recorder.close()

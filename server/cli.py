@@ -134,6 +134,7 @@ def _train_policy(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         axes=tuple(a.strip() for a in args.axes.split(",")),
         agent=agent,
+        attention_detector=_model(args, args.attention_detector),
     )
     out = args.out or args.home / "policies" / f"{cfg.task}_{cfg.method}_s{cfg.seed}"
 
@@ -394,6 +395,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--learning-starts", type=int, default=600, help="random steps first")
     s.add_argument("--axes", default="x,y,z",
                    help="components of F_d the residual sets (of x,y,z,rx,ry,rz)")  # fmt: skip
+    s.add_argument("--attention-detector", default=None, metavar="MODEL",
+                   help="crop with this attention detector, as deployed (default: the "
+                        "simulator's box)")  # fmt: skip
     s.add_argument("--progress", choices=["bar", "json"], default="bar")
     s.set_defaults(func=_train_policy)
 

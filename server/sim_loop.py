@@ -390,7 +390,7 @@ class LivePerception:
         from policy.residual_agent import SacResidual
 
         if stack.attention_detector:
-            self.attention = DetectorAttention(Detector.load(Path(stack.attention_detector)))
+            self.attention = DetectorAttention.load(stack.attention_detector)
         if stack.detector:
             cal = Calibration.load(Path(stack.calibration)).eye_to_hand
             self.pose = DetectorPose(Detector.load(Path(stack.detector)), cal)

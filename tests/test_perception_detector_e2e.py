@@ -27,11 +27,16 @@ from perception.detector_workflow import evaluate_on_dataset, pretrain, train_on
 from perception.errors import DetectorError
 from perception.localisation import DetectorAttention, DetectorPose
 from perception.synthetic import SyntheticConfig
+from policy.curriculum import ErrorCurriculum
 from policy.observation import OracleAttention
+from policy.residual_agent import AgentConfig, PolicyCard
 from policy.task_spec import load_builtin
+from policy.training import TrainConfig as PolicyTrainConfig
+from policy.training import train, training_env
 from server.cli import main
 from server.sim_loop import PANEL_SIZE, SimLoop
 from server.sim_process import LiveStack, command
+from workcell.errors import ConfigError
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig
@@ -211,3 +216,15 @@ def test_live_cell_localises_with_the_detector_and_shows_its_boxes(home, tmp_pat
     )
     assert broken.message.startswith("error: live stack") and broken.perception.pose is None
     broken.cell.close()
+
+
+def test_residual_trains_on_the_attention_detectors_crops(home, tmp_path) -> None:
+    model = str(home / "models" / "task-attention")
+    tiny = AgentConfig(gradient_steps=1, learning_starts=2, batch_size=2)
+    cfg = PolicyTrainConfig("peg", episodes=1, max_steps=2, agent=tiny, attention_detector=model)
+    env = training_env(cfg, ErrorCurriculum(cfg.curriculum)).envs[0]
+    assert isinstance(env.unwrapped.observer.attention, DetectorAttention)
+    train(cfg, tmp_path)
+    assert PolicyCard.load(tmp_path).attention_detector == model  # what deployment should crop with
+    with pytest.raises(ConfigError, match="no attention crop"):
+        PolicyTrainConfig(task="peg", method="b4", attention_detector=model)
