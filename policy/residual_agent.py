@@ -20,8 +20,10 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import SAC
+from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.sac.policies import MultiInputPolicy
 from torch import nn
 
 from policy.methods import METHODS
@@ -111,10 +113,32 @@ def _cnn(shape: tuple[int, ...]) -> nn.Sequential:
     return nn.Sequential(layers, nn.Linear(n, 64), nn.ReLU())
 
 
+class TdFeatureCritic(ContinuousCritic):
+    """SB3's critic, except that its features carry gradients only where they can be
+    learnt: in the TD loss. The actor's loss differentiates Q(s, π(s)) with respect to the
+    action alone (the critic's optimizer never steps on it), so building the graph of the
+    critic's extractor for it, as SB3 does, only costs a CNN and an LSTM backward pass per
+    update. The learning is the same; an update is about 12 % cheaper (BENCHMARKS.md)."""
+
+    def forward(self, obs, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        grad = torch.is_grad_enabled() and not actions.requires_grad  # π's action: the actor's
+        with torch.set_grad_enabled(grad):
+            features = self.extract_features(obs, self.features_extractor)
+        return tuple(q(torch.cat([features, actions], dim=1)) for q in self.q_networks)
+
+
+class ResidualPolicy(MultiInputPolicy):
+    """SB3's multi-input SAC policy with :class:`TdFeatureCritic` critics."""
+
+    def make_critic(self, features_extractor=None) -> TdFeatureCritic:
+        kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
+        return TdFeatureCritic(**kwargs).to(self.device)
+
+
 def make_sac(env: VecEnv, cfg: AgentConfig, seed: int, tensorboard_log: str | None = None) -> SAC:
     """SB3 SAC with the residual features, trained once per episode."""
     return SAC(
-        "MultiInputPolicy",
+        ResidualPolicy,
         env,
         learning_rate=cfg.learning_rate,
         buffer_size=cfg.buffer_size,
@@ -135,6 +159,7 @@ def make_sac(env: VecEnv, cfg: AgentConfig, seed: int, tensorboard_log: str | No
             # the actor's loss only (the critic's forward runs with gradients off), so the
             # TD error never shapes the image or wrench features.
             "share_features_extractor": False,
+            "optimizer_kwargs": {"fused": True},  # one kernel per step, not one per tensor
         },
         tensorboard_log=tensorboard_log,
         seed=seed,

@@ -216,3 +216,51 @@ def test_residual_actions_map_onto_the_chosen_wrench_axes() -> None:
     for bad in (("x", "q"), ("x", "x"), ()):
         with pytest.raises(ConfigError, match="residual axes"):
             EnvConfig(axes=bad)
+
+
+def test_actor_loss_builds_no_graph_through_the_critics_features_and_learns_the_same() -> None:
+    import gymnasium as gym
+    import torch
+    from stable_baselines3.common.policies import ContinuousCritic
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from policy.residual_agent import AgentConfig, make_sac
+
+    space = gym.spaces.Dict({
+        "image": gym.spaces.Box(0, 255, (16, 16, 3), np.uint8),
+        "wrench": gym.spaces.Box(-1, 1, (4, 6), np.float32),
+        "relative_pose": gym.spaces.Box(-1, 1, (6,), np.float32),
+    })  # fmt: skip
+
+    class Still(gym.Env):
+        observation_space, action_space = space, gym.spaces.Box(-1, 1, (3,), np.float32)
+
+        def reset(self, seed=None, options=None):
+            return space.sample(), {}
+
+        def step(self, action):
+            return space.sample(), 0.0, False, False, {}
+
+    policy = make_sac(DummyVecEnv([Still]), AgentConfig(image_shift=0), seed=0).policy
+    obs = {"image": torch.rand(5, 3, 16, 16), "wrench": torch.rand(5, 4, 6),
+           "relative_pose": torch.rand(5, 6)}  # fmt: skip
+
+    def actor_loss_grads(critic_forward) -> tuple[list, list]:
+        policy.zero_grad(set_to_none=True)
+        torch.manual_seed(0)  # the same sampled action both times
+        q = critic_forward(policy.critic, obs, policy.actor(obs))
+        torch.cat(q, dim=1).min(dim=1).values.mean().backward()
+        grads = [p.grad.clone() for p in policy.actor.parameters() if p.grad is not None]
+        extractor = policy.critic.features_extractor.parameters()
+        return grads, [p for p in extractor if p.grad is not None]
+
+    ours, ours_extractor = actor_loss_grads(type(policy.critic).forward)
+    sb3, sb3_extractor = actor_loss_grads(ContinuousCritic.forward)
+    assert ours and len(ours) == len(sb3)
+    assert all(torch.allclose(a, b) for a, b in zip(ours, sb3, strict=True))  # same learning
+    assert not ours_extractor and sb3_extractor  # …without SB3's wasted backward pass
+    # The TD loss (the replay's actions, no gradient) still trains the critic's features.
+    policy.zero_grad(set_to_none=True)
+    q = policy.critic(obs, torch.rand(5, 3))
+    torch.cat(q, dim=1).sum().backward()
+    assert all(p.grad is not None for p in policy.critic.features_extractor.parameters())
