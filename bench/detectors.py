@@ -15,10 +15,11 @@ distractors; board localisation error (eq. 3–4); training and inference time.
    drawn beside the JSON: ``bench/results/detectors_{global,attention}.png`` by default.
 
 Budgets (``BUDGETS``): the default is the full run (about 2 h of one core for pre-training
-and 8 min per fine-tuning of the 120-sample set); ``--small`` is a run of a few minutes. A run
+and 8 min per fine-tuning of the 120-sample set); ``--budget sizes`` has every row of Table II
+after the small pre-training (about an hour); ``--small`` is a run of a few minutes. A run
 killed part-way resumes where it stopped when given the same ``--home``.
 
-    python bench/detectors.py [--small] [--home DIR] [--threads 1]
+    python bench/detectors.py [--budget full|sizes|small] [--small] [--home DIR] [--threads 1]
 """
 
 from __future__ import annotations
@@ -57,13 +58,18 @@ from workcell.task_geometry import TaskKind
 from workcell.variation import SceneVariation
 from workcell.workcell import Workcell, WorkcellConfig
 
-#: Full: Table II's dataset sizes (10, 30, 60, 120, 180, 384 samples as placements × offsets)
-#: and the issue's 100 test placements; small: one size, a few minutes.
+#: Table II's dataset sizes: 10, 30, 60, 120, 180, 384 samples as placements × offsets.
+TABLE2_SIZES = [(5, 2), (10, 3), (10, 6), (15, 8), (18, 10), (24, 16)]
+#: Full: Table II's sizes, "10 augmented to 300", the issue's 100 test placements, the long
+#: pre-training; sizes: the same rows after the small pre-training, from scratch only at
+#: 10 × 3 (about an hour of one core); small: one size, a few minutes.
 BUDGETS = {
-    "full": dict(sizes=[(5, 2), (10, 3), (10, 6), (15, 8), (18, 10), (24, 16)], test=100,
+    "full": dict(sizes=TABLE2_SIZES, scratch=TABLE2_SIZES, augmented=((5, 2), 300), test=100,
                  synthetic=2000, boards=8, pre_epochs=20, fine_epochs=60),
-    "small": dict(sizes=[(10, 3)], test=20, synthetic=240, boards=4, pre_epochs=10,
-                  fine_epochs=30),
+    "sizes": dict(sizes=TABLE2_SIZES, scratch=[(10, 3)], augmented=((5, 2), 300), test=100,
+                  synthetic=240, boards=4, pre_epochs=10, fine_epochs=30),
+    "small": dict(sizes=[(10, 3)], scratch=[(10, 3)], augmented=None, test=20, synthetic=240,
+                  boards=4, pre_epochs=10, fine_epochs=30),
 }  # fmt: skip
 COLOURS = [(0, 255, 0), (255, 60, 60), (60, 120, 255)]
 REFINED = "calibration-refined.json"
@@ -88,7 +94,7 @@ def stage(home: Path, name: str, task: TaskKind, m: int, n: int, seed: int) -> D
 
 def test_set(home: Path, task: TaskKind, points: int) -> Dataset:
     """Fresh placements, one offset each, labelled from the ground truth, all in ``val``."""
-    dataset = stage(home, "test", task, points, 1, seed=1000)
+    dataset = stage(home, f"test-{points}", task, points, 1, seed=1000)
     boxes = truth_labels(dataset)
     split = {s.id: "val" for s in dataset.samples}
     for view, (camera, classes) in DETECTORS.items():
@@ -162,23 +168,38 @@ def run(home: Path, task: TaskKind, b: dict, threads: int, out: Path) -> dict:
     for name, d in datasets.items():
         d["calibration_floor"] = calibration_floor(test, home / "datasets" / name / CALIBRATION)
     rows = []
+    scratch = {f"task-{m}x{n}" for m, n in b["scratch"]}
     for view in ("global", "attention"):
         pre_run = pretrain(home, view, synthetic, pre, s_uncon, bottlenecks)
         rows.append(_row(home, view, "pretrained only", None, f"pretrained-{view}", pre_run))
         for name, figures in datasets.items():
             for label, init in (("pretrained + fine-tuned", f"pretrained-{view}"),
                                 ("from scratch", None)):  # fmt: skip
+                if init is None and name not in scratch:
+                    continue
                 summary = train_on_dataset(home, name, view, fine, s_uncon, init=init)
                 model = f"{name}-{view}" + ("" if init else "-scratch")
                 rows.append(_row(home, view, label, name, model, summary))
                 if view == "global" and init:
                     rows.append(refined_row(home, name, model, summary, test, figures))
+        if b["augmented"]:
+            rows.append(augmented_row(home, view, b["augmented"], fine, s_uncon))
         largest = f"{list(datasets)[-1]}-{view}"
         draw(home / "models" / largest, test, DETECTORS[view][0],
              out.with_name(f"{out.stem}_{view}.png"))  # fmt: skip
     return {"task": str(task), "budget": b, "manual_labels_per_camera": 8,
             "render_s_per_sample": render_s,
             "datasets": datasets, "test_samples": len(test.samples), "rows": rows}  # fmt: skip
+
+
+def augmented_row(home: Path, view: str, augmented, fine: TrainConfig, s_uncon) -> dict:
+    """Table II's "10 augmented to 300": the pre-trained detector fine-tuned on the smallest
+    dataset, each epoch 300 fresh augmentations of its training images."""
+    (m, n), k = augmented
+    name, model = f"task-{m}x{n}", f"task-{m}x{n}-{view}-aug{k}"
+    summary = train_on_dataset(home, name, view, fine, s_uncon, init=f"pretrained-{view}",
+                               name=model, augment_to=k)  # fmt: skip
+    return _row(home, view, f"pretrained + fine-tuned, augmented to {k}", name, model, summary)
 
 
 def refined_row(home: Path, name: str, model: str, summary, test: Dataset, figures: dict) -> dict:
@@ -233,15 +254,17 @@ def table(result: dict) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", choices=list(map(str, TaskKind)), default="peg")
-    ap.add_argument("--small", action="store_true", help="the few-minute budget")
+    ap.add_argument("--budget", choices=list(BUDGETS), default="full")
+    ap.add_argument("--small", action="store_true", help="the few-minute budget (--budget small)")
     ap.add_argument("--home", type=Path, default=None, help="workspace (default: a temp dir)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--out", type=Path, default=Path("bench/results/detectors.json"))
     args = ap.parse_args()
-    budget = BUDGETS["small" if args.small else "full"]
+    budget_name = "small" if args.small else args.budget
     with tempfile.TemporaryDirectory() as tmp:
-        result = run(args.home or Path(tmp), TaskKind(args.task), budget, args.threads, args.out)
-    result |= {"budget_name": "small" if args.small else "full", "threads": args.threads}
+        result = run(args.home or Path(tmp), TaskKind(args.task), BUDGETS[budget_name],
+                     args.threads, args.out)  # fmt: skip
+    result |= {"budget_name": budget_name, "threads": args.threads}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(table(result))

@@ -11,6 +11,7 @@ calibration's ``cTr`` for a task's dataset, which has no camera model when it is
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from pathlib import Path
 
@@ -101,9 +102,12 @@ def train_on_dataset(
     width: int = 16,
     fresh: bool = False,
     progress: Callable[[dict], None] | None = None,
+    augment_to: int | None = None,
 ) -> dict:
     """Fine-tune the detector at ``init`` (or train from scratch) on the auto-labelled
-    training split of ``HOME/datasets/NAME``."""
+    training split of ``HOME/datasets/NAME``; with ``augment_to``, each epoch draws that many
+    images, the split's images repeated, each draw augmented afresh (Table II's "10 augmented
+    to 300")."""
     dataset = Dataset.load(Path(home) / "datasets" / dataset_name)
     cal = Calibration.load(dataset.root / CALIBRATION)
     init_path = model_path(home, init) if init else None
@@ -114,6 +118,11 @@ def train_on_dataset(
     out = Path(home) / "models" / (name or default)
     items = _items(dataset, view, cfg, "train")
     data = {"dataset": dataset_name, "split": "train"}
+    if augment_to:
+        if augment_to < len(items):
+            raise DetectorError(f"augment_to {augment_to} < the {len(items)} training images")
+        items = (items * math.ceil(augment_to / len(items)))[:augment_to]
+        data["augmented_to"] = augment_to
     return train_detector(out, cfg, train, items, data, init_path, fresh, progress)
 
 

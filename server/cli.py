@@ -216,7 +216,7 @@ def _detector_step(args: argparse.Namespace) -> int:
                              render_progress=_progress(args.progress), **common)  # fmt: skip
     else:
         result = dw.train_on_dataset(args.home, args.dataset, args.view, train, s_uncon,
-                                     args.init, **common)  # fmt: skip
+                                     args.init, augment_to=args.augment_to, **common)  # fmt: skip
     print(json.dumps(result) if args.json else json.dumps(result, indent=1))
     return 0
 
@@ -463,6 +463,9 @@ def build_parser() -> argparse.ArgumentParser:
         else:
             s.add_argument("--dataset", required=True, help="name under HOME/datasets")
             s.add_argument("--init", default=None, help="pre-trained model (name or path)")
+            s.add_argument("--augment-to", type=int, default=None, metavar="N",
+                           help="images per epoch: the training split repeated, each draw "
+                                "augmented afresh")  # fmt: skip
 
     s = sub.add_parser("reproduce", help="the whole pipeline from nothing, and its report")
     s.add_argument("--task", choices=tasks, required=True)

@@ -228,3 +228,12 @@ def test_residual_trains_on_the_attention_detectors_crops(home, tmp_path) -> Non
     assert PolicyCard.load(tmp_path).attention_detector == model  # what deployment should crop with
     with pytest.raises(ConfigError, match="no attention crop"):
         PolicyTrainConfig(task="peg", method="b4", attention_detector=model)
+
+
+def test_augment_to_trains_on_that_many_draws_of_the_few_images(home) -> None:
+    train = TrainConfig(epochs=1, batch_size=4)
+    got = train_on_dataset(home, "task", "attention", train, S_UNCON, name="aug", augment_to=15)
+    assert got["images"] == 15  # the 6 training images, drawn 15 times an epoch
+    assert json.loads((home / "models" / "aug" / RUN).read_text())["data"]["augmented_to"] == 15
+    with pytest.raises(DetectorError, match="< the 6 training images"):
+        train_on_dataset(home, "task", "attention", train, S_UNCON, name="aug2", augment_to=3)
