@@ -19,7 +19,8 @@ and 8 min per fine-tuning of the 120-sample set); ``--budget sizes`` has every r
 after the small pre-training (about an hour); ``--small`` is a run of a few minutes. A run
 killed part-way resumes where it stopped when given the same ``--home``.
 
-    python bench/detectors.py [--budget full|sizes|small] [--small] [--home DIR] [--threads 1]
+    python bench/detectors.py [--budget full|sizes|small] [--small] [--sizes 10x20] [--home DIR]
+                              [--threads 1]
 """
 
 from __future__ import annotations
@@ -256,14 +257,22 @@ def main() -> None:
     ap.add_argument("--task", choices=list(map(str, TaskKind)), default="peg")
     ap.add_argument("--budget", choices=list(BUDGETS), default="full")
     ap.add_argument("--small", action="store_true", help="the few-minute budget (--budget small)")
+    ap.add_argument(
+        "--sizes",
+        default=None,
+        metavar="MxN,…",
+        help="the budget's task datasets replaced, e.g. 10x20 (placements × offsets)",
+    )
     ap.add_argument("--home", type=Path, default=None, help="workspace (default: a temp dir)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--out", type=Path, default=Path("bench/results/detectors.json"))
     args = ap.parse_args()
     budget_name = "small" if args.small else args.budget
+    budget = BUDGETS[budget_name]
+    if args.sizes:
+        budget = budget | {"sizes": [tuple(map(int, s.split("x"))) for s in args.sizes.split(",")]}
     with tempfile.TemporaryDirectory() as tmp:
-        result = run(args.home or Path(tmp), TaskKind(args.task), BUDGETS[budget_name],
-                     args.threads, args.out)  # fmt: skip
+        result = run(args.home or Path(tmp), TaskKind(args.task), budget, args.threads, args.out)
     result |= {"budget_name": budget_name, "threads": args.threads}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
