@@ -184,7 +184,7 @@ def run(home: Path, task: TaskKind, b: dict, threads: int, out: Path) -> dict:
                 if view == "global" and init:
                     rows.append(refined_row(home, name, model, summary, test, figures))
         if b["augmented"]:
-            rows.append(augmented_row(home, view, b["augmented"], fine, s_uncon))
+            rows.append(augmented_row(home, task, view, b["augmented"], fine))
         largest = f"{list(datasets)[-1]}-{view}"
         draw(home / "models" / largest, test, DETECTORS[view][0],
              out.with_name(f"{out.stem}_{view}.png"))  # fmt: skip
@@ -193,12 +193,13 @@ def run(home: Path, task: TaskKind, b: dict, threads: int, out: Path) -> dict:
             "datasets": datasets, "test_samples": len(test.samples), "rows": rows}  # fmt: skip
 
 
-def augmented_row(home: Path, view: str, augmented, fine: TrainConfig, s_uncon) -> dict:
+def augmented_row(home: Path, task: TaskKind, view: str, augmented, fine: TrainConfig) -> dict:
     """Table II's "10 augmented to 300": the pre-trained detector fine-tuned on the smallest
     dataset, each epoch 300 fresh augmentations of its training images."""
     (m, n), k = augmented
-    name, model = f"task-{m}x{n}", f"task-{m}x{n}-{view}-aug{k}"
-    summary = train_on_dataset(home, name, view, fine, s_uncon, init=f"pretrained-{view}",
+    name, _ = task_dataset(home, task, m, n)  # staged, labelled, calibrated (or reused)
+    model = f"{name}-{view}-aug{k}"
+    summary = train_on_dataset(home, name, view, fine, s_uncon_of(task), init=f"pretrained-{view}",
                                name=model, augment_to=k)  # fmt: skip
     return _row(home, view, f"pretrained + fine-tuned, augmented to {k}", name, model, summary)
 
