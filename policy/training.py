@@ -279,9 +279,10 @@ def train(
     state = run.checkpoint_state()
     recorder = _recorder(run, cfg, 0 if state is None else state["episodes"])
     env = training_env(cfg, curriculum, recorder)
-    if state is None:
+    if state is None:  # no checkpoint yet: the run starts over, and so does its log
         model = make_sac(env, cfg.sized_agent(), cfg.seed)
         episodes, wall0 = 0, 0.0
+        run.truncate_csv(0)
     else:
         folder = run.root / state["folder"]
         model = SAC.load(folder / MODEL_FILE, env=env, device="cpu")
@@ -320,11 +321,13 @@ def train(
 
 #: Settings a resumed run may change: how long it runs and how often it checkpoints.
 RESUMABLE_CHANGES = {"episodes": None, "checkpoint_every": None}
+#: Settings added since runs were first saved, at the value older runs had: they resume.
+ADDED_SETTINGS = {"attention_detector": None}
 
 
 def _check_same_config(path: Path, cfg: TrainConfig) -> None:
     if path.is_file():
-        old = json.loads(path.read_text())
+        old = {**ADDED_SETTINGS, **json.loads(path.read_text())}
         if {**old, **RESUMABLE_CHANGES} != {**cfg.to_json(), **RESUMABLE_CHANGES}:
             raise ConfigError(
                 f"{path.parent} holds a run with another config; pass --fresh or another --out"

@@ -111,6 +111,18 @@ def test_a_run_directory_with_another_config_is_refused(tmp_path: Path) -> None:
     train(TrainConfig(task="peg", episodes=1, max_steps=2, agent=TINY), tmp_path)
     with pytest.raises(ConfigError, match="another config"):
         train(TrainConfig(task="peg", episodes=1, max_steps=3, agent=TINY), tmp_path)
+    # A run saved before a setting existed resumes, at the value it had then…
+    config = tmp_path / "config.json"
+    old = json.loads(config.read_text())
+    del old["attention_detector"]
+    config.write_text(json.dumps(old))
+    train(TrainConfig(task="peg", episodes=2, max_steps=2, agent=TINY), tmp_path)
+    assert [r["episode"] for r in _rows(tmp_path)] == ["1", "2"]  # no checkpoint: from the start
+    # …and not at another.
+    config.write_text(json.dumps(old))
+    with pytest.raises(ConfigError, match="another config"):
+        train(TrainConfig("peg", episodes=3, max_steps=2, agent=TINY, attention_detector="m"),
+              tmp_path)  # fmt: skip
 
 
 def test_missing_model_is_a_clear_error(tmp_path: Path) -> None:
