@@ -8,7 +8,9 @@ with a missing, truncated or foreign file.
 
 from __future__ import annotations
 
+import functools
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -73,10 +75,21 @@ class Detector:
         """Eq. 2 on one RGB image ``(H, W, 3)``: detections best first, boxes in image px."""
         return self.detect_batch([image], min_score)[0]
 
+    @functools.cached_property
+    def inference_net(self) -> torch.nn.Module:
+        """The network frozen by TorchScript for inference: batch norm folded into the
+        convolutions, weights prepacked as constants. The same outputs to float precision, and
+        about 3 ms (18 %) faster on the 448 × 448 global view (``bench/detector_inference.py``).
+        TorchScript is deprecated from torch 2.13 on (pinned here) but works; should it go, the
+        eager ``self.net`` gives the same detections, slower."""
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            return torch.jit.freeze(torch.jit.script(self.net.eval()))
+
     @torch.no_grad()
     def detect_batch(self, images: list[np.ndarray], min_score: float = 0.01):
         M = input_affine(self.cfg)
-        out = self.net(to_tensor([warp(im, self.cfg, M) for im in images]))
+        out = self.inference_net(to_tensor([warp(im, self.cfg, M) for im in images]))
         return [
             [self._in_image(d) for d in dets]
             for dets in decode(*out, STRIDE, max_objects=20, min_score=min_score)

@@ -141,6 +141,18 @@ def test_network_output_shapes() -> None:
     assert heat.shape == (2, 3, 16, 24) and size.shape == offset.shape == (2, 2, 16, 24)
 
 
+def test_frozen_inference_net_computes_what_the_network_does() -> None:
+    cfg = DetectorConfig("global", ("a", "b", "c"), (0, 0, 96, 64), (96, 64), width=8)
+    det = Detector(cfg)
+    for bn in (m for m in det.net.modules() if isinstance(m, torch.nn.BatchNorm2d)):
+        bn.running_mean.uniform_(-0.5, 0.5)  # statistics that folding must carry over
+        bn.running_var.uniform_(0.5, 2.0)
+    x = torch.rand(3, 3, 64, 96)  # any batch size
+    with torch.no_grad():
+        for got, want in zip(det.inference_net(x), det.net(x), strict=True):
+            assert torch.allclose(got, want, atol=1e-5)
+
+
 def test_model_file_round_trips_and_refuses_missing_or_corrupt(tmp_path) -> None:
     cfg = DetectorConfig("attention", ("roi",), (0, 0, 64, 64), (64, 64), width=8)
     det = Detector(cfg, meta={"note": "test"})
