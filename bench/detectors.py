@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import tempfile
 import time
 from pathlib import Path
@@ -139,6 +140,12 @@ def task_dataset(home: Path, task: TaskKind, m: int, n: int) -> tuple[str, dict]
     return name, {"samples": m * n, "capture_s_per_sample": capture_s, "std": calibration["std"]}
 
 
+def largest_task_dataset(home: Path) -> str:
+    """The calibrated ``task-MxN`` dataset of the home with the most samples (m · n)."""
+    names = [p.parent.name for p in (home / "datasets").glob("task-*/calibration.json")]
+    return max(names, key=lambda name: math.prod(map(int, name[len("task-") :].split("x"))))
+
+
 def calibration_floor(test: Dataset, calibration: Path) -> dict:
     """Eq. 3–4 from the *true* pixels of the test images: the calibration's own share of the
     localisation error (mean / max mm, mean / max °)."""
@@ -172,7 +179,7 @@ def run(home: Path, task: TaskKind, b: dict, threads: int, out: Path) -> dict:
     scratch = {f"task-{m}x{n}" for m, n in b["scratch"]}
     for view in ("global", "attention"):
         pre_run = pretrain(home, view, synthetic, pre, s_uncon, bottlenecks)
-        rows.append(_row(home, view, "pretrained only", None, f"pretrained-{view}", pre_run))
+        rows.append(_row(home, test, view, "pretrained only", None, f"pretrained-{view}", pre_run))
         for name, figures in datasets.items():
             for label, init in (("pretrained + fine-tuned", f"pretrained-{view}"),
                                 ("from scratch", None)):  # fmt: skip
@@ -180,11 +187,11 @@ def run(home: Path, task: TaskKind, b: dict, threads: int, out: Path) -> dict:
                     continue
                 summary = train_on_dataset(home, name, view, fine, s_uncon, init=init)
                 model = f"{name}-{view}" + ("" if init else "-scratch")
-                rows.append(_row(home, view, label, name, model, summary))
+                rows.append(_row(home, test, view, label, name, model, summary))
                 if view == "global" and init:
                     rows.append(refined_row(home, name, model, summary, test, figures))
         if b["augmented"]:
-            rows.append(augmented_row(home, task, view, b["augmented"], fine))
+            rows.append(augmented_row(home, test, task, view, b["augmented"], fine))
         largest = f"{list(datasets)[-1]}-{view}"
         draw(home / "models" / largest, test, DETECTORS[view][0],
              out.with_name(f"{out.stem}_{view}.png"))  # fmt: skip
@@ -193,7 +200,8 @@ def run(home: Path, task: TaskKind, b: dict, threads: int, out: Path) -> dict:
             "datasets": datasets, "test_samples": len(test.samples), "rows": rows}  # fmt: skip
 
 
-def augmented_row(home: Path, task: TaskKind, view: str, augmented, fine: TrainConfig) -> dict:
+def augmented_row(home: Path, test: Dataset, task: TaskKind, view: str, augmented,
+                  fine: TrainConfig) -> dict:  # fmt: skip
     """Table II's "10 augmented to 300": the pre-trained detector fine-tuned on the smallest
     dataset, each epoch 300 fresh augmentations of its training images."""
     (m, n), k = augmented
@@ -201,7 +209,8 @@ def augmented_row(home: Path, task: TaskKind, view: str, augmented, fine: TrainC
     model = f"{name}-{view}-aug{k}"
     summary = train_on_dataset(home, name, view, fine, s_uncon_of(task), init=f"pretrained-{view}",
                                name=model, augment_to=k)  # fmt: skip
-    return _row(home, view, f"pretrained + fine-tuned, augmented to {k}", name, model, summary)
+    return _row(home, test, view, f"pretrained + fine-tuned, augmented to {k}", name, model,
+                summary)  # fmt: skip
 
 
 def refined_row(home: Path, name: str, model: str, summary, test: Dataset, figures: dict) -> dict:
@@ -215,17 +224,17 @@ def refined_row(home: Path, name: str, model: str, summary, test: Dataset, figur
     figures["refined"] = {"std": refined["std"], "rejected": refined["refined_with"]["rejected"],
                           "refine_s": time.perf_counter() - t0,
                           "calibration_floor": calibration_floor(test, out)}  # fmt: skip
-    return _row(home, "global", "fine-tuned + refined calibration", name, model, summary, out)
+    return _row(home, test, "global", "fine-tuned + refined calibration", name, model, summary,
+                out)  # fmt: skip
 
 
-def _row(home: Path, view: str, label: str, dataset: str | None, model: str, summary,
-         calibration: Path | None = None) -> dict:  # fmt: skip
+def _row(home: Path, test: Dataset, view: str, label: str, dataset: str | None, model: str,
+         summary, calibration: Path | None = None) -> dict:  # fmt: skip
     """Table II's figures of one model on the test set; localisation with ``calibration``, by
     default the 8-click one of the dataset it was trained on (for the pre-trained one: of the
     largest task dataset)."""
-    names = sorted((home / "datasets").glob("task-*/calibration.json"))
-    cal = calibration or (home / "datasets" / dataset / CALIBRATION if dataset else names[-1])
-    figures = evaluate_on_dataset(home, "test", model, "val", calibration=cal)
+    cal = calibration or home / "datasets" / (dataset or largest_task_dataset(home)) / CALIBRATION
+    figures = evaluate_on_dataset(home, test.root.name, model, "val", calibration=cal)
     return {"view": view, "training": label, "dataset": dataset, "train_s": summary["seconds"],
             "train_images": summary["images"], **figures}  # fmt: skip
 

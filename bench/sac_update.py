@@ -2,10 +2,11 @@
 follow every episode), ours against Stable-Baselines3's own critic, side by side.
 
 Each method's observation (``ours``: the 64 × 64 attention crop, ``b4``: no image, ``b5``: the
-raw image downsized), its SAC as ``make_sac`` builds it, a replay buffer of random transitions,
-batch 64. ``sb3 critic`` swaps the critic's forward back to SB3's, which builds the graph of
-the critic's feature extractor for the actor's loss too. Rounds alternate the two, since this
-machine is noisy; the median per round is reported.
+raw image downsized), its SAC as ``make_sac`` builds it (fused Adam in both arms), a replay
+buffer of random transitions, batch 64. ``sb3 critic`` swaps the forward of the critic and
+its target back to SB3's, which builds the graph of the critic's feature extractor for the
+actor's loss and for the target (under ``no_grad``) too; nothing else differs. Rounds
+alternate the two, since this machine is noisy; the median of the rounds is reported.
 
     python bench/sac_update.py [--methods ours,b4] [--updates 30] [--rounds 5] [--threads 1]
                                [--json OUT]

@@ -37,8 +37,11 @@ def _quiet(f, *args):
 
 def detect_all(detector: Detector, paths: list[Path]) -> tuple[list[list[Detection]], float]:
     """Detections of every image (confidence ≥ 0.01, for the mAP) and the mean inference time
-    (ms per image: preprocessing, network and decoding, one image at a time)."""
+    (ms per image: preprocessing, network and decoding, one image at a time, after one untimed
+    call that builds the frozen network)."""
     out, seconds = [], 0.0
+    if paths:
+        detector.detect(load_image(paths[0]))
     for path in paths:
         image = load_image(path)
         t0 = time.perf_counter()

@@ -114,14 +114,16 @@ def _cnn(shape: tuple[int, ...]) -> nn.Sequential:
 
 
 class TdFeatureCritic(ContinuousCritic):
-    """SB3's critic, except that its features carry gradients only where they can be
-    learnt: in the TD loss. The actor's loss differentiates Q(s, π(s)) with respect to the
-    action alone (the critic's optimizer never steps on it), so building the graph of the
-    critic's extractor for it, as SB3 does, only costs a CNN and an LSTM backward pass per
-    update. The learning is the same; an update is about 12 % cheaper (BENCHMARKS.md)."""
+    """SB3's critic, except that its features carry gradients only where they are learnt:
+    in the TD loss. The actor's loss differentiates Q(s, π(s)) with respect to the action
+    alone (the critic's optimizer never steps on it), and the target critic runs under
+    ``no_grad``; SB3 builds the graph of the critic's CNN and LSTM in both, and the actor's
+    loss then runs a backward pass through them for nothing. The learning is the same; an
+    update is about 10 % cheaper (``bench/sac_update.py``)."""
 
     def forward(self, obs, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        grad = torch.is_grad_enabled() and not actions.requires_grad  # π's action: the actor's
+        grad = (torch.is_grad_enabled() and not self.share_features_extractor
+                and not actions.requires_grad)  # π's action: the actor's loss  # fmt: skip
         with torch.set_grad_enabled(grad):
             features = self.extract_features(obs, self.features_extractor)
         return tuple(q(torch.cat([features, actions], dim=1)) for q in self.q_networks)
@@ -203,18 +205,35 @@ class PolicyCard:
 
 
 class SacResidual:
-    """A trained π_θ in deployment's ``Residual`` slot: ``F_d = π_θ(I_atten, R_p, F) ⊙ F_max``."""
+    """A trained π_θ in deployment's ``Residual`` slot: ``F_d = π_θ(I_atten, R_p, F) ⊙ F_max``.
+
+    The crop's box comes from ``attention``; without one, from the attention detector the
+    policy was trained on (its card names it), else from the simulator."""
 
     def __init__(self, directory: Path, attention: AttentionSource | None = None) -> None:
         self.card = PolicyCard.load(directory)
         self.name = self.card.method
         self.trained_range = self.card.trained_range or self.card.final_E_r
         self.base = METHODS[self.card.method].base
+        attention = attention or self._trained_attention(directory)
         self.observer = Observer(ObservationConfig(**self.card.observation), attention)
         self.model = SAC.load(Path(directory) / MODEL_FILE, device="cpu")
         if self.model.action_space.shape != (len(self.card.axes),):
             raise ConfigError(f"{directory}: the model acts on {self.model.action_space.shape} "
                               f"axes, its card names {self.card.axes}")  # fmt: skip
+
+    def _trained_attention(self, directory: Path) -> AttentionSource | None:
+        if not self.card.attention_detector:
+            return None
+        from perception.errors import DetectorError
+        from perception.localisation import DetectorAttention
+
+        try:
+            return DetectorAttention.load(self.card.attention_detector)
+        except DetectorError as e:
+            raise ConfigError(f"{directory} was trained on the crops of "
+                              f"{self.card.attention_detector}, which does not load ({e}); "
+                              "pass the attention detector to use") from e  # fmt: skip
 
     def reset(self) -> None:
         self.observer.reset()

@@ -32,7 +32,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from policy.curriculum import CurriculumConfig, ErrorCurriculum
 from policy.methods import method
 from policy.observation import AttentionSource, ImageInput, ObservationConfig
-from policy.residual_agent import MODEL_FILE, AgentConfig, PolicyCard, make_sac
+from policy.residual_agent import MODEL_FILE, AgentConfig, PolicyCard, ResidualPolicy, make_sac
 from policy.residual_env import FORCE_AXES, EnvConfig, InsertionEnv
 from policy.telemetry import log_line, log_scalars, model_versions
 from recordings import McapRecorder, Recorder
@@ -285,7 +285,12 @@ def train(
         run.truncate_csv(0)
     else:
         folder = run.root / state["folder"]
-        model = SAC.load(folder / MODEL_FILE, env=env, device="cpu")
+        model = SAC.load(
+            folder / MODEL_FILE,
+            env=env,
+            device="cpu",
+            custom_objects={"policy_class": ResidualPolicy},
+        )  # older runs too
         model.load_replay_buffer(folder / "replay_buffer.pkl")
         model.set_random_seed(cfg.seed + state["episodes"])
         curriculum.load_state_dict(state["curriculum"])
@@ -299,6 +304,8 @@ def train(
         model.learn(total_timesteps=10**9, callback=log, reset_num_timesteps=state is None)
         if model.num_timesteps > cfg.agent.learning_starts:  # updates for the last episode
             model.train(gradient_steps=cfg.agent.gradient_steps, batch_size=cfg.agent.batch_size)
+    if log.saved_at != log.episodes:  # so that a run extended later goes on from its end
+        run.save_checkpoint(model, curriculum, log.episodes)
     model.save(run.root / MODEL_FILE)
     PolicyCard(
         task=str(cfg.task),

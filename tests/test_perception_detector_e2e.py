@@ -29,7 +29,7 @@ from perception.localisation import DetectorAttention, DetectorPose
 from perception.synthetic import SyntheticConfig
 from policy.curriculum import ErrorCurriculum
 from policy.observation import OracleAttention
-from policy.residual_agent import AgentConfig, PolicyCard
+from policy.residual_agent import AgentConfig, PolicyCard, SacResidual
 from policy.task_spec import load_builtin
 from policy.training import TrainConfig as PolicyTrainConfig
 from policy.training import train, training_env
@@ -222,10 +222,20 @@ def test_residual_trains_on_the_attention_detectors_crops(home, tmp_path) -> Non
     model = str(home / "models" / "task-attention")
     tiny = AgentConfig(gradient_steps=1, learning_starts=2, batch_size=2)
     cfg = PolicyTrainConfig("peg", episodes=1, max_steps=2, agent=tiny, attention_detector=model)
-    env = training_env(cfg, ErrorCurriculum(cfg.curriculum)).envs[0]
-    assert isinstance(env.unwrapped.observer.attention, DetectorAttention)
+    env = training_env(cfg, ErrorCurriculum(cfg.curriculum))
+    assert isinstance(env.envs[0].unwrapped.observer.attention, DetectorAttention)
+    env.close()
     train(cfg, tmp_path)
-    assert PolicyCard.load(tmp_path).attention_detector == model  # what deployment should crop with
+    assert PolicyCard.load(tmp_path).attention_detector == model
+    # Deployed without an attention source, it crops with the detector it was trained on…
+    assert isinstance(SacResidual(tmp_path).observer.attention, DetectorAttention)
+    moved = shutil.copytree(model, tmp_path / "moved")
+    shutil.rmtree(model)
+    try:  # …and says so when that detector is gone.
+        with pytest.raises(ConfigError, match="was trained on the crops of"):
+            SacResidual(tmp_path)
+    finally:
+        shutil.copytree(moved, model)
     with pytest.raises(ConfigError, match="no attention crop"):
         PolicyTrainConfig(task="peg", method="b4", attention_detector=model)
 

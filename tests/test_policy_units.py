@@ -219,12 +219,15 @@ def test_residual_actions_map_onto_the_chosen_wrench_axes() -> None:
 
 
 def test_actor_loss_builds_no_graph_through_the_critics_features_and_learns_the_same() -> None:
+    import types
+
     import gymnasium as gym
     import torch
+    from stable_baselines3.common.logger import configure
     from stable_baselines3.common.policies import ContinuousCritic
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from policy.residual_agent import AgentConfig, make_sac
+    from policy.residual_agent import AgentConfig, TdFeatureCritic, make_sac
 
     space = gym.spaces.Dict({
         "image": gym.spaces.Box(0, 255, (16, 16, 3), np.uint8),
@@ -264,3 +267,23 @@ def test_actor_loss_builds_no_graph_through_the_critics_features_and_learns_the_
     q = policy.critic(obs, torch.rand(5, 3))
     torch.cat(q, dim=1).sum().backward()
     assert all(p.grad is not None for p in policy.critic.features_extractor.parameters())
+
+    # Whole SAC updates (TD loss, actor loss, α, target networks) move every parameter alike.
+    def trained(critic_forward) -> list[torch.Tensor]:
+        model = make_sac(DummyVecEnv([Still]), AgentConfig(), seed=0)
+        model.set_logger(configure(None, []))
+        for critic in (model.critic, model.critic_target):
+            critic.forward = types.MethodType(critic_forward, critic)
+        space.seed(0)
+        for _ in range(32):
+            o = {k: v[None] for k, v in space.sample().items()}
+            o["image"] = o["image"].transpose(0, 3, 1, 2)  # SB3 stores images channel-first
+            model.replay_buffer.add(o, o, np.full((1, 3), 0.1), np.ones(1), np.zeros(1), [{}])
+        np.random.seed(0)
+        torch.manual_seed(0)
+        model.train(gradient_steps=3, batch_size=8)
+        return [p.detach().clone() for p in model.policy.parameters()]
+
+    ours, sb3 = trained(TdFeatureCritic.forward), trained(ContinuousCritic.forward)
+    assert len(ours) == len(sb3)
+    assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(ours, sb3, strict=True))

@@ -37,7 +37,9 @@ def test_short_run_writes_logs_checkpoint_and_a_deployable_model(tmp_path: Path)
     rows = _rows(tmp_path)
     assert [int(r["episode"]) for r in rows] == [1, 2, 3]
     assert all(int(r["length"]) <= 6 and float(r["E_r"]) == 0.002 for r in rows)
-    assert json.loads((tmp_path / "latest.json").read_text())["episodes"] == 2
+    # checkpoints at 2 and at the end, so that a longer run goes on from episode 3
+    assert json.loads((tmp_path / "latest.json").read_text())["episodes"] == 3
+    assert [p.name for p in tmp_path.glob("checkpoint-*")] == ["checkpoint-00003"]
     assert list((tmp_path / "tb").rglob("events.out.tfevents.*")), "no TensorBoard log"
     assert summary["episodes"] == 3 and summary["replay_buffer_bytes_used"] > 0
     card = PolicyCard.load(tmp_path)
@@ -116,8 +118,14 @@ def test_a_run_directory_with_another_config_is_refused(tmp_path: Path) -> None:
     old = json.loads(config.read_text())
     del old["attention_detector"]
     config.write_text(json.dumps(old))
+    first = _rows(tmp_path)
     train(TrainConfig(task="peg", episodes=2, max_steps=2, agent=TINY), tmp_path)
-    assert [r["episode"] for r in _rows(tmp_path)] == ["1", "2"]  # no checkpoint: from the start
+    rows = _rows(tmp_path)  # extended: on from the finished run's last checkpoint
+    assert [r["episode"] for r in rows] == ["1", "2"] and rows[0] == first[0]
+    # A run killed before its first checkpoint starts over, its log too (no second episode 1).
+    (tmp_path / "latest.json").unlink()
+    train(TrainConfig(task="peg", episodes=2, max_steps=2, agent=TINY), tmp_path)
+    assert [r["episode"] for r in _rows(tmp_path)] == ["1", "2"]
     # …and not at another.
     config.write_text(json.dumps(old))
     with pytest.raises(ConfigError, match="another config"):
