@@ -15,8 +15,9 @@ skill-graph event. Two stacks:
 Each trial runs under every variant back to back, in an order rotated from trial to trial, and
 the overhead is the median of the per-trial ratios: on a loaded machine, load drifts between
 trials far more than within one, and the pairing cancels it. Both clocks are reported: wall
-time (what a user waits; includes the fsyncs) and this process's CPU time (what recording
-costs in work; barely moved by other processes sharing the cores).
+time (what a user waits; includes the fsyncs) and CPU time, this process's and its
+recordings' writer processes' (what recording costs in work, on whichever core it runs; barely
+moved by other processes sharing the cores).
 
     python bench/recording_cost.py [--trials 6] [--task peg] [--stack base,ours]
 """
@@ -24,6 +25,7 @@ costs in work; barely moved by other processes sharing the cores).
 from __future__ import annotations
 
 import argparse
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -58,6 +60,13 @@ def _tiny_model(task: str, tmp: str) -> str:
     return str(Path(tmp) / "model")
 
 
+def cpu_time() -> float:
+    """This process's CPU time and that of its finished children: the recorders' writer
+    processes, each waited for when its trial's file is closed."""
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
+
+
 def measure(stack: str, task: str, trials: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         cfgs = variants(stack, task, trials, tmp)
@@ -68,10 +77,10 @@ def measure(stack: str, task: str, trials: int) -> None:
         names = list(cfgs)
         for i in range(trials):
             for name in names[i % len(names) :] + names[: i % len(names)]:
-                t0, c0 = time.perf_counter(), time.process_time()
+                t0, c0 = time.perf_counter(), cpu_time()
                 r = run_trial(cell, spec, cfgs[name], i, residual=residual)
                 per_sim[name]["wall"].append((time.perf_counter() - t0) / r.sim_time)
-                per_sim[name]["CPU"].append((time.process_time() - c0) / r.sim_time)
+                per_sim[name]["CPU"].append((cpu_time() - c0) / r.sim_time)
         sizes = {k: sum(p.stat().st_size for p in Path(c.record_dir).glob("*.mcap")) / trials
                  for k, c in cfgs.items() if c.record_dir}  # fmt: skip
     for clock in ("wall", "CPU"):

@@ -4,10 +4,12 @@ One trial as the deployment loop runs it: a contact-free smoothstep approach to 
 fit (3 s) and a 0.6 s settle, then a compliant 10 N push until the object is seated (within
 0.2 mm of full depth with F_z ≥ 9 N, the c4 condition of eq. A-1) or 4 s have passed. Measured
 without cameras and with the eye-in-hand camera rendered at every policy step; each phase is
-reported on its own too, since contact inside the bore is the dearest part. The machine is
-noisy: each row is the median of ``--repeats`` runs, all of which are printed.
+reported on its own too, since contact inside the bore is the dearest part. The camera renders
+at 128 × 128 (the issue's goal) and at 256 × 256 (the size the policy's crops are cut from).
+The machine is noisy: each row is the median of ``--repeats`` runs, all of which are printed.
 
-    python bench/sim_throughput.py [--task peg|gear] [--episodes 5] [--json OUT]
+    python bench/sim_throughput.py [--task peg|gear] [--episodes 5] [--repeats 3]
+                                   [--eye-in-hand-px 128,256] [--json OUT]
 """
 
 from __future__ import annotations
@@ -54,11 +56,11 @@ class Meter:
     def __init__(self) -> None:
         self.wall, self.sim, self.steps = {}, {}, {}
 
-    def step(self, w: Workcell, phase: str, sp: Setpoint, camera: bool) -> None:
+    def step(self, w: Workcell, phase: str, sp: Setpoint, camera_px: int | None) -> None:
         t0, s0 = time.perf_counter(), w.time
         w.step_policy(sp)
-        if camera:
-            w.render(EYE_IN_HAND)
+        if camera_px:
+            w.render(EYE_IN_HAND, camera_px, camera_px)
         for key, d, v in (
             (phase, self.wall, time.perf_counter() - t0),
             (phase, self.sim, w.time - s0),
@@ -67,17 +69,17 @@ class Meter:
         self.steps[phase] = self.steps.get(phase, 0) + 1
 
 
-def run(task: TaskKind, episodes: int, camera: bool) -> dict:
+def run(task: TaskKind, episodes: int, camera_px: int | None) -> dict:
     cfg = WorkcellConfig(scene=SceneConfig(task=task, board_mode=BoardMode.FIXTURED))
     meter, successes = Meter(), 0
     with Workcell(cfg) as w:
         for e in range(episodes):
             w.reset((0.5 + 0.02 * e, 0.0, 0.1 * e))
             for sp in approach_setpoints(w):
-                meter.step(w, "contact_free", sp, camera)
+                meter.step(w, "contact_free", sp, camera_px)
             push = Setpoint(w.tcp_pose(), **PUSH)
             for _ in range(20):
-                meter.step(w, "contact_rich", push, camera)
+                meter.step(w, "contact_rich", push, camera_px)
                 if seated(w):
                     successes += 1
                     break
@@ -85,7 +87,7 @@ def run(task: TaskKind, episodes: int, camera: bool) -> dict:
     ticks = steps * cfg.ticks_per_policy_step
     return {
         "task": str(task),
-        "camera": "eye_in_hand 256x256 every policy step" if camera else "none",
+        "camera": f"eye_in_hand {camera_px}x{camera_px} every policy step" if camera_px else "none",
         "physics_steps_per_s": ticks * cfg.substeps / wall,
         "controller_steps_per_s": ticks / wall,
         "policy_steps_per_s": steps / wall,
@@ -103,14 +105,16 @@ def main() -> None:
     ap.add_argument("--task", choices=[*map(str, TaskKind), "all"], default="all")
     ap.add_argument("--episodes", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=3, help="report the median run of each row")
+    ap.add_argument("--eye-in-hand-px", default="128,256", help="camera sizes, comma-separated")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
+    sizes = [None, *(int(px) for px in args.eye_in_hand_px.split(","))]
     tasks = list(TaskKind) if args.task == "all" else [TaskKind(args.task)]
     rows = []
     for t in tasks:
-        for cam in (False, True):
+        for px in sizes:
             runs = sorted(
-                (run(t, args.episodes, cam) for _ in range(args.repeats)),
+                (run(t, args.episodes, px) for _ in range(args.repeats)),
                 key=lambda r: r["real_time_factor"],
             )
             rows.append(

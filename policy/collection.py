@@ -59,11 +59,12 @@ from policy.skill_graph import Check, Outcome, SkillGraph
 from policy.task_spec import TaskSpec, load_builtin
 from policy.telemetry import event_logger, log_line
 from recordings import McapRecorder, Recorder
+from workcell.cell_sample import frame_transform
 from workcell.errors import Cm4rasseError, ConfigError
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, TABLE_TEXTURES, BoardMode, SceneConfig
 from workcell.spatial import Pose
 from workcell.task_geometry import HolderGeometry, TaskKind
-from workcell.telemetry import CellTelemetry, frame_transform, jpeg_image
+from workcell.telemetry import CellTelemetry, jpeg_image
 from workcell.variation import SceneVariation, Variator
 from workcell.workcell import Workcell, WorkcellConfig
 

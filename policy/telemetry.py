@@ -15,8 +15,9 @@ import numpy as np
 
 from policy.skill_graph import Event, Subscriber
 from recordings import Recorder, timestamp
+from workcell.cell_sample import frame_transform
 from workcell.spatial import Pose
-from workcell.telemetry import frame_transform, jpeg_image
+from workcell.telemetry import jpeg_image
 
 LOG_INFO = 2  # foxglove.Log level
 

@@ -1,42 +1,59 @@
 """Recorders: one small interface, two backends (an MCAP file and an in-memory list).
 
 ``McapRecorder`` writes with the official ``mcap`` writer, JSON-encoded messages on channels
-whose schemas come from :mod:`recordings.schemas`. Cost: a message is encoded (orjson) when
-logged, in the caller's thread, and appended to a pending list; everything else — the Python
-writer's per-message work (about 6 µs a message), chunk compression, fsync — runs on the
-recorder's own writer thread, which takes the pending list every ``flush_interval`` seconds
-of wall time whether or not anything is logged (a paused live cell's log lines too). MuJoCo
-releases the GIL while it steps, so on a machine with a free core that work runs beside the
-physics instead of in it. Crash safety: the Python writer keeps the open chunk in memory, so
-the writer thread writes what it took, closes the chunk and fsyncs the file each time; a
-process killed with SIGKILL loses at most about one interval, and the file reads back with
-:func:`recordings.reader.iter_messages` (a stream reader, since an unfinished file has no
-summary). A recorder left open is closed at interpreter exit. An error on the writer thread
-(a full disk) is raised by the next ``log``, ``metadata`` or ``close``.
+whose schemas come from :mod:`recordings.schemas`. The writing runs in a process of its own
+(:mod:`recordings.writer_process`), so it costs the session's process only the encoding of a
+message (orjson) and a copy: the Python writer's per-message work, chunk compression and the
+fsyncs run on another core, and a GIL held by a writer thread cannot stall the physics. A
+high-rate sample need not be a message at all: :meth:`McapRecorder.log_packed` ships a float
+vector that the writer process turns into messages with a named unpacker.
+
+Crash safety: a sender thread hands what was logged to the writer process every
+``SEND_INTERVAL`` (0.05 s), whether or not anything new comes (a paused live cell's log lines
+too); the writer process closes the chunk and fsyncs every ``flush_interval`` of wall time. A
+session killed with SIGKILL loses what it logged in its last 0.05 s, and its file is finished
+(summary and all) by the writer process; if the writer process dies too, the file reads back
+with :func:`recordings.reader.iter_messages` (a stream reader, since an unfinished file has no
+summary) up to at most one interval before. A recorder left open is closed at interpreter
+exit. An error in the writer process (a full disk) is raised by the next ``log``,
+``metadata`` or ``close``.
 """
 
 from __future__ import annotations
 
 import atexit
-import json
-import os
+import subprocess
+import sys
+import tempfile
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
 import orjson
-from mcap.writer import CompressionType, Writer
 
 from recordings.schemas import SCHEMAS
+from recordings.writer_process import (
+    COMMAND,
+    message_record,
+    metadata_record,
+    packed_record,
+    resolve_unpacker,
+)
 
-PROFILE = "cm4rasse"
+SEND_INTERVAL = 0.05  # s between hand-overs to the writer process
 
 
 class Recorder(Protocol):
     """Where a session's messages go."""
 
     def log(self, topic: str, schema: str, t: float, message: dict[str, Any]) -> None: ...
+
+    def log_packed(self, unpacker: str, t: float, values: np.ndarray) -> None:
+        """The messages ``unpacker`` (``"module:function"``, see
+        :data:`recordings.writer_process.Unpacker`) makes of ``values`` at time ``t``."""
+        ...
 
     def metadata(self, name: str, values: dict[str, str]) -> None: ...
 
@@ -53,6 +70,10 @@ class MemoryRecorder:
     def log(self, topic: str, schema: str, t: float, message: dict[str, Any]) -> None:
         self.messages.append((topic, schema, t, message))
 
+    def log_packed(self, unpacker: str, t: float, values: np.ndarray) -> None:
+        for topic, schema, message in resolve_unpacker(unpacker)(t, np.array(values, float)):
+            self.log(topic, schema, t, message)
+
     def metadata(self, name: str, values: dict[str, str]) -> None:
         self.meta[name] = dict(values)
 
@@ -61,40 +82,39 @@ class MemoryRecorder:
 
 
 class McapRecorder:
-    """An MCAP file of JSON messages, made crash-safe by periodic chunk flush + fsync, written
-    by a thread of its own (see the module's docstring)."""
+    """An MCAP file of JSON messages, written by a process of its own (see the module's
+    docstring)."""
 
     def __init__(self, path: Path, flush_interval: float = 1.0, compress: bool = True) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(
-            self._file, compression=CompressionType.ZSTD if compress else CompressionType.NONE
-        )
-        self._writer.start(profile=PROFILE, library="cm4rasse")
-        self._schemas: dict[str, int] = {}  # writer thread only, as are the writer's calls
-        self._channels: dict[str, int] = {}
+        self.path.write_bytes(b"")  # there from now on, as listings and readers expect
+        cmd = [sys.executable, *COMMAND, str(self.path),
+               "--flush-interval", str(flush_interval)]  # fmt: skip
+        if not compress:
+            cmd.append("--no-compress")
+        self._stderr = tempfile.TemporaryFile()
+        self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=self._stderr)
         self._topics: dict[str, str] = {}  # topic → schema, checked in the caller's thread
-        self._pending: list[tuple] = []  # encoded, not yet taken by the writer thread
+        self._pending = bytearray()  # framed records not yet handed over
         self._lock = threading.Lock()  # guards _pending
-        self._flush_interval = flush_interval
         self._closed = False
         self._stop = threading.Event()
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._error: str | None = None
+        self._thread = threading.Thread(target=self._run, name="mcap-sender", daemon=True)
         self._thread.start()
         atexit.register(self.close)
 
     def log(self, topic: str, schema: str, t: float, message: dict[str, Any]) -> None:
-        """Encode now (the caller may reuse its arrays); the writer thread writes it."""
-        if self._error is not None:
-            self._raise_writer_error()
+        """Encode now (the caller may reuse its arrays); the writer process writes it."""
         if self._topics.get(topic) != schema:
             self._check_topic(topic, schema)
-        ns = max(0, round(t * 1e9))
         data = orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
-        with self._lock:
-            self._pending.append((topic, schema, ns, data))
+        self._put(message_record(topic, schema, max(0, round(t * 1e9)), data))
+
+    def log_packed(self, unpacker: str, t: float, values: np.ndarray) -> None:
+        """``values`` copied now; ``unpacker`` runs in the writer process."""
+        self._put(packed_record(unpacker, t, values))
 
     def _check_topic(self, topic: str, schema: str) -> None:
         if schema not in SCHEMAS:
@@ -105,68 +125,59 @@ class McapRecorder:
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
         """A metadata record, written in order with the messages around it."""
-        self._raise_writer_error()
+        self._put(metadata_record(name, {k: str(v) for k, v in values.items()}))
+
+    def _put(self, record: bytes) -> None:
+        if self._error is not None:
+            self._raise_writer_error()
         with self._lock:
-            self._pending.append((name, {k: str(v) for k, v in values.items()}))
+            self._pending += record
 
     def close(self) -> None:
-        """Write what is pending, finish the file (summary, footer) and close it."""
+        """Hand over what is pending, let the writer process finish the file (summary,
+        footer) and wait for it."""
         if self._closed:
             return
         self._closed = True
         atexit.unregister(self.close)
         self._stop.set()
         self._thread.join()
-        try:
-            self._raise_writer_error()
-            self._writer.finish()
-            self._file.flush()
-            os.fsync(self._file.fileno())
-        finally:
-            self._file.close()
+        self._proc.wait()
+        if self._proc.returncode != 0 and self._error is None:
+            self._error = self._writer_message()
+        self._stderr.close()
+        self._raise_writer_error()
 
-    # ------------------------------------------------------------------ writer thread
+    # ------------------------------------------------------------------ sender thread
     def _run(self) -> None:
-        """Every interval (and once more when stopped): take the pending list, write it,
-        close the chunk, fsync. After an error, stop writing and keep it for the caller."""
+        """Every ``SEND_INTERVAL`` (and once more when stopped): hand the pending records to
+        the writer process. Its end of the pipe closed means it failed: keep why."""
+        pipe = self._proc.stdin
         while True:
-            stopping = self._stop.wait(self._flush_interval)
+            stopping = self._stop.wait(SEND_INTERVAL)
             with self._lock:
-                batch, self._pending = self._pending, []
-            if self._error is None and (batch or stopping):
+                batch, self._pending = self._pending, bytearray()
+            if self._error is None:
                 try:
-                    self._write(batch)
-                    if not stopping:  # close() finishes the file instead
-                        self._writer.flush()
-                        os.fsync(self._file.fileno())
-                except BaseException as e:  # noqa: BLE001 - handed to the caller's thread
-                    self._error = e
+                    if batch:
+                        pipe.write(batch)
+                        pipe.flush()
+                    if stopping:
+                        pipe.close()
+                except (BrokenPipeError, OSError):
+                    self._proc.wait()
+                    self._error = self._writer_message()
             if stopping:
                 return
 
-    def _write(self, batch: list[tuple]) -> None:
-        add = self._writer.add_message
-        for item in batch:
-            if len(item) == 2:  # metadata, in order with the messages around it
-                self._writer.add_metadata(*item)
-                continue
-            topic, schema, ns, data = item
-            channel = self._channels.get(topic)
-            if channel is None:
-                channel = self._channel(topic, schema)
-            add(channel, ns, data, ns)
-
-    def _channel(self, topic: str, schema: str) -> int:
-        if schema not in self._schemas:
-            self._schemas[schema] = self._writer.register_schema(
-                schema, "jsonschema", json.dumps(SCHEMAS[schema]).encode()
-            )
-        self._channels[topic] = self._writer.register_channel(topic, "json", self._schemas[schema])
-        return self._channels[topic]
+    def _writer_message(self) -> str:
+        self._stderr.seek(0)
+        why = self._stderr.read().decode(errors="replace").strip()
+        return why or f"the writer process exited with status {self._proc.returncode}"
 
     def _raise_writer_error(self) -> None:
         if self._error is not None:
-            raise OSError(f"{self.path}: recording failed on its writer thread: {self._error}")
+            raise OSError(f"{self.path}: recording failed in its writer process: {self._error}")
 
     def __enter__(self) -> McapRecorder:
         return self

@@ -17,7 +17,7 @@ from workcell.probes import (
     push_down,
 )
 from workcell.scene import BoardMode, SceneConfig
-from workcell.spatial import Pose
+from workcell.spatial import Pose, rotvec_to_matrix
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig
 
@@ -31,17 +31,22 @@ def cell(request) -> Workcell:
         yield w
 
 
-def test_misaligned_object_does_not_enter(cell: Workcell) -> None:
-    """Held off-axis by the whole lead-in (both chamfers + clearance) plus 0.5 mm, pushed
-    down with 10 N: it rests on the face around the fit and does not go in."""
+@pytest.mark.parametrize("beyond", ["lead_in", "chamfer"])
+def test_misaligned_object_does_not_enter(cell: Workcell, beyond: str) -> None:
+    """Held off-axis by the whole lead-in (both chamfers + clearance) plus 0.5 mm, or by the
+    fit's chamfer plus 0.5 mm (1.3 mm: only 0.043 mm outside the lead-in), pushed down with
+    10 N: it rests on the face (or the chamfer's rim) and does not go in. Penetration < 0.01 mm
+    on the face; on the rim's edge one contact carries all 10 N (bench/physics_fidelity.py)."""
     cell.reset()
-    offset = cell.cfg.scene.slave.fit.lead_in + 0.0005
+    fit = cell.cfg.scene.slave.fit
+    offset = getattr(fit, beyond) + 0.0005
     go_above_entry(cell, 0.003, (offset, 0.0))
-    # Held stiffly: a 5 N chamfer push would move it 0.25 mm, a 20th of the extra offset.
+    # Held stiffly: a 5 N chamfer push would move it 0.25 mm.
     push_down(cell, 10.0, K_lateral=20000.0, seconds=2.0, K_rot=60.0)
     assert cell.wrench()[2] == pytest.approx(10.0, abs=0.5)
     assert depth_below_entry(cell) < 0.0002
-    assert object_board_penetration(cell) < 1e-5
+    if beyond == "lead_in":
+        assert object_board_penetration(cell) < 1e-5
 
 
 @pytest.mark.parametrize("offset_mm", [6.0, 10.0, 18.0])
@@ -101,8 +106,11 @@ def test_free_space_step_without_overshoot(cell: Workcell, K: float) -> None:
     assert xs.max() <= step * 1.05
 
 
-def test_sensor_reads_near_zero_in_free_motion(cell: Workcell) -> None:
-    """After zeroing, a 150 mm free-space move reads < 0.2 N throughout."""
+@pytest.mark.parametrize("turn", [(0.0, 0.0, 0.0), (0.6, -0.4, 0.8)])
+def test_sensor_reads_near_zero_in_free_motion(cell: Workcell, turn) -> None:
+    """After zeroing, a 150 mm free-space move reads < 0.2 N throughout, also while the tool
+    turns by up to 60° (rotation vector ``turn``): gravity of gripper and object is
+    compensated at every orientation, not only tared at the start."""
     cell.reset()
     X0 = cell.tcp_pose()
     peak = 0.0
@@ -111,8 +119,10 @@ def test_sensor_reads_near_zero_in_free_motion(cell: Workcell) -> None:
     for _ in range(3 * 120 + 60):
         s = min(1.0, (cell.time - t0) / 3.0)
         s = s * s * (3 - 2 * s)
-        cell.step(Setpoint(Pose(X0.p + (goal.p - X0.p) * s, X0.R), K=K_STIFF))
+        R = rotvec_to_matrix(s * np.array(turn)) @ X0.R
+        cell.step(Setpoint(Pose(X0.p + (goal.p - X0.p) * s, R), K=K_STIFF))
         peak = max(peak, float(np.linalg.norm(cell.wrench()[:3])))
+    assert cell.tcp_pose().distance(Pose(goal.p, R))[1] < 0.01  # it did turn
     assert peak < 0.2
 
 

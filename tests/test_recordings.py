@@ -35,6 +35,7 @@ from recordings import (
     timestamp,
 )
 from recordings.reader import _scan
+from recordings.recorder import SEND_INTERVAL
 from workcell.scene import BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
 from workcell.telemetry import CellTelemetry
@@ -130,25 +131,41 @@ WRITER = textwrap.dedent(
 )
 
 
-def test_sigkill_loses_at_most_the_last_second(tmp_path) -> None:
+@pytest.mark.parametrize("whom", ["session", "group"])
+def test_sigkill_loses_at_most_the_last_second(tmp_path, whom) -> None:
+    """SIGKILL to the session alone: its writer process finishes the file, and only the last
+    hand-over interval is lost. SIGKILL to the whole process group (the writer process too):
+    the file stays unfinished and reads back up to at most one flush interval before."""
     path = tmp_path / "killed.mcap"
     proc = subprocess.Popen(
-        [sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE, text=True
+        [sys.executable, "-c", WRITER, str(path)],
+        stdout=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
     )
     assert proc.stdout.readline().strip() == "started"
     t_start = time.monotonic()
     while time.monotonic() - t_start < 2.6:  # the writer runs for ~2.6 s of its own clock
         time.sleep(0.05)
-    os.kill(proc.pid, signal.SIGKILL)
+    if whom == "session":
+        os.kill(proc.pid, signal.SIGKILL)
+    else:
+        os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     killed_at = time.monotonic() - t_start
+    if whom == "session":  # the writer process ends when its input does: wait for the file
+        deadline = time.monotonic() + 30.0
+        while not info(path).complete and time.monotonic() < deadline:
+            time.sleep(0.05)  # polling the file with a deadline, not a fixed wait
     entries = list(iter_messages(path))
     assert entries, "nothing survived"
-    last = entries[-1].time
-    assert killed_at - last <= 1.0 + 0.3  # at most one flush interval lost (plus start-up skew)
+    lost = killed_at - entries[-1].time
     values = [e.message["values"]["i"] for e in entries]
     assert values == list(range(len(values)))  # no gaps, no corruption
-    assert not info(path).complete
+    if whom == "session":
+        assert info(path).complete and lost <= SEND_INTERVAL + 0.3  # plus start-up skew
+    else:
+        assert not info(path).complete and lost <= 1.0 + 0.3
 
 
 def test_unreadable_files_get_a_clear_error(tmp_path) -> None:

@@ -63,6 +63,27 @@ def test_configs_reject_inconsistent_rates() -> None:
         SceneConfig(task="screw")
 
 
+def test_a_policy_step_is_24_controller_ticks_of_5_physics_steps(cell: Workcell) -> None:
+    """5 Hz policy, 120 Hz controller, 600 Hz physics: one ``step_policy`` is 0.2 s of sim
+    time, the setpoint is asked for and observers called once per tick, at the tick's end."""
+    from workcell.controller import Setpoint
+
+    cell.reset()
+    hold = Setpoint(cell.tcp_pose())
+    asked, seen = [], []
+    cell.observers.append(lambda c, sp: seen.append((c.time, sp)))
+    try:
+        t0 = cell.time
+        cell.step_policy(lambda t: asked.append(t) or hold)
+    finally:
+        cell.observers.pop()
+    assert cell.cfg.substeps == 5 and cell.cfg.ticks_per_policy_step == 24
+    assert cell.time - t0 == pytest.approx(0.2, abs=1e-9)
+    np.testing.assert_allclose(np.diff(asked), 1 / 120, atol=1e-9)
+    np.testing.assert_allclose([t for t, _ in seen], t0 + np.arange(1, 25) / 120, atol=1e-9)
+    assert all(sp is hold for _, sp in seen)
+
+
 @pytest.mark.slow
 def test_snapshot_command_writes_both_cameras(tmp_path) -> None:
     assert main(["snapshot", "--out", str(tmp_path), "--task", "peg"]) == 0

@@ -100,9 +100,18 @@ class PhysicsConfig:
 
     ``timestep``: 1/600 s, so that 5 physics steps make one 120 Hz controller tick.
     ``solref`` time constant: twice the timestep, the stiffest that MuJoCo integrates stably;
-    with ``solimp`` (0.99, 0.999, 0.01 mm) the contact reaches 99.9 % impedance within 0.01 mm
-    of penetration; a 10 N contact then penetrates a few micrometres, far below the 0.1 mm gap
-    (MuJoCo's defaults: about 0.7 mm). Measured by bench/physics_fidelity.py.
+    with ``solimp`` (0.99, 0.995, 0.01 mm) the contact reaches 99.5 % impedance within 0.01 mm
+    of penetration; a 10 N contact on a face then penetrates 8–9 µm, under a tenth of the
+    0.1 mm gap (MuJoCo's default solref/solimp: 1.0–1.4 mm under 7–8 N, ten times the gap; on
+    a chamfer's rim edge, where one contact carries the load, ours 10–13 µm). Measured by
+    bench/physics_fidelity.py.
+    Cone: elliptic, with ``impratio`` 10 (what the 2F-85 model asks for; pyramidal cones let a
+    pinched object creep). Margins: MuJoCo's default 0 on every geom, i.e. a contact acts only
+    once surfaces touch; a positive margin would push on the object across the 0.057 mm radial
+    clearance before it touches the bore. Collision geometry: the bore and the gear's hub are
+    rings of boxes, never one mesh (MuJoCo collides a mesh as its convex hull, which would close
+    the hole).
+    ``iterations`` / ``ls_iterations``: the solver's budget per step.
     ``table_solref`` / ``table_solimp``: the table is the compliant element under a free board
     (it sinks about 1 µm); with the fit's stiff contact on both sides of a free 2 kg board the
     stack rang and blew up at seating in 4 of 10 probes.

@@ -6,8 +6,9 @@ controller's sensor readings have).
 
 Every tick (or every ``every``-th): the full MuJoCo state (qpos, qvel, act) so that a replay
 redraws the exact scene, the TCP, object and true board poses as Foxglove FrameTransforms, the
-zeroed wrench and the controller's setpoint. Camera images (JPEG) go out at the policy rate when
-asked for, since rendering is the dearest part.
+zeroed wrench and the controller's setpoint, packed into one vector that the recording's
+writer process turns into those messages (:mod:`workcell.cell_sample`). Camera images (JPEG)
+go out at the policy rate when asked for, since rendering is the dearest part.
 """
 
 from __future__ import annotations
@@ -19,33 +20,10 @@ import cv2
 import numpy as np
 
 from recordings import Recorder, timestamp
+from workcell.cell_sample import UNPACKER, pack
 from workcell.controller import Setpoint
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND
-from workcell.spatial import Pose
 from workcell.workcell import Workcell
-
-
-def _xyz(v: np.ndarray) -> dict[str, float]:
-    x, y, z = v.tolist()
-    return {"x": x, "y": y, "z": z}
-
-
-def _xyzw(wxyz: np.ndarray) -> dict[str, float]:
-    w, x, y, z = wxyz.tolist()
-    return {"x": x, "y": y, "z": z, "w": w}
-
-
-def frame_transform(
-    t: float, parent: str, child: str, pose: Pose, stamp: dict[str, int] | None = None
-) -> dict:
-    """A ``foxglove.FrameTransform``; ``stamp`` is ``timestamp(t)`` if the caller has it."""
-    return {
-        "timestamp": stamp or timestamp(t),
-        "parent_frame_id": parent,
-        "child_frame_id": child,
-        "translation": _xyz(pose.p),
-        "rotation": _xyzw(pose.quat),
-    }
 
 
 def jpeg_image(t: float, frame: str, rgb: np.ndarray, quality: int = 85) -> dict:
@@ -105,27 +83,8 @@ class CellTelemetry:
         self._tick += 1
         if self._tick % self.every:
             return
-        t, d, rec = self.clock(cell), cell.data, self.recorder
-        stamp = timestamp(t)  # one per sample, shared by its messages
-        rec.log("/state", "cm4rasse.JointState", t, {
-            "timestamp": stamp, "qpos": d.qpos.copy(), "qvel": d.qvel.copy(), "act": d.act.copy(),
-        })  # fmt: skip
-        frames = (
-            ("tcp", cell.tcp_pose()),
-            ("object", cell.object_pose()),
-            ("board", cell.board_pose()),
-        )
-        transforms = [frame_transform(t, "world", child, pose, stamp) for child, pose in frames]
-        rec.log("/tf", "foxglove.FrameTransforms", t, {"transforms": transforms})
-        F = cell.wrench()
-        rec.log("/wrench", "cm4rasse.Wrench", t, {
-            "timestamp": stamp, "frame_id": "tcp", "force": _xyz(F[:3]), "torque": _xyz(F[3:]),
-        })  # fmt: skip
-        rec.log("/setpoint", "cm4rasse.Setpoint", t, {
-            "timestamp": stamp, "position": _xyz(sp.X_d.p), "rotation": _xyzw(sp.X_d.quat),
-            "wrench": sp.F_d.tolist(), "stiffness": sp.K.tolist(),
-            "damping": None if sp.B is None else sp.B.tolist(),
-        })  # fmt: skip
+        t, rec = self.clock(cell), self.recorder
+        rec.log_packed(UNPACKER, t, pack(cell, sp))  # its messages: workcell.cell_sample
         if self.images and self._tick % cell.cfg.ticks_per_policy_step == 0:
             for cam in (EYE_TO_HAND, EYE_IN_HAND):
                 rec.log(

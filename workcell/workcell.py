@@ -129,6 +129,8 @@ class Workcell:
         self._board_site = m.site("board_origin").id
         self._object_site = m.site("object_tip").id
         self._object_body = m.body("object").id
+        #: The sites of the frames a recording logs at every sample: TCP, object, board.
+        self.frame_sites = np.array([self._tcp, self._object_site, self._board_site])
         self._board_body = m.body("board").id
         self._pad_bodies = {m.body(sc.GRIPPER_PREFIX + f"{s}_pad").id for s in ("left", "right")}
         self._gripper_bodies = self._subtree(m.body(sc.GRIPPER_PREFIX + "base_mount").id)
