@@ -2,33 +2,37 @@
 
 ``McapRecorder`` writes with the official ``mcap`` writer, JSON-encoded messages on channels
 whose schemas come from :mod:`recordings.schemas`. The writing runs in a process of its own
-(:mod:`recordings.writer_process`), so it costs the session's process only the encoding of a
-message (orjson) and a copy: the Python writer's per-message work, chunk compression and the
-fsyncs run on another core, and a GIL held by a writer thread cannot stall the physics. A
-high-rate sample need not be a message at all: :meth:`McapRecorder.log_packed` ships a float
-vector that the writer process turns into messages with a named unpacker.
+(:mod:`recordings.writer_process`, one per session process, started with its first file), so
+it costs the session's process only the encoding of a message (orjson) and a copy: the Python
+writer's per-message work, chunk compression and the fsyncs run on another core, and no writer
+thread holds the GIL the physics loop needs. A high-rate sample need not be a message at all:
+:meth:`McapRecorder.log_packed` ships a float vector that the writer process turns into
+messages with a named unpacker.
 
 Crash safety: a sender thread hands what was logged to the writer process every
 ``SEND_INTERVAL`` (0.05 s), whether or not anything new comes (a paused live cell's log lines
-too); the writer process closes the chunk and fsyncs every ``flush_interval`` of wall time. A
-session killed with SIGKILL loses what it logged in its last 0.05 s, and its file is finished
-(summary and all) by the writer process; if the writer process dies too, the file reads back
-with :func:`recordings.reader.iter_messages` (a stream reader, since an unfinished file has no
-summary) up to at most one interval before. A recorder left open is closed at interpreter
-exit. An error in the writer process (a full disk) is raised by the next ``log``,
-``metadata`` or ``close``.
+too); the writer process closes each file's chunk and fsyncs it every ``flush_interval`` of
+wall time. A session killed with SIGKILL loses what it logged in its last 0.05 s, and its
+files are finished (summary and all) by the writer process; if the writer process dies too, a
+file reads back with :func:`recordings.reader.iter_messages` (a stream reader, since an
+unfinished file has no summary) up to at most one interval before. A recorder left open is
+closed at interpreter exit. An error writing a file (a full disk) is raised by its ``close``;
+a writer process that died, by the next ``log``, ``metadata`` or ``close``.
 """
 
 from __future__ import annotations
 
 import atexit
+import itertools
+import json
+import os
 import subprocess
 import sys
 import tempfile
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 import orjson
@@ -36,8 +40,10 @@ import orjson
 from recordings.schemas import SCHEMAS
 from recordings.writer_process import (
     COMMAND,
+    frame,
     message_record,
     metadata_record,
+    open_record,
     packed_record,
     resolve_unpacker,
 )
@@ -81,28 +87,113 @@ class MemoryRecorder:
         pass
 
 
+class WriterProcess:
+    """This process's writer process (started on first use, again after a fork or a death),
+    the thread that hands it records, and the thread that reads its answers."""
+
+    _current: ClassVar[WriterProcess | None] = None
+    _starting: ClassVar[threading.Lock] = threading.Lock()
+
+    @classmethod
+    def get(cls) -> WriterProcess:
+        with cls._starting:
+            w = cls._current
+            if w is None or w.owner != os.getpid() or w.error is not None:
+                w = cls._current = WriterProcess()
+            return w
+
+    def __init__(self) -> None:
+        self.owner = os.getpid()
+        self._stderr = tempfile.TemporaryFile()
+        self.proc = subprocess.Popen([sys.executable, *COMMAND], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=self._stderr)  # fmt: skip
+        self.error: str | None = None
+        self._ids = itertools.count(1)
+        self._pending = bytearray()  # framed records not yet handed over
+        self._lock = threading.Lock()  # guards _pending
+        self._writing = threading.Lock()  # one hand-over at a time, in order
+        self._answers: dict[int, str | None] = {}
+        self._answered = threading.Condition()
+        self._stop = threading.Event()
+        self._sender = threading.Thread(target=self._send, name="mcap-sender", daemon=True)
+        self._sender.start()
+        threading.Thread(target=self._receive, name="mcap-answers", daemon=True).start()
+        atexit.register(self.shutdown)
+
+    def new_file(self) -> int:
+        return next(self._ids)
+
+    def put(self, record: bytes) -> None:
+        if self.error is not None:
+            raise OSError(f"recording failed: {self.error}")
+        with self._lock:
+            self._pending += record
+
+    def close_file(self, file_id: int) -> str | None:
+        """Close a file and wait until the writer process has finished it; its error, if any."""
+        self.put(frame(b"C", file_id))
+        self._hand_over()
+        with self._answered:
+            self._answered.wait_for(lambda: file_id in self._answers or self.error is not None)
+            if file_id in self._answers:
+                return self._answers.pop(file_id)
+        return self.error
+
+    def shutdown(self) -> None:
+        """Hand over the rest and end the writer process's input: it finishes every file."""
+        atexit.unregister(self.shutdown)
+        self._stop.set()
+        self._sender.join()
+        self.proc.wait()
+
+    def _hand_over(self) -> None:
+        with self._writing:
+            with self._lock:
+                batch, self._pending = self._pending, bytearray()
+            if batch and self.error is None:
+                try:
+                    self.proc.stdin.write(batch)
+                    self.proc.stdin.flush()
+                except OSError:  # its end closed: it died; _receive says why
+                    pass
+
+    def _send(self) -> None:
+        while not self._stop.wait(SEND_INTERVAL):
+            self._hand_over()
+        self._hand_over()
+        try:
+            self.proc.stdin.close()
+        except OSError:
+            pass
+
+    def _receive(self) -> None:
+        for line in self.proc.stdout:
+            reply = json.loads(line)
+            with self._answered:
+                self._answers[reply["closed"]] = reply["error"]
+                self._answered.notify_all()
+        self.proc.wait()
+        with self._answered:
+            if not self._stop.is_set() or self.proc.returncode != 0:
+                self._stderr.seek(0)
+                why = self._stderr.read().decode(errors="replace").strip()
+                self.error = why or f"the writer process exited ({self.proc.returncode})"
+            self._answered.notify_all()
+
+
 class McapRecorder:
-    """An MCAP file of JSON messages, written by a process of its own (see the module's
-    docstring)."""
+    """An MCAP file of JSON messages, written by this process's writer process (see the
+    module's docstring)."""
 
     def __init__(self, path: Path, flush_interval: float = 1.0, compress: bool = True) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.path.write_bytes(b"")  # there from now on, as listings and readers expect
-        cmd = [sys.executable, *COMMAND, str(self.path),
-               "--flush-interval", str(flush_interval)]  # fmt: skip
-        if not compress:
-            cmd.append("--no-compress")
-        self._stderr = tempfile.TemporaryFile()
-        self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=self._stderr)
+        self._writer = WriterProcess.get()
+        self._id = self._writer.new_file()
         self._topics: dict[str, str] = {}  # topic → schema, checked in the caller's thread
-        self._pending = bytearray()  # framed records not yet handed over
-        self._lock = threading.Lock()  # guards _pending
         self._closed = False
-        self._stop = threading.Event()
-        self._error: str | None = None
-        self._thread = threading.Thread(target=self._run, name="mcap-sender", daemon=True)
-        self._thread.start()
+        self._put(open_record(self._id, str(self.path), compress, flush_interval))
         atexit.register(self.close)
 
     def log(self, topic: str, schema: str, t: float, message: dict[str, Any]) -> None:
@@ -110,11 +201,11 @@ class McapRecorder:
         if self._topics.get(topic) != schema:
             self._check_topic(topic, schema)
         data = orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
-        self._put(message_record(topic, schema, max(0, round(t * 1e9)), data))
+        self._put(message_record(self._id, topic, schema, max(0, round(t * 1e9)), data))
 
     def log_packed(self, unpacker: str, t: float, values: np.ndarray) -> None:
         """``values`` copied now; ``unpacker`` runs in the writer process."""
-        self._put(packed_record(unpacker, t, values))
+        self._put(packed_record(self._id, unpacker, t, values))
 
     def _check_topic(self, topic: str, schema: str) -> None:
         if schema not in SCHEMAS:
@@ -125,59 +216,26 @@ class McapRecorder:
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
         """A metadata record, written in order with the messages around it."""
-        self._put(metadata_record(name, {k: str(v) for k, v in values.items()}))
+        self._put(metadata_record(self._id, name, {k: str(v) for k, v in values.items()}))
 
     def _put(self, record: bytes) -> None:
-        if self._error is not None:
-            self._raise_writer_error()
-        with self._lock:
-            self._pending += record
+        try:
+            self._writer.put(record)
+        except OSError as e:
+            raise OSError(f"{self.path}: {e}") from None
 
     def close(self) -> None:
-        """Hand over what is pending, let the writer process finish the file (summary,
-        footer) and wait for it."""
+        """Let the writer process finish the file (summary, footer) and wait for it."""
         if self._closed:
             return
         self._closed = True
         atexit.unregister(self.close)
-        self._stop.set()
-        self._thread.join()
-        self._proc.wait()
-        if self._proc.returncode != 0 and self._error is None:
-            self._error = self._writer_message()
-        self._stderr.close()
-        self._raise_writer_error()
-
-    # ------------------------------------------------------------------ sender thread
-    def _run(self) -> None:
-        """Every ``SEND_INTERVAL`` (and once more when stopped): hand the pending records to
-        the writer process. Its end of the pipe closed means it failed: keep why."""
-        pipe = self._proc.stdin
-        while True:
-            stopping = self._stop.wait(SEND_INTERVAL)
-            with self._lock:
-                batch, self._pending = self._pending, bytearray()
-            if self._error is None:
-                try:
-                    if batch:
-                        pipe.write(batch)
-                        pipe.flush()
-                    if stopping:
-                        pipe.close()
-                except (BrokenPipeError, OSError):
-                    self._proc.wait()
-                    self._error = self._writer_message()
-            if stopping:
-                return
-
-    def _writer_message(self) -> str:
-        self._stderr.seek(0)
-        why = self._stderr.read().decode(errors="replace").strip()
-        return why or f"the writer process exited with status {self._proc.returncode}"
-
-    def _raise_writer_error(self) -> None:
-        if self._error is not None:
-            raise OSError(f"{self.path}: recording failed in its writer process: {self._error}")
+        try:
+            error = self._writer.close_file(self._id)
+        except OSError as e:
+            error = str(e)
+        if error is not None:
+            raise OSError(f"{self.path}: recording failed in its writer process: {error}")
 
     def __enter__(self) -> McapRecorder:
         return self

@@ -1,24 +1,25 @@
-"""The MCAP writer's own process (:data:`COMMAND` ``FILE``).
+"""The MCAP writer's own process: one per session process, writing every file it records.
 
-:class:`recordings.recorder.McapRecorder` starts one per file and feeds it framed records on
-its standard input (:func:`frame`); this process does the rest: it unpacks packed samples into
-messages, runs the ``mcap`` writer's per-message work and chunk compression, and every
-``--flush-interval`` seconds of wall time closes the open chunk and fsyncs. The session's
-process then pays only for encoding what it logs (the Python writer's work is about 6 µs a
-message, more than building most messages), and that work runs on another core.
+:class:`recordings.recorder.McapRecorder` starts it on first use (:data:`COMMAND`) and feeds
+it framed records on its standard input (:func:`frame`), each naming the file it belongs to:
+open, message, packed sample, metadata, close. This process does the rest: it unpacks packed
+samples into messages, runs the ``mcap`` writer's per-message work and chunk compression, and
+every ``flush_interval`` seconds of wall time closes each file's open chunk and fsyncs it. The
+session's process then pays only for encoding what it logs (the Python writer's work is about
+6 µs a message, more than building most messages), and that work runs on another core. It
+answers each close on its standard output with a JSON line ``{"closed": id, "error": …}``.
 
-Crash safety: end of input (the session closed the file, or was killed, even with SIGKILL)
-finishes the file (summary, footer) after the last whole record; a record cut short by the
-kill is dropped. SIGINT and SIGTERM are ignored, so a Ctrl-C or a SIGTERM to the session's
-process group does not cut the file short: the session's own shutdown closes it. Killed itself
-with SIGKILL, it leaves a file that reads back up to the last fsync (at most one interval).
-An error (a full disk) is printed to stderr and the process exits with status 1, which the
-session's next call reports.
+Crash safety: end of input (the session was killed, even with SIGKILL, or exited) finishes
+every open file (summary, footer) after the last whole record; a record cut short by the kill
+is dropped. SIGINT and SIGTERM are ignored, so a Ctrl-C or a SIGTERM to the session's process
+group does not cut files short: the session's own shutdown closes them. Killed itself with
+SIGKILL, it leaves files that read back up to their last fsync (at most one interval). An
+error in one file (a full disk) stops that file, not the others, and is reported at its
+close.
 """
 
 from __future__ import annotations
 
-import argparse
 import functools
 import importlib
 import json
@@ -38,7 +39,7 @@ from recordings.schemas import SCHEMAS
 PROFILE = "cm4rasse"
 #: How a session starts it (``-c``, not ``-m``: the package imports this module first).
 COMMAND = ("-c", "import sys; from recordings.writer_process import main; sys.exit(main())")
-HEADER = struct.Struct("<cI")  # record kind, payload length
+HEADER = struct.Struct("<cII")  # record kind, file id, payload length
 MESSAGE = struct.Struct("<QHH")  # log time (ns), topic length, schema length
 PACKED = struct.Struct("<QdH")  # log time (ns), the same in s (exact), unpacker name length
 
@@ -46,23 +47,28 @@ PACKED = struct.Struct("<QdH")  # log time (ns), the same in s (exact), unpacker
 Unpacker = Callable[[float, np.ndarray], list[tuple[str, str, dict]]]
 
 
-def frame(kind: bytes, payload: bytes) -> bytes:
-    return HEADER.pack(kind, len(payload)) + payload
+def frame(kind: bytes, file_id: int, payload: bytes = b"") -> bytes:
+    return HEADER.pack(kind, file_id, len(payload)) + payload
 
 
-def message_record(topic: str, schema: str, ns: int, data: bytes) -> bytes:
+def open_record(file_id: int, path: str, compress: bool, flush_interval: float) -> bytes:
+    spec = {"path": path, "compress": compress, "flush_interval": flush_interval}
+    return frame(b"O", file_id, json.dumps(spec).encode())
+
+
+def message_record(file_id: int, topic: str, schema: str, ns: int, data: bytes) -> bytes:
     t, s = topic.encode(), schema.encode()
-    return frame(b"M", MESSAGE.pack(ns, len(t), len(s)) + t + s + data)
+    return frame(b"M", file_id, MESSAGE.pack(ns, len(t), len(s)) + t + s + data)
 
 
-def metadata_record(name: str, values: dict[str, str]) -> bytes:
-    return frame(b"D", json.dumps({"name": name, "values": values}).encode())
+def metadata_record(file_id: int, name: str, values: dict[str, str]) -> bytes:
+    return frame(b"D", file_id, json.dumps({"name": name, "values": values}).encode())
 
 
-def packed_record(unpacker: str, t: float, values: np.ndarray) -> bytes:
+def packed_record(file_id: int, unpacker: str, t: float, values: np.ndarray) -> bytes:
     u = unpacker.encode()
     head = PACKED.pack(max(0, round(t * 1e9)), t, len(u))
-    return frame(b"P", head + u + np.asarray(values, "<f8").tobytes())
+    return frame(b"P", file_id, head + u + np.asarray(values, "<f8").tobytes())
 
 
 @functools.lru_cache(maxsize=16)
@@ -73,9 +79,9 @@ def resolve_unpacker(name: str) -> Unpacker:
 
 
 class FileWriter:
-    """The ``mcap`` writer and its channels; writes records as they arrive."""
+    """One file: the ``mcap`` writer, its channels, and when it is next made durable."""
 
-    def __init__(self, path: str, compress: bool) -> None:
+    def __init__(self, path: str, compress: bool, flush_interval: float) -> None:
         import orjson
 
         self._dumps = functools.partial(orjson.dumps, option=orjson.OPT_SERIALIZE_NUMPY)
@@ -85,8 +91,12 @@ class FileWriter:
         self.writer.start(profile=PROFILE, library="cm4rasse")
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
+        self.interval = flush_interval
+        self.due = time.monotonic() + flush_interval
+        self.dirty = False
 
     def record(self, kind: bytes, payload: memoryview) -> None:
+        self.dirty = True
         if kind == b"M":
             ns, n_topic, n_schema = MESSAGE.unpack_from(payload)
             names = bytes(payload[MESSAGE.size : MESSAGE.size + n_topic + n_schema])
@@ -114,10 +124,16 @@ class FileWriter:
             self.channels[topic] = channel
         self.writer.add_message(channel, ns, data, ns)
 
-    def durable(self) -> None:
-        """Close the open chunk and fsync: what is written so far survives a crash."""
-        self.writer.flush()
-        os.fsync(self.file.fileno())
+    def tick(self, now: float) -> None:
+        """If its interval is up: close the open chunk and fsync, so that what is written
+        so far survives a crash."""
+        if now < self.due:
+            return
+        if self.dirty:
+            self.writer.flush()
+            os.fsync(self.file.fileno())
+            self.dirty = False
+        self.due = now + self.interval
 
     def finish(self) -> None:
         try:
@@ -128,57 +144,102 @@ class FileWriter:
             self.file.close()
 
 
-def serve(fd: int, out: FileWriter, flush_interval: float) -> None:
-    """Read records from ``fd`` until its end; make the file durable every interval."""
+class Files:
+    """The open files by id; an error in one is kept for its close, the others go on."""
+
+    def __init__(self, answer: Callable[[dict], None]) -> None:
+        self.open: dict[int, FileWriter] = {}
+        self.failed: dict[int, str] = {}
+        self.answer = answer
+
+    def record(self, kind: bytes, file_id: int, payload: memoryview) -> None:
+        if kind == b"C":
+            self.close(file_id)
+            return
+        if file_id in self.failed:
+            return
+        try:
+            if kind == b"O":
+                spec = json.loads(bytes(payload))
+                self.open[file_id] = FileWriter(**spec)
+            else:
+                self.open[file_id].record(kind, payload)
+        except Exception as e:  # noqa: BLE001 - kept for the file's close
+            self._fail(file_id, e)
+
+    def close(self, file_id: int) -> None:
+        f = self.open.pop(file_id, None)
+        if f is not None:
+            try:
+                f.finish()
+            except Exception as e:  # noqa: BLE001 - the answer says it
+                self.failed[file_id] = f"{type(e).__name__}: {e}"
+        self.answer({"closed": file_id, "error": self.failed.pop(file_id, None)})
+
+    def tick(self) -> float:
+        """Make due files durable; seconds until the next is due."""
+        now = time.monotonic()
+        for file_id, f in list(self.open.items()):
+            try:
+                f.tick(now)
+            except Exception as e:  # noqa: BLE001 - kept for the file's close
+                self._fail(file_id, e)
+        return min((f.due for f in self.open.values()), default=now + 1.0) - now
+
+    def finish_all(self) -> None:
+        for f in self.open.values():
+            try:
+                f.finish()
+            except Exception as e:  # noqa: BLE001 - nobody is left to tell but stderr
+                print(f"{f.file.name}: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+        self.open.clear()
+
+    def _fail(self, file_id: int, e: Exception) -> None:
+        self.failed[file_id] = f"{type(e).__name__}: {e}"
+        f = self.open.pop(file_id, None)
+        if f is not None:
+            f.file.close()
+
+
+def serve(fd: int, files: Files) -> None:
+    """Read records from ``fd`` until its end."""
     buf = bytearray()
-    dirty, due = False, time.monotonic() + flush_interval
     while True:
-        ready, _, _ = select.select([fd], [], [], max(0.0, due - time.monotonic()))
+        ready, _, _ = select.select([fd], [], [], max(0.0, files.tick()))
         if ready:
             chunk = os.read(fd, 1 << 20)
             if not chunk:
                 return  # a partial record left in buf was cut by a kill: dropped
             buf += chunk
-            dirty |= _consume(buf, out)
-        if time.monotonic() >= due:
-            if dirty:
-                out.durable()
-                dirty = False
-            due = time.monotonic() + flush_interval
+            _consume(buf, files)
 
 
-def _consume(buf: bytearray, out: FileWriter) -> bool:
-    """Write every whole record at the front of ``buf`` and remove them; whether any was."""
+def _consume(buf: bytearray, files: Files) -> None:
+    """Hand every whole record at the front of ``buf`` on, and remove them."""
     view, at = memoryview(bytes(buf)), 0  # a copy: the records' views must not pin buf
     while len(view) - at >= HEADER.size:
-        kind, n = HEADER.unpack_from(view, at)
+        kind, file_id, n = HEADER.unpack_from(view, at)
         if len(view) - at - HEADER.size < n:
             break
-        out.record(kind, view[at + HEADER.size : at + HEADER.size + n])
+        files.record(kind, file_id, view[at + HEADER.size : at + HEADER.size + n])
         at += HEADER.size + n
     del buf[:at]
-    return at > 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("path")
-    ap.add_argument("--flush-interval", type=float, default=1.0)
-    ap.add_argument("--no-compress", action="store_true")
-    args = ap.parse_args(argv)
+def main() -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)
-    try:
-        out = FileWriter(args.path, compress=not args.no_compress)
+
+    def answer(reply: dict) -> None:
         try:
-            serve(sys.stdin.fileno(), out, args.flush_interval)
-        finally:
-            out.finish()
-    except Exception as e:  # noqa: BLE001 - reported to the session through stderr
-        print(f"{type(e).__name__}: {e}", file=sys.stderr, flush=True)
-        return 1
+            sys.stdout.write(json.dumps(reply) + "\n")
+            sys.stdout.flush()
+        except OSError:  # the session is gone; its files are finished all the same
+            pass
+
+    files = Files(answer)
+    try:
+        serve(sys.stdin.fileno(), files)
+    finally:
+        files.finish_all()
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -42,6 +42,36 @@ WEB_ASSETS = Path(__file__).resolve().parents[1] / "web_assets"
 MAX_BODY = 64 * 1024  # bytes: no job request is anywhere near this
 
 
+class BodyLimit:
+    """ASGI middleware: a request body over ``limit`` bytes gets 413, whether its
+    Content-Length says so up front or a chunked body grows past it while it is read."""
+
+    def __init__(self, app, limit: int) -> None:
+        self.app, self.limit = app, limit
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        length = dict(scope["headers"]).get(b"content-length", b"")
+        if length.isdigit() and int(length) > self.limit:
+            response = JSONResponse({"detail": self._too_large()}, status_code=413)
+            return await response(scope, receive, send)
+        seen = 0
+
+        async def counted():
+            nonlocal seen
+            message = await receive()
+            seen += len(message.get("body", b""))
+            if seen > self.limit:  # the route's reading of the body fails with this
+                raise HTTPException(413, self._too_large())
+            return message
+
+        return await self.app(scope, counted, send)
+
+    def _too_large(self) -> str:
+        return f"request body over {self.limit} bytes"
+
+
 def create_app(
     runner: JobRunner,
     token: str | None = None,
@@ -65,12 +95,7 @@ def create_app(
         if not token_matches(x_cm4rasse_token, token):
             raise HTTPException(401, "missing or wrong X-Cm4rasse-Token header")
 
-    @app.middleware("http")
-    async def limit_body(request, call_next):
-        length = request.headers.get("content-length")
-        if length is not None and length.isdigit() and int(length) > MAX_BODY:
-            return JSONResponse({"detail": f"request body over {MAX_BODY} bytes"}, status_code=413)
-        return await call_next(request)
+    app.add_middleware(BodyLimit, limit=MAX_BODY)
 
     missing = {404: {"model": ErrorMessage}}
 

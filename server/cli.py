@@ -254,6 +254,10 @@ def _recordings_info(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from server.replay_view import replay
 
+    if args.host not in LOOPBACK:  # viser has no authentication; serve relays it behind a token
+        print(f"refusing to bind {args.host}: replay serves loopback only (for other machines,"
+              " `cm4rasse serve --token` relays it)", file=sys.stderr)  # fmt: skip
+        return 2
     replay(Path(args.file), args.host, args.port, args.progress)
     return 0
 
@@ -277,6 +281,9 @@ def _live_stack(args: argparse.Namespace):
     return stack
 
 
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -285,7 +292,7 @@ def _serve(args: argparse.Namespace) -> int:
     from server.live_view import LiveView
     from server.replay_host import ReplayHost
 
-    if args.host not in ("127.0.0.1", "localhost", "::1") and not args.token:
+    if args.host not in LOOPBACK and not args.token:
         print(f"refusing to bind {args.host} without --token", file=sys.stderr)
         return 2
     try:
@@ -524,7 +531,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="trained residual (name under HOME/policies, or a path) for live trials",
     )
     s.set_defaults(func=_serve)
+    _home_on_every_command(sub, rsub)
     return p
+
+
+def _home_on_every_command(*groups) -> None:
+    """``--home`` also after the command (``cm4rasse serve --home DIR``), where it wins over
+    one given before it."""
+    for parser in (p for group in groups for p in group.choices.values()):
+        parser.add_argument("--home", type=Path, default=argparse.SUPPRESS,
+                            help="workspace directory (as before the command)")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

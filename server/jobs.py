@@ -69,11 +69,16 @@ def _scene(home: Path, name: str) -> str:
     return name if name in BUILTIN_SCENES else str(home / "scenes" / f"{name}.json")
 
 
+def _spec(home: Path, name: str | None) -> str:
+    """A taught task spec by name: the file the teaching panel saves (``HOME/tasks``)."""
+    return str(home / "tasks" / f"{name}.json")
+
+
 def _evaluate(request, home: Path, job_dir: Path) -> Command:
     """Names become workspace paths: the residual's run, the detectors, the calibration of a
     dataset, the scene file."""
     writes = {job_dir / "result.json"}
-    named = {"model", "detector", "calibration", "attention_detector", "scene"}
+    named = {"model", "detector", "calibration", "attention_detector", "scene", "spec"}
     argv = ["evaluate", *_flags(request, {"record", *named}), "--progress", "json"]
     argv += ["--json", str(job_dir / "result.json")]
     paths = {
@@ -82,6 +87,7 @@ def _evaluate(request, home: Path, job_dir: Path) -> Command:
         "calibration": home / "datasets" / str(request.calibration) / CALIBRATION,
         "attention_detector": home / "models" / str(request.attention_detector),
         "scene": _scene(home, str(request.scene)),
+        "spec": _spec(home, request.spec),
     }
     for field, path in paths.items():
         if getattr(request, field) is not None:
@@ -98,8 +104,10 @@ def _collect(request, home: Path, _job_dir: Path) -> Command:
     writes = {home / "datasets" / name}
     if not request.no_record:
         writes.add(home / "recordings" / f"collect_{name}.mcap")
-    argv = ["collect", *_flags(request, {"dataset", "scene"}), "--dataset", name]
+    argv = ["collect", *_flags(request, {"dataset", "scene", "spec"}), "--dataset", name]
     argv += ["--scene", _scene(home, request.scene), "--progress", "json", "--json"]
+    if request.spec is not None:
+        argv += ["--spec", _spec(home, request.spec)]
     return argv, writes
 
 

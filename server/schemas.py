@@ -24,6 +24,9 @@ Threads = Annotated[int, Field(ge=1, le=8, description="torch threads")]
 Scene = Annotated[Name, Field(description="built-in (semi_structured, clean) or HOME/scenes/NAME")]
 
 
+SPEC = "a taught task spec HOME/tasks/NAME.json (the teaching panel saves them); default: built-in"
+
+
 class EvaluateJob(_Strict):
     """``cm4rasse evaluate`` as a job; ``record``: an MCAP per trial in ``HOME/recordings/JOB``."""
 
@@ -37,6 +40,7 @@ class EvaluateJob(_Strict):
     calibration: Name | None = Field(None, description="dataset whose calibration.json is used")
     attention_detector: Name | None = Field(None, description="under HOME/models, for the crop")
     scene: Scene | None = None
+    spec: Name | None = Field(None, description=SPEC)
     error_mm: float = Field(0.0, ge=0.0, le=50.0)
     trials: int = Field(10, ge=1, le=1000)
     seed: int = Field(0, ge=0)
@@ -64,6 +68,7 @@ class CollectJob(_Strict):
     dataset: Name | None = None
     seed: int = Field(0, ge=0)
     scene: Scene = "semi_structured"
+    spec: Name | None = Field(None, description=SPEC)
     no_record: bool = False
 
 

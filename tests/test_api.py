@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -54,9 +55,13 @@ def test_cancel_stops_a_running_job(api) -> None:
     job_id = client.post(
         "/api/jobs", json={"kind": "evaluate", "task": "gear", "trials": 500}
     ).json()["id"]
+    deadline = time.monotonic() + 120.0  # mid-way: after its first trials
+    while client.get(f"/api/jobs/{job_id}").json()["progress"] == 0.0:
+        assert time.monotonic() < deadline, "no progress in 120 s"
+        time.sleep(0.1)  # polling the job's state with a deadline, not a fixed wait
     assert client.post(f"/api/jobs/{job_id}/cancel").json()["state"] == "cancelled"
     job = runner.wait(job_id, timeout=60)
-    assert job.state == "cancelled" and job.returncode != 0 and job.progress < 1.0
+    assert job.state == "cancelled" and job.returncode != 0 and 0.0 < job.progress < 1.0
 
 
 def test_a_restarted_server_lists_finished_jobs(api, tmp_path) -> None:
@@ -92,8 +97,16 @@ MINIMAL = {
         "calibration": "d",
         "attention_detector": "d-attention",
         "scene": "mine",
+        "spec": "taught",
     },
-    "collect": {"task": "peg", "points": 3, "poses": 2, "scene": "clean", "no_record": True},
+    "collect": {
+        "task": "peg",
+        "points": 3,
+        "poses": 2,
+        "scene": "clean",
+        "no_record": True,
+        "spec": "taught",
+    },  # fmt: skip
     "reproduce": {"task": "gear", "quick": True},
     "teach": {"task": "gear"},
     "train_policy": {"task": "peg", "method": "b4", "fresh": True},
@@ -125,6 +138,7 @@ def test_every_job_kind_is_a_command_line_the_cli_takes(kind, tmp_path) -> None:
     command, writes = COMMANDS[kind](request, tmp_path, tmp_path / "jobs" / "j")
     args = build_parser().parse_args(["--home", str(tmp_path), *command])
     named = {"name", "record", "model", "detector", "calibration", "attention_detector", "scene"}
+    named |= {"spec"}
     named |= {"dataset"} if kind == "collect" else set()  # its default name, made explicit
     for field, value in request.model_dump(exclude={"kind", *named}).items():
         assert getattr(args, field) == value, field
@@ -134,6 +148,8 @@ def test_every_job_kind_is_a_command_line_the_cli_takes(kind, tmp_path) -> None:
         assert (args.detector, args.attention_detector) == models
         assert args.calibration == tmp_path / "datasets/d/calibration.json"
         assert args.scene == str(tmp_path / "scenes/mine.json")
+    if kind in ("evaluate", "collect"):  # a spec the teaching panel saved, by its name
+        assert args.spec == str(tmp_path / "tasks/taught.json")
     if kind == "collect":  # a built-in scene by name
         assert (args.dataset, args.scene) == ("peg_embodied_3x2_s0", "clean")
         assert writes == {tmp_path / "datasets/peg_embodied_3x2_s0"}  # not recorded
@@ -290,6 +306,21 @@ def test_malformed_unknown_and_oversize(api) -> None:
     assert runner.list() == []
 
 
+def test_an_oversize_chunked_body_is_refused_while_read(api) -> None:
+    """No Content-Length to check up front: the limit holds as the body streams in."""
+    client, runner = api
+
+    def chunks():
+        yield b'{"kind": "evaluate", "task": "peg", "pad": "'
+        for _ in range(20):
+            yield b"x" * 4096
+        yield b'"}'
+
+    r = client.post("/api/jobs", content=chunks(), headers={"Content-Type": "application/json"})
+    assert r.status_code == 413 and "over" in r.json()["detail"]
+    assert runner.list() == []
+
+
 def test_token_is_required_when_set(tmp_path) -> None:
     runner = JobRunner(tmp_path)
     with TestClient(create_app(runner, token="s3cret")) as client:
@@ -299,6 +330,11 @@ def test_token_is_required_when_set(tmp_path) -> None:
         assert client.post("/api/datasets/d/calibrate").status_code == 401
         assert client.get("/api/jobs").status_code == 200
         assert client.get("/openapi.json").status_code == 200
+        wrong, right = {"X-Cm4rasse-Token": "s3cre"}, {"X-Cm4rasse-Token": "s3cret"}
+        assert client.post("/api/datasets/d/calibrate", headers=wrong).status_code == 401
+        # The right token gets past the check to the route itself (no dataset "d": 404).
+        r = client.post("/api/datasets/d/calibrate", headers=right)
+        assert r.status_code == 404 and "d" in r.json()["detail"]
 
 
 def test_the_3d_views_are_relayed_behind_the_token(tmp_path) -> None:

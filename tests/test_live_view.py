@@ -56,9 +56,22 @@ def test_live_view_runs_the_cell_in_its_own_process_and_obeys_the_controls(tmp_p
         view.sim.send("trial")
         planned = _until(view, lambda f: f.plan is not None and f.images)
         assert planned.board_estimate is not None and planned.attention_box is not None
+        # The skill-graph panel highlights the node the trial is in, as it changes.
+        _until(view, lambda f: "**▶ n4_contact_rich**" in view._graph.content, timeout=120)
         done = _until(view, lambda f: f.outcome != "", timeout=120)
         assert done.outcome == "success", done.outcome
-        assert "▶" not in view._graph.content or "ended" in view._graph.content
+        _until(view, lambda f: "**ended:** success" in view._graph.content)
+        view.sim.send("reset")
+        reset = _until(view, lambda f: f.outcome == "" and f.t > done.t)
+        assert reset.node == "idle" and reset.plan is None
+        view.sim.send("place")  # at random in S_uncon
+        moved = _until(view, lambda f: np.hypot(*np.subtract(f.board[:2], reset.board[:2])) > 1e-3)
+        assert load_builtin("peg").s_uncon.contains(moved.board[0], moved.board[1], moved.board[5])
+        view.sim.send("speed", value=0.5)  # paced: half real time, not as fast as it can
+        first, wall = _until(view, lambda f: f.speed == 0.5), time.monotonic()
+        later = _until(view, lambda f: f.t > first.t + 1.0)
+        rate = (later.t - first.t) / (time.monotonic() - wall)
+        assert 0.3 < rate < 0.7, rate
         view.sim.send("task", task="gear")
         gear = _until(view, lambda f: f.task == "gear")
         assert view.cell.model.nq == len(gear.qpos)

@@ -99,3 +99,18 @@ def test_snapshot_command_writes_both_cameras(tmp_path) -> None:
 def test_serve_refuses_public_bind_without_token(capsys) -> None:
     assert main(["serve", "--host", "0.0.0.0"]) == 2
     assert "--token" in capsys.readouterr().err
+
+
+def test_replay_refuses_any_address_but_loopback(capsys, tmp_path) -> None:
+    assert main(["replay", str(tmp_path / "x.mcap"), "--host", "0.0.0.0"]) == 2
+    assert "loopback only" in capsys.readouterr().err
+
+
+def test_home_is_taken_before_or_after_the_command(tmp_path) -> None:
+    from server.cli import build_parser
+
+    parse = build_parser().parse_args
+    assert parse(["serve", "--home", str(tmp_path)]).home == tmp_path
+    assert parse(["--home", str(tmp_path), "serve"]).home == tmp_path
+    assert parse(["--home", "/elsewhere", "serve", "--home", str(tmp_path)]).home == tmp_path
+    assert parse(["recordings", "info", "f.mcap", "--home", str(tmp_path)]).home == tmp_path
