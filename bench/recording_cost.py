@@ -16,7 +16,7 @@ Each trial runs under every variant back to back, in an order rotated from trial
 the overhead is the median of the per-trial ratios: on a loaded machine, load drifts between
 trials far more than within one, and the pairing cancels it. Both clocks are reported: wall
 time (what a user waits; includes the fsyncs) and CPU time, this process's and its
-recordings' writer processes' (what recording costs in work, on whichever core it runs; barely
+recordings' writer process's (what recording costs in work, on whichever core it runs; barely
 moved by other processes sharing the cores).
 
     python bench/recording_cost.py [--trials 6] [--task peg] [--stack base,ours]
@@ -25,7 +25,7 @@ moved by other processes sharing the cores).
 from __future__ import annotations
 
 import argparse
-import resource
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from policy.evaluation import EvalConfig, _cell, _residual, run_trial
+from recordings.recorder import WriterProcess
 from workcell.task_geometry import TaskKind
 
 
@@ -61,10 +62,14 @@ def _tiny_model(task: str, tmp: str) -> str:
 
 
 def cpu_time() -> float:
-    """This process's CPU time and that of its finished children: the recorders' writer
-    processes, each waited for when its trial's file is closed."""
-    children = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return time.process_time() + children.ru_utime + children.ru_stime
+    """This process's CPU time and its recordings' writer process's (read from /proc, in
+    clock ticks of 10 ms: figures per trial are that coarse, their medians less so)."""
+    writer = WriterProcess._current
+    if writer is None:
+        return time.process_time()
+    stat = Path(f"/proc/{writer.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+    ticks = int(stat[11]) + int(stat[12])  # utime, stime (fields 14, 15 of proc(5))
+    return time.process_time() + ticks / os.sysconf("SC_CLK_TCK")
 
 
 def measure(stack: str, task: str, trials: int) -> None:

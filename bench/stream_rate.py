@@ -8,8 +8,9 @@ The live view is started in this process (its simulation in its own process, as 
 does); a websocket client speaking viser's wire protocol (zstd-compressed msgpack) connects and
 counts, per second of wall time, the position updates of the wrist body and the updates of the
 eye-in-hand image panel, while the robot runs trials of Alg. 1 back to back. Unless
-``--no-training``, a ``cm4rasse train-policy`` process trains the residual alongside, so the
-machine is as loaded as a user's would be. The client connects as a browser does, through the
+``--no-training``, a residual training runs alongside as a job of the dashboard (started
+through its API, measured from its first finished episode on), so the machine is as loaded as
+a user's would be. The client connects as a browser does, through the
 dashboard's relay (``/viser/live``, the app running in this process as ``serve`` runs it), or
 with ``--direct`` to viser's own port. Writes ``stream_rate.json``.
 """
@@ -20,22 +21,18 @@ import argparse
 import asyncio
 import json
 import socket
-import subprocess
-import sys
 import tempfile
 import threading
 import time
+import urllib.request
 from pathlib import Path
 
-import msgspec
 import numpy as np
-import viser
-import websockets
-import zstandard
 
 from server.app import create_app, serving
 from server.jobs import JobRunner
 from server.live_view import LiveView
+from server.viser_wire import receive
 from workcell.task_geometry import TaskKind
 
 WRIST = "/cell/wrist_3_link"
@@ -47,30 +44,17 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def decode(raw: bytes) -> list[dict]:
-    """One viser websocket frame: [8 B size][8 B compressed size][zstd msgpack][buffers]."""
-    size, compressed = int.from_bytes(raw[:8], "little"), int.from_bytes(raw[8:16], "little")
-    inner = zstandard.ZstdDecompressor().decompress(raw[16 : 16 + compressed], size)
-    return msgspec.msgpack.decode(inner)["messages"]
-
-
-async def watch(url: str, seconds: float, image_uuid: str) -> dict[str, list[float]]:
+def watch(url: str, seconds: float, image_uuid: str) -> dict[str, list[float]]:
     """Arrival times (wall clock) of wrist pose updates and eye-in-hand image updates."""
     times: dict[str, list[float]] = {"pose": [], "image": []}
-    protocol = f"viser-v{viser.__version__}"
-    async with websockets.connect(url, subprotocols=[protocol], max_size=None) as ws:
-        end = time.monotonic() + seconds
-        while (left := end - time.monotonic()) > 0:
-            try:
-                raw = await asyncio.wait_for(ws.recv(), timeout=left)
-            except TimeoutError:
-                break
-            now = time.monotonic()
-            for m in decode(raw):
-                if m.get("type") == "SetPositionMessage" and m.get("name") == WRIST:
-                    times["pose"].append(now)
-                elif m.get("type") == "GuiUpdateMessage" and m.get("uuid") == image_uuid:
-                    times["image"].append(now)
+
+    def count(now: float, m: dict) -> None:
+        if m.get("type") == "SetPositionMessage" and m.get("name") == WRIST:
+            times["pose"].append(now)
+        elif m.get("type") == "GuiUpdateMessage" and m.get("uuid") == image_uuid:
+            times["image"].append(now)
+
+    asyncio.run(receive(url, seconds, count))
     return times
 
 
@@ -93,11 +77,13 @@ def rate(ts: list[float]) -> dict:
             "gap_p95_ms": 1000 * float(np.percentile(gaps, 95))}  # fmt: skip
 
 
-def training_job(home: Path) -> subprocess.Popen:
-    out = home / "policies" / "bench"
-    cmd = [sys.executable, "-m", "server.cli", "--home", str(home), "train-policy",
-           "--task", "peg", "--episodes", "1000", "--out", str(out)]  # fmt: skip
-    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+def start_training(app: str) -> str:
+    """A residual training started as a user starts one: a job through the dashboard's API
+    (the runner's child process of ``cm4rasse train-policy``). Its id."""
+    body = json.dumps({"kind": "train_policy", "task": "peg", "episodes": 1000}).encode()
+    request = urllib.request.Request(f"{app}/api/jobs", body, {"Content-Type": "application/json"})
+    with urllib.request.urlopen(request, timeout=30) as r:
+        return json.load(r)["id"]
 
 
 def main() -> None:
@@ -109,14 +95,14 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=Path("bench/results"))
     a = p.parse_args()
     home = Path(tempfile.mkdtemp(prefix="cm4rasse-stream-"))
-    job = None if a.no_training else training_job(home)
-    port = free_port()
+    port, runner = free_port(), JobRunner(home)
     with (
         LiveView(port=port, task=TaskKind.PEG, record_dir=home / "recordings") as view,
-        serving(create_app(JobRunner(home), viser_port=view.server.get_port())) as app,
+        serving(create_app(runner, viser_port=view.server.get_port())) as app,
     ):
-        while view.last is None:
-            time.sleep(0.05)  # waiting for the simulation process to send its first frame
+        job = None if a.no_training else start_training(app)
+        while view.last is None or (job and runner.get(job).progress == 0.0):
+            time.sleep(0.05)  # waiting for the first frame, and the training's first episode
         view.sim.send("trial")
         stop = threading.Event()
         busy = threading.Thread(target=keep_busy, args=(view, stop), daemon=True)
@@ -125,15 +111,16 @@ def main() -> None:
         image_uuid = view.cameras.eye_in_hand._impl.uuid
         direct = f"ws://127.0.0.1:{view.server.get_port()}"
         url = direct if a.direct else f"{app.replace('http', 'ws')}/viser/live"
-        times = asyncio.run(watch(url, a.seconds, image_uuid))
+        times = watch(url, a.seconds, image_uuid)
         rtf = (view.last.t - sim0) / (time.monotonic() - wall0)
         stop.set()
         busy.join()
     if job is not None:
-        job.kill()
+        runner.cancel(job)
+    runner.shutdown()
     result = {
         "seconds": a.seconds,
-        "training_alongside": job is not None,
+        "training_alongside": "a train_policy job of the dashboard" if job else False,
         "path": "viser's port" if a.direct else "the dashboard's relay (/viser/live)",
         "note": a.note,
         "pose_stream": rate(times["pose"]),

@@ -91,6 +91,37 @@ def test_live_view_runs_the_cell_in_its_own_process_and_obeys_the_controls(tmp_p
     assert "trial: success" in lines and lines[-1] == "command task task=gear"
 
 
+def test_a_viewer_gets_the_meshes_once_then_poses_frusta_and_trial_overlays(tmp_path) -> None:
+    """What a browser receives over viser's wire during a trial: every mesh of the MuJoCo
+    model created once, both camera frusta, the body poses streamed, and the trial's overlays
+    (true and estimated board, planned path, exploration space W)."""
+    import asyncio
+    from collections import Counter
+
+    from server.viser_wire import receive
+
+    got: list[dict] = []
+    with LiveView(port=free_port(), record_dir=tmp_path, speed=2.0) as view:
+        _until(view, lambda f: True)
+        view.sim.send("trial")
+        url = f"ws://127.0.0.1:{view.server.get_port()}"
+        asyncio.run(receive(url, 12.0, lambda _t, m: got.append(m)))
+        drawn = view.last
+    created = Counter((m["type"], m.get("name")) for m in got if m["type"].endswith("Message"))
+    meshes = {name: n for (kind, name), n in created.items() if kind == "MeshMessage"}
+    assert len(meshes) > 20 and set(meshes.values()) == {1}, "each mesh sent once"
+    assert all(name.startswith("/cell/") for name in meshes)
+    frusta = {name for kind, name in created if kind == "CameraFrustumMessage"}
+    assert frusta == {"/cameras/eye_to_hand", "/cameras/eye_in_hand"}
+    frames = {name for kind, name in created if kind == "FrameMessage"}
+    assert {"/overlays/board_true", "/overlays/board_estimate"} <= frames
+    assert drawn.plan is not None, "the trial got past planning in 12 s"
+    assert created["LineSegmentsMessage", "/overlays/path"] >= 1
+    assert created["BoxMessage", "/overlays/W"] >= 1
+    wrist = created["SetPositionMessage", "/cell/wrist_3_link"]
+    assert wrist > 12 * 5, wrist  # streamed (the bench measures the rate: ≥ 20 Hz)
+
+
 def test_replay_scrubs_to_the_recorded_state(tmp_path) -> None:
     from recordings import iter_messages
     from server.cli import main
