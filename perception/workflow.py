@@ -4,6 +4,7 @@ are missing or malformed, writes its output atomically, and returns its figures.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +46,7 @@ def refine_calibration(
     attention_model: Path | None = None,
     min_score: float = 0.3,
     out: Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> dict:
     """Refit ``calibration.json`` on a detector's boxes over every image of the dataset.
 
@@ -54,7 +56,8 @@ def refine_calibration(
     attention detector's ROI boxes against the offsets refit ``J``. The k manual labels stay
     the only human input; the fit now averages over all N images. Writes ``out`` (default:
     the dataset's ``calibration.json``, replaced). Returns Table I's STDs of the refined
-    calibration and what was rejected.
+    calibration and what was rejected. ``progress(done, total)`` after each image a detector
+    has looked at.
     """
     from perception.detector import Detector  # torch only for this step
 
@@ -62,7 +65,9 @@ def refine_calibration(
     labels = LabelSet.load(dataset.root / MANUAL_LABELS)
     cal = Calibration.load(dataset.root / CALIBRATION)
     samples = dataset.samples
-    found = _best_boxes(Detector.load(global_model), dataset, EYE_TO_HAND, min_score)
+    passes = 1 if attention_model is None else 2
+    tick = _counter(passes * len(samples), progress)
+    found = _best_boxes(Detector.load(global_model), dataset, EYE_TO_HAND, min_score, tick)
     pixels = {point: np.array([_centre(f.get(cls)) for f in found])
               for cls, point in CENTRE_POINT.items()}  # fmt: skip
     placements = np.array([s.placement for s in samples])
@@ -70,7 +75,7 @@ def refine_calibration(
     J, refined = cal.J, {"global": str(global_model), "images": len(samples),
                          "rejected": rejected}  # fmt: skip
     if attention_model is not None:
-        rois = _best_boxes(Detector.load(attention_model), dataset, EYE_IN_HAND, min_score)
+        rois = _best_boxes(Detector.load(attention_model), dataset, EYE_IN_HAND, min_score, tick)
         boxes = np.array([f["roi"].box if "roi" in f else [np.nan] * 4 for f in rois])
         J, refined["rejected"]["roi"] = refine_eye_in_hand([s.offset for s in samples], boxes)
         refined["attention"] = str(attention_model)
@@ -81,14 +86,31 @@ def refine_calibration(
     return {"written": str(out), "refined_with": refined, "std": std}
 
 
-def _best_boxes(detector, dataset: Dataset, camera: str, min_score: float) -> list[dict]:
+def _counter(total: int, progress: Callable[[int, int], None] | None) -> Callable[[], None]:
+    """A callable that counts one more of ``total`` and tells ``progress``."""
+    done = 0
+
+    def tick() -> None:
+        nonlocal done
+        done += 1
+        if progress is not None:
+            progress(done, total)
+
+    return tick
+
+
+def _best_boxes(
+    detector, dataset: Dataset, camera: str, min_score: float, tick: Callable[[], None]
+) -> list[dict]:
     """The best detection per class on each sample's ``camera`` image, in sample order."""
     from perception.detector_data import load_image
 
-    return [
-        detector.best_per_class(load_image(dataset.root / s.images[camera]), min_score)
-        for s in dataset.samples
-    ]
+    found = []
+    for s in dataset.samples:
+        image = load_image(dataset.root / s.images[camera])
+        found.append(detector.best_per_class(image, min_score))
+        tick()
+    return found
 
 
 def _centre(detection) -> list[float]:

@@ -170,7 +170,8 @@ def _perception_step(args: argparse.Namespace) -> int:
 
         attention = args.refine_attention and model_path(args.home, args.refine_attention)
         result = workflow.refine_calibration(root, model_path(args.home, args.refine_global),
-                                             attention or None)  # fmt: skip
+                                             attention or None,
+                                             progress=_progress(args.progress))  # fmt: skip
     elif args.command == "calibrate":
         result = workflow.calibrate_dataset(root)
     else:
@@ -434,6 +435,8 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--refine-attention", default=None, metavar="MODEL",
                            help="with --refine-global: refit J on this attention detector's "
                            "ROI boxes")  # fmt: skip
+            s.add_argument("--progress", choices=["bar", "json"], default="bar",
+                           help="of a refit, image by image")  # fmt: skip
         if name == "autolabel":
             s.add_argument("--val-fraction", type=float, default=0.2)
 

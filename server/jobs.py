@@ -141,7 +141,9 @@ def _train_policy(request, home: Path, _job_dir: Path) -> Command:
 def _dataset_step(request, home: Path, _job_dir: Path) -> Command:
     """label --simulated, calibrate, autolabel: each writes into its dataset."""
     sub = ["label", "--simulated"] if request.kind == "label_simulated" else [request.kind]
-    return [*sub, *_flags(request, set()), "--json"], {home / "datasets" / request.dataset}
+    progress = ["--progress", "json"] if request.kind == "calibrate" else []  # a refit's images
+    writes = {home / "datasets" / request.dataset}
+    return [*sub, *_flags(request, set()), *progress, "--json"], writes
 
 
 def _detector_run(command: str, request, name: str) -> list[str]:

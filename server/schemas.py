@@ -118,10 +118,14 @@ class LabelSimulatedJob(_Strict):
 
 
 class CalibrateJob(_Strict):
-    """``cm4rasse calibrate``: fits eq. 10-12, writes ``HOME/datasets/DATASET/calibration.json``."""
+    """``cm4rasse calibrate``: fits eq. 10-12, writes ``HOME/datasets/DATASET/calibration.json``;
+    with ``refine_global``, refits it on that detector's boxes over every image (progress
+    image by image)."""
 
     kind: Literal["calibrate"]
     dataset: Name
+    refine_global: Name | None = Field(None, description="global detector under HOME/models")
+    refine_attention: Name | None = Field(None, description="with refine_global: refit J")
 
 
 class AutolabelJob(_Strict):

@@ -288,6 +288,14 @@ def test_dataset_and_detector_jobs_run_with_progress_and_results(
     body = {"kind": "eval_detector", "dataset": "d", "model": "d-attention-scratch"}
     figures = _run(client, runner, body)["result"]
     assert figures["view"] == "attention" and 0.0 <= figures["mAP50_95"] <= 1.0
+    _run(client, runner, {"kind": "train_detector", "dataset": "d", "view": "global",
+                          "epochs": 1, "width": 4, "batch_size": 4})  # fmt: skip
+    refit = {"kind": "calibrate", "dataset": "d", "refine_global": "d-global-scratch",
+             "refine_attention": "d-attention-scratch"}  # fmt: skip
+    refined = client.post("/api/jobs", json=refit).json()["id"]
+    job = runner.wait(refined, timeout=180)
+    log = runner.log(job.id)  # a refit reports image by image; it may refuse so weak a detector
+    assert '"progress": 0.5' in log and '"total": 24' in log, log
 
 
 def test_malformed_unknown_and_oversize(api) -> None:

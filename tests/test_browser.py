@@ -108,9 +108,11 @@ def test_job_from_the_page_reaches_100_percent(dashboard, page, tmp_path) -> Non
 
 def test_cancel_from_the_page(dashboard, page, tmp_path) -> None:
     row = start_evaluation(page, dashboard[0], trials=500)
-    # Mid-way: once the first trials are done and the bar has moved.
+    # Mid-way: once the new job (the newest row, running) has done trials and its bar moved.
     page.wait_for_function(
-        "() => (document.querySelector('#jobs tr progress') || {}).value > 0", timeout=120000
+        "() => { const r = document.querySelector('#jobs tr'); return !!r"
+        " && !!r.querySelector('.state-running') && r.querySelector('progress').value > 0; }",
+        timeout=120000,
     )
     row.locator("text=Cancel").click(timeout=30000)
     row.locator("text=cancelled").wait_for(timeout=30000)
