@@ -135,10 +135,14 @@ class FileWriter:
             self.dirty = False
         self.due = now + self.interval
 
-    def finish(self) -> None:
+    def complete(self) -> None:
+        """Summary and footer: from now on every reader sees a finished file."""
+        self.writer.finish()
+        self.file.flush()
+
+    def close(self) -> None:
+        """Make it durable and close it."""
         try:
-            self.writer.finish()
-            self.file.flush()
             os.fsync(self.file.fileno())
         finally:
             self.file.close()
@@ -168,13 +172,20 @@ class Files:
             self._fail(file_id, e)
 
     def close(self, file_id: int) -> None:
+        """Finish the file and answer; the fsync comes after the answer (a reader sees the
+        file finished either way), so the session does not wait for the disk."""
         f = self.open.pop(file_id, None)
+        try:
+            if f is not None:
+                f.complete()
+        except Exception as e:  # noqa: BLE001 - the answer says it
+            self.failed[file_id] = f"{type(e).__name__}: {e}"
+        self.answer({"closed": file_id, "error": self.failed.pop(file_id, None)})
         if f is not None:
             try:
-                f.finish()
-            except Exception as e:  # noqa: BLE001 - the answer says it
-                self.failed[file_id] = f"{type(e).__name__}: {e}"
-        self.answer({"closed": file_id, "error": self.failed.pop(file_id, None)})
+                f.close()
+            except OSError as e:
+                print(f"{f.file.name}: fsync after close: {e}", file=sys.stderr, flush=True)
 
     def tick(self) -> float:
         """Make due files durable; seconds until the next is due."""
@@ -189,7 +200,8 @@ class Files:
     def finish_all(self) -> None:
         for f in self.open.values():
             try:
-                f.finish()
+                f.complete()
+                f.close()
             except Exception as e:  # noqa: BLE001 - nobody is left to tell but stderr
                 print(f"{f.file.name}: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
         self.open.clear()
