@@ -28,6 +28,7 @@ import argparse
 import os
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -77,7 +78,9 @@ def measure(stack: str, task: str, trials: int) -> None:
         cfgs = variants(stack, task, trials, tmp)
         plain = cfgs["plain"]
         cell, spec, residual = _cell(plain), plain.spec(), _residual(plain)
-        run_trial(cell, spec, plain, trials, residual=residual)  # warm-up: renderer, torch
+        recorded = replace(cfgs["120 Hz"], record_dir=f"{tmp}/warm-up")  # not in the sizes
+        for warm in (plain, recorded):  # warm-up: renderer, torch, the writer process
+            run_trial(cell, spec, warm, trials, residual=residual)
         per_sim = {k: {"wall": [], "CPU": []} for k in cfgs}
         names = list(cfgs)
         for i in range(trials):

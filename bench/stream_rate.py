@@ -101,7 +101,12 @@ def main() -> None:
         serving(create_app(runner, viser_port=view.server.get_port())) as app,
     ):
         job = None if a.no_training else start_training(app)
+        deadline = time.monotonic() + 600.0
         while view.last is None or (job and runner.get(job).progress == 0.0):
+            if job and runner.get(job).state != "running":
+                raise SystemExit(f"the training job stopped: {runner.log(job)[-2000:]}")
+            if time.monotonic() > deadline:
+                raise SystemExit("no first frame, or no finished training episode, in 600 s")
             time.sleep(0.05)  # waiting for the first frame, and the training's first episode
         view.sim.send("trial")
         stop = threading.Event()

@@ -12,10 +12,12 @@ messages with a named unpacker.
 Crash safety: a sender thread hands what was logged to the writer process every
 ``SEND_INTERVAL`` (0.05 s), whether or not anything new comes (a paused live cell's log lines
 too); the writer process closes each file's chunk and fsyncs it every ``flush_interval`` of
-wall time. A session killed with SIGKILL loses what it logged in its last 0.05 s, and its
-files are finished (summary and all) by the writer process; if the writer process dies too, a
-file reads back with :func:`recordings.reader.iter_messages` (a stream reader, since an
-unfinished file has no summary) up to at most one interval before. A recorder left open is
+wall time. A session killed with SIGKILL loses what it logged in its last 0.05 s (more only
+if the writer process lags behind and the pipe is full), and its files are finished (summary
+and all) by the writer process; if the writer process dies too, a file reads back with
+:func:`recordings.reader.iter_messages` (a stream reader, since an unfinished file has no
+summary) up to its last fsync, at most one interval before. ``close`` returns once the file
+is finished for every reader; its fsync follows. A recorder left open is
 closed at interpreter exit. An error writing a file (a full disk) is raised by its ``close``;
 a writer process that died, by the next ``log``, ``metadata`` or ``close``.
 """
@@ -88,8 +90,8 @@ class MemoryRecorder:
 
 
 class WriterProcess:
-    """This process's writer process (started on first use, again after a fork or a death),
-    the thread that hands it records, and the thread that reads its answers."""
+    """This process's writer process (started on first use, again after a fork, a death or a
+    shutdown), the thread that hands it records, and the thread that reads its answers."""
 
     _current: ClassVar[WriterProcess | None] = None
     _starting: ClassVar[threading.Lock] = threading.Lock()
@@ -98,9 +100,14 @@ class WriterProcess:
     def get(cls) -> WriterProcess:
         with cls._starting:
             w = cls._current
-            if w is None or w.owner != os.getpid() or w.error is not None:
+            if w is None or not w.usable():
                 w = cls._current = WriterProcess()
             return w
+
+    @classmethod
+    def _forget(cls) -> None:
+        """In a forked child: the parent's writer process is not this process's."""
+        cls._current, cls._starting = None, threading.Lock()
 
     def __init__(self) -> None:
         self.owner = os.getpid()
@@ -108,10 +115,11 @@ class WriterProcess:
         self.proc = subprocess.Popen([sys.executable, *COMMAND], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=self._stderr)  # fmt: skip
         self.error: str | None = None
+        self.closed = False
         self._ids = itertools.count(1)
         self._pending = bytearray()  # framed records not yet handed over
         self._lock = threading.Lock()  # guards _pending
-        self._writing = threading.Lock()  # one hand-over at a time, in order
+        self._writing = threading.Lock()  # one hand-over at a time, in order; guards stdin
         self._answers: dict[int, str | None] = {}
         self._answered = threading.Condition()
         self._stop = threading.Event()
@@ -120,65 +128,88 @@ class WriterProcess:
         threading.Thread(target=self._receive, name="mcap-answers", daemon=True).start()
         atexit.register(self.shutdown)
 
+    def usable(self) -> bool:
+        return self.owner == os.getpid() and self.error is None and not self.closed
+
     def new_file(self) -> int:
         return next(self._ids)
 
     def put(self, record: bytes) -> None:
         if self.error is not None:
             raise OSError(f"recording failed: {self.error}")
+        if self.closed:
+            raise OSError("recording failed: this process's writer process was shut down")
         with self._lock:
             self._pending += record
 
-    def close_file(self, file_id: int) -> str | None:
+    def close_file(self, file_id: int, timeout: float = 120.0) -> str | None:
         """Close a file and wait until the writer process has finished it; its error, if any."""
         self.put(frame(b"C", file_id))
         self._hand_over()
         with self._answered:
-            self._answered.wait_for(lambda: file_id in self._answers or self.error is not None)
+            done = self._answered.wait_for(
+                lambda: file_id in self._answers or self.error is not None, timeout
+            )
             if file_id in self._answers:
                 return self._answers.pop(file_id)
-        return self.error
+        return self.error if done else f"the writer process did not answer in {timeout:.0f} s"
 
     def shutdown(self) -> None:
         """Hand over the rest and end the writer process's input: it finishes every file."""
         atexit.unregister(self.shutdown)
+        if self.owner != os.getpid():  # a forked child's copy: the parent's to shut down
+            return
+        self.closed = True
         self._stop.set()
         self._sender.join()
-        self.proc.wait()
+        try:
+            self.proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self._stderr.close()
 
-    def _hand_over(self) -> None:
+    def _hand_over(self, end: bool = False) -> None:
+        """Write what is pending to the writer process (``end``: and close its input)."""
         with self._writing:
             with self._lock:
                 batch, self._pending = self._pending, bytearray()
-            if batch and self.error is None:
-                try:
+            if self.error is not None or self.proc.stdin.closed:
+                return
+            try:
+                if batch:
                     self.proc.stdin.write(batch)
                     self.proc.stdin.flush()
-                except OSError:  # its end closed: it died; _receive says why
-                    pass
+                if end:
+                    self.proc.stdin.close()
+            except (OSError, ValueError):  # its end closed: it died; _receive says why
+                pass
 
     def _send(self) -> None:
-        while not self._stop.wait(SEND_INTERVAL):
+        while not self._stop.wait(SEND_INTERVAL) and self.error is None:
             self._hand_over()
-        self._hand_over()
-        try:
-            self.proc.stdin.close()
-        except OSError:
-            pass
+        self._hand_over(end=True)
 
     def _receive(self) -> None:
-        for line in self.proc.stdout:
-            reply = json.loads(line)
+        """Answers until the writer process's output ends; then, unless it was shut down
+        cleanly, why it ended. Always wakes whoever waits for an answer."""
+        try:
+            for line in self.proc.stdout:
+                reply = json.loads(line)
+                with self._answered:
+                    self._answers[reply["closed"]] = reply["error"]
+                    self._answered.notify_all()
+            self.proc.wait()
+        finally:
             with self._answered:
-                self._answers[reply["closed"]] = reply["error"]
+                if not self._stop.is_set() or self.proc.returncode != 0:
+                    self._stderr.seek(0)
+                    why = self._stderr.read().decode(errors="replace").strip()
+                    self.error = why or f"the writer process exited ({self.proc.returncode})"
                 self._answered.notify_all()
-        self.proc.wait()
-        with self._answered:
-            if not self._stop.is_set() or self.proc.returncode != 0:
-                self._stderr.seek(0)
-                why = self._stderr.read().decode(errors="replace").strip()
-                self.error = why or f"the writer process exited ({self.proc.returncode})"
-            self._answered.notify_all()
+
+
+os.register_at_fork(after_in_child=WriterProcess._forget)
 
 
 class McapRecorder:
@@ -193,7 +224,9 @@ class McapRecorder:
         self._id = self._writer.new_file()
         self._topics: dict[str, str] = {}  # topic → schema, checked in the caller's thread
         self._closed = False
-        self._put(open_record(self._id, str(self.path), compress, flush_interval))
+        self._closing = threading.Lock()
+        path = str(self.path.absolute())  # the writer process's working directory may differ
+        self._put(open_record(self._id, path, compress, flush_interval))
         atexit.register(self.close)
 
     def log(self, topic: str, schema: str, t: float, message: dict[str, Any]) -> None:
@@ -219,17 +252,23 @@ class McapRecorder:
         self._put(metadata_record(self._id, name, {k: str(v) for k, v in values.items()}))
 
     def _put(self, record: bytes) -> None:
+        if self._writer.owner != os.getpid():
+            raise OSError(f"{self.path}: this recorder belongs to process {self._writer.owner}")
         try:
             self._writer.put(record)
         except OSError as e:
             raise OSError(f"{self.path}: {e}") from None
 
     def close(self) -> None:
-        """Let the writer process finish the file (summary, footer) and wait for it."""
-        if self._closed:
-            return
-        self._closed = True
+        """Let the writer process finish the file (summary, footer) and wait for it. In a
+        forked child, nothing: the file is its parent's to close."""
+        with self._closing:
+            if self._closed:
+                return
+            self._closed = True
         atexit.unregister(self.close)
+        if self._writer.owner != os.getpid():
+            return
         try:
             error = self._writer.close_file(self._id)
         except OSError as e:

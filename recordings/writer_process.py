@@ -11,8 +11,9 @@ answers each close on its standard output with a JSON line ``{"closed": id, "err
 
 Crash safety: end of input (the session was killed, even with SIGKILL, or exited) finishes
 every open file (summary, footer) after the last whole record; a record cut short by the kill
-is dropped. SIGINT and SIGTERM are ignored, so a Ctrl-C or a SIGTERM to the session's process
-group does not cut files short: the session's own shutdown closes them. Killed itself with
+is dropped. SIGINT, SIGTERM and SIGHUP are ignored, so a Ctrl-C, a SIGTERM to the session's
+process group or a closed terminal does not cut files short: the session's own shutdown (or
+its death, which ends the input) closes them. Killed itself with
 SIGKILL, it leaves files that read back up to their last fsync (at most one interval). An
 error in one file (a full disk) stops that file, not the others, and is reported at its
 close.
@@ -20,6 +21,7 @@ close.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib
 import json
@@ -210,7 +212,8 @@ class Files:
         self.failed[file_id] = f"{type(e).__name__}: {e}"
         f = self.open.pop(file_id, None)
         if f is not None:
-            f.file.close()
+            with contextlib.suppress(OSError):  # its buffer may fail to flush as well
+                f.file.close()
 
 
 def serve(fd: int, files: Files) -> None:
@@ -239,13 +242,17 @@ def _consume(buf: bytearray, files: Files) -> None:
 
 
 def main() -> int:
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)
+    # Answers go out on the original stdout only; anything else printed here (a module an
+    # unpacker imports) goes to stderr and cannot garble them.
+    answers = os.fdopen(os.dup(1), "w")
+    os.dup2(2, 1)
 
     def answer(reply: dict) -> None:
         try:
-            sys.stdout.write(json.dumps(reply) + "\n")
-            sys.stdout.flush()
+            answers.write(json.dumps(reply) + "\n")
+            answers.flush()
         except OSError:  # the session is gone; its files are finished all the same
             pass
 

@@ -127,6 +127,12 @@ class CalibrateJob(_Strict):
     refine_global: Name | None = Field(None, description="global detector under HOME/models")
     refine_attention: Name | None = Field(None, description="with refine_global: refit J")
 
+    @model_validator(mode="after")
+    def _refine_global_first(self) -> CalibrateJob:
+        if self.refine_attention is not None and self.refine_global is None:
+            raise ValueError("refine_attention needs refine_global")
+        return self
+
 
 class AutolabelJob(_Strict):
     """``cm4rasse autolabel``: writes ``HOME/datasets/DATASET/export`` (YOLO and COCO)."""

@@ -227,6 +227,7 @@ def test_jobs_that_write_the_same_output_are_refused(idle, first, second, refuse
         ({"kind": "label_simulated", "dataset": "d", "sigma": -2}, "sigma"),
         ({"kind": "calibrate"}, "dataset"),
         ({"kind": "calibrate", "dataset": "a/b"}, "dataset"),
+        ({"kind": "calibrate", "dataset": "d", "refine_attention": "m"}, "needs refine_global"),
         ({"kind": "autolabel", "dataset": ".hidden"}, "dataset"),
         ({"kind": "autolabel", "dataset": "d", "val_fraction": 1.0}, "val_fraction"),
         ({"kind": "pretrain_detector", "view": "side"}, "view"),
@@ -294,8 +295,10 @@ def test_dataset_and_detector_jobs_run_with_progress_and_results(
              "refine_attention": "d-attention-scratch"}  # fmt: skip
     refined = client.post("/api/jobs", json=refit).json()["id"]
     job = runner.wait(refined, timeout=180)
-    log = runner.log(job.id)  # a refit reports image by image; it may refuse so weak a detector
+    log = runner.log(job.id)  # a refit reports image by image
     assert '"progress": 0.5' in log and '"total": 24' in log, log
+    # A 1-epoch detector may find too little to refit from: then the job fails saying so.
+    assert job.state == "succeeded" or "cannot" in log or "too few" in log, log
 
 
 def test_malformed_unknown_and_oversize(api) -> None:

@@ -145,7 +145,12 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path, whom) -> None:
     )
     assert proc.stdout.readline().strip() == "started"
     t_start = time.monotonic()
-    while time.monotonic() - t_start < 2.6:  # the writer runs for ~2.6 s of its own clock
+    deadline = t_start + 60.0  # the writer process's first fsync, however loaded the box
+    while not list(iter_messages(path)):
+        assert time.monotonic() < deadline, "nothing durable in 60 s"
+        time.sleep(0.05)  # polling the file with a deadline, not a fixed wait
+    until = time.monotonic() + 1.6  # then on for longer than one flush interval
+    while time.monotonic() < until:
         time.sleep(0.05)
     if whom == "session":
         os.kill(proc.pid, signal.SIGKILL)
@@ -166,6 +171,64 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path, whom) -> None:
         assert info(path).complete and lost <= SEND_INTERVAL + 0.3  # plus start-up skew
     else:
         assert not info(path).complete and lost <= 1.0 + 0.3
+
+
+def test_a_packed_cell_sample_unpacks_to_what_the_cell_reads() -> None:
+    """``cell_sample.messages`` inverts ``pack``: compared with the cell's own readings, not
+    with another run of the same unpacker."""
+    from workcell.cell_sample import messages, pack
+    from workcell.controller import Setpoint
+    from workcell.spatial import Pose
+
+    with Workcell() as cell:
+        cell.reset()
+        cell.step(Setpoint(cell.tcp_pose()), ticks=3)
+        X = cell.tcp_pose()
+        sp = Setpoint(Pose(X.p + [0.01, 0, 0], X.R), F_d=[0, 0, 2, 0, 0, 0])
+        got = {topic: m for topic, _schema, m in messages(1.5, pack(cell, sp))}
+        np.testing.assert_array_equal(got["/state"]["qpos"], cell.data.qpos)
+        np.testing.assert_array_equal(got["/state"]["qvel"], cell.data.qvel)
+        poses = {"tcp": cell.tcp_pose(), "object": cell.object_pose(), "board": cell.board_pose()}
+        for tf in got["/tf"]["transforms"]:
+            pose = poses[tf["child_frame_id"]]
+            t, q = tf["translation"], tf["rotation"]
+            np.testing.assert_array_equal([t["x"], t["y"], t["z"]], pose.p)
+            np.testing.assert_array_equal([q["w"], q["x"], q["y"], q["z"]], pose.quat)
+        w = got["/wrench"]
+        F = cell.wrench()
+        assert [w["force"][k] for k in "xyz"] + [w["torque"][k] for k in "xyz"] == F.tolist()
+        s = got["/setpoint"]
+        assert [s["position"][k] for k in "xyz"] == sp.X_d.p.tolist()
+        assert s["wrench"] == sp.F_d.tolist() and s["stiffness"] == sp.K.tolist()
+        assert s["damping"] is None and got["/state"]["timestamp"] == timestamp(1.5)
+
+
+def test_a_dead_writer_process_is_an_error_and_the_next_recorder_gets_a_new_one(tmp_path) -> None:
+    from recordings.recorder import WriterProcess
+
+    rec = McapRecorder(tmp_path / "a.mcap")
+    rec.log("/scalars", "cm4rasse.Scalars", 0.0, {"timestamp": timestamp(0.0), "values": {}})
+    WriterProcess.get().proc.kill()
+    with pytest.raises(OSError, match="writer process|recording failed"):
+        rec.close()
+    with McapRecorder(tmp_path / "b.mcap") as again:  # a fresh writer process
+        again.log("/scalars", "cm4rasse.Scalars", 0.0, {"timestamp": timestamp(0.0), "values": {}})
+    assert info(tmp_path / "b.mcap").complete
+
+
+def test_one_files_error_leaves_the_others_writing(tmp_path) -> None:
+    """A file whose writing fails (here: an unpacker that does not exist) fails at its close;
+    another file open in the same writer process is finished whole."""
+    good, bad = McapRecorder(tmp_path / "good.mcap"), McapRecorder(tmp_path / "bad.mcap")
+    bad.log_packed("nowhere.module:nothing", 0.0, np.zeros(3))
+    for i in range(50):
+        t = 0.01 * i
+        good.log("/scalars", "cm4rasse.Scalars", t, {"timestamp": timestamp(t), "values": {}})
+    with pytest.raises(OSError, match="nowhere"):
+        bad.close()
+    good.close()
+    assert info(tmp_path / "good.mcap").complete
+    assert info(tmp_path / "good.mcap").counts == {"/scalars": 50}
 
 
 def test_unreadable_files_get_a_clear_error(tmp_path) -> None:
