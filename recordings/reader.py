@@ -10,6 +10,7 @@ so listing many recordings is cheap), by reading an unfinished one through.
 from __future__ import annotations
 
 import json
+import os
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -18,7 +19,7 @@ from pathlib import Path
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.stream_reader import MAGIC_SIZE, StreamReader
 
 
 class RecordingError(Exception):
@@ -62,15 +63,19 @@ def _records(path: Path, info: Info) -> Iterator:
         raise RecordingError(f"{path}: {e.strerror}") from None
     with stream:
         reader = StreamReader(stream, record_size_limit=1 << 30)
+        whole = MAGIC_SIZE  # where the last whole record ends (a chunk's records: the chunk's)
         try:
             for record in reader.records:
                 if isinstance(record, Footer):
                     info.complete = True
+                whole = stream.tell()
                 yield record
         except (McapError, struct.error) as e:  # struct.error: cut inside a record's header
             if "magic" in str(e).lower() and info.start is None and not info.counts:
                 raise RecordingError(f"{path}: not an MCAP file") from None
-            info.truncated = True
+            # Ending right after a whole record: still being written (or killed between
+            # chunks), "open"; ending inside one: cut short, "truncated".
+            info.truncated = os.fstat(stream.fileno()).st_size != whole
 
 
 def _scan(path: Path, info: Info) -> Iterator[tuple[str, str, Message]]:

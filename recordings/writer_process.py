@@ -91,6 +91,7 @@ class FileWriter:
         compression = CompressionType.ZSTD if compress else CompressionType.NONE
         self.writer = Writer(self.file, compression=compression)
         self.writer.start(profile=PROFILE, library="cm4rasse")
+        self.file.flush()  # magic and header on disk now: a reader sees an open file, not a cut
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
         self.interval = flush_interval

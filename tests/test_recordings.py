@@ -313,6 +313,7 @@ def test_an_idle_recorder_still_makes_its_last_message_durable(tmp_path) -> None
             time.sleep(0.05)  # polling the file with a deadline, not a fixed wait
             entries = list(iter_messages(path))
         assert [e.message["message"] for e in entries] == ["command pause"]
+        assert info(path).state == "open"  # being written, not cut short
     finally:
         rec.close()
     assert info(path).complete
