@@ -167,7 +167,6 @@ class WriterProcess:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
-        self._stderr.close()
 
     def _hand_over(self, end: bool = False) -> None:
         """Write what is pending to the writer process (``end``: and close its input)."""
