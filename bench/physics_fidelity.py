@@ -21,15 +21,16 @@ import numpy as np
 from workcell.controller import Setpoint
 from workcell.probes import (
     B_CONTACT,
-    K_STIFF,
     depth_below_entry,
+    free_motion_peak_force,
     go_above_entry,
     object_board_penetration,
     plate_face,
     push_down,
+    step_response,
 )
 from workcell.scene import BoardMode, SceneConfig
-from workcell.spatial import Pose, rotvec_to_matrix
+from workcell.spatial import Pose
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig
 
@@ -54,13 +55,8 @@ def press_face(w: Workcell, task: TaskKind, K: float, case: str) -> dict:
 
 def step_overshoot(w: Workcell, task: TaskKind, K: float) -> dict:
     """A 20 mm step in X_d in free space: the largest excursion past it, in % of the step."""
-    w.reset()
-    X0, step = w.tcp_pose(), 0.02
-    sp = Setpoint(Pose(X0.p + np.array([step, 0.0, 0.0]), X0.R), K=np.array([K] * 3 + [80.0] * 3))
-    xs = []
-    for _ in range(360):
-        w.step(sp)
-        xs.append(w.tcp_pose().p[0] - X0.p[0])
+    step = 0.02
+    xs = step_response(w, step, K)
     return {"task": str(task), "case": f"free step 20 mm, K={K:.0f} N/m",
             "overshoot_pct": 100 * (max(xs) - step) / step,
             "final_error_mm": 1000 * abs(xs[-1] - step)}  # fmt: skip
@@ -68,15 +64,7 @@ def step_overshoot(w: Workcell, task: TaskKind, K: float) -> dict:
 
 def free_motion(w: Workcell, task: TaskKind, turn) -> dict:
     """The zeroed sensor's peak |force| over a 150 mm smoothstep move turning by ``turn``."""
-    w.reset()
-    X0, t0, peak = w.tcp_pose(), w.time, 0.0
-    goal = X0.p + np.array([0.12, 0.08, -0.05])
-    for _ in range(3 * 120 + 60):
-        s = min(1.0, (w.time - t0) / 3.0)
-        s = s * s * (3 - 2 * s)
-        R = rotvec_to_matrix(s * np.asarray(turn)) @ X0.R
-        w.step(Setpoint(Pose(X0.p + (goal - X0.p) * s, R), K=K_STIFF))
-        peak = max(peak, float(np.linalg.norm(w.wrench()[:3])))
+    peak, _ = free_motion_peak_force(w, turn)
     deg = np.degrees(np.linalg.norm(turn))
     return {"task": str(task), "case": f"free motion 150 mm, turning {deg:.0f}°",
             "peak_force_N": peak}  # fmt: skip

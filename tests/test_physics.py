@@ -11,13 +11,15 @@ from workcell.probes import (
     B_CONTACT,
     K_STIFF,
     depth_below_entry,
+    free_motion_peak_force,
     go_above_entry,
     object_board_penetration,
     plate_face,
     push_down,
+    step_response,
 )
 from workcell.scene import BoardMode, SceneConfig
-from workcell.spatial import Pose, rotvec_to_matrix
+from workcell.spatial import Pose
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig
 
@@ -93,17 +95,9 @@ def test_static_contact_stiffness_and_sensor_truth(cell: Workcell, K: float) -> 
 @pytest.mark.parametrize("K", [800.0, 3000.0])
 def test_free_space_step_without_overshoot(cell: Workcell, K: float) -> None:
     """A 20 mm step in X_d is tracked, overshooting by less than 5 %."""
-    cell.reset()
-    X0 = cell.tcp_pose()
-    step = 0.02
-    sp = Setpoint(Pose(X0.p + np.array([step, 0.0, 0.0]), X0.R), K=np.array([K] * 3 + [80.0] * 3))
-    xs = []
-    for _ in range(360):
-        cell.step(sp)
-        xs.append(cell.tcp_pose().p[0] - X0.p[0])
-    xs = np.array(xs)
-    assert xs[-1] == pytest.approx(step, abs=0.0005)
-    assert xs.max() <= step * 1.05
+    xs = step_response(cell, 0.02, K)
+    assert xs[-1] == pytest.approx(0.02, abs=0.0005)
+    assert xs.max() <= 0.02 * 1.05
 
 
 @pytest.mark.parametrize("turn", [(0.0, 0.0, 0.0), (0.6, -0.4, 0.8)])
@@ -111,18 +105,8 @@ def test_sensor_reads_near_zero_in_free_motion(cell: Workcell, turn) -> None:
     """After zeroing, a 150 mm free-space move reads < 0.2 N throughout, also while the tool
     turns by up to 60° (rotation vector ``turn``): gravity of gripper and object is
     compensated at every orientation, not only tared at the start."""
-    cell.reset()
-    X0 = cell.tcp_pose()
-    peak = 0.0
-    goal = Pose(X0.p + np.array([0.12, 0.08, -0.05]), X0.R)
-    t0 = cell.time
-    for _ in range(3 * 120 + 60):
-        s = min(1.0, (cell.time - t0) / 3.0)
-        s = s * s * (3 - 2 * s)
-        R = rotvec_to_matrix(s * np.array(turn)) @ X0.R
-        cell.step(Setpoint(Pose(X0.p + (goal.p - X0.p) * s, R), K=K_STIFF))
-        peak = max(peak, float(np.linalg.norm(cell.wrench()[:3])))
-    assert cell.tcp_pose().distance(Pose(goal.p, R))[1] < 0.01  # it did turn
+    peak, turn_error = free_motion_peak_force(cell, turn)
+    assert turn_error < 0.01  # it did turn
     assert peak < 0.2
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from workcell.controller import Setpoint
-from workcell.spatial import Pose
+from workcell.spatial import Pose, rotvec_to_matrix
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell
 
@@ -83,3 +83,33 @@ def object_board_penetration(w: Workcell) -> float:
         if {m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]} == pair
     ]
     return max(depths, default=0.0)
+
+
+def step_response(w: Workcell, step: float, K: float, ticks: int = 360) -> np.ndarray:
+    """From reset, a step of ``step`` m along x in X_d with stiffness ``K`` in free space: the
+    TCP's x displacement after each tick."""
+    w.reset()
+    X0 = w.tcp_pose()
+    sp = Setpoint(Pose(X0.p + np.array([step, 0.0, 0.0]), X0.R), K=np.array([K] * 3 + [80.0] * 3))
+    xs = []
+    for _ in range(ticks):
+        w.step(sp)
+        xs.append(w.tcp_pose().p[0] - X0.p[0])
+    return np.array(xs)
+
+
+def free_motion_peak_force(w: Workcell, turn=(0.0, 0.0, 0.0)) -> tuple[float, float]:
+    """From reset, a 150 mm smoothstep move in 3 s (then 0.5 s held) while the tool turns by
+    the rotation vector ``turn``: the zeroed sensor's peak |force| (N), and how far (rad) the
+    tool ends from the turned goal orientation."""
+    w.reset()
+    X0, t0, peak = w.tcp_pose(), w.time, 0.0
+    goal = X0.p + np.array([0.12, 0.08, -0.05])
+    R_goal = rotvec_to_matrix(np.asarray(turn, float)) @ X0.R
+    for _ in range(3 * 120 + 60):
+        s = min(1.0, (w.time - t0) / 3.0)
+        s = s * s * (3 - 2 * s)
+        R = rotvec_to_matrix(s * np.asarray(turn, float)) @ X0.R
+        w.step(Setpoint(Pose(X0.p + (goal - X0.p) * s, R), K=K_STIFF))
+        peak = max(peak, float(np.linalg.norm(w.wrench()[:3])))
+    return peak, w.tcp_pose().distance(Pose(goal, R_goal))[1]
