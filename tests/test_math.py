@@ -68,7 +68,7 @@ def _solid(boxes: list[Box], pts: np.ndarray) -> np.ndarray:
 def test_bore_is_round_with_the_specified_clearance() -> None:
     """Points on a peg-sized circle are free at every height; the wall starts at the n-gon."""
     fit = FitGeometry()
-    boxes = bore(fit, r_outer=0.012, z_entry=0.0, length=0.02, entry_up=True)
+    boxes = bore(fit, r_outer=0.012, z_entry=0.0, length=0.02, entry_up=True).boxes
     a = np.linspace(0, 2 * math.pi, 360, endpoint=False)
     for z in np.linspace(-0.0199, -0.0001, 25):
         peg = np.stack(

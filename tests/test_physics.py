@@ -18,7 +18,7 @@ from workcell.probes import (
     push_down,
     step_response,
 )
-from workcell.scene import BoardMode, SceneConfig
+from workcell.scene import WALL, BoardMode, SceneConfig
 from workcell.spatial import Pose
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig
@@ -72,6 +72,51 @@ def test_aligned_object_enters_full_depth(cell: Workcell) -> None:
     assert cell.slip().in_hand
     fit = cell.cfg.scene.slave.fit
     assert depth_below_entry(cell) >= fit.depth
+
+
+def test_walls_hold_a_seated_object_within_the_clearance(cell: Workcell) -> None:
+    """Seated, then pushed sideways with 10 N along x and along the diagonal: the bore's walls
+    stop the object's axis within the facetted bore's corner clearance (plus the soft
+    contact's penetration), whichever part of the object or shaft meets them."""
+    fit = cell.cfg.scene.slave.fit
+    for direction in (np.array([1.0, 0.0, 0.0]), np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)):
+        cell.reset()
+        go_above_entry(cell, 0.003, (0.00003, 0.0))
+        push_down(cell, 10.0, K_lateral=300.0, seconds=3.0)
+        X0 = cell.tcp_pose()
+        K = np.array([0.0, 0.0, 3000.0, 60.0, 60.0, 60.0])
+        sideways = Setpoint(
+            X0, F_d=np.concatenate([10.0 * direction, np.zeros(3)]), K=K, B=B_CONTACT
+        )
+        cell.step(sideways, ticks=120)
+        _, seat = cell.fit_frames()
+        lateral = cell.object_pose().p[:2] - seat.p[:2]
+        assert np.linalg.norm(lateral) < fit.corner_clearance + 0.02e-3
+        assert np.linalg.norm(cell.wrench()[:2]) == pytest.approx(10.0, rel=0.1)
+
+
+def test_only_tip_against_wall_pairs_are_left_out(cell: Workcell) -> None:
+    """The collision classes of the fit: the chamfered tip of the peg or shaft meets the bore's
+    mouth (chamfer and entrance ring) but not its straight walls; the round body meets both."""
+    m = cell.model
+    peg = cell.cfg.scene.task is TaskKind.PEG
+    bore_body = m.body("board" if peg else "object").id
+    collides = [g for g in range(m.ngeom) if m.geom_contype[g] or m.geom_conaffinity[g]]
+    names = ("peg", "peg_tip") if peg else ("shaft_core", "shaft", "shaft_tip")
+    rod = [m.geom(n).id for n in names]
+    tip = rod[-1:]
+    bore = [g for g in collides if m.geom_bodyid[g] == bore_body and m.geom_type[g] == 6]
+    walls = [g for g in bore if m.geom_contype[g] == WALL]
+
+    def meets(a: int, b: int) -> bool:
+        return bool(m.geom_contype[a] & m.geom_conaffinity[b]
+                    or m.geom_contype[b] & m.geom_conaffinity[a])  # fmt: skip
+
+    assert len(walls) == cell.cfg.scene.slave.fit.facets
+    mouth = [g for g in bore if g not in walls and meets(rod[0], g)]
+    assert len(mouth) >= 2 * len(walls)  # the chamfer ring and the entrance ring
+    assert not any(meets(tip[0], g) for g in walls) and all(meets(tip[0], g) for g in mouth)
+    assert all(meets(r, g) for r in rod if r not in tip for g in walls + mouth)
 
 
 @pytest.mark.parametrize("K", [500.0, 2000.0])

@@ -67,6 +67,12 @@ CAMERA_GEOM_GROUPS = {EYE_TO_HAND: (0, 1, 2, ARM_VISUAL_GROUP), EYE_IN_HAND: (0,
 # grasp and to rest on the plate) ignores the shaft (SHAFT); the gear's BORE boxes, the bore's
 # walls out to the hub and a ring under the disk, are what the shaft meets.
 ROBOT, OBJECT, BOARD, TABLE, SHAFT, BORE = 1, 2, 4, 8, 16, 32
+#: Two contype bits that leave a geom's affinity that of its class: TIP, the chamfered tip of a
+#: peg or shaft, and WALL, the straight walls of a bore (past its chamfer), never meet. The tip
+#: is narrower than the body above it, so a wall touches the body's rim first unless the two
+#: are tilted by more than 45°; once the tip is inside the bore, its 24 box-mesh tests per
+#: physics step were a quarter of the collision time for nothing.
+TIP, WALL = 64, 128
 #: Sides of the ring that stops the shaft under a gear's disk, beyond the hub: it meets the
 #: shaft only when the gear is more than the hub's radius off the axis, so it need not be fine.
 DISK_FACETS = 12
@@ -225,26 +231,36 @@ def _look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
     return matrix_to_quat(np.stack([x, y, z], axis=1))
 
 
-def _set_class(geom: mujoco.MjsGeom, cls: int) -> None:
-    geom.contype = cls
+def _set_class(geom: mujoco.MjsGeom, cls: int, contype: int | None = None) -> None:
+    """``geom`` collides as class ``cls`` does; ``contype`` (TIP or WALL) replaces its own bit,
+    so that the pairs its class's affinity gives stay and TIP–WALL pairs go."""
+    geom.contype = contype or cls
     geom.conaffinity = _AFFINITY[cls]
 
 
-def _surface(g: mujoco.MjsGeom, cls: int, physics: PhysicsConfig, friction: float) -> None:
+def _surface(
+    g: mujoco.MjsGeom, cls: int, physics: PhysicsConfig, friction: float, contype: int | None = None
+) -> None:
     """Make ``g`` a contact surface of collision class ``cls`` with the stiff task contact."""
-    _set_class(g, cls)
+    _set_class(g, cls, contype)
     g.friction = [friction, 0.005, 0.0001]
     g.solref = physics.solref
     g.solimp = [*physics.solimp, 0.5, 2.0]
 
 
 def _add_box(
-    body: mujoco.MjsBody, box: Box, rgba, cls: int, physics: PhysicsConfig, friction: float
+    body: mujoco.MjsBody,
+    box: Box,
+    rgba,
+    cls: int,
+    physics: PhysicsConfig,
+    friction: float,
+    contype: int | None = None,
 ) -> mujoco.MjsGeom:
     g = body.add_geom(
         type=mujoco.mjtGeom.mjGEOM_BOX, pos=box.pos, quat=box.quat, size=box.half, rgba=rgba
     )
-    _surface(g, cls, physics, friction)
+    _surface(g, cls, physics, friction, contype)
     return g
 
 
@@ -259,13 +275,17 @@ def _add_box_set(
     friction: float,
     visual_only: list[Box] = (),
     sink: float = 0.0,
+    walls: list[Box] = (),
 ) -> None:
     """Many collision boxes (hidden) drawn as one merged mesh: a ring of 72 boxes is 72 draw
-    calls on a CPU rasteriser, the merged mesh one. ``sink`` lowers the drawing (not the
-    collision boxes) so that faces flush with a neighbour's do not z-fight in the cameras."""
+    calls on a CPU rasteriser, the merged mesh one. ``walls``: more boxes of the class, a bore's
+    straight walls, which a chamfered tip does not meet (WALL). ``sink`` lowers the drawing (not
+    the collision boxes) so that faces flush with a neighbour's do not z-fight in the cameras."""
     for b in boxes:
         _add_box(body, b, rgba, cls, physics, friction).group = 3
-    verts, faces = merged_boxes([*boxes, *visual_only])
+    for b in walls:
+        _add_box(body, b, rgba, cls, physics, friction, WALL).group = 3
+    verts, faces = merged_boxes([*walls, *boxes, *visual_only])
     verts[:, 2] -= sink
     mesh = spec.add_mesh(name=name, uservert=verts.ravel(), userface=faces.ravel())
     mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
@@ -480,22 +500,35 @@ def _disc(body, name: str, radius: float, centre, rgba) -> None:
     )
 
 
-def _shifted(boxes: list[Box], xy) -> list[Box]:
-    """``boxes`` moved by ``xy`` in the plane."""
-    return [Box((b.pos[0] + xy[0], b.pos[1] + xy[1], b.pos[2]), b.quat, b.half) for b in boxes]
-
-
 def _shaft(spec: mujoco.MjSpec, body, name: str, foot, radius, length, tip, phys) -> None:
-    """A steel shaft of the SHAFT class standing on the point ``foot``: a cylinder under a
-    chamfered tip (a convex frustum mesh: MuJoCo's hull collision is exact for it)."""
+    """A steel shaft of the SHAFT class standing on the point ``foot``: a round body under a
+    chamfered TIP (a convex frustum mesh: MuJoCo's hull collision is exact for it).
+
+    The round body is a capsule below a cylinder one radius tall. The capsule's sides are the
+    cylinder's, its lower cap is buried in what the shaft stands on and its upper cap inside
+    the cylinder, so the union is the plain cylinder's shape; but a capsule meets a box through
+    MuJoCo's analytic capsule–box test, where a cylinder needs the general convex one, and a
+    gear's bore is 84 boxes (a third of a seated physics step went to those tests)."""
     x, y, z = foot
     steel = [0.8, 0.8, 0.82, 1]
+    body_length = length - tip
+    core = body_length - radius  # the capsule's segment, from the foot up
+    if core > 0.0:
+        g = body.add_geom(
+            name=f"{name}_core",
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            rgba=steel,
+            size=[radius, core / 2, 0],
+            pos=[x, y, z + core / 2],
+        )
+        _surface(g, SHAFT, phys, phys.metal_friction)
+    top = min(radius, body_length)
     g = body.add_geom(
         name=name,
         type=mujoco.mjtGeom.mjGEOM_CYLINDER,
         rgba=steel,
-        size=[radius, (length - tip) / 2, 0],
-        pos=[x, y, z + (length - tip) / 2],
+        size=[radius, top / 2, 0],
+        pos=[x, y, z + body_length - top / 2],
     )
     _surface(g, SHAFT, phys, phys.metal_friction)
     spec.add_mesh(
@@ -508,7 +541,7 @@ def _shaft(spec: mujoco.MjSpec, body, name: str, foot, radius, length, tip, phys
         rgba=steel,
         pos=[x, y, z + length - tip],
     )
-    _surface(g, SHAFT, phys, phys.metal_friction)
+    _surface(g, SHAFT, phys, phys.metal_friction, TIP)
 
 
 def _hole_plate(
@@ -529,9 +562,10 @@ def _hole_plate(
     _plate_box(body, cfg, ((px - hx + ix - a) / 2, iy, zc), ((ix - a - px + hx) / 2, a, hz))
     _plate_box(body, cfg, ((px + hx + ix + a) / 2, iy, zc), ((px + hx - ix - a) / 2, a, hz))
     ring = bore(fit, a * math.sqrt(2) + 0.0005, z_top, geo.plate_top - floor, entry_up=True)
-    hole = _shifted(ring, (ix, iy))
+    hole = ring.shifted((ix, iy))
     grey = [0.45, 0.46, 0.48, 1]
-    _add_box_set(spec, body, "hole", hole, grey, BOARD, phys, phys.metal_friction, sink=VISUAL_GAP)
+    _add_box_set(spec, body, "hole", hole.mouth, grey, BOARD, phys, phys.metal_friction,
+                 sink=VISUAL_GAP, walls=hole.walls)  # fmt: skip
     _disc(body, "hole_floor", fit.hole_radius + 0.0005, (ix, iy, z_bottom + floor), DARK)
     marker_r = fit.hole_radius + fit.chamfer + 0.003
     _disc(body, "hole_marker", marker_r, (ix, iy, z_top + VISUAL_GAP), MARKER)
@@ -630,7 +664,7 @@ def _slave(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
         g = body.add_geom(
             name="peg_tip", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="peg_tip", rgba=metal
         )
-        _surface(g, OBJECT, phys, phys.metal_friction)
+        _surface(g, OBJECT, phys, phys.metal_friction, TIP)
     else:
         H = geo.length
         body.ipos = [0, 0, H / 2]
@@ -668,9 +702,10 @@ def _slave(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
         # What the shaft meets: the bore's walls out to the hub's radius and the disk beyond
         # it, so that no part of the gear lets the shaft through. Walls only 2 mm thick let a
         # gear 10 mm off the axis drop down over the shaft and "seat" beside it.
-        bore_boxes = bore(fit, r_hub, 0.0, H, entry_up=False)
-        bore_boxes += ring_boxes(r_hub, R, 0.0, h_disk, DISK_FACETS)
-        _add_box_set(spec, body, "gear", bore_boxes, metal, BORE, phys, phys.metal_friction, looks)
+        hole = bore(fit, r_hub, 0.0, H, entry_up=False)
+        stops = hole.mouth + ring_boxes(r_hub, R, 0.0, h_disk, DISK_FACETS)
+        _add_box_set(spec, body, "gear", stops, metal, BORE, phys, phys.metal_friction, looks,
+                     walls=hole.walls)  # fmt: skip
     body.add_site(name="object_tip", pos=[0, 0, 0], group=4)
 
 
@@ -692,8 +727,9 @@ def _holder(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
         fit, top = h.sleeve(cfg.slave.fit), h.height + h.depth
         ring = bore(fit, fit.hole_radius + h.lead + 0.003, top, h.depth, True, chamfer=h.lead)
         grey = [0.45, 0.46, 0.48, 1]
-        _add_box_set(spec, world, "holder_sleeve", _shifted(ring, h.xy), grey, TABLE, phys,
-                     phys.metal_friction)  # fmt: skip
+        sleeve = ring.shifted(h.xy)
+        _add_box_set(spec, world, "holder_sleeve", sleeve.mouth, grey, TABLE, phys,
+                     phys.metal_friction, walls=sleeve.walls)  # fmt: skip
     else:
         radius = h.post_radius(cfg.slave.fit)
         _shaft(spec, world, "holder_post", (x, y, h.height), radius, h.depth, h.lead, phys)

@@ -161,6 +161,27 @@ def chamfer_boxes(
     return boxes
 
 
+@dataclass(frozen=True)
+class Bore:
+    """A bore's boxes in two parts: ``walls``, the straight ring beyond the chamfer, and
+    ``mouth``, the entrance: the chamfer and the ring around it."""
+
+    walls: list[Box]
+    mouth: list[Box]
+
+    @property
+    def boxes(self) -> list[Box]:
+        return self.walls + self.mouth
+
+    def shifted(self, xy) -> Bore:
+        """The same bore moved by ``xy`` in the plane."""
+        return Bore(_shifted(self.walls, xy), _shifted(self.mouth, xy))
+
+
+def _shifted(boxes: list[Box], xy) -> list[Box]:
+    return [Box((b.pos[0] + xy[0], b.pos[1] + xy[1], b.pos[2]), b.quat, b.half) for b in boxes]
+
+
 def bore(
     fit: FitGeometry,
     r_outer: float,
@@ -168,7 +189,7 @@ def bore(
     length: float,
     entry_up: bool,
     chamfer: float | None = None,
-) -> list[Box]:
+) -> Bore:
     """A chamfered round bore of ``length`` whose entrance face is at height ``z_entry``.
 
     ``entry_up``: the bore goes down from a top face (a hole in a board); otherwise it goes up
@@ -180,10 +201,10 @@ def bore(
     z_far = z_entry - s * length
     lo_wall, hi_wall = sorted((z_chamfer_end, z_far))
     lo_top, hi_top = sorted((z_entry, z_chamfer_end))
-    return (
-        ring_boxes(r, r_outer, lo_wall, hi_wall, n)
-        + ring_boxes(r + c, r_outer, lo_top, hi_top, n)
-        + chamfer_boxes(r, c, z_chamfer_end, n, opens_up=entry_up)
+    return Bore(
+        walls=ring_boxes(r, r_outer, lo_wall, hi_wall, n),
+        mouth=ring_boxes(r + c, r_outer, lo_top, hi_top, n)
+        + chamfer_boxes(r, c, z_chamfer_end, n, opens_up=entry_up),
     )
 
 
