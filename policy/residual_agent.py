@@ -29,6 +29,7 @@ from torch import nn
 from policy.methods import METHODS
 from policy.observation import AttentionSource, ObservationConfig, Observer
 from policy.residual_env import WRENCH_AXES, full_action
+from policy.sac_updates import PipelinedSAC, ShiftedReplayBuffer
 from workcell.errors import ConfigError
 
 
@@ -48,7 +49,7 @@ class AgentConfig:
     # tried (2026-12-13): the residual turned near-deterministic before the critic knew
     # anything and pushed the peg off a 0.5 mm goal error in 19 of 20 episodes (b4, seed 0).
     ent_coef: str = "auto"
-    image_shift: int = 4  # px: random-shift augmentation of the image in updates (DrQ)
+    image_shift: int = 4  # px: random-shift augmentation of sampled images (DrQ)
 
     def __post_init__(self) -> None:
         if self.batch_size < 1 or self.gradient_steps < 1 or self.buffer_size < self.batch_size:
@@ -60,17 +61,15 @@ class AgentConfig:
 class ResidualFeatures(BaseFeaturesExtractor):
     """CNN(image) ⊕ LSTM(wrench history) ⊕ MLP(R_p) → MLP (paper §V-B-3).
 
-    In training mode (SAC's gradient updates, not acting) every image is shifted by a random
-    ``±image_shift`` px, edges replicated: the data augmentation of DrQ (Kostrikov et al.,
-    2020), which lets an image critic learn from a few thousand transitions. The crop's
-    content (tool against fit) moves as one, so what the policy must read is unchanged.
+    The same in acting and in updates: DrQ's image shift is applied to the sampled batches
+    (:class:`~policy.sac_updates.ShiftedReplayBuffer`). ``image_shift`` is accepted, unused,
+    so that models saved while the shift was done here still load.
     """
 
     def __init__(
         self, observation_space: gym.spaces.Dict, features_dim: int = 128, image_shift: int = 0
     ) -> None:
         super().__init__(observation_space, features_dim)
-        self.image_shift = image_shift
         image = observation_space.spaces.get("image")
         self.cnn = None if image is None else _cnn(image.shape)
         cnn_dim = 0 if image is None else 64
@@ -83,20 +82,9 @@ class ResidualFeatures(BaseFeaturesExtractor):
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         _, (h, _) = self.lstm(obs["wrench"])
         parts = [h[-1], self.pose(obs["relative_pose"])]
-        if self.cnn is not None:
-            image = obs["image"]  # SB3 hands images channel-first in [0, 1]
-            if self.training and self.image_shift:
-                image = random_shift(image, self.image_shift)
-            parts.insert(0, self.cnn(image))
+        if self.cnn is not None:  # SB3 hands images channel-first in [0, 1]
+            parts.insert(0, self.cnn(obs["image"]))
         return self.merge(torch.cat(parts, dim=1))
-
-
-def random_shift(images: torch.Tensor, pad: int) -> torch.Tensor:
-    """Each image of the batch translated by its own integer shift in ``[-pad, pad]`` px."""
-    n, c, h, w = images.shape
-    padded = nn.functional.pad(images, (pad, pad, pad, pad), mode="replicate")
-    shifts = torch.randint(0, 2 * pad + 1, (n, 2)).tolist()
-    return torch.stack([padded[i, :, y : y + h, x : x + w] for i, (y, x) in enumerate(shifts)])
 
 
 def _cnn(shape: tuple[int, ...]) -> nn.Sequential:
@@ -137,9 +125,16 @@ class ResidualPolicy(MultiInputPolicy):
         return TdFeatureCritic(**kwargs).to(self.device)
 
 
-def make_sac(env: VecEnv, cfg: AgentConfig, seed: int, tensorboard_log: str | None = None) -> SAC:
-    """SB3 SAC with the residual features, trained once per episode."""
-    return SAC(
+def make_sac(
+    env: VecEnv,
+    cfg: AgentConfig,
+    seed: int,
+    tensorboard_log: str | None = None,
+    pipelined: bool = False,
+) -> SAC:
+    """SB3 SAC with the residual features, trained once per episode; ``pipelined``: each
+    round of updates beside the next episode (:class:`~policy.sac_updates.PipelinedSAC`)."""
+    return (PipelinedSAC if pipelined else SAC)(
         ResidualPolicy,
         env,
         learning_rate=cfg.learning_rate,
@@ -152,10 +147,7 @@ def make_sac(env: VecEnv, cfg: AgentConfig, seed: int, tensorboard_log: str | No
         ent_coef=cfg.ent_coef,
         policy_kwargs={
             "features_extractor_class": ResidualFeatures,
-            "features_extractor_kwargs": {
-                "features_dim": cfg.features_dim,
-                "image_shift": cfg.image_shift,
-            },
+            "features_extractor_kwargs": {"features_dim": cfg.features_dim},
             "net_arch": list(cfg.net_arch),
             # Actor and critics each have their own extractor. Shared, SB3 trains it through
             # the actor's loss only (the critic's forward runs with gradients off), so the
@@ -163,6 +155,8 @@ def make_sac(env: VecEnv, cfg: AgentConfig, seed: int, tensorboard_log: str | No
             "share_features_extractor": False,
             "optimizer_kwargs": {"fused": True},  # one kernel per step, not one per tensor
         },
+        replay_buffer_class=ShiftedReplayBuffer,
+        replay_buffer_kwargs={"image_shift": cfg.image_shift},
         tensorboard_log=tensorboard_log,
         seed=seed,
         device="cpu",

@@ -34,6 +34,7 @@ from policy.methods import method
 from policy.observation import AttentionSource, ImageInput, ObservationConfig
 from policy.residual_agent import MODEL_FILE, AgentConfig, PolicyCard, ResidualPolicy, make_sac
 from policy.residual_env import FORCE_AXES, EnvConfig, InsertionEnv
+from policy.sac_updates import PipelinedSAC, with_image_shift
 from policy.telemetry import log_line, log_scalars, model_versions
 from recordings import McapRecorder, Recorder
 from workcell.errors import ConfigError
@@ -57,6 +58,9 @@ class TrainConfig:
     #: The attention detector whose box crops the image, as at deployment (the paper trains on
     #: its detector's crops); None: the simulator's box (``OracleAttention``).
     attention_detector: str | None = None
+    #: Each round of 200 updates runs beside the next episode (``PipelinedSAC``, one round
+    #: behind); False: before it, as SB3 orders them.
+    pipelined: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", TaskKind(self.task))
@@ -280,18 +284,19 @@ def train(
     recorder = _recorder(run, cfg, 0 if state is None else state["episodes"])
     env = training_env(cfg, curriculum, recorder)
     if state is None:  # no checkpoint yet: the run starts over, and so does its log
-        model = make_sac(env, cfg.sized_agent(), cfg.seed)
+        model = make_sac(env, cfg.sized_agent(), cfg.seed, pipelined=cfg.pipelined)
         episodes, wall0 = 0, 0.0
         run.truncate_csv(0)
     else:
         folder = run.root / state["folder"]
-        model = SAC.load(
+        model = (PipelinedSAC if cfg.pipelined else SAC).load(
             folder / MODEL_FILE,
             env=env,
             device="cpu",
             custom_objects={"policy_class": ResidualPolicy},
         )  # older runs too
         model.load_replay_buffer(folder / "replay_buffer.pkl")
+        model.replay_buffer = with_image_shift(model.replay_buffer, cfg.agent.image_shift)
         model.set_random_seed(cfg.seed + state["episodes"])
         curriculum.load_state_dict(state["curriculum"])
         episodes = state["episodes"]
@@ -326,8 +331,9 @@ def train(
     return result
 
 
-#: Settings a resumed run may change: how long it runs and how often it checkpoints.
-RESUMABLE_CHANGES = {"episodes": None, "checkpoint_every": None}
+#: Settings a resumed run may change: how long it runs, how often it checkpoints, whether its
+#: updates run beside its episodes.
+RESUMABLE_CHANGES = {"episodes": None, "checkpoint_every": None, "pipelined": None}
 #: Settings added since runs were first saved, at the value older runs had: they resume.
 ADDED_SETTINGS = {"attention_detector": None}
 

@@ -135,6 +135,7 @@ def _train_policy(args: argparse.Namespace) -> int:
         axes=tuple(a.strip() for a in args.axes.split(",")),
         agent=agent,
         attention_detector=_model(args, args.attention_detector),
+        pipelined=not args.sequential,
     )
     out = args.out or args.home / "policies" / f"{cfg.task}_{cfg.method}_s{cfg.seed}"
 
@@ -406,6 +407,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--attention-detector", default=None, metavar="MODEL",
                    help="crop with this attention detector, as deployed (default: the "
                         "simulator's box)")  # fmt: skip
+    s.add_argument("--sequential", action="store_true",
+                   help="run each episode's updates before the next episode, as SB3 orders "
+                        "them (default: beside it, on a second core)")  # fmt: skip
     s.add_argument("--progress", choices=["bar", "json"], default="bar")
     s.set_defaults(func=_train_policy)
 

@@ -168,32 +168,43 @@ def test_unreadable_spec_files(tmp_path) -> None:
         TaskSpec.load(tmp_path / "trunc.json")
 
 
-def test_image_shift_moves_whole_images_and_only_in_updates() -> None:
+def test_image_shift_moves_whole_images_of_sampled_batches_only() -> None:
     import gymnasium as gym
     import torch
 
-    from policy.residual_agent import ResidualFeatures, random_shift
+    from policy.residual_agent import ResidualFeatures
+    from policy.sac_updates import ShiftedReplayBuffer, random_shift
 
-    torch.manual_seed(0)
-    images = torch.rand(16, 3, 12, 12)
+    np.random.seed(0)
+    images = np.random.randint(0, 256, (16, 3, 12, 12), dtype=np.uint8)
     shifted = random_shift(images, 2)
-    padded = torch.nn.functional.pad(images, (2, 2, 2, 2), mode="replicate")
+    padded = np.pad(images, ((0, 0), (0, 0), (2, 2), (2, 2)), mode="edge")
     for img, pad in zip(shifted, padded, strict=True):  # each is one window of its padded self
         windows = [pad[:, y : y + 12, x : x + 12] for y in range(5) for x in range(5)]
-        assert any(torch.equal(img, w) for w in windows)
-    assert not torch.equal(shifted, images)  # 16 draws of 25 shifts: not all zero
+        assert any(np.array_equal(img, w) for w in windows)
+    assert not np.array_equal(shifted, images)  # 16 draws of 25 shifts: not all zero
 
     space = gym.spaces.Dict({
         "image": gym.spaces.Box(0, 255, (3, 16, 16), np.uint8),
         "wrench": gym.spaces.Box(-1, 1, (4, 6), np.float32),
         "relative_pose": gym.spaces.Box(-1, 1, (6,), np.float32),
     })  # fmt: skip
-    net = ResidualFeatures(space, image_shift=3)
+    buffer = ShiftedReplayBuffer(8, space, gym.spaces.Box(-1, 1, (3,)), image_shift=3)
+    for _ in range(8):
+        o = {k: v[None] for k, v in space.sample().items()}
+        buffer.add(o, o, np.zeros((1, 3)), np.zeros(1), np.zeros(1), [{}])
+    stored = buffer.observations["image"].copy()
+    batch = buffer.sample(64)
+    assert batch.observations["image"].dtype == torch.uint8
+    moved = [not any(np.array_equal(b, s) for s in stored[:, 0]) for b in
+             batch.observations["image"].numpy()]  # fmt: skip
+    assert any(moved)  # most of 64 draws are shifted, and the buffer keeps the originals
+    np.testing.assert_array_equal(buffer.observations["image"], stored)
+
+    net = ResidualFeatures(space)
     obs = {k: torch.rand(8, *s.shape) for k, s in space.spaces.items()}
-    net.eval()  # acting: the image as seen
+    net.train()  # no augmentation inside the network: acting and updates see the same
     assert torch.equal(net(obs), net(obs))
-    net.train()  # gradient updates: a fresh shift each pass
-    assert not torch.equal(net(obs), net(obs))
 
 
 def test_planner_is_told_the_wider_of_the_error_range_and_the_trained_range() -> None:
@@ -287,3 +298,60 @@ def test_actor_loss_builds_no_graph_through_the_critics_features_and_learns_the_
     ours, sb3 = trained(TdFeatureCritic.forward), trained(ContinuousCritic.forward)
     assert len(ours) == len(sb3)
     assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(ours, sb3, strict=True))
+
+
+def test_pipelined_updates_run_beside_the_next_episode(monkeypatch) -> None:
+    """A round of updates runs while the next episode plays: that episode is acted by the
+    actor's snapshot, its transitions wait until the round ends, and nothing is lost."""
+    import threading
+
+    import gymnasium as gym
+    import torch
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from policy.residual_agent import AgentConfig, make_sac
+
+    space = gym.spaces.Dict({
+        "image": gym.spaces.Box(0, 255, (16, 16, 3), np.uint8),
+        "wrench": gym.spaces.Box(-1, 1, (4, 6), np.float32),
+        "relative_pose": gym.spaces.Box(-1, 1, (6,), np.float32),
+    })  # fmt: skip
+
+    class FiveSteps(gym.Env):
+        observation_space, action_space = space, gym.spaces.Box(-1, 1, (3,), np.float32)
+
+        def reset(self, seed=None, options=None):
+            self.t = 0
+            return space.sample(), {}
+
+        def step(self, action):
+            self.t += 1
+            return space.sample(), 0.0, False, self.t == 5, {}
+
+    agent = AgentConfig(learning_starts=4, gradient_steps=3, batch_size=4, buffer_size=100)
+    model = make_sac(DummyVecEnv([FiveSteps]), agent, seed=0, pipelined=True)
+    gate, real_train = threading.Event(), SAC.train
+    monkeypatch.setattr(SAC, "train", lambda self, g, b: (gate.wait(), real_train(self, g, b)))
+    acted_by = []
+    for name, policy in (("snapshot", model._behaviour), ("learner", model.policy)):
+        monkeypatch.setattr(policy, "predict", lambda *a, _p=policy.predict, _n=name, **k: (
+            acted_by.append(_n), _p(*a, **k))[1])  # fmt: skip
+    seen = []
+
+    class Watch(BaseCallback):
+        def _on_step(self) -> bool:
+            seen.append((self.model._round is not None, self.model.replay_buffer.pos))
+            if len(seen) == 8:
+                gate.set()  # mid-way through episode 2 the first round may go on
+            return True
+
+    model.learn(total_timesteps=15, callback=Watch())
+    assert [in_flight for in_flight, _ in seen[:5]] == [False] * 5  # nothing learnt yet
+    assert seen[5:8] == [(True, 5)] * 3  # episode 2 plays beside round 1, stored after it
+    assert acted_by[1:4] == ["snapshot"] * 3  # step 5 by the learner, 6-8 by the snapshot
+    model.finish_round()
+    assert model.replay_buffer.pos == 15 and model._n_updates == 9
+    snapshot = model._behaviour.actor.state_dict()  # taken before round 3's updates
+    assert any(not torch.equal(v, snapshot[k]) for k, v in model.actor.state_dict().items())
