@@ -114,3 +114,25 @@ def test_home_is_taken_before_or_after_the_command(tmp_path) -> None:
     assert parse(["--home", str(tmp_path), "serve"]).home == tmp_path
     assert parse(["--home", "/elsewhere", "serve", "--home", str(tmp_path)]).home == tmp_path
     assert parse(["recordings", "info", "f.mcap", "--home", str(tmp_path)]).home == tmp_path
+
+
+def test_viewer_meshes_draw_the_gear_shaft_without_gaps() -> None:
+    """The 3D view's triangles of the shaft (capsule core, cylinder, tip) cover it from its
+    foot to its tip, as the cameras draw it."""
+    from workcell.meshes import geom_triangles
+    from workcell.scene import build_model
+    from workcell.task_geometry import TaskKind
+
+    m = build_model(SceneConfig(task=TaskKind.GEAR))
+    spans = []
+    for name in ("shaft_core", "shaft", "shaft_tip"):
+        g = m.geom(name).id
+        z = geom_triangles(m, g)[0][:, 2] + m.geom_pos[g][2]
+        spans.append((z.min(), z.max()))
+    spans.sort()
+    reach = spans[0][1]
+    for lo, hi in spans[1:]:
+        assert lo <= reach + 1e-9  # no gap between one part and the next
+        reach = max(reach, hi)
+    fit = SceneConfig(task=TaskKind.GEAR).slave.fit
+    assert reach - spans[0][0] >= fit.depth

@@ -63,6 +63,11 @@ def _sphere(radius: float) -> tuple[np.ndarray, np.ndarray]:
     return v, f
 
 
+def _capsule(radius: float, half_len: float) -> tuple[np.ndarray, np.ndarray]:
+    """The segment's cylinder, lengthened at each end as :func:`_sphere` draws a cap."""
+    return _cylinder(radius, half_len + radius * 0.7)
+
+
 def geom_triangles(model: mujoco.MjModel, g: int) -> tuple[np.ndarray, np.ndarray] | None:
     """Vertices (geom frame) and faces of one geom, or None for types a viewer can skip."""
     t, size = model.geom_type[g], model.geom_size[g]
@@ -77,11 +82,9 @@ def geom_triangles(model: mujoco.MjModel, g: int) -> tuple[np.ndarray, np.ndarra
         return box_triangles(size)
     if t == mujoco.mjtGeom.mjGEOM_CYLINDER:
         return _cylinder(size[0], size[1])
-    if t in (
-        mujoco.mjtGeom.mjGEOM_SPHERE,
-        mujoco.mjtGeom.mjGEOM_CAPSULE,
-        mujoco.mjtGeom.mjGEOM_ELLIPSOID,
-    ):
+    if t == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        return _capsule(size[0], size[1])
+    if t in (mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_ELLIPSOID):
         return _sphere(size[0])
     return None
 
