@@ -3,18 +3,23 @@
 
 Both exist for issue 5's wall-clock budget (300 episodes on this 2-core machine): a round of
 200 updates costs more than the episode it follows, so the two are run at once, one on each
-core; MuJoCo, the renderer and torch release the GIL while they compute.
+core, the updates in a learner process.
 """
 
 from __future__ import annotations
 
 import copy
-import threading
+import io
+import multiprocessing as mp
+import os
+import tempfile
+import traceback
 
 import numpy as np
 import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import DictReplayBuffer
+from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import DictReplayBufferSamples
 
 
@@ -76,85 +81,177 @@ class _Pending:
         self.transitions.clear()
 
 
-class _SerialLogger:
-    """SB3's logger, one call at a time: a round's updates record while an episode's log dumps."""
+BUFFER_ARRAYS = ("actions", "rewards", "dones", "timeouts")
 
-    def __init__(self, logger) -> None:
-        self._logger, self._lock = logger, threading.Lock()
 
-    def record(self, *args, **kwargs) -> None:
-        with self._lock:
-            self._logger.record(*args, **kwargs)
+def _buffer_arrays(buffer: DictReplayBuffer) -> dict[str, np.ndarray]:
+    """Every array of a dict replay buffer, by a flat name."""
+    arrays = {name: getattr(buffer, name) for name in BUFFER_ARRAYS}
+    for part in ("observations", "next_observations"):
+        arrays |= {f"{part}/{k}": v for k, v in getattr(buffer, part).items()}
+    return arrays
 
-    def record_mean(self, *args, **kwargs) -> None:
-        with self._lock:
-            self._logger.record_mean(*args, **kwargs)
 
-    def dump(self, *args, **kwargs) -> None:
-        with self._lock:
-            self._logger.dump(*args, **kwargs)
+def _set_buffer_array(buffer: DictReplayBuffer, name: str, array: np.ndarray) -> None:
+    part, _, key = name.partition("/")
+    if key:
+        getattr(buffer, part)[key] = array
+    else:
+        setattr(buffer, name, array)
 
-    def __getattr__(self, name: str):
-        return getattr(self._logger, name)
+
+def _map(path: str, layout: list[tuple[str, str, tuple, int]]) -> dict[str, np.ndarray]:
+    return {name: np.memmap(path, dtype=np.dtype(dtype), mode="r+", offset=offset, shape=shape)
+            for name, dtype, shape, offset in layout}  # fmt: skip
+
+
+def share_buffer(buffer: DictReplayBuffer) -> tuple[str, list]:
+    """Move the buffer's arrays into one file in shared memory (``/dev/shm``) and return its
+    path and layout, for a second process to map. The caller unlinks the file once both have
+    it open, so that nothing is left behind when either is killed."""
+    layout, offset = [], 0
+    for name, a in _buffer_arrays(buffer).items():
+        layout.append((name, a.dtype.str, a.shape, offset))
+        offset += -(-a.nbytes // 4096) * 4096  # page-aligned
+    shm = "/dev/shm" if os.path.isdir("/dev/shm") else None  # else the temp dir
+    fd, path = tempfile.mkstemp(prefix="cm4rasse-replay-", dir=shm)
+    os.ftruncate(fd, max(offset, 1))
+    os.close(fd)
+    for name, view in _map(path, layout).items():
+        view[...] = _buffer_arrays(buffer)[name]
+        _set_buffer_array(buffer, name, view)
+    return path, layout
+
+
+def _learner(conn, model_zip: bytes, buffer_kwargs: dict, path: str, layout: list, seed: int):
+    """The learner process: rounds of SAC updates on the shared buffer, on request."""
+    torch.set_num_threads(1)
+    from policy.residual_agent import ResidualPolicy  # the class a model names, for SB3
+
+    model = SAC.load(io.BytesIO(model_zip), device="cpu",
+                     custom_objects={"policy_class": ResidualPolicy})  # fmt: skip
+    model.set_random_seed(seed)
+    model.replay_buffer = ShiftedReplayBuffer(
+        model.buffer_size, model.observation_space, model.action_space, device="cpu",
+        **buffer_kwargs,
+    )  # fmt: skip
+    for name, view in _map(path, layout).items():
+        _set_buffer_array(model.replay_buffer, name, view)
+    model.set_logger(configure(None, []))
+    conn.send("ready")
+    while True:
+        try:
+            request = conn.recv()
+        except EOFError:  # the training process is gone
+            return
+        if request is None:
+            return
+        pos, full, gradient_steps, batch_size, progress = request
+        model.replay_buffer.pos, model.replay_buffer.full = pos, full
+        model._current_progress_remaining = progress
+        try:
+            model.train(gradient_steps, batch_size)
+            state = _learner_state(model)
+        except Exception:
+            conn.send(("error", traceback.format_exc()))
+            continue
+        conn.send(("ok", state))
+
+
+def _learner_state(model: SAC) -> bytes:
+    """Networks, optimizers, entropy coefficient, update count and logged values, as bytes."""
+    logged = dict(model.logger.name_to_value)
+    model.logger.dump()
+    state = {
+        "parameters": model.get_parameters(),
+        "log_ent_coef": None if model.log_ent_coef is None else model.log_ent_coef.detach(),
+        "n_updates": model._n_updates,
+        "logged": logged,
+    }
+    out = io.BytesIO()
+    torch.save(state, out)
+    return out.getvalue()
 
 
 class PipelinedSAC(SAC):
-    """SAC whose round of gradient updates after an episode runs on a thread of its own while
-    the next episode is played.
+    """SAC whose round of gradient updates after an episode runs in a learner process of its
+    own while the next episode is played here.
 
-    That episode is played by a copy of the actor as it stood when the round began (one round
-    behind, as in actor-learner set-ups), and its transitions join the replay buffer when the
-    round ends, so a round samples only episodes that were complete when it began. Everything
-    that reads the learner (saving the model or the buffer, the next round) first waits for
-    the round in flight. The global random generators are shared by the two threads, so a
-    seed fixes the run only up to their interleaving.
+    The learner maps the replay buffer, moved into shared memory, and holds the networks and
+    optimizers while it works; when the round ends they come back and replace this side's.
+    So the next episode is played by the actor as it stood when the round began (one round
+    behind, as in actor-learner set-ups), and its transitions join the buffer when the round
+    ends: a round samples only episodes that were complete when it began. Everything that
+    reads the learner's state (saving the model or the buffer, the next round) first waits for
+    the round in flight. A process, not a thread: beside the simulator's Python, a learner
+    thread ran at two thirds of its speed for want of the GIL.
     """
 
     def _setup_model(self) -> None:
         super()._setup_model()
-        self._round: threading.Thread | None = None
-        self._round_error: BaseException | None = None
+        self._conn = None
+        self._in_flight = False
         self._pending = _Pending()
-        self._behaviour = copy.deepcopy(self.policy)
-        self._behaviour.set_training_mode(False)
-
-    @property
-    def logger(self):
-        if not isinstance(self._logger, _SerialLogger):
-            self._logger = _SerialLogger(self._logger)
-        return self._logger
 
     def train(self, gradient_steps: int, batch_size: int) -> None:
         """Start a round of ``gradient_steps`` updates and return; the next episode plays."""
         self.finish_round()
-        self._behaviour.actor.load_state_dict(self.actor.state_dict())
-        self._round = threading.Thread(
-            target=self._run_round, args=(gradient_steps, batch_size), daemon=True
-        )
-        self._round.start()
+        if self._conn is None:
+            self._start_learner()
+        buf = self.replay_buffer
+        self._conn.send((buf.pos, buf.full, gradient_steps, batch_size,
+                         self._current_progress_remaining))  # fmt: skip
+        self._in_flight = True
 
-    def _run_round(self, gradient_steps: int, batch_size: int) -> None:
+    def _start_learner(self) -> None:
+        path, layout = share_buffer(self.replay_buffer)
+        zipped = io.BytesIO()
+        super().save(zipped)
+        buf = self.replay_buffer
+        kwargs = {"image_shift": getattr(buf, "image_shift", 0),
+                  "handle_timeout_termination": buf.handle_timeout_termination}  # fmt: skip
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        seed = (self.seed or 0) + self._n_updates
+        args = (child, zipped.getvalue(), kwargs, path, layout, seed)
+        self._learner = ctx.Process(target=_learner, args=args, daemon=True)
+        self._learner.start()
+        child.close()
         try:
-            super().train(gradient_steps, batch_size)
-        except BaseException as e:  # re-raised on the main thread by finish_round
-            self._round_error = e
+            if self._conn.recv() != "ready":
+                raise RuntimeError("the learner process did not start")
+        finally:
+            os.unlink(path)  # both sides have it mapped; nothing to leave behind
 
     def finish_round(self) -> None:
-        """Wait for the round in flight, if any; then the played transitions join the buffer."""
-        if self._round is not None:
-            self._round.join()
-            self._round = None
+        """Wait for the round in flight, if any, and take the learner's networks; then the
+        played transitions join the buffer."""
+        if self._in_flight:
+            self._in_flight = False
+            status, result = self._conn.recv()
+            if status != "ok":
+                raise RuntimeError(f"a round of SAC updates failed in the learner:\n{result}")
+            result = torch.load(io.BytesIO(result), weights_only=False)
+            self.set_parameters(result["parameters"], exact_match=True)
+            if result["log_ent_coef"] is not None:
+                with torch.no_grad():
+                    self.log_ent_coef.copy_(result["log_ent_coef"])
+            self._n_updates = result["n_updates"]
+            for key, value in result["logged"].items():
+                self.logger.record(key, value)
         self._pending.flush(self.replay_buffer)
-        if self._round_error is not None:
-            error, self._round_error = self._round_error, None
-            raise RuntimeError("a round of SAC updates failed") from error
 
-    def predict(self, observation, state=None, episode_start=None, deterministic=False):
-        policy = self._behaviour if self._round is not None else self.policy
-        return policy.predict(observation, state, episode_start, deterministic)
+    def stop_learner(self) -> None:
+        """End the learner process (after the last round; a later round starts a new one)."""
+        self.finish_round()
+        if self._conn is not None:
+            self._conn.send(None)
+            self._learner.join()
+            self._conn.close()
+            self._conn = None
 
     def _store_transition(self, replay_buffer, *args) -> None:
-        target = self._pending if self._round is not None else replay_buffer
+        target = self._pending if self._in_flight else replay_buffer
         super()._store_transition(target, *args)
 
     def save(self, *args, **kwargs) -> None:
@@ -166,5 +263,5 @@ class PipelinedSAC(SAC):
         super().save_replay_buffer(path)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_round", "_round_error", "_pending",
-                "_behaviour"]  # fmt: skip
+        return [*super()._excluded_save_params(), "_conn", "_in_flight", "_pending",
+                "_learner"]  # fmt: skip

@@ -312,6 +312,8 @@ def train(
     if log.saved_at != log.episodes:  # so that a run extended later goes on from its end
         run.save_checkpoint(model, curriculum, log.episodes)
     model.save(run.root / MODEL_FILE)
+    if isinstance(model, PipelinedSAC):
+        model.stop_learner()
     PolicyCard(
         task=str(cfg.task),
         method=cfg.method,

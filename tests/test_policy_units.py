@@ -300,14 +300,12 @@ def test_actor_loss_builds_no_graph_through_the_critics_features_and_learns_the_
     assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(ours, sb3, strict=True))
 
 
-def test_pipelined_updates_run_beside_the_next_episode(monkeypatch) -> None:
-    """A round of updates runs while the next episode plays: that episode is acted by the
-    actor's snapshot, its transitions wait until the round ends, and nothing is lost."""
-    import threading
-
+def test_pipelined_updates_run_in_a_learner_process_beside_the_next_episode() -> None:
+    """A round of updates runs in the learner process while the next episode plays here: that
+    episode is acted by the actor as it was, its transitions wait until the round's networks
+    come back, and nothing is lost."""
     import gymnasium as gym
     import torch
-    from stable_baselines3 import SAC
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -332,26 +330,21 @@ def test_pipelined_updates_run_beside_the_next_episode(monkeypatch) -> None:
 
     agent = AgentConfig(learning_starts=4, gradient_steps=3, batch_size=4, buffer_size=100)
     model = make_sac(DummyVecEnv([FiveSteps]), agent, seed=0, pipelined=True)
-    gate, real_train = threading.Event(), SAC.train
-    monkeypatch.setattr(SAC, "train", lambda self, g, b: (gate.wait(), real_train(self, g, b)))
-    acted_by = []
-    for name, policy in (("snapshot", model._behaviour), ("learner", model.policy)):
-        monkeypatch.setattr(policy, "predict", lambda *a, _p=policy.predict, _n=name, **k: (
-            acted_by.append(_n), _p(*a, **k))[1])  # fmt: skip
     seen = []
 
     class Watch(BaseCallback):
         def _on_step(self) -> bool:
-            seen.append((self.model._round is not None, self.model.replay_buffer.pos))
-            if len(seen) == 8:
-                gate.set()  # mid-way through episode 2 the first round may go on
+            actor = sum(float(p.detach().sum()) for p in self.model.actor.parameters())
+            seen.append((self.model._in_flight, self.model.replay_buffer.pos, actor))
             return True
 
-    model.learn(total_timesteps=15, callback=Watch())
-    assert [in_flight for in_flight, _ in seen[:5]] == [False] * 5  # nothing learnt yet
-    assert seen[5:8] == [(True, 5)] * 3  # episode 2 plays beside round 1, stored after it
-    assert acted_by[1:4] == ["snapshot"] * 3  # step 5 by the learner, 6-8 by the snapshot
-    model.finish_round()
+    try:
+        model.learn(total_timesteps=15, callback=Watch())
+    finally:
+        model.stop_learner()
+    in_flight, pos, actor = zip(*seen, strict=True)
+    assert in_flight == (False,) * 5 + (True,) * 10  # a round beside episodes 2 and 3
+    assert pos[5:10] == (5,) * 5 and pos[10:] == (10,) * 5  # stored when the round is back
+    assert len(set(actor[:10])) == 1 and actor[10] != actor[9]  # round 1's actor from step 11
     assert model.replay_buffer.pos == 15 and model._n_updates == 9
-    snapshot = model._behaviour.actor.state_dict()  # taken before round 3's updates
-    assert any(not torch.equal(v, snapshot[k]) for k, v in model.actor.state_dict().items())
+    assert torch.isfinite(model.log_ent_coef).all()
