@@ -7,8 +7,8 @@ residual and baselines 3, 4, 5 on the same environment and budget (issue 5).
                                       [--attention-detector MODEL]
 
 Each (method, seed) is one ``cm4rasse train-policy`` run in HOME/policies/, ``workers`` at a
-time, each on one torch thread, its SAC updates beside its episodes (a second thread; so one
-run alone keeps both cores busy). Runs resume from their last checkpoint, so an interrupted
+time, each on one torch thread, its SAC updates beside its episodes (in a learner process;
+so one run alone keeps both cores busy). Runs resume from their last checkpoint, so an interrupted
 benchmark continues where it stopped when started again. Writes ``residual_training_TASK.json``
 (per run: episodes, wall-clock, first episode at E_r ≥ 20 mm, replay-buffer memory) and
 ``residual_training_TASK.png`` to ``--out`` from every run of the task that has an episode
