@@ -217,6 +217,8 @@ class EpisodeLog(BaseCallback):
             w.writerow(row)
         for k in ("reward", "length", "success", "E_r"):
             self.logger.record(f"episode/{k}", row[k])
+        if self.curriculum.success_rate is not None:  # over eq. 14's sliding window
+            self.logger.record("episode/success_rate", self.curriculum.success_rate)
         self.logger.dump(self.num_timesteps)
         self._record(row)
         if self.progress:

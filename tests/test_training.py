@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import validate_mcap
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from policy.evaluation import EvalConfig, evaluate
 from policy.observation import ImageInput
@@ -40,7 +41,11 @@ def test_short_run_writes_logs_checkpoint_and_a_deployable_model(tmp_path: Path)
     # checkpoints at 2 and at the end, so that a longer run goes on from episode 3
     assert json.loads((tmp_path / "latest.json").read_text())["episodes"] == 3
     assert [p.name for p in tmp_path.glob("checkpoint-*")] == ["checkpoint-00003"]
-    assert list((tmp_path / "tb").rglob("events.out.tfevents.*")), "no TensorBoard log"
+    (events,) = (tmp_path / "tb").rglob("events.out.tfevents.*")
+    tb = EventAccumulator(str(events.parent))
+    tb.Reload()
+    logged = {"episode/reward", "episode/success", "episode/success_rate", "episode/E_r"}
+    assert logged <= set(tb.Tags()["scalars"])
     assert summary["episodes"] == 3 and summary["replay_buffer_bytes_used"] > 0
     card = PolicyCard.load(tmp_path)
     assert card.method == "ours" and card.observation["image"] == ImageInput.ATTENTION
