@@ -13,7 +13,9 @@ relative to the *planned* goal, which is all the robot knows. Guiding toward the
 would penalise exactly the correction the residual must learn.
 
 Classroom: the board fixtured at the taught pose. Semi-structured: a free board placed at random
-in ``S_uncon``. ``base=False`` removes the base policy's motion (the paper's baseline 3).
+in ``S_uncon``, its pose from the env's pose source (perception, for evaluation as deployed;
+the simulator's by default). ``base=False`` removes the base policy's motion (the paper's
+baseline 3).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from policy.deployment import (
     NoResidual,
     OraclePose,
     Plan,
+    PoseSource,
     SafetyLimits,
     TrialContext,
 )
@@ -107,9 +110,13 @@ class InsertionEnv(gym.Env):
         cfg: EnvConfig | None = None,
         attention: AttentionSource | None = None,
         recorder: Recorder | None = None,
+        pose: PoseSource | None = None,
         **kwargs,
     ) -> None:
         self.cfg = cfg or EnvConfig(**kwargs)
+        #: Where n1 takes the board pose from: the simulator's (the default), or perception,
+        #: e.g. a ``perception.localisation.DetectorPose`` on the free board, as deployed.
+        self.pose = pose or OraclePose()
         self.recorder = recorder  # residual actions and rewards, on the session clock
         self.observer = Observer(self.cfg.observation, attention)
         self.spec_task = load_builtin(self.cfg.task)
@@ -144,7 +151,7 @@ class InsertionEnv(gym.Env):
             else:
                 self.cell.reset(spec.s_uncon.sample(rng))
             offset = np.append(rng.uniform(-E_r, E_r, size=2), 0.0)
-            self.ctx = TrialContext(self.cell, spec, OraclePose(), _ActionResidual(self),
+            self.ctx = TrialContext(self.cell, spec, self.pose, _ActionResidual(self),
                                     PlannerConfig(), self.limits, offset,
                                     pose_uncertainty=E_r)  # fmt: skip
             run = self._approach.run(self.ctx, clock=lambda: self.cell.time)

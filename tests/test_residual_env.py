@@ -110,3 +110,34 @@ def test_the_right_residual_wrench_compensates_an_18_mm_goal_error(env) -> None:
     # although the planned goal is 18 mm away.
     assert info["reward_terms"]["guide"] < 0.1
     assert not _episode(env, np.zeros(3), seed, E_r)["is_success"]
+
+
+def test_semi_structured_mode_plans_from_its_pose_source() -> None:
+    """On the free board the env takes X_O from the pose source it is given (perception, as
+    deployed): a source 3 mm off in x moves the plan's goal by those 3 mm, and the board lies
+    wherever S_uncon put it."""
+    from dataclasses import dataclass
+
+    from policy.deployment import OraclePose
+    from workcell.spatial import Pose
+
+    @dataclass
+    class Biased:
+        name: str = "biased"
+        calls: int = 0
+
+        def estimate(self, cell, spec):
+            self.calls += 1
+            X = OraclePose().estimate(cell, spec)
+            return Pose(X.p + np.array([0.003, 0.0, 0.0]), X.R)
+
+    pose = Biased()
+    env = InsertionEnv(EnvConfig(task=TaskKind.PEG, mode="semi_structured", E_r=0.0), pose=pose)
+    try:
+        env.reset(seed=3)
+        true_X = OraclePose().estimate(env.cell, env.spec_task)
+        assert pose.calls >= 1 and env.ctx.pose_source is pose
+        np.testing.assert_allclose(env.ctx.X_O.p - true_X.p, [0.003, 0.0, 0.0], atol=1e-9)
+        assert env.cell.cfg.scene.board_mode.value == "free"
+    finally:
+        env.close()
