@@ -232,7 +232,6 @@ def test_residual_actions_map_onto_the_chosen_wrench_axes() -> None:
 def test_actor_loss_builds_no_graph_through_the_critics_features_and_learns_the_same() -> None:
     import types
 
-    import gymnasium as gym
     import torch
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.policies import ContinuousCritic
@@ -240,21 +239,8 @@ def test_actor_loss_builds_no_graph_through_the_critics_features_and_learns_the_
 
     from policy.residual_agent import AgentConfig, TdFeatureCritic, make_sac
 
-    space = gym.spaces.Dict({
-        "image": gym.spaces.Box(0, 255, (16, 16, 3), np.uint8),
-        "wrench": gym.spaces.Box(-1, 1, (4, 6), np.float32),
-        "relative_pose": gym.spaces.Box(-1, 1, (6,), np.float32),
-    })  # fmt: skip
-
-    class Still(gym.Env):
-        observation_space, action_space = space, gym.spaces.Box(-1, 1, (3,), np.float32)
-
-        def reset(self, seed=None, options=None):
-            return space.sample(), {}
-
-        def step(self, action):
-            return space.sample(), 0.0, False, False, {}
-
+    Still = _random_env()
+    space = Still.observation_space
     policy = make_sac(DummyVecEnv([Still]), AgentConfig(image_shift=0), seed=0).policy
     obs = {"image": torch.rand(5, 3, 16, 16), "wrench": torch.rand(5, 4, 6),
            "relative_pose": torch.rand(5, 6)}  # fmt: skip
@@ -304,32 +290,14 @@ def test_pipelined_updates_run_in_a_learner_process_beside_the_next_episode() ->
     """A round of updates runs in the learner process while the next episode plays here: that
     episode is acted by the actor as it was, its transitions wait until the round's networks
     come back, and nothing is lost."""
-    import gymnasium as gym
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from policy.residual_agent import AgentConfig, make_sac
 
-    space = gym.spaces.Dict({
-        "image": gym.spaces.Box(0, 255, (16, 16, 3), np.uint8),
-        "wrench": gym.spaces.Box(-1, 1, (4, 6), np.float32),
-        "relative_pose": gym.spaces.Box(-1, 1, (6,), np.float32),
-    })  # fmt: skip
-
-    class FiveSteps(gym.Env):
-        observation_space, action_space = space, gym.spaces.Box(-1, 1, (3,), np.float32)
-
-        def reset(self, seed=None, options=None):
-            self.t = 0
-            return space.sample(), {}
-
-        def step(self, action):
-            self.t += 1
-            return space.sample(), 0.0, False, self.t == 5, {}
-
     agent = AgentConfig(learning_starts=4, gradient_steps=3, batch_size=4, buffer_size=100)
-    model = make_sac(DummyVecEnv([FiveSteps]), agent, seed=0, pipelined=True)
+    model = make_sac(DummyVecEnv([_random_env(steps=5)]), agent, seed=0, pipelined=True)
     seen = []
 
     class Watch(BaseCallback):
@@ -348,3 +316,28 @@ def test_pipelined_updates_run_in_a_learner_process_beside_the_next_episode() ->
     assert len(set(actor[:10])) == 1 and actor[10] != actor[9]  # round 1's actor from step 11
     assert model.replay_buffer.pos == 15 and model._n_updates == 9
     assert torch.isfinite(model.log_ent_coef).all()
+
+
+def _random_env(steps: int | None = None) -> type:
+    """A Gymnasium env class with the residual's observation space (a 16 px image) whose
+    observations are random; it truncates after ``steps`` steps (never, if None)."""
+    import gymnasium as gym
+
+    space = gym.spaces.Dict({
+        "image": gym.spaces.Box(0, 255, (16, 16, 3), np.uint8),
+        "wrench": gym.spaces.Box(-1, 1, (4, 6), np.float32),
+        "relative_pose": gym.spaces.Box(-1, 1, (6,), np.float32),
+    })  # fmt: skip
+
+    class RandomObservations(gym.Env):
+        observation_space, action_space = space, gym.spaces.Box(-1, 1, (3,), np.float32)
+
+        def reset(self, seed=None, options=None):
+            self.t = 0
+            return space.sample(), {}
+
+        def step(self, action):
+            self.t += 1
+            return space.sample(), 0.0, False, self.t == steps, {}
+
+    return RandomObservations
