@@ -20,6 +20,7 @@ import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.save_util import save_to_pkl
 from stable_baselines3.common.type_aliases import DictReplayBufferSamples
 
 
@@ -98,6 +99,29 @@ def _set_buffer_array(buffer: DictReplayBuffer, name: str, array: np.ndarray) ->
         getattr(buffer, part)[key] = array
     else:
         setattr(buffer, name, array)
+
+
+def save_filled(buffer: DictReplayBuffer, path) -> None:
+    """Pickle the buffer with its arrays cut to the filled part: a run's buffer is allocated
+    whole at the start (900 MB for 300 peg episodes), and a checkpoint of a quarter-full one
+    need not write the zeros. :func:`expand` makes it whole again after loading."""
+    trimmed = copy.copy(buffer)
+    trimmed.observations, trimmed.next_observations = {}, {}
+    end = buffer.buffer_size if buffer.full else buffer.pos
+    for name, a in _buffer_arrays(buffer).items():
+        _set_buffer_array(trimmed, name, a[:end].view(np.ndarray))
+    save_to_pkl(path, trimmed)
+
+
+def expand(buffer: DictReplayBuffer) -> DictReplayBuffer:
+    """A loaded buffer with every array at ``buffer_size`` rows again (zeros beyond the filled
+    part, as allocated); a buffer saved whole is returned as it is."""
+    for name, a in _buffer_arrays(buffer).items():
+        if len(a) < buffer.buffer_size:
+            whole = np.zeros((buffer.buffer_size, *a.shape[1:]), a.dtype)
+            whole[: len(a)] = a
+            _set_buffer_array(buffer, name, whole)
+    return buffer
 
 
 def _map(path: str, layout: list[tuple[str, str, tuple, int]]) -> dict[str, np.ndarray]:

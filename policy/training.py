@@ -34,7 +34,7 @@ from policy.methods import method
 from policy.observation import AttentionSource, ImageInput, ObservationConfig
 from policy.residual_agent import MODEL_FILE, AgentConfig, PolicyCard, ResidualPolicy, make_sac
 from policy.residual_env import FORCE_AXES, EnvConfig, InsertionEnv
-from policy.sac_updates import PipelinedSAC, with_image_shift
+from policy.sac_updates import PipelinedSAC, expand, save_filled, with_image_shift
 from policy.telemetry import log_line, log_scalars, model_versions
 from recordings import McapRecorder, Recorder
 from workcell.errors import ConfigError
@@ -142,8 +142,8 @@ class RunDir:
         folder = f"checkpoint-{episodes:05d}"
         path = self.root / folder
         path.mkdir(parents=True, exist_ok=True)
-        model.save(path / MODEL_FILE)
-        model.save_replay_buffer(path / "replay_buffer.pkl")
+        model.save(path / MODEL_FILE)  # a pipelined model first takes the round in flight
+        save_filled(model.replay_buffer, path / "replay_buffer.pkl")
         state = {
             "folder": folder,
             "episodes": episodes,
@@ -298,7 +298,7 @@ def train(
             custom_objects={"policy_class": ResidualPolicy},
         )  # older runs too
         model.load_replay_buffer(folder / "replay_buffer.pkl")
-        model.replay_buffer = with_image_shift(model.replay_buffer, cfg.agent.image_shift)
+        model.replay_buffer = with_image_shift(expand(model.replay_buffer), cfg.agent.image_shift)
         model.set_random_seed(cfg.seed + state["episodes"])
         curriculum.load_state_dict(state["curriculum"])
         episodes = state["episodes"]

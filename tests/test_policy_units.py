@@ -341,3 +341,29 @@ def _random_env(steps: int | None = None) -> type:
             return space.sample(), 0.0, False, self.t == steps, {}
 
     return RandomObservations
+
+
+def test_a_checkpointed_buffer_keeps_its_transitions_and_not_its_empty_rows(tmp_path) -> None:
+    from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
+
+    from policy.sac_updates import ShiftedReplayBuffer, expand, save_filled
+
+    space = _random_env().observation_space
+    buffer = ShiftedReplayBuffer(400, space, space["relative_pose"], image_shift=2)
+    for _ in range(30):
+        o = {k: v[None] for k, v in space.sample().items()}
+        o["image"] = o["image"].transpose(0, 3, 1, 2)
+        buffer.add(o, o, np.ones((1, 6)), np.ones(1), np.zeros(1), [{}])
+    save_filled(buffer, tmp_path / "filled.pkl")
+    save_to_pkl(tmp_path / "whole.pkl", buffer)
+    filled, whole = (
+        (tmp_path / "filled.pkl").stat().st_size,
+        (tmp_path / "whole.pkl").stat().st_size,
+    )
+    assert filled < whole / 5
+    back = expand(load_from_pkl(tmp_path / "filled.pkl"))
+    assert back.pos == 30 and back.image_shift == 2 and not back.full
+    for key, a in buffer.observations.items():
+        np.testing.assert_array_equal(back.observations[key], a)  # whole again: 400 rows
+    np.testing.assert_array_equal(back.actions, buffer.actions)
+    assert back.sample(8).observations["image"].shape == (8, 3, 16, 16)
