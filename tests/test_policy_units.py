@@ -344,15 +344,16 @@ def _random_env(steps: int | None = None) -> type:
 
 
 def test_a_checkpointed_buffer_keeps_its_transitions_and_not_its_empty_rows(tmp_path) -> None:
+    import gymnasium as gym
     from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 
     from policy.sac_updates import ShiftedReplayBuffer, expand, save_filled
 
     space = _random_env().observation_space
+    space["image"] = gym.spaces.Box(0, 255, (3, 16, 16), np.uint8)  # stored channel-first
     buffer = ShiftedReplayBuffer(400, space, space["relative_pose"], image_shift=2)
     for _ in range(30):
         o = {k: v[None] for k, v in space.sample().items()}
-        o["image"] = o["image"].transpose(0, 3, 1, 2)
         buffer.add(o, o, np.ones((1, 6)), np.ones(1), np.zeros(1), [{}])
     save_filled(buffer, tmp_path / "filled.pkl")
     save_to_pkl(tmp_path / "whole.pkl", buffer)
