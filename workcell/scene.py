@@ -106,11 +106,11 @@ class PhysicsConfig:
 
     ``timestep``: 1/600 s, so that 5 physics steps make one 120 Hz controller tick.
     ``solref`` time constant: twice the timestep, the stiffest that MuJoCo integrates stably;
-    with ``solimp`` (0.99, 0.995, 0.01 mm) the contact reaches 99.5 % impedance within 0.01 mm
-    of penetration; a 10 N contact on a face then penetrates 8–9 µm, under a tenth of the
-    0.1 mm gap (MuJoCo's default solref/solimp: 1.0–1.4 mm under 7–8 N, ten times the gap; on
-    a chamfer's rim edge, where one contact carries the load, ours 10–13 µm). Measured by
-    bench/physics_fidelity.py.
+    with ``solimp`` (0.99, 0.998, 0.01 mm) the contact reaches 99.8 % impedance within 0.01 mm
+    of penetration; a 10 N contact on a face then penetrates 7 µm, and on a chamfer's rim
+    edge, where one contact carries the load, 7–8 µm: under a tenth of the 0.1 mm gap
+    (MuJoCo's default solref/solimp: 1.0–1.4 mm under 7–8 N, ten times the gap; with
+    dmax 0.995 the rim edge took 10–13 µm). Measured by bench/physics_fidelity.py.
     Cone: elliptic, with ``impratio`` 10 (what the 2F-85 model asks for; pyramidal cones let a
     pinched object creep). Margins: MuJoCo's default 0 on every geom, i.e. a contact acts only
     once surfaces touch; a positive margin would push on the object across the 0.057 mm radial
@@ -127,7 +127,7 @@ class PhysicsConfig:
 
     timestep: float = 1.0 / 600.0
     solref_damping: float = 1.0
-    solimp: tuple[float, float, float] = (0.99, 0.995, 0.00001)
+    solimp: tuple[float, float, float] = (0.99, 0.998, 0.00001)
     metal_friction: float = 0.3
     table_friction: float = 0.5
     table_solref: tuple[float, float] = (0.005, 1.0)
