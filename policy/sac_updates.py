@@ -38,7 +38,7 @@ class ShiftedReplayBuffer(DictReplayBuffer):
     observations', are shifted by :func:`random_shift` (``image_shift`` px), once per sampled
     batch as DrQ does: the critic's TD loss and the actor's loss see the same shifted
     observation, the target its own shifted next one. The shift runs on the stored uint8
-    images, a sixth of the cost of shifting float images inside every forward pass.
+    images, before they become floats.
 
     The crop's content (tool against fit) moves as one, so what the policy must read is
     unchanged; the shift lets an image critic learn from a few thousand transitions.
