@@ -133,8 +133,8 @@ def share_buffer(buffer: DictReplayBuffer) -> tuple[str, list]:
     """Move the buffer's arrays into one file in shared memory (``/dev/shm``) and return its
     path and layout, for a second process to map. The caller unlinks the file once both have
     it open, so that nothing is left behind when either is killed."""
-    layout, offset = [], 0
-    for name, a in _buffer_arrays(buffer).items():
+    arrays, layout, offset = _buffer_arrays(buffer), [], 0
+    for name, a in arrays.items():
         layout.append((name, a.dtype.str, a.shape, offset))
         offset += -(-a.nbytes // 4096) * 4096  # page-aligned
     shm = "/dev/shm" if os.path.isdir("/dev/shm") else None  # else the temp dir
@@ -142,12 +142,12 @@ def share_buffer(buffer: DictReplayBuffer) -> tuple[str, list]:
     os.ftruncate(fd, max(offset, 1))
     os.close(fd)
     for name, view in _map(path, layout).items():
-        view[...] = _buffer_arrays(buffer)[name]
+        view[...] = arrays[name]
         _set_buffer_array(buffer, name, view)
     return path, layout
 
 
-def _learner(conn, model_zip: bytes, buffer_kwargs: dict, path: str, layout: list, seed: int):
+def _learner(conn, model_zip: bytes, image_shift: int, path: str, layout: list, seed: int):
     """The learner process: rounds of SAC updates on the shared buffer, on request."""
     torch.set_num_threads(1)
     from policy.residual_agent import ResidualPolicy  # the class a model names, for SB3
@@ -155,10 +155,7 @@ def _learner(conn, model_zip: bytes, buffer_kwargs: dict, path: str, layout: lis
     model = SAC.load(io.BytesIO(model_zip), device="cpu",
                      custom_objects={"policy_class": ResidualPolicy})  # fmt: skip
     model.set_random_seed(seed)
-    model.replay_buffer = ShiftedReplayBuffer(
-        model.buffer_size, model.observation_space, model.action_space, device="cpu",
-        **buffer_kwargs,
-    )  # fmt: skip
+    model.replay_buffer = with_image_shift(model.replay_buffer, image_shift)  # as load made it
     for name, view in _map(path, layout).items():
         _set_buffer_array(model.replay_buffer, name, view)
     model.set_logger(configure(None, []))
@@ -231,13 +228,11 @@ class PipelinedSAC(SAC):
         path, layout = share_buffer(self.replay_buffer)
         zipped = io.BytesIO()
         super().save(zipped)
-        buf = self.replay_buffer
-        kwargs = {"image_shift": getattr(buf, "image_shift", 0),
-                  "handle_timeout_termination": buf.handle_timeout_termination}  # fmt: skip
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         seed = (self.seed or 0) + self._n_updates
-        args = (child, zipped.getvalue(), kwargs, path, layout, seed)
+        shift = getattr(self.replay_buffer, "image_shift", 0)
+        args = (child, zipped.getvalue(), shift, path, layout, seed)
         self._learner = ctx.Process(target=_learner, args=args, daemon=True)
         self._learner.start()
         child.close()

@@ -75,9 +75,11 @@ def test_aligned_object_enters_full_depth(cell: Workcell) -> None:
 
 
 def test_walls_hold_a_seated_object_within_the_clearance(cell: Workcell) -> None:
-    """Seated, then pushed sideways with 10 N along x and along the diagonal: the bore's walls
-    stop the object's axis within the facetted bore's corner clearance (plus the soft
-    contact's penetration), whichever part of the object or shaft meets them."""
+    """Seated, then pushed sideways with 10 N along x and along the diagonal: the object's axis
+    stays within the facetted bore's corner clearance (plus the soft contact's penetration).
+    For the peg the walls do this (without them it moves 0.13 mm); a seated gear is also held
+    by its mouth's chamfer ring and its friction on the plate, so for the gear the pair test
+    below is what guards the walls."""
     fit = cell.cfg.scene.slave.fit
     for direction in (np.array([1.0, 0.0, 0.0]), np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)):
         cell.reset()
