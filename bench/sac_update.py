@@ -22,7 +22,7 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch
-from stable_baselines3.common.logger import configure
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -46,7 +46,7 @@ def sac_for(method_name: str):
             return space.sample(), 0.0, False, False, {}
 
     model = make_sac(DummyVecEnv([Random]), AgentConfig(), seed=0)
-    model.set_logger(configure(None, []))
+    model.set_logger(Logger(None, []))
     for _ in range(BATCH_FILL):
         o = {k: v[None] for k, v in space.sample().items()}
         if "image" in o:

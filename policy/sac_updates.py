@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import DictReplayBuffer
-from stable_baselines3.common.logger import configure
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.save_util import save_to_pkl
 from stable_baselines3.common.type_aliases import DictReplayBufferSamples
 
@@ -158,7 +158,7 @@ def _learner(conn, model_zip: bytes, image_shift: int, path: str, layout: list, 
     model.replay_buffer = with_image_shift(model.replay_buffer, image_shift)  # as load made it
     for name, view in _map(path, layout).items():
         _set_buffer_array(model.replay_buffer, name, view)
-    model.set_logger(configure(None, []))
+    model.set_logger(Logger(None, []))  # no output; configure(None) would make a /tmp dir
     conn.send("ready")
     while True:
         try:

@@ -233,7 +233,7 @@ def test_actor_loss_builds_no_graph_through_the_critics_features_and_learns_the_
     import types
 
     import torch
-    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.policies import ContinuousCritic
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -268,7 +268,7 @@ def test_actor_loss_builds_no_graph_through_the_critics_features_and_learns_the_
     # Whole SAC updates (TD loss, actor loss, α, target networks) move every parameter alike.
     def trained(critic_forward) -> list[torch.Tensor]:
         model = make_sac(DummyVecEnv([Still]), AgentConfig(), seed=0)
-        model.set_logger(configure(None, []))
+        model.set_logger(Logger(None, []))
         for critic in (model.critic, model.critic_target):
             critic.forward = types.MethodType(critic_forward, critic)
         space.seed(0)
@@ -286,18 +286,26 @@ def test_actor_loss_builds_no_graph_through_the_critics_features_and_learns_the_
     assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(ours, sb3, strict=True))
 
 
-def test_pipelined_updates_run_in_a_learner_process_beside_the_next_episode() -> None:
+def test_pipelined_updates_run_in_a_learner_process_beside_the_next_episode(
+    tmp_path, monkeypatch
+) -> None:
     """A round of updates runs in the learner process while the next episode plays here: that
     episode is acted by the actor as it was, its transitions wait until the round's networks
-    come back, and nothing is lost."""
+    come back, and nothing is lost, nor left behind in the temporary directory."""
+    import tempfile
+
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from policy.residual_agent import AgentConfig, make_sac
 
     agent = AgentConfig(learning_starts=4, gradient_steps=3, batch_size=4, buffer_size=100)
     model = make_sac(DummyVecEnv([_random_env(steps=5)]), agent, seed=0, pipelined=True)
+    model.set_logger(Logger(None, []))  # as training sets its own
+    monkeypatch.setenv("TMPDIR", str(tmp_path))  # the learner's, a new process
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # this process's
     seen = []
 
     class Watch(BaseCallback):
@@ -316,6 +324,7 @@ def test_pipelined_updates_run_in_a_learner_process_beside_the_next_episode() ->
     assert len(set(actor[:10])) == 1 and actor[10] != actor[9]  # round 1's actor from step 11
     assert model.replay_buffer.pos == 15 and model._n_updates == 9
     assert torch.isfinite(model.log_ent_coef).all()
+    assert not list(tmp_path.iterdir())  # e.g. SB3's logger makes /tmp/SB3-… unless told not to
 
 
 def _random_env(steps: int | None = None) -> type:
