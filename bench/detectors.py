@@ -1,14 +1,18 @@
 """Table II: both detectors, pre-trained + fine-tuned vs from scratch, on a held-out set with
 distractors; board localisation error (eq. 3–4); training and inference time.
 
-1. For each of Table II's sizes, a task dataset of m placements × n offsets is staged with
+1. Each detector is pre-trained on a rendered, procedurally varied set (``cm4rasse
+   pretrain-detector``).
+2. For each of Table II's sizes, a task dataset of m placements × n offsets is staged with
    scene variation (distractors, table, light, camera noise), labelled by the simulated
-   annotator on 8 images per camera, calibrated (eq. 10–12) and auto-labelled (20 % of the
-   placements held out).
-2. A held-out test set of fresh random placements, also varied, is labelled from the
+   annotator on 8 images per camera and calibrated (eq. 10–12). The calibration is then
+   self-calibrated: refitted on the pre-trained detectors' boxes over every image, each map
+   kept only if it agrees with the clicks (``cm4rasse calibrate --refine-global
+   pretrained-global --refine-attention pretrained-attention``; ``--labels clicks`` skips
+   this). Every image is auto-labelled from it (20 % of the placements held out).
+3. A held-out test set of fresh random placements, also varied, is labelled from the
    simulator's ground truth.
-3. Each detector is pre-trained on a rendered, procedurally varied set (``cm4rasse
-   pretrain-detector``), then fine-tuned on each task dataset (``train-detector --init``);
+4. Each pre-trained detector is fine-tuned on each task dataset (``train-detector --init``);
    the same training from scratch for comparison. All are evaluated on the one test set by
    pycocotools (``eval-detector``); the global ones also localise the test boards with their
    dataset's calibration. Detections of the models of the largest dataset on test images are
@@ -20,7 +24,7 @@ after the small pre-training (about an hour); ``--small`` is a run of a few minu
 killed part-way resumes where it stopped when given the same ``--home``.
 
     python bench/detectors.py [--budget full|sizes|small] [--small] [--sizes 10x20] [--home DIR]
-                              [--threads 1]
+                              [--threads 1] [--labels self-calibrated|clicks]
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -75,6 +80,9 @@ BUDGETS = {
 }  # fmt: skip
 COLOURS = [(0, 255, 0), (255, 60, 60), (60, 120, 255)]
 REFINED = "calibration-refined.json"
+#: The fit to the 8 clicks alone, kept beside the self-calibrated ``calibration.json``.
+CLICKS = "calibration-clicks.json"
+LABELS = ("self-calibrated", "clicks")
 
 
 def s_uncon_of(task: TaskKind):
@@ -126,9 +134,10 @@ def draw(model: Path, dataset: Dataset, camera: str, out: Path, n: int = 4) -> N
         raise OSError(f"could not write {out}")
 
 
-def task_dataset(home: Path, task: TaskKind, m: int, n: int) -> tuple[str, dict]:
-    """Stage (or reuse), label (8 + 8 simulated clicks), calibrate and auto-label a task
-    dataset of m × n samples; its name and calibration figures."""
+def task_dataset(home: Path, task: TaskKind, m: int, n: int, labels: str) -> tuple[str, dict]:
+    """Stage (or reuse), label (8 + 8 simulated clicks), calibrate, self-calibrate on the
+    pre-trained detectors' boxes (``labels == "self-calibrated"``) and auto-label a task
+    dataset of m × n samples; its name and calibration figures (Table I's: the clicks' fit)."""
     name = f"task-{m}x{n}"
     reused = (home / "datasets" / name / "dataset.json").exists()
     t0 = time.perf_counter()
@@ -136,8 +145,19 @@ def task_dataset(home: Path, task: TaskKind, m: int, n: int) -> tuple[str, dict]
     capture_s = None if reused else (time.perf_counter() - t0) / len(dataset.samples)
     workflow.label_simulated(dataset.root, k=8)
     calibration = workflow.calibrate_dataset(dataset.root)
+    shutil.copyfile(dataset.root / CALIBRATION, dataset.root / CLICKS)
+    figures = {"samples": m * n, "capture_s_per_sample": capture_s, "std": calibration["std"]}
+    if labels == "self-calibrated":
+        t0 = time.perf_counter()
+        models = home / "models"
+        selfcal = workflow.refine_calibration(dataset.root, models / "pretrained-global",
+                                              models / "pretrained-attention")  # fmt: skip
+        figures["self_calibration"] = {"std": selfcal["std"],
+                                       "agreement": selfcal["refined_with"]["agreement"],
+                                       "rejected": selfcal["refined_with"]["rejected"],
+                                       "seconds": time.perf_counter() - t0}  # fmt: skip
     workflow.autolabel_dataset(dataset.root)
-    return name, {"samples": m * n, "capture_s_per_sample": capture_s, "std": calibration["std"]}
+    return name, figures
 
 
 def largest_task_dataset(home: Path) -> str:
@@ -161,7 +181,7 @@ def calibration_floor(test: Dataset, calibration: Path) -> dict:
             "mean_deg": float(np.mean(deg)), "max_deg": float(np.max(deg))}  # fmt: skip
 
 
-def run(home: Path, task: TaskKind, b: dict, threads: int, out: Path) -> dict:
+def run(home: Path, task: TaskKind, b: dict, threads: int, out: Path, labels: str) -> dict:
     torch.set_num_threads(threads)
     test = test_set(home, task, b["test"])
     s_uncon = s_uncon_of(task)
@@ -172,13 +192,16 @@ def run(home: Path, task: TaskKind, b: dict, threads: int, out: Path) -> dict:
     t = time.perf_counter()
     ensure_synthetic(home, synthetic, s_uncon, bottlenecks)
     render_s = None if reused else (time.perf_counter() - t) / synthetic.samples
-    datasets = dict(task_dataset(home, task, m, n) for m, n in b["sizes"])
+    pre_runs = {v: pretrain(home, v, synthetic, pre, s_uncon, bottlenecks) for v in DETECTORS}
+    datasets = dict(task_dataset(home, task, m, n, labels) for m, n in b["sizes"])
     for name, d in datasets.items():
-        d["calibration_floor"] = calibration_floor(test, home / "datasets" / name / CALIBRATION)
+        d["calibration_floor"] = calibration_floor(test, home / "datasets" / name / CLICKS)
+        if "self_calibration" in d:
+            floor = calibration_floor(test, home / "datasets" / name / CALIBRATION)
+            d["self_calibration"]["calibration_floor"] = floor
     rows = []
     scratch = {f"task-{m}x{n}" for m, n in b["scratch"]}
-    for view in ("global", "attention"):
-        pre_run = pretrain(home, view, synthetic, pre, s_uncon, bottlenecks)
+    for view, pre_run in pre_runs.items():
         rows.append(_row(home, test, view, "pretrained only", None, f"pretrained-{view}", pre_run))
         for name, figures in datasets.items():
             for label, init in (("pretrained + fine-tuned", f"pretrained-{view}"),
@@ -191,21 +214,21 @@ def run(home: Path, task: TaskKind, b: dict, threads: int, out: Path) -> dict:
                 if view == "global" and init:
                     rows.append(refined_row(home, name, model, summary, test, figures))
         if b["augmented"]:
-            rows.append(augmented_row(home, test, task, view, b["augmented"], fine))
+            rows.append(augmented_row(home, test, task, view, b["augmented"], fine, labels))
         largest = f"{list(datasets)[-1]}-{view}"
         draw(home / "models" / largest, test, DETECTORS[view][0],
              out.with_name(f"{out.stem}_{view}.png"))  # fmt: skip
-    return {"task": str(task), "budget": b, "manual_labels_per_camera": 8,
+    return {"task": str(task), "budget": b, "manual_labels_per_camera": 8, "labels": labels,
             "render_s_per_sample": render_s,
             "datasets": datasets, "test_samples": len(test.samples), "rows": rows}  # fmt: skip
 
 
 def augmented_row(home: Path, test: Dataset, task: TaskKind, view: str, augmented,
-                  fine: TrainConfig) -> dict:  # fmt: skip
+                  fine: TrainConfig, labels: str) -> dict:  # fmt: skip
     """Table II's "10 augmented to 300": the pre-trained detector fine-tuned on the smallest
     dataset, each epoch 300 fresh augmentations of its training images."""
     (m, n), k = augmented
-    name, _ = task_dataset(home, task, m, n)  # staged, labelled, calibrated (or reused)
+    name, _ = task_dataset(home, task, m, n, labels)  # staged, labelled, calibrated (or reused)
     model = f"{name}-{view}-aug{k}"
     summary = train_on_dataset(home, name, view, fine, s_uncon_of(task), init=f"pretrained-{view}",
                                name=model, augment_to=k)  # fmt: skip
@@ -275,6 +298,9 @@ def main() -> None:
     )
     ap.add_argument("--home", type=Path, default=None, help="workspace (default: a temp dir)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--labels", choices=LABELS, default=LABELS[0],
+                    help="auto-labels from the calibration self-calibrated on the pre-trained "
+                    "detectors' boxes (default), or from the 8 clicks' fit alone")  # fmt: skip
     ap.add_argument("--out", type=Path, default=Path("bench/results/detectors.json"))
     args = ap.parse_args()
     budget_name = "small" if args.small else args.budget
@@ -282,13 +308,16 @@ def main() -> None:
     if args.sizes:
         budget = budget | {"sizes": [tuple(map(int, s.split("x"))) for s in args.sizes.split(",")]}
     with tempfile.TemporaryDirectory() as tmp:
-        result = run(args.home or Path(tmp), TaskKind(args.task), budget, args.threads, args.out)
+        result = run(args.home or Path(tmp), TaskKind(args.task), budget, args.threads, args.out,
+                     args.labels)  # fmt: skip
     result |= {"budget_name": budget_name, "threads": args.threads}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(table(result))
     for name, d in result["datasets"].items():
         floors = {"8 clicks": d["calibration_floor"]}
+        if "self_calibration" in d:
+            floors["self-calibrated"] = d["self_calibration"]["calibration_floor"]
         if "refined" in d:
             floors["refined"] = d["refined"]["calibration_floor"]
         for which, f in floors.items():

@@ -10,6 +10,7 @@ calibration's ``cTr`` for a task's dataset, which has no camera model when it is
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from collections.abc import Callable
@@ -61,6 +62,12 @@ def ensure_synthetic(home: Path, cfg: SyntheticConfig, s_uncon, bottlenecks, pro
     if dataset.collection.get("config") != json.loads(json.dumps(cfg.to_json())):
         raise DetectorError(f"{root}: rendered with another configuration; remove it first")
     return dataset
+
+
+def _digest(dataset: Dataset, view: str, split: str) -> str:
+    """SHA-256 of a split's COCO json: a run on relabelled data is another run, not a resume."""
+    path = dataset.root / "export" / view / "coco" / f"{split}.json"
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _items(dataset: Dataset, view: str, cfg: DetectorConfig, split: str):
@@ -117,7 +124,7 @@ def train_on_dataset(
     default = f"{dataset_name}-{view}" + ("" if init else "-scratch")
     out = Path(home) / "models" / (name or default)
     items = _items(dataset, view, cfg, "train")
-    data = {"dataset": dataset_name, "split": "train"}
+    data = {"dataset": dataset_name, "split": "train", "labels": _digest(dataset, view, "train")}
     if augment_to:
         if augment_to < len(items):
             raise DetectorError(f"augment_to {augment_to} < the {len(items)} training images")

@@ -11,7 +11,15 @@ import numpy as np
 
 from perception.annotator import SimulatedAnnotator
 from perception.autolabel import CENTRE_POINT, autolabel
-from perception.calibrate import CALIBRATION, Calibration, calibrate, calibration_std, choose_images
+from perception.calibrate import (
+    CALIBRATION,
+    Calibration,
+    calibrate,
+    calibration_std,
+    choose_images,
+    eye_in_hand_observations,
+    eye_to_hand_observations,
+)
 from perception.calibration import refine_eye_in_hand, refine_eye_to_hand
 from perception.dataset import MANUAL_LABELS, Dataset
 from perception.export import export_all
@@ -40,6 +48,15 @@ def calibrate_dataset(root: Path) -> dict:
     return {"written": str(dataset.root / CALIBRATION), "annotator": labels.annotator, "std": std}
 
 
+#: A refit is kept only if its RMS residual on a person's clicks is at most this many times
+#: the clicks' noise, as their own fit estimates it. An unbiased refit scores about 1; one
+#: from a detector that misplaces its boxes by more than about the clicks' noise is refused.
+AGREEMENT = 1.5
+#: Unknowns of each map for one output coordinate pair or box: ``cTr`` 2 × 3, a feature map
+#: 5 (``perception.calibration``), ``J`` 4 × 4.
+UNKNOWNS = {"cTr_px": 6, "features_px": 5, "J_px": 16}
+
+
 def refine_calibration(
     root: Path,
     global_model: Path,
@@ -50,14 +67,18 @@ def refine_calibration(
 ) -> dict:
     """Refit ``calibration.json`` on a detector's boxes over every image of the dataset.
 
-    The detector (trained on this calibration's auto-labels) finds the board and its features
-    in every eye-to-hand image; their box centres against the commanded placements refit
-    ``cTr``, ``rTc`` and the feature maps (``perception.calibration.refine_eye_to_hand``); the
+    Two uses, the same step: *self-calibration* before auto-labelling, with the pre-trained
+    detectors (they learnt exact boxes on the rendered set, so their errors are independent of
+    the clicks'), and *refinement* after fine-tuning, with the fine-tuned ones (consistent with
+    what localisation reads). The global detector finds the board and its features in every
+    eye-to-hand image; their box centres against the commanded placements refit ``cTr``,
+    ``rTc`` and the feature maps (``perception.calibration.refine_eye_to_hand``); the
     attention detector's ROI boxes against the offsets refit ``J``. The k manual labels stay
-    the only human input; the fit now averages over all N images. Writes ``out`` (default:
-    the dataset's ``calibration.json``, replaced). Returns Table I's STDs of the refined
-    calibration and what was rejected. ``progress(done, total)`` after each image a detector
-    has looked at.
+    the only human input and the judge: a refit that disagrees with them (``AGREEMENT``) is
+    not used, and the map it would have replaced stays. Writes ``out`` (default: the
+    dataset's ``calibration.json``, replaced). Returns Table I's STDs of the result, what was
+    rejected, and the agreement of each refit. ``progress(done, total)`` after each image a
+    detector has looked at.
     """
     from perception.detector import Detector  # torch only for this step
 
@@ -79,11 +100,44 @@ def refine_calibration(
         boxes = np.array([f["roi"].box if "roi" in f else [np.nan] * 4 for f in rois])
         J, refined["rejected"]["roi"] = refine_eye_in_hand([s.offset for s in samples], boxes)
         refined["attention"] = str(attention_model)
-    new = Calibration(eye_to_hand, J, cal.labelled, refined)
+    refit = Calibration(eye_to_hand, J, cal.labelled, refined)
+    refined["agreement"] = agreement(refit, dataset, labels)
+    kept = refined["agreement"]
+    new = Calibration(eye_to_hand if kept["eye_to_hand"]["kept"] else cal.eye_to_hand,
+                      J if kept["J"]["kept"] else cal.J, cal.labelled, refined)  # fmt: skip
     out = Path(out) if out else dataset.root / CALIBRATION
     new.save(out)
     std = calibration_std(new, dataset, labels)
     return {"written": str(out), "refined_with": refined, "std": std}
+
+
+def agreement(refit: Calibration, dataset: Dataset, labels: LabelSet) -> dict:
+    """How a refit's maps agree with the person's clicks. For the eye-to-hand maps (the worse
+    of ``cTr`` and the features) and for ``J``: the refit's RMS residual on the clicks, the
+    clicks' noise ``σ̂`` — their own fit's RMS residual ``r`` over ``n`` labelled coordinates
+    and ``p`` unknowns, ``σ̂ = r √(n / (n − p))`` — and whether the refit is kept (its
+    residual within ``AGREEMENT`` σ̂)."""
+    mine = calibration_std(refit, dataset, labels)["manual"]
+    clicks = calibration_std(calibrate(dataset, labels), dataset, labels)["manual"]
+    _, pixels = eye_to_hand_observations(dataset, labels)
+    seen = {n: int(np.isfinite(uv).all(axis=1).sum()) for n, uv in pixels.items()}
+    counts = {  # (labelled coordinates, unknowns) of each map
+        "cTr_px": (2 * seen["board_origin"], UNKNOWNS["cTr_px"]),
+        "features_px": (2 * sum(v for n, v in seen.items() if n != "board_origin"),
+                        UNKNOWNS["features_px"] * (len(seen) - 1)),
+        "J_px": (4 * len(eye_in_hand_observations(dataset, labels)[0]), UNKNOWNS["J_px"]),
+    }  # fmt: skip
+
+    def noise(key: str) -> float:
+        n, p = counts[key]
+        return clicks[key] * np.sqrt(n / (n - p)) if n > p else np.inf
+
+    def judged(keys: tuple[str, ...]) -> dict:
+        worst = max(keys, key=lambda k: mine[k] / noise(k))
+        return {"refit_px": round(mine[worst], 3), "clicks_noise_px": round(float(noise(worst)), 3),
+                "kept": bool(mine[worst] <= AGREEMENT * noise(worst))}  # fmt: skip
+
+    return {"eye_to_hand": judged(("cTr_px", "features_px")), "J": judged(("J_px",))}
 
 
 def _counter(total: int, progress: Callable[[int, int], None] | None) -> Callable[[], None]:

@@ -21,7 +21,7 @@ def _f(v, digits: int = 3) -> str:
 
 
 def table1(stds: dict[str, dict], k: int, paper: dict) -> list[str]:
-    """One row per fit (``label → std``: the k clicks, then the refined one)."""
+    """One row per fit (``label → std``: the k clicks, then the refits)."""
     p = paper.get(k)
     rows = [
         "| fit | cTr manual (px) | cTr all (px) | J manual (px) | J all (px) | rTc manual (mm) | "
@@ -101,13 +101,19 @@ def write_report(out: Path, task, budget, stages, curves: list[dict], paper: dic
     fig7(curves, out / "fig7.png")
     r = stages.results
     fits, detectors = {f"k = {budget.k} clicks": r["calibrate"]["std"]}, dict(r["detectors"])
-    if "skipped" in r["refine"]:
-        refined_note = f"No refinement on the detectors' boxes: {r['refine']['skipped']}."
-    else:
-        fits["refined on the detectors' boxes"] = r["refine"]["std"]
+    notes = []
+    for stage, fit, whose in (("self-calibrate", "self-calibrated", "pre-trained"),
+                              ("refine", "refined", "fine-tuned")):  # fmt: skip
+        if "skipped" in r[stage]:
+            notes.append(f"No refit on the {whose} detectors' boxes: {r[stage]['skipped']}.")
+            continue
+        fits[f"{fit} on the {whose} detectors' boxes"] = r[stage]["std"]
+        kept = [m for m, v in r[stage]["refined_with"]["agreement"].items() if v["kept"]]
+        notes.append(f"{fit.capitalize()}: the maps refitted on the {whose} detectors' boxes "
+                     f"over every image; kept where they agree with the clicks: "
+                     f"{', '.join(kept) or 'none'}.")  # fmt: skip
+    if "global" in r["refine"]:
         detectors["global, refined calibration (in-sample)"] = r["refine"]["global"]
-        refined_note = ("Refined: `cTr`, `rTc`, the features and `J` refitted on the fine-tuned "
-                        "detectors' boxes over every image of the dataset.")  # fmt: skip
     wall = " · ".join(f"{k} {v:.0f} s" for k, v in stages.wall.items())
     lines = [
         f"# Reproduction report: {task}",
@@ -119,7 +125,7 @@ def write_report(out: Path, task, budget, stages, curves: list[dict], paper: dic
         "",
         *table1(fits, budget.k, paper["table1"]),
         "",
-        refined_note,
+        " ".join(notes),
         "",
         "## Table II — detectors (pre-trained on the rendered set, fine-tuned on auto-labels)",
         "",

@@ -3,10 +3,12 @@ evaluated policy, with a report (issue 6).
 
 Stages, each timed: collect (eq. 9: the robot itself picks the board by its handle and places
 it at m points, ``cm4rasse collect``) → label (the simulated annotator on the k images per
-camera the calibration asks for) → calibrate (eq. 10–12, Table I) → auto-label and export →
-detectors (pre-train on the rendered set, fine-tune on the auto-labels, COCO evaluation:
-Table II) → refine (the calibration refitted on the fine-tuned detectors' boxes over every
-image) → residual (SAC with the curriculum: Fig. 7) → evaluate every method with the
+camera the calibration asks for) → calibrate (eq. 10–12, Table I) → pre-train both detectors
+on the rendered set → self-calibrate (the calibration refitted on the pre-trained detectors'
+boxes over every image, where they agree with the clicks) → auto-label and export →
+detectors (fine-tune on the auto-labels, COCO evaluation: Table II) → refine (the calibration
+refitted on the fine-tuned detectors' boxes) → residual (SAC with the curriculum: Fig. 7) →
+evaluate every method with the
 detector's pose in the semi-structured cell (Table III). The report (Markdown + PNG) sets each
 figure next to the paper's. ``QUICK`` is the same code path on a tiny budget (plumbing, not
 quality); ``FULL`` is the budget whose figures mean something.
@@ -115,37 +117,52 @@ def collect(home: Path, task: TaskKind, b: Budget) -> dict:
     return {**run_collection(home, task, cfg, name), "method": "embodied"}
 
 
-def detectors(home: Path, task: TaskKind, dataset: str, b: Budget) -> dict:
-    """Pre-train both detectors on the rendered set, fine-tune them on the auto-labels, and
-    evaluate them on the held-out split (Table II)."""
+def pretrained(view: str) -> str:
+    return f"repro-pretrained-{view}"
+
+
+def pretrain_detectors(home: Path, task: TaskKind, b: Budget) -> dict:
+    """Both detectors pre-trained on the rendered set; their training summaries."""
     s_uncon = _s_uncon(task)
     bottlenecks = {t: load_builtin(t).key_poses["bottleneck"] for t in TaskKind}
     synthetic = SyntheticConfig(samples=b.synthetic, boards=min(4, b.synthetic))
+    return {view: pretrain(home, view, synthetic, DetectorTraining(epochs=b.pre_epochs),
+                           s_uncon, bottlenecks, name=pretrained(view))
+            for view in VIEWS}  # fmt: skip
+
+
+def detectors(home: Path, task: TaskKind, dataset: str, b: Budget) -> dict:
+    """Both pre-trained detectors fine-tuned on the auto-labels and evaluated on the held-out
+    split (Table II)."""
     rows = {}
     for view in VIEWS:
-        pre = f"repro-pretrained-{view}"
-        pretrain(home, view, synthetic, DetectorTraining(epochs=b.pre_epochs), s_uncon,
-                 bottlenecks, name=pre)  # fmt: skip
         name = f"{dataset}-{view}"
-        train_on_dataset(home, dataset, view, DetectorTraining(epochs=b.fine_epochs), s_uncon,
-                         init=pre, name=name)  # fmt: skip
+        train_on_dataset(home, dataset, view, DetectorTraining(epochs=b.fine_epochs),
+                         _s_uncon(task), init=pretrained(view), name=name)  # fmt: skip
         rows[view] = evaluate_on_dataset(home, dataset, name)
     return rows
 
 
-def refine(home: Path, dataset: str) -> dict:
-    """The calibration refitted on the fine-tuned detectors' boxes (Table I's STDs), and the
-    global detector's figures again with it (its localisation, on the dataset's validation
-    split: images whose boxes the refit used, so an in-sample figure). When the detectors find
-    too little to refit from (a tiny budget) or do not load, the k-click calibration stays and
-    the result says why."""
-    models = home / "models"
+def refit(home: Path, dataset: str, models: dict[str, str]) -> dict:
+    """The calibration refitted on the boxes of ``models`` (view → model name), each map kept
+    where it agrees with the clicks (Table I's STDs). When the detectors find too little to
+    refit from (a tiny budget) or do not load, the calibration stays and the result says
+    why."""
+    root, where = home / "datasets" / dataset, home / "models"
     try:
-        result = workflow.refine_calibration(home / "datasets" / dataset,
-                                             models / f"{dataset}-global",
-                                             models / f"{dataset}-attention")  # fmt: skip
+        return workflow.refine_calibration(root, where / models["global"],
+                                           where / models["attention"])  # fmt: skip
     except (CalibrationError, DetectorError) as e:
         return {"skipped": str(e)}
+
+
+def refine(home: Path, dataset: str) -> dict:
+    """:func:`refit` on the fine-tuned detectors, and the global detector's figures again
+    with the result (its localisation, on the dataset's validation split: images whose boxes
+    the refit used, so an in-sample figure)."""
+    result = refit(home, dataset, {view: f"{dataset}-{view}" for view in VIEWS})
+    if "skipped" in result:
+        return result
     return {**result, "global": evaluate_on_dataset(home, dataset, f"{dataset}-global")}
 
 
@@ -177,12 +194,14 @@ def reproduce(
 ) -> Path:
     """Run every stage in ``home``; return the report's path."""
     task, home = TaskKind(task), Path(home)
-    stages = Stages(progress, total=8)
+    stages = Stages(progress, total=10)
     stages.run("collect", lambda: collect(home, task, budget))
     dataset = Dataset.load(home / "datasets" / f"repro-{task}")
     name = dataset.root.name
     stages.run("label", lambda: workflow.label_simulated(dataset.root, budget.k))
     stages.run("calibrate", lambda: workflow.calibrate_dataset(dataset.root))
+    stages.run("pretrain", lambda: pretrain_detectors(home, task, budget))
+    stages.run("self-calibrate", lambda: refit(home, name, {v: pretrained(v) for v in VIEWS}))
     stages.run("autolabel", lambda: workflow.autolabel_dataset(dataset.root))
     stages.run("detectors", lambda: detectors(home, task, name, budget))
     stages.run("refine", lambda: refine(home, name))

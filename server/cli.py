@@ -434,7 +434,9 @@ def build_parser() -> argparse.ArgumentParser:
                 default=None,
                 metavar="MODEL",
                 help="refit cTr, rTc and the features on this global detector's "
-                "boxes over every image (after a first fit and fine-tuning)",
+                "boxes over every image, after a first fit: the pre-trained one before "
+                "autolabel (self-calibration), the fine-tuned one after; a refit that "
+                "disagrees with the clicks is not used",
             )
             s.add_argument("--refine-attention", default=None, metavar="MODEL",
                            help="with --refine-global: refit J on this attention detector's "

@@ -61,3 +61,50 @@ def test_label_calibrate_autolabel(home, capsys) -> None:
     labels.write_text(json.dumps(d))
     rc, _, err = run(home, capsys, "calibrate", "--dataset", "d")
     assert rc == 1 and f"images['{first}'].size must be 2 integers" in err
+
+
+def test_a_refit_is_kept_only_where_it_agrees_with_the_clicks(home, monkeypatch, tmp_path):
+    """Self-calibration on a detector's boxes: exact boxes refit every map better than the
+    clicks do, and are kept; boxes 6 px off disagree with the clicks and are refused, so the
+    clicks' maps stay."""
+    import shutil
+
+    import numpy as np
+
+    from perception import detector, workflow
+    from perception.autolabel import ATTENTION_CLASSES, GLOBAL_CLASSES, true_boxes
+    from perception.calibrate import CALIBRATION, Calibration
+    from perception.detector_targets import Detection
+    from workcell.scene import EYE_TO_HAND
+
+    root = home / "datasets" / "selfcal"
+    shutil.copytree(home / "datasets" / "d", root)
+    workflow.label_simulated(root, k=8)
+    clicks = workflow.calibrate_dataset(root)["std"]["all"]
+    first = Calibration.load(root / CALIBRATION)
+    monkeypatch.setattr(detector.Detector, "load", staticmethod(lambda path: path))
+
+    def detector_off_by(shift: float):
+        def best_boxes(_, dataset, camera, min_score, tick):
+            names = GLOBAL_CLASSES if camera == EYE_TO_HAND else ATTENTION_CLASSES
+            found = []
+            for s in dataset.samples:
+                boxes = true_boxes(s.truth[camera])
+                found.append({names[b.cls]: Detection(b.cls, 1.0, (b.u0 + shift, b.v0 + shift,
+                              b.u1 + shift, b.v1 + shift)) for b in boxes})  # fmt: skip
+                tick()
+            return found
+
+        return best_boxes
+
+    monkeypatch.setattr(workflow, "_best_boxes", detector_off_by(0.0))
+    exact = workflow.refine_calibration(root, "g", "a", out=tmp_path / "exact.json")
+    assert all(v["kept"] for v in exact["refined_with"]["agreement"].values())
+    assert exact["std"]["all"]["cTr_px"] < 0.1 < clicks["cTr_px"]
+    assert exact["std"]["all"]["J_px"] < 0.1 < clicks["J_px"]
+    monkeypatch.setattr(workflow, "_best_boxes", detector_off_by(6.0))
+    off = workflow.refine_calibration(root, "g", "a", out=tmp_path / "off.json")
+    assert not any(v["kept"] for v in off["refined_with"]["agreement"].values())
+    kept = Calibration.load(tmp_path / "off.json")
+    np.testing.assert_array_equal(kept.eye_to_hand.cTr.matrix, first.eye_to_hand.cTr.matrix)
+    np.testing.assert_array_equal(kept.J.matrix, first.J.matrix)

@@ -127,6 +127,15 @@ def test_a_killed_run_resumes_and_a_changed_one_is_refused(home) -> None:
     with pytest.raises(DetectorError, match="other configs"):
         other = TrainConfig(epochs=3, batch_size=3, augment=STILL)
         train_on_dataset(home, "task", "attention", other, S_UNCON, name="resume")
+    relabelled = home / "datasets" / "relabelled"
+    shutil.copytree(home / "datasets" / "task", relabelled)
+    train_on_dataset(home, "relabelled", "attention", train, S_UNCON, name="relabel")
+    coco = relabelled / "export" / "attention" / "coco" / "train.json"
+    doc = json.loads(coco.read_text())
+    doc["annotations"][0]["bbox"][0] += 1.0  # e.g. auto-labelled again from a refined fit
+    coco.write_text(json.dumps(doc))
+    with pytest.raises(DetectorError, match="other configs or data"):
+        train_on_dataset(home, "relabelled", "attention", train, S_UNCON, name="relabel")
     (run / CHECKPOINT).write_bytes(b"\0" * 10)
     (run / RUN).write_text((run / RUN).read_text().replace('"done"', '"running"'))
     with pytest.raises(DetectorError, match="not a readable detector checkpoint"):

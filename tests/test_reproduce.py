@@ -11,8 +11,8 @@ from server.cli import main
 
 pytestmark = pytest.mark.slow
 
-STAGES = ["collect", "label", "calibrate", "autolabel", "detectors", "refine", "residual",
-          "evaluate"]  # fmt: skip
+STAGES = ["collect", "label", "calibrate", "pretrain", "self-calibrate", "autolabel",
+          "detectors", "refine", "residual", "evaluate"]  # fmt: skip
 
 
 def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, capsys) -> None:
@@ -39,8 +39,10 @@ def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, cap
     assert (tmp_path / "recordings" / "collect_repro-peg.mcap").is_file()
     assert "embodied" in text
     # A one-epoch detector may find too little to refit from: then the report says why.
-    refine = results["results"]["refine"]
-    if "skipped" in refine:
-        assert "No refinement on the detectors' boxes" in text
-    else:
-        assert refine["refined_with"]["images"] == 18 and "refined on the detectors'" in text
+    for stage, whose in (("self-calibrate", "pre-trained"), ("refine", "fine-tuned")):
+        refit = results["results"][stage]
+        if "skipped" in refit:
+            assert f"No refit on the {whose} detectors' boxes" in text
+        else:
+            assert refit["refined_with"]["images"] == 18
+            assert f"on the {whose} detectors' boxes over every image; kept where" in text
