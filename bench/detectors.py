@@ -9,7 +9,8 @@ distractors; board localisation error (eq. 3–4); training and inference time.
    self-calibrated: refitted on the pre-trained detectors' boxes over every image, each map
    kept only if it agrees with the clicks (``cm4rasse calibrate --refine-global
    pretrained-global --refine-attention pretrained-attention``; ``--labels clicks`` skips
-   this). Every image is auto-labelled from it (20 % of the placements held out).
+   this; ``--labels truth`` labels every image from the simulator instead, the ceiling of
+   any labelling). Every image is auto-labelled from it (20 % of the placements held out).
 3. A held-out test set of fresh random placements, also varied, is labelled from the
    simulator's ground truth.
 4. Each pre-trained detector is fine-tuned on each task dataset (``train-detector --init``);
@@ -24,7 +25,7 @@ after the small pre-training (about an hour); ``--small`` is a run of a few minu
 killed part-way resumes where it stopped when given the same ``--home``.
 
     python bench/detectors.py [--budget full|sizes|small] [--small] [--sizes 10x20] [--home DIR]
-                              [--threads 1] [--labels self-calibrated|clicks]
+                              [--threads 1] [--labels self-calibrated|clicks|truth]
 """
 
 from __future__ import annotations
@@ -57,7 +58,7 @@ from perception.detector_workflow import (
     synthetic_name,
     train_on_dataset,
 )
-from perception.export import DETECTORS, export_coco
+from perception.export import DETECTORS, export_all, export_coco
 from perception.synthetic import SyntheticConfig
 from policy.task_spec import load_builtin
 from workcell.scene import EYE_TO_HAND, BoardMode, SceneConfig
@@ -82,7 +83,7 @@ COLOURS = [(0, 255, 0), (255, 60, 60), (60, 120, 255)]
 REFINED = "calibration-refined.json"
 #: The fit to the 8 clicks alone, kept beside the self-calibrated ``calibration.json``.
 CLICKS = "calibration-clicks.json"
-LABELS = ("self-calibrated", "clicks")
+LABELS = ("self-calibrated", "clicks", "truth")
 
 
 def s_uncon_of(task: TaskKind):
@@ -156,7 +157,10 @@ def task_dataset(home: Path, task: TaskKind, m: int, n: int, labels: str) -> tup
                                        "agreement": selfcal["refined_with"]["agreement"],
                                        "rejected": selfcal["refined_with"]["rejected"],
                                        "seconds": time.perf_counter() - t0}  # fmt: skip
-    workflow.autolabel_dataset(dataset.root)
+    if labels == "truth":  # the ceiling: what the detector learns from exact boxes
+        export_all(dataset, truth_labels(dataset), 0.2, 0)
+    else:
+        workflow.autolabel_dataset(dataset.root)
     return name, figures
 
 
@@ -300,7 +304,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--labels", choices=LABELS, default=LABELS[0],
                     help="auto-labels from the calibration self-calibrated on the pre-trained "
-                    "detectors' boxes (default), or from the 8 clicks' fit alone")  # fmt: skip
+                    "detectors' boxes (default), or from the 8 clicks' fit alone; or the "
+                    "simulator's true boxes, the ceiling of any labelling")  # fmt: skip
     ap.add_argument("--out", type=Path, default=Path("bench/results/detectors.json"))
     args = ap.parse_args()
     budget_name = "small" if args.small else args.budget
