@@ -60,6 +60,7 @@ from perception.detector_workflow import (
 )
 from perception.export import DETECTORS, export_all, export_coco
 from perception.synthetic import SyntheticConfig
+from policy.reproduce import refit
 from policy.task_spec import load_builtin
 from workcell.scene import EYE_TO_HAND, BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
@@ -83,6 +84,8 @@ COLOURS = [(0, 255, 0), (255, 60, 60), (60, 120, 255)]
 REFINED = "calibration-refined.json"
 #: The fit to the 8 clicks alone, kept beside the self-calibrated ``calibration.json``.
 CLICKS = "calibration-clicks.json"
+#: The ``--labels`` a task dataset was auto-labelled with: one mode per home.
+LABELS_MODE = "labels-mode.txt"
 LABELS = ("self-calibrated", "clicks", "truth")
 
 
@@ -144,19 +147,22 @@ def task_dataset(home: Path, task: TaskKind, m: int, n: int, labels: str) -> tup
     t0 = time.perf_counter()
     dataset = stage(home, name, task, m, n, seed=0)
     capture_s = None if reused else (time.perf_counter() - t0) / len(dataset.samples)
+    mode = dataset.root / LABELS_MODE
+    if mode.exists() and mode.read_text() != labels:
+        raise SystemExit(f"{dataset.root} was labelled with --labels {mode.read_text()}, and its "
+                         "models trained on those labels: use another --home")  # fmt: skip
     workflow.label_simulated(dataset.root, k=8)
     calibration = workflow.calibrate_dataset(dataset.root)
     shutil.copyfile(dataset.root / CALIBRATION, dataset.root / CLICKS)
     figures = {"samples": m * n, "capture_s_per_sample": capture_s, "std": calibration["std"]}
     if labels == "self-calibrated":
         t0 = time.perf_counter()
-        models = home / "models"
-        selfcal = workflow.refine_calibration(dataset.root, models / "pretrained-global",
-                                              models / "pretrained-attention")  # fmt: skip
-        figures["self_calibration"] = {"std": selfcal["std"],
-                                       "agreement": selfcal["refined_with"]["agreement"],
-                                       "rejected": selfcal["refined_with"]["rejected"],
-                                       "seconds": time.perf_counter() - t0}  # fmt: skip
+        selfcal = refit(home, name, {v: f"pretrained-{v}" for v in DETECTORS})
+        figures["self_calibration"] = {"seconds": time.perf_counter() - t0} | (
+            selfcal if "skipped" in selfcal else
+            {"std": selfcal["std"], "agreement": selfcal["refined_with"]["agreement"],
+             "rejected": selfcal["refined_with"]["rejected"]})  # fmt: skip
+    mode.write_text(labels)
     if labels == "truth":  # the ceiling: what the detector learns from exact boxes
         export_all(dataset, truth_labels(dataset), 0.2, 0)
     else:
@@ -200,7 +206,7 @@ def run(home: Path, task: TaskKind, b: dict, threads: int, out: Path, labels: st
     datasets = dict(task_dataset(home, task, m, n, labels) for m, n in b["sizes"])
     for name, d in datasets.items():
         d["calibration_floor"] = calibration_floor(test, home / "datasets" / name / CLICKS)
-        if "self_calibration" in d:
+        if "std" in d.get("self_calibration", {}):
             floor = calibration_floor(test, home / "datasets" / name / CALIBRATION)
             d["self_calibration"]["calibration_floor"] = floor
     rows = []
@@ -245,10 +251,11 @@ def refined_row(home: Path, name: str, model: str, summary, test: Dataset, figur
     on its own boxes over every image (``cm4rasse calibrate --refine-global``); the refined
     calibration's Table I figures and floor go into the dataset's figures."""
     t0 = time.perf_counter()
-    out = home / "datasets" / name / REFINED  # beside the 8-click one, which the others use
+    out = home / "datasets" / name / REFINED  # beside the one the labels came from
     refined = workflow.refine_calibration(home / "datasets" / name, home / "models" / model,
                                           out=out)  # fmt: skip
     figures["refined"] = {"std": refined["std"], "rejected": refined["refined_with"]["rejected"],
+                          "agreement": refined["refined_with"]["agreement"],
                           "refine_s": time.perf_counter() - t0,
                           "calibration_floor": calibration_floor(test, out)}  # fmt: skip
     return _row(home, test, "global", "fine-tuned + refined calibration", name, model, summary,
@@ -258,8 +265,8 @@ def refined_row(home: Path, name: str, model: str, summary, test: Dataset, figur
 def _row(home: Path, test: Dataset, view: str, label: str, dataset: str | None, model: str,
          summary, calibration: Path | None = None) -> dict:  # fmt: skip
     """Table II's figures of one model on the test set; localisation with ``calibration``, by
-    default the 8-click one of the dataset it was trained on (for the pre-trained one: of the
-    largest task dataset)."""
+    default the one the labels of the dataset it was trained on came from (for the pre-trained
+    one: of the largest task dataset)."""
     cal = calibration or home / "datasets" / (dataset or largest_task_dataset(home)) / CALIBRATION
     figures = evaluate_on_dataset(home, test.root.name, model, "val", calibration=cal)
     return {"view": view, "training": label, "dataset": dataset, "train_s": summary["seconds"],
@@ -321,7 +328,7 @@ def main() -> None:
     print(table(result))
     for name, d in result["datasets"].items():
         floors = {"8 clicks": d["calibration_floor"]}
-        if "self_calibration" in d:
+        if "std" in d.get("self_calibration", {}):
             floors["self-calibrated"] = d["self_calibration"]["calibration_floor"]
         if "refined" in d:
             floors["refined"] = d["refined"]["calibration_floor"]

@@ -47,8 +47,10 @@ class Calibration:
     eye_to_hand: EyeToHandCalibration
     J: AffineMap  # eq. 12
     labelled: dict[str, list[str]]
-    #: After refinement on a detector's boxes (``perception.workflow.refine_calibration``):
-    #: the detectors, how many images they were run on and how many points were rejected.
+    #: After a refit on a detector's boxes (``perception.workflow.refine_calibration``): the
+    #: detectors, how many images they were run on, how many points were rejected, how each
+    #: refit agreed with the clicks, where each map comes from (``maps``) and the earlier
+    #: record (``previous``).
     refined_with: dict | None = None
 
     def to_json(self) -> dict:

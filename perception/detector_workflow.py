@@ -65,7 +65,8 @@ def ensure_synthetic(home: Path, cfg: SyntheticConfig, s_uncon, bottlenecks, pro
 
 
 def _digest(dataset: Dataset, view: str, split: str) -> str:
-    """SHA-256 of a split's COCO json: a run on relabelled data is another run, not a resume."""
+    """SHA-256 of a split's COCO json: a run on relabelled data is another run, and a run
+    directory that holds one on the old labels refuses it (``--fresh`` replaces it)."""
     path = dataset.root / "export" / view / "coco" / f"{split}.json"
     return hashlib.sha256(path.read_bytes()).hexdigest()
 

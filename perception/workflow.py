@@ -49,12 +49,16 @@ def calibrate_dataset(root: Path) -> dict:
 
 
 #: A refit is kept only if its RMS residual on a person's clicks is at most this many times
-#: the clicks' noise, as their own fit estimates it. An unbiased refit scores about 1; one
-#: from a detector that misplaces its boxes by more than about the clicks' noise is refused.
+#: the clicks' noise, as their own fit estimates it. An unbiased refit scores about 1 (at k = 8
+#: a perfect one is refused 1–2 % of the time); one from a detector that misplaces its boxes
+#: by more than about the clicks' noise is refused.
 AGREEMENT = 1.5
 #: Unknowns of each map for one output coordinate pair or box: ``cTr`` 2 × 3, a feature map
 #: 5 (``perception.calibration``), ``J`` 4 × 4.
 UNKNOWNS = {"cTr_px": 6, "features_px": 5, "J_px": 16}
+#: Fewest labelled coordinates beyond a map's unknowns that estimate the clicks' noise; with
+#: fewer (k = 4 for ``J``) a refit cannot be judged, and is refused.
+MIN_DOF = 6
 
 
 def refine_calibration(
@@ -74,11 +78,12 @@ def refine_calibration(
     eye-to-hand image; their box centres against the commanded placements refit ``cTr``,
     ``rTc`` and the feature maps (``perception.calibration.refine_eye_to_hand``); the
     attention detector's ROI boxes against the offsets refit ``J``. The k manual labels stay
-    the only human input and the judge: a refit that disagrees with them (``AGREEMENT``) is
-    not used, and the map it would have replaced stays. Writes ``out`` (default: the
-    dataset's ``calibration.json``, replaced). Returns Table I's STDs of the result, what was
-    rejected, and the agreement of each refit. ``progress(done, total)`` after each image a
-    detector has looked at.
+    the only human input and the judge (:func:`agreement`): a refit that disagrees with them,
+    or that they are too few to judge, is not used, and the map it would have replaced stays.
+    ``refined_with`` records each refit, where each map now comes from (``maps``: a model, or
+    ``clicks``) and the calibration's earlier record (``previous``). Writes ``out`` (default:
+    the dataset's ``calibration.json``, replaced). Returns Table I's STDs of the result and
+    ``refined_with``. ``progress(done, total)`` after each image a detector has looked at.
     """
     from perception.detector import Detector  # torch only for this step
 
@@ -100,11 +105,17 @@ def refine_calibration(
         boxes = np.array([f["roi"].box if "roi" in f else [np.nan] * 4 for f in rois])
         J, refined["rejected"]["roi"] = refine_eye_in_hand([s.offset for s in samples], boxes)
         refined["attention"] = str(attention_model)
-    refit = Calibration(eye_to_hand, J, cal.labelled, refined)
-    refined["agreement"] = agreement(refit, dataset, labels)
-    kept = refined["agreement"]
-    new = Calibration(eye_to_hand if kept["eye_to_hand"]["kept"] else cal.eye_to_hand,
-                      J if kept["J"]["kept"] else cal.J, cal.labelled, refined)  # fmt: skip
+    verdict = agreement(Calibration(eye_to_hand, J, cal.labelled), dataset, labels)
+    if attention_model is None:
+        del verdict["J"]  # nothing refitted
+    kept = {m: m in verdict and verdict[m]["kept"] for m in ("eye_to_hand", "J")}
+    before = (cal.refined_with or {}).get("maps", {})
+    maps = {m: before.get(m, "clicks") for m in kept}
+    maps |= {m: str(model) for m, model in (("eye_to_hand", global_model),
+                                            ("J", attention_model)) if kept[m]}  # fmt: skip
+    refined |= {"agreement": verdict, "maps": maps, "previous": cal.refined_with}
+    new = Calibration(eye_to_hand if kept["eye_to_hand"] else cal.eye_to_hand,
+                      J if kept["J"] else cal.J, cal.labelled, refined)  # fmt: skip
     out = Path(out) if out else dataset.root / CALIBRATION
     new.save(out)
     std = calibration_std(new, dataset, labels)
@@ -112,11 +123,11 @@ def refine_calibration(
 
 
 def agreement(refit: Calibration, dataset: Dataset, labels: LabelSet) -> dict:
-    """How a refit's maps agree with the person's clicks. For the eye-to-hand maps (the worse
-    of ``cTr`` and the features) and for ``J``: the refit's RMS residual on the clicks, the
+    """How a refit's maps agree with the person's clicks: for the eye-to-hand maps (``cTr``
+    and the features, each judged) and for ``J``, the refit's RMS residual on the clicks, the
     clicks' noise ``σ̂`` — their own fit's RMS residual ``r`` over ``n`` labelled coordinates
-    and ``p`` unknowns, ``σ̂ = r √(n / (n − p))`` — and whether the refit is kept (its
-    residual within ``AGREEMENT`` σ̂)."""
+    and ``p`` unknowns, ``σ̂ = r √(n / (n − p))`` — of the map that agrees least, and whether
+    the refit is kept: every map within ``AGREEMENT`` σ̂, and ``n − p ≥ MIN_DOF`` for each."""
     mine = calibration_std(refit, dataset, labels)["manual"]
     clicks = calibration_std(calibrate(dataset, labels), dataset, labels)["manual"]
     _, pixels = eye_to_hand_observations(dataset, labels)
@@ -128,14 +139,16 @@ def agreement(refit: Calibration, dataset: Dataset, labels: LabelSet) -> dict:
         "J_px": (4 * len(eye_in_hand_observations(dataset, labels)[0]), UNKNOWNS["J_px"]),
     }  # fmt: skip
 
-    def noise(key: str) -> float:
-        n, p = counts[key]
-        return clicks[key] * np.sqrt(n / (n - p)) if n > p else np.inf
-
     def judged(keys: tuple[str, ...]) -> dict:
-        worst = max(keys, key=lambda k: mine[k] / noise(k))
-        return {"refit_px": round(mine[worst], 3), "clicks_noise_px": round(float(noise(worst)), 3),
-                "kept": bool(mine[worst] <= AGREEMENT * noise(worst))}  # fmt: skip
+        if any(n - p < MIN_DOF for n, p in (counts[k] for k in keys)):
+            return {"refit_px": None, "clicks_noise_px": None, "kept": False,
+                    "why": f"too few clicks to judge a refit (fewer than {MIN_DOF} beyond "
+                           "the map's unknowns)"}  # fmt: skip
+        noise = {k: clicks[k] * np.sqrt(counts[k][0] / (counts[k][0] - counts[k][1]))
+                 for k in keys}  # fmt: skip
+        worst = max(keys, key=lambda k: mine[k] / noise[k])
+        return {"refit_px": round(mine[worst], 3), "clicks_noise_px": round(float(noise[worst]), 3),
+                "kept": all(mine[k] <= AGREEMENT * noise[k] for k in keys)}  # fmt: skip
 
     return {"eye_to_hand": judged(("cTr_px", "features_px")), "J": judged(("J_px",))}
 

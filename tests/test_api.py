@@ -128,7 +128,7 @@ def test_the_api_knows_every_residual_method_scene_and_rendered_set() -> None:
     assert set(ResidualMethod.__args__) == set(METHODS)
     assert set(BUILTIN_SCENES) == {p.stem for p in BUILTIN_DIR.glob("*.json")}
     assert rendered_set(9, 3, 0) == synthetic_name(SyntheticConfig(9, 3, seed=0))
-    for quick, budget in ((True, QUICK), (False, FULL)):  # as reproduce.detectors renders it
+    for quick, budget in ((True, QUICK), (False, FULL)):  # as pretrain_detectors renders it
         assert REPRODUCE_RENDERED[quick] == (budget.synthetic, min(4, budget.synthetic))
 
 

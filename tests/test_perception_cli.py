@@ -108,3 +108,13 @@ def test_a_refit_is_kept_only_where_it_agrees_with_the_clicks(home, monkeypatch,
     kept = Calibration.load(tmp_path / "off.json")
     np.testing.assert_array_equal(kept.eye_to_hand.cTr.matrix, first.eye_to_hand.cTr.matrix)
     np.testing.assert_array_equal(kept.J.matrix, first.J.matrix)
+    assert kept.refined_with["maps"] == {"eye_to_hand": "clicks", "J": "clicks"}
+    assert Calibration.load(tmp_path / "exact.json").refined_with["maps"] == {
+        "eye_to_hand": "g", "J": "a"}  # fmt: skip
+    # Four clicks per camera cannot tell a good refit from a bad one: none is used.
+    workflow.label_simulated(root, k=4)
+    workflow.calibrate_dataset(root)
+    monkeypatch.setattr(workflow, "_best_boxes", detector_off_by(0.0))
+    few = workflow.refine_calibration(root, "g", "a", out=tmp_path / "few.json")
+    for verdict in few["refined_with"]["agreement"].values():
+        assert not verdict["kept"] and "too few clicks" in verdict["why"]
