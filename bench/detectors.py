@@ -158,10 +158,7 @@ def task_dataset(home: Path, task: TaskKind, m: int, n: int, labels: str) -> tup
     if labels == "self-calibrated":
         t0 = time.perf_counter()
         selfcal = refit(home, name, {v: f"pretrained-{v}" for v in DETECTORS})
-        figures["self_calibration"] = {"seconds": time.perf_counter() - t0} | (
-            selfcal if "skipped" in selfcal else
-            {"std": selfcal["std"], "agreement": selfcal["refined_with"]["agreement"],
-             "rejected": selfcal["refined_with"]["rejected"]})  # fmt: skip
+        figures["self_calibration"] = selfcal | {"seconds": time.perf_counter() - t0}
     mode.write_text(labels)
     if labels == "truth":  # the ceiling: what the detector learns from exact boxes
         export_all(dataset, truth_labels(dataset), 0.2, 0)
