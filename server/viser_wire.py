@@ -21,9 +21,12 @@ def decode(raw: bytes) -> list[dict]:
     return msgspec.msgpack.decode(inner)["messages"]
 
 
-async def receive(url: str, seconds: float, on_message: Callable[[float, dict], None]) -> None:
+async def receive(
+    url: str, seconds: float, on_message: Callable[[float, dict], bool | None]
+) -> None:
     """Connect to ``url`` (``ws://…``) as viser's client and call ``on_message(arrival time,
-    message)`` for every message received in ``seconds`` of wall time."""
+    message)`` for every message received in ``seconds`` of wall time, or until it returns
+    True (the caller has what it waited for)."""
     protocol = f"viser-v{viser.__version__}"
     async with websockets.connect(url, subprotocols=[protocol], max_size=None) as ws:
         end = time.monotonic() + seconds
@@ -34,4 +37,5 @@ async def receive(url: str, seconds: float, on_message: Callable[[float, dict], 
                 return
             now = time.monotonic()
             for m in decode(raw):
-                on_message(now, m)
+                if on_message(now, m):
+                    return

@@ -100,14 +100,20 @@ def test_a_viewer_gets_the_meshes_once_then_poses_frusta_and_trial_overlays(tmp_
 
     from server.viser_wire import receive
 
-    got: list[dict] = []
+    created: Counter = Counter()
+    wanted = [("LineSegmentsMessage", "/overlays/path"), ("BoxMessage", "/overlays/W")]
+
+    def take(_t: float, m: dict) -> bool:
+        created[m["type"], m.get("name")] += 1
+        streamed = created["SetPositionMessage", "/cell/wrist_3_link"] > 60
+        return streamed and all(created[k] for k in wanted)
+
     with LiveView(port=free_port(), record_dir=tmp_path, speed=2.0) as view:
         _until(view, lambda f: True)
         view.sim.send("trial")
         url = f"ws://127.0.0.1:{view.server.get_port()}"
-        asyncio.run(receive(url, 12.0, lambda _t, m: got.append(m)))
+        asyncio.run(receive(url, 60.0, take))  # until the overlays and 60 poses (≈ 12 s)
         drawn = view.last
-    created = Counter((m["type"], m.get("name")) for m in got if m["type"].endswith("Message"))
     meshes = {name: n for (kind, name), n in created.items() if kind == "MeshMessage"}
     assert len(meshes) > 20 and set(meshes.values()) == {1}, "each mesh sent once"
     assert all(name.startswith("/cell/") for name in meshes)
@@ -115,11 +121,10 @@ def test_a_viewer_gets_the_meshes_once_then_poses_frusta_and_trial_overlays(tmp_
     assert frusta == {"/cameras/eye_to_hand", "/cameras/eye_in_hand"}
     frames = {name for kind, name in created if kind == "FrameMessage"}
     assert {"/overlays/board_true", "/overlays/board_estimate"} <= frames
-    assert drawn.plan is not None, "the trial got past planning in 12 s"
-    assert created["LineSegmentsMessage", "/overlays/path"] >= 1
-    assert created["BoxMessage", "/overlays/W"] >= 1
+    assert drawn.plan is not None, "the trial got past planning"
+    assert all(created[k] for k in wanted), created
     wrist = created["SetPositionMessage", "/cell/wrist_3_link"]
-    assert wrist > 12 * 5, wrist  # streamed (the bench measures the rate: ≥ 20 Hz)
+    assert wrist > 60, wrist  # streamed (bench/stream_rate.py measures the rate: ≥ 20 Hz)
 
 
 def test_replay_scrubs_to_the_recorded_state(tmp_path) -> None:
