@@ -117,7 +117,11 @@ class PhysicsConfig:
     clearance before it touches the bore. Collision geometry: the bore and the gear's hub are
     rings of boxes, never one mesh (MuJoCo collides a mesh as its convex hull, which would close
     the hole).
-    ``iterations`` / ``ls_iterations``: the solver's budget per step.
+    ``iterations`` / ``ls_iterations``: the solver's budget per step. The line search needs a
+    large budget when a gear lands on its seat or its bore meets the shaft: dozens of stiff
+    contacts start at once. With 20 (MuJoCo's default is 50) the search stopped short, the
+    step's forces jumped to kN and the gear flew out of the fingers in 5 of 40 semi-structured
+    trials; with 100, in none of the same 40 (50 was not tried).
     ``table_solref`` / ``table_solimp``: the table is the compliant element under a free board
     (it sinks about 1 µm); with the fit's stiff contact on both sides of a free 2 kg board the
     stack rang and blew up at seating in 4 of 10 probes.
@@ -134,7 +138,7 @@ class PhysicsConfig:
     table_solimp: tuple[float, float, float] = (0.95, 0.99, 0.0001)
     impratio: float = 10.0
     iterations: int = 50
-    ls_iterations: int = 20
+    ls_iterations: int = 100
     noslip_iterations: int = 5
 
     def __post_init__(self) -> None:
