@@ -7,9 +7,12 @@ without cameras and with the eye-in-hand camera rendered at every policy step; e
 reported on its own too, since contact inside the bore is the dearest part. The camera renders
 at 128 × 128 (the issue's goal) and at 256 × 256 (the size the policy's crops are cut from).
 The machine is noisy: each row is the median of ``--repeats`` runs, all of which are printed.
+``--ls-iterations 20,100`` compares line-search budgets (``PhysicsConfig.ls_iterations``) side by
+side: each repeat runs every budget in turn.
 
     python bench/sim_throughput.py [--task peg|gear] [--episodes 5] [--repeats 3]
-                                   [--eye-in-hand-px 128,256] [--json OUT]
+                                   [--eye-in-hand-px 128,256] [--ls-iterations N,...]
+                                   [--json OUT]
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ import numpy as np
 
 from workcell.controller import Setpoint
 from workcell.probes import B_CONTACT, K_STIFF, object_above
-from workcell.scene import EYE_IN_HAND, BoardMode, SceneConfig
+from workcell.scene import EYE_IN_HAND, BoardMode, PhysicsConfig, SceneConfig
 from workcell.spatial import Pose
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig
@@ -69,8 +72,9 @@ class Meter:
         self.steps[phase] = self.steps.get(phase, 0) + 1
 
 
-def run(task: TaskKind, episodes: int, camera_px: int | None) -> dict:
-    cfg = WorkcellConfig(scene=SceneConfig(task=task, board_mode=BoardMode.FIXTURED))
+def run(task: TaskKind, episodes: int, camera_px: int | None, physics: PhysicsConfig) -> dict:
+    scene = SceneConfig(task=task, board_mode=BoardMode.FIXTURED, physics=physics)
+    cfg = WorkcellConfig(scene=scene)
     meter, successes = Meter(), 0
     with Workcell(cfg) as w:
         for e in range(episodes):
@@ -96,6 +100,7 @@ def run(task: TaskKind, episodes: int, camera_px: int | None) -> dict:
         "rtf_contact_rich": meter.sim["contact_rich"] / meter.wall["contact_rich"],
         "seated": f"{successes}/{episodes}",
         "physics_hz": 1.0 / cfg.scene.physics.timestep,
+        "ls_iterations": physics.ls_iterations,
         "sim_seconds": sim,
     }
 
@@ -106,32 +111,40 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=3, help="report the median run of each row")
     ap.add_argument("--eye-in-hand-px", default="128,256", help="camera sizes, comma-separated")
+    ap.add_argument(
+        "--ls-iterations", default=str(PhysicsConfig().ls_iterations),
+        help="line-search budgets to compare, comma-separated",
+    )  # fmt: skip
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     sizes = [None, *(int(px) for px in args.eye_in_hand_px.split(","))]
     tasks = list(TaskKind) if args.task == "all" else [TaskKind(args.task)]
+    budgets = [PhysicsConfig(ls_iterations=int(n)) for n in args.ls_iterations.split(",")]
     rows = []
     for t in tasks:
         for px in sizes:
-            runs = sorted(
-                (run(t, args.episodes, px) for _ in range(args.repeats)),
-                key=lambda r: r["real_time_factor"],
-            )
-            rows.append(
-                runs[len(runs) // 2] | {"rtf_all_runs": [r["real_time_factor"] for r in runs]}
-            )
+            runs: list[list[dict]] = [[] for _ in budgets]
+            for _ in range(args.repeats):  # every budget in turn: side by side on a noisy host
+                for arm, physics in zip(runs, budgets, strict=True):
+                    arm.append(run(t, args.episodes, px, physics))
+            for arm in runs:
+                arm.sort(key=lambda r: r["real_time_factor"])
+                rtfs = [r["real_time_factor"] for r in arm]
+                rows.append(arm[len(arm) // 2] | {"rtf_all_runs": rtfs})
     meta = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "mujoco": version("mujoco"),
         "date": time.strftime("%Y-%m-%d"),
     }
     print(
-        f"{'task':5} {'camera':40} {'physics/s':>10} {'ctrl/s':>8} {'policy/s':>9} {'RTF':>6}"
+        f"{'task':5} {'camera':40} {'ls':>4} {'physics/s':>10} {'ctrl/s':>8} {'policy/s':>9}"
+        f" {'RTF':>6}"
         f" {'free':>6} {'contact':>7} seated"
     )
     for r in rows:
         print(
-            f"{r['task']:5} {r['camera']:40} {r['physics_steps_per_s']:10.0f} "
+            f"{r['task']:5} {r['camera']:40} {r['ls_iterations']:4d} "
+            f"{r['physics_steps_per_s']:10.0f} "
             f"{r['controller_steps_per_s']:8.0f} "
             f"{r['policy_steps_per_s']:9.1f} {r['real_time_factor']:6.1f}"
             f" {r['rtf_contact_free']:6.1f} {r['rtf_contact_rich']:7.1f} {r['seated']}"
