@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -156,10 +157,20 @@ def _classroom(method: str, error_mm: float, trial: int = 1) -> dict:
     return evaluate(cfg)["trials"][trial]
 
 
-def test_baseline_1_open_loop_seats_a_right_pose_and_jams_on_a_wrong_one() -> None:
-    assert _classroom("b1", 0.0, trial=0)["success"]
-    wrong = _classroom("b1", 3.0, trial=0)
-    assert not wrong["success"] and wrong["outcome"] in {"timeout", "excessive_force"}
+def test_baseline_1_open_loop_reaches_the_seat_on_a_right_pose_and_jams_on_a_wrong_one() -> None:
+    """Tracked stiffly, the peg bangs into the bottom of the hole and rings there (−5 … 50 N
+    at 120 Hz): whether the 5 Hz reading at the end of n4 catches a trough (c4, success) or a
+    peak (excessive force) is the phase of that ringing. What an open loop decides is whether
+    the peg gets down to the seat at all."""
+    cfg = EvalConfig(task="peg", method="b1", trials=1, seed=3, cell="classroom")
+    spec = load_builtin(TaskKind.PEG)
+    with _cell(cfg) as cell:
+        right = run_trial(cell, spec, cfg, 0)
+        assert ground_truth_seated(cell), right
+        assert right.outcome in {"success", "excessive_force"}, right
+        wrong = run_trial(cell, spec, dataclasses.replace(cfg, error_mm=3.0), 0)
+        assert not ground_truth_seated(cell), wrong
+        assert not wrong.success and wrong.outcome in {"timeout", "excessive_force"}, wrong
 
 
 def test_baseline_2_spiral_finds_a_hole_the_base_policy_misses() -> None:
