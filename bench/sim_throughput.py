@@ -124,8 +124,9 @@ def main() -> None:
     for t in tasks:
         for px in sizes:
             runs: list[list[dict]] = [[] for _ in budgets]
-            for _ in range(args.repeats):  # every budget in turn: side by side on a noisy host
-                for arm, physics in zip(runs, budgets, strict=True):
+            for k in range(args.repeats):  # every budget in turn, the order alternating
+                arms = list(zip(runs, budgets, strict=True))
+                for arm, physics in arms[:: -1 if k % 2 else 1]:
                     arm.append(run(t, args.episodes, px, physics))
             for arm in runs:
                 arm.sort(key=lambda r: r["real_time_factor"])

@@ -150,7 +150,7 @@ def test_ground_truth_needs_the_object_on_the_fit_axis(setup) -> None:
 
 def _classroom(method: str, error_mm: float, trial: int = 1) -> dict:
     """Trial ``trial`` (seed 3: error direction and placement fixed) in the classroom."""
-    from policy.evaluation import EvalConfig, evaluate
+    from policy.evaluation import evaluate
 
     cfg = EvalConfig(task="peg", method=method, error_mm=error_mm, trials=trial + 1, seed=3,
                      cell="classroom")  # fmt: skip
