@@ -8,7 +8,7 @@ reported on its own too, since contact inside the bore is the dearest part. The 
 at 128 × 128 (the issue's goal) and at 256 × 256 (the size the policy's crops are cut from).
 The machine is noisy: each row is the median of ``--repeats`` runs, all of which are printed.
 ``--ls-iterations 20,100`` compares line-search budgets (``PhysicsConfig.ls_iterations``) side by
-side: each repeat runs every budget in turn.
+side: each repeat runs every budget in turn, in alternating order.
 
     python bench/sim_throughput.py [--task peg|gear] [--episodes 5] [--repeats 3]
                                    [--eye-in-hand-px 128,256] [--ls-iterations N,...]
