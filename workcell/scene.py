@@ -120,8 +120,9 @@ class PhysicsConfig:
     ``iterations`` / ``ls_iterations``: the solver's budget per step. The line search needs a
     large budget when a gear lands on its seat or its bore meets the shaft: dozens of stiff
     contacts start at once. With 20 (MuJoCo's default is 50) the search stopped short, the
-    step's forces jumped to kN and the gear flew out of the fingers in 5 of 40 semi-structured
-    trials; with 100, in none of the same 40 (50 was not tried).
+    step's forces jumped to kN and the gear was thrown in the hand in 8 of 40 semi-structured
+    trials (5 failed); with 100, in none of the same 40 (``bench/solver_options.py``; 50 was
+    not tried).
     ``table_solref`` / ``table_solimp``: the table is the compliant element under a free board
     (it sinks about 1 µm); with the fit's stiff contact on both sides of a free 2 kg board the
     stack rang and blew up at seating in 4 of 10 probes.
