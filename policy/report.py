@@ -115,11 +115,14 @@ def write_report(out: Path, task, budget, stages, curves: list[dict], paper: dic
     if "global" in r["refine"]:
         detectors["global, refined calibration (in-sample)"] = r["refine"]["global"]
     wall = " · ".join(f"{k} {v:.0f} s" for k, v in stages.wall.items())
+    deploy = sum(v for k, v in stages.wall.items() if k != "evaluate")
     lines = [
         f"# Reproduction report: {task}",
         "",
         f"Budget: `{json.dumps(asdict(budget))}`. Wall-clock per stage: {wall} "
-        f"(total {sum(stages.wall.values()):.0f} s). {_collection(r['collect'])}",
+        f"(total {sum(stages.wall.values()):.0f} s). From an empty workspace to a deployed "
+        f"policy (every stage before evaluate): {deploy:.0f} s ({deploy / 60:.1f} min). "
+        f"{_collection(r['collect'])}",
         "",
         "## Table I — calibration from k manual labels (simulated annotator, 2 px clicks)",
         "",
@@ -142,6 +145,7 @@ def write_report(out: Path, task, budget, stages, curves: list[dict], paper: dic
     ]
     path = out / "report.md"
     path.write_text("\n".join(lines))
-    results = {"budget": asdict(budget), "wall_s": stages.wall, "results": r}
+    results = {"budget": asdict(budget), "wall_s": stages.wall, "deploy_s": round(deploy, 1),
+               "results": r}  # fmt: skip
     (out / "results.json").write_text(json.dumps(results, indent=2, default=str) + "\n")
     return path

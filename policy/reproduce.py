@@ -63,7 +63,13 @@ class Budget:
 
 
 QUICK = Budget(6, 3, 4, 24, 1, 1, 2, 12, 3, 8, 1, workers=1)
+#: Sized to deploy a policy within an hour on a 2-core CPU: the small detector stack of
+#: ``bench/detectors.py --small`` (240 rendered samples, 10 + 30 epochs), an embodied 12 × 3
+#: dataset, and 150 residual episodes (Fig. 7's seeds passed 10 mm of E_r by episode 136).
+HOUR = Budget(12, 3, 8, 240, 10, 30, 150, 120, 200, 600, 100)
 FULL = Budget(24, 16, 8, 2000, 20, 60, 300, 120, 200, 600, 100)
+BUDGETS = {"quick": QUICK, "hour": HOUR, "full": FULL}
+#: The methods reproduce can evaluate: those that need no residual other than its own.
 METHODS = ("base", "b1", "b2", "ours")
 
 #: The paper's figures, for the report (Tables I–III of the paper; Table I in its units).
@@ -173,14 +179,16 @@ def residual(home: Path, task: TaskKind, b: Budget) -> dict:
     return train(cfg, home / "policies" / f"repro-{task}-ours")
 
 
-def evaluate_methods(home: Path, task: TaskKind, dataset: str, b: Budget) -> dict:
-    """Table III: every method on the same trials, the board pose from the global detector."""
+def evaluate_methods(
+    home: Path, task: TaskKind, dataset: str, b: Budget, methods: tuple[str, ...]
+) -> dict:
+    """Table III: ``methods`` on the same trials, the board pose from the global detector."""
     models = home / "models"
     common = dict(task=task, pose_source="detector", trials=b.trials, seed=11, scene=SCENE,
                   detector=str(models / f"{dataset}-global"),
                   calibration=str(home / "datasets" / dataset / CALIBRATION))  # fmt: skip
     out = {}
-    for method in METHODS:
+    for method in methods:
         extra = {}
         if method == "ours":
             extra = {"model": str(home / "policies" / f"repro-{task}-ours"),
@@ -190,10 +198,18 @@ def evaluate_methods(home: Path, task: TaskKind, dataset: str, b: Budget) -> dic
 
 
 def reproduce(
-    task: TaskKind, home: Path, budget: Budget, progress: Callable[[dict], None] | None = None
+    task: TaskKind,
+    home: Path,
+    budget: Budget,
+    progress: Callable[[dict], None] | None = None,
+    methods: tuple[str, ...] = METHODS,
 ) -> Path:
-    """Run every stage in ``home``; return the report's path."""
+    """Run every stage in ``home``, evaluating ``methods`` (a subset of :data:`METHODS`, in
+    their order); return the report's path."""
     task, home = TaskKind(task), Path(home)
+    if not methods or set(methods) - set(METHODS):
+        raise ConfigError(f"methods must be some of {', '.join(METHODS)}, not {methods}")
+    methods = tuple(m for m in METHODS if m in methods)
     stages = Stages(progress, total=10)
     stages.run("collect", lambda: collect(home, task, budget))
     dataset = Dataset.load(home / "datasets" / f"repro-{task}")
@@ -206,7 +222,7 @@ def reproduce(
     stages.run("detectors", lambda: detectors(home, task, name, budget))
     stages.run("refine", lambda: refine(home, name))
     stages.run("residual", lambda: residual(home, task, budget))
-    stages.run("evaluate", lambda: evaluate_methods(home, task, name, budget))
+    stages.run("evaluate", lambda: evaluate_methods(home, task, name, budget, methods))
     from policy.report import write_report  # matplotlib only when the report is written
 
     curves = _episodes(home / "policies" / f"repro-{task}-ours" / "episodes.csv")

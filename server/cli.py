@@ -224,7 +224,7 @@ def _detector_step(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from policy.reproduce import FULL, QUICK, reproduce
+    from policy.reproduce import BUDGETS, reproduce
 
     def report(row: dict) -> None:
         if args.progress == "json":
@@ -232,7 +232,9 @@ def _reproduce(args: argparse.Namespace) -> int:
         else:
             print(f"stage {row['stage']}: {row['wall_s']:.0f} s", file=sys.stderr, flush=True)
 
-    path = reproduce(args.task, args.home, QUICK if args.quick else FULL, report)
+    budget = BUDGETS["quick" if args.quick else args.budget]
+    methods = tuple(args.methods.split(","))
+    path = reproduce(args.task, args.home, budget, report, methods)
     print(json.dumps({"report": str(path)}) if args.json else path)
     return 0
 
@@ -485,7 +487,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("reproduce", help="the whole pipeline from nothing, and its report")
     s.add_argument("--task", choices=tasks, required=True)
-    s.add_argument("--quick", action="store_true", help="tiny budget: plumbing, not quality")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--quick", action="store_true", help="tiny budget: plumbing, not quality "
+                   "(the same as --budget quick)")  # fmt: skip
+    g.add_argument("--budget", choices=["quick", "hour", "full"], default="full",
+                   help="hour: sized to deploy a policy within an hour on a 2-core CPU; "
+                        "full: the paper's scale")  # fmt: skip
+    s.add_argument(
+        "--methods",
+        default="base,b1,b2,ours",
+        help="comma-separated methods to evaluate (of base, b1, b2, ours)",
+    )
     s.add_argument("--progress", choices=["bar", "json"], default="bar")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_reproduce)

@@ -111,9 +111,9 @@ def _collect(request, home: Path, _job_dir: Path) -> Command:
     return argv, writes
 
 
-#: What ``policy.reproduce`` pre-trains on, by ``quick``: its budgets' rendered-set sizes
-#: (samples, boards; a test keeps them in step).
-REPRODUCE_RENDERED = {True: (24, 4), False: (2000, 4)}
+#: What ``policy.reproduce`` pre-trains on, by budget: its rendered-set sizes (samples,
+#: boards; a test keeps them in step).
+REPRODUCE_RENDERED = {"quick": (24, 4), "hour": (240, 4), "full": (2000, 4)}
 
 
 def _reproduce(request, home: Path, _job_dir: Path) -> Command:
@@ -125,7 +125,7 @@ def _reproduce(request, home: Path, _job_dir: Path) -> Command:
     models = [f"repro-pretrained-{v}" for v in views] + [f"{dataset}-{v}" for v in views]
     writes = {home / "models" / m for m in models} | {
         home / "datasets" / dataset,
-        home / "datasets" / rendered_set(*REPRODUCE_RENDERED[request.quick], seed=0),
+        home / "datasets" / rendered_set(*REPRODUCE_RENDERED[request.budget], seed=0),
         home / "policies" / f"repro-{request.task}-ours",
         home / "reports" / f"reproduce-{request.task}",
     }

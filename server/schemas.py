@@ -74,11 +74,14 @@ class CollectJob(_Strict):
 
 class ReproduceJob(_Strict):
     """``cm4rasse reproduce``: the whole pipeline for TASK in the workspace (its ``repro-``
-    dataset, detectors, residual run and report); ``quick``: plumbing, not quality."""
+    dataset, detectors, residual run and report); budget ``quick``: plumbing, not quality;
+    ``hour``: a deployed policy within an hour; ``full``: the paper's scale."""
 
     kind: Literal["reproduce"]
     task: Task
-    quick: bool = False
+    budget: Literal["quick", "hour", "full"] = "full"
+    methods: str = Field("base,b1,b2,ours", pattern=r"^(base|b1|b2|ours)(,(base|b1|b2|ours))*$",
+                         description="comma-separated methods to evaluate")  # fmt: skip
 
 
 class TeachJob(_Strict):

@@ -107,7 +107,7 @@ MINIMAL = {
         "no_record": True,
         "spec": "taught",
     },  # fmt: skip
-    "reproduce": {"task": "gear", "quick": True},
+    "reproduce": {"task": "gear", "budget": "quick"},
     "teach": {"task": "gear"},
     "train_policy": {"task": "peg", "method": "b4", "fresh": True},
     "label_simulated": {"dataset": "d", "k": 4},
@@ -122,14 +122,15 @@ MINIMAL = {
 def test_the_api_knows_every_residual_method_scene_and_rendered_set() -> None:
     from perception.detector_workflow import synthetic_name
     from perception.synthetic import SyntheticConfig
-    from policy.reproduce import FULL, QUICK
+    from policy.reproduce import BUDGETS
     from policy.scene_file import BUILTIN_DIR
 
     assert set(ResidualMethod.__args__) == set(METHODS)
     assert set(BUILTIN_SCENES) == {p.stem for p in BUILTIN_DIR.glob("*.json")}
     assert rendered_set(9, 3, 0) == synthetic_name(SyntheticConfig(9, 3, seed=0))
-    for quick, budget in ((True, QUICK), (False, FULL)):  # as pretrain_detectors renders it
-        assert REPRODUCE_RENDERED[quick] == (budget.synthetic, min(4, budget.synthetic))
+    assert set(REPRODUCE_RENDERED) == set(BUDGETS)
+    for name, budget in BUDGETS.items():  # as pretrain_detectors renders it
+        assert REPRODUCE_RENDERED[name] == (budget.synthetic, min(4, budget.synthetic))
 
 
 @pytest.mark.parametrize("kind", sorted(COMMANDS))
@@ -194,7 +195,7 @@ def idle(tmp_path):
          {"kind": "collect", "task": "peg", "points": 3, "poses": 2, "seed": 1}, False),
         ({"kind": "reproduce", "task": "peg"}, {"kind": "reproduce", "task": "gear"},
          True),  # the pre-trained detectors are shared
-        ({"kind": "reproduce", "task": "peg", "quick": True},
+        ({"kind": "reproduce", "task": "peg", "budget": "quick"},
          {"kind": "pretrain_detector", "view": "global", "samples": 24, "boards": 4}, True),
         ({"kind": "reproduce", "task": "peg"},
          {"kind": "train_policy", "task": "peg", "name": "repro-peg-ours"}, True),
@@ -250,7 +251,7 @@ def test_jobs_that_write_the_same_output_are_refused(idle, first, second, refuse
         ({"kind": "collect", "task": "peg", "points": 3, "poses": 2, "dataset": "../x"}, "dataset"),
         ({"kind": "collect", "task": "peg", "points": 3, "poses": 2, "scene": ".."}, "scene"),
         ({"kind": "reproduce", "task": "screw"}, "task"),
-        ({"kind": "reproduce", "task": "peg", "quick": "maybe"}, "quick"),
+        ({"kind": "reproduce", "task": "peg", "budget": "maybe"}, "budget"),
     ],
 )
 def test_bad_job_requests_are_refused(api, tmp_path, body, says) -> None:

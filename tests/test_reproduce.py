@@ -29,6 +29,8 @@ def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, cap
         assert f"## {heading}" in text
     results = json.loads((out / "results.json").read_text())
     assert list(results["wall_s"]) == STAGES
+    assert results["deploy_s"] == pytest.approx(sum(list(results["wall_s"].values())[:-1]), abs=0.2)
+    assert "to a deployed policy (every stage before evaluate)" in text
     assert set(results["results"]["evaluate"]) == {"base", "b1", "b2", "ours"}
     assert (out / "fig7.png").stat().st_size > 1000
     assert (tmp_path / "policies" / "repro-peg-ours" / "model.zip").is_file()
@@ -46,3 +48,12 @@ def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, cap
         else:
             assert refit["refined_with"]["images"] == 18
             assert f"on the {whose} detectors' boxes over every image; kept where" in text
+
+
+def test_reproduce_refuses_an_unknown_method_before_any_stage(tmp_path) -> None:
+    from policy.reproduce import QUICK, reproduce
+    from workcell.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="methods must be some of base, b1, b2, ours"):
+        reproduce("peg", tmp_path, QUICK, methods=("ours", "b4"))
+    assert not any(tmp_path.iterdir())
