@@ -68,6 +68,15 @@ def table3(summaries: dict, paper: dict) -> list[str]:
     return out
 
 
+def _deploy(collect: dict, seconds: float) -> str:
+    """The time to a deployed policy (every stage before evaluate), said to be from an empty
+    workspace only when the dataset was collected by this run."""
+    start = ("In this workspace, its dataset reused" if collect.get("reused")
+             else "From an empty workspace")  # fmt: skip
+    return (f"{start}, to a deployed policy (every stage before evaluate): {seconds:.0f} s "
+            f"({seconds / 60:.1f} min).")  # fmt: skip
+
+
 def _collection(collect: dict) -> str:
     """How the dataset was made, in words (a reused dataset may predate embodied collection)."""
     reused = " (a dataset already in the workspace, reused)" if collect.get("reused") else ""
@@ -120,8 +129,7 @@ def write_report(out: Path, task, budget, stages, curves: list[dict], paper: dic
         f"# Reproduction report: {task}",
         "",
         f"Budget: `{json.dumps(asdict(budget))}`. Wall-clock per stage: {wall} "
-        f"(total {sum(stages.wall.values()):.0f} s). From an empty workspace to a deployed "
-        f"policy (every stage before evaluate): {deploy:.0f} s ({deploy / 60:.1f} min). "
+        f"(total {sum(stages.wall.values()):.0f} s). {_deploy(r['collect'], deploy)} "
         f"{_collection(r['collect'])}",
         "",
         "## Table I — calibration from k manual labels (simulated annotator, 2 px clicks)",

@@ -8,10 +8,11 @@ on the rendered set → self-calibrate (the calibration refitted on the pre-trai
 boxes over every image, where they agree with the clicks) → auto-label and export →
 detectors (fine-tune on the auto-labels, COCO evaluation: Table II) → refine (the calibration
 refitted on the fine-tuned detectors' boxes) → residual (SAC with the curriculum: Fig. 7) →
-evaluate every method with the
-detector's pose in the semi-structured cell (Table III). The report (Markdown + PNG) sets each
-figure next to the paper's. ``QUICK`` is the same code path on a tiny budget (plumbing, not
-quality); ``FULL`` is the budget whose figures mean something.
+evaluate the chosen methods with the detector's pose in the semi-structured cell (Table III).
+The report (Markdown + PNG) sets each figure next to the paper's. ``QUICK`` is the same code
+path on a tiny budget (plumbing, not quality); ``HOUR`` is sized to deploy a policy within an
+hour on a 2-core CPU; ``FULL`` is the paper's scale. Every artefact is named after its budget
+(:class:`Names`), so the budgets' runs sit side by side in one workspace.
 """
 
 from __future__ import annotations
@@ -56,19 +57,22 @@ class Budget:
     learning_starts: int
     trials: int  # per method
     workers: int = 2
+    name: str = "custom"  # names the run's artefacts (:class:`Names`)
 
     def __post_init__(self) -> None:
-        if min(asdict(self).values()) < 1 or self.placements * self.offsets < 2 * self.k:
+        counts = [v for k, v in asdict(self).items() if k != "name"]
+        if min(counts) < 1 or self.placements * self.offsets < 2 * self.k:
             raise ConfigError("budget values must be ≥ 1 and the dataset hold ≥ 2k images")
 
 
-QUICK = Budget(6, 3, 4, 24, 1, 1, 2, 12, 3, 8, 1, workers=1)
+QUICK = Budget(6, 3, 4, 24, 1, 1, 2, 12, 3, 8, 1, workers=1, name="quick")
 #: Sized to deploy a policy within an hour on a 2-core CPU: the small detector stack of
 #: ``bench/detectors.py --small`` (240 rendered samples, 10 + 30 epochs), an embodied 12 × 3
-#: dataset, and 150 residual episodes (Fig. 7's seeds passed 10 mm of E_r by episode 136).
-HOUR = Budget(12, 3, 8, 240, 10, 30, 150, 120, 200, 600, 100)
-FULL = Budget(24, 16, 8, 2000, 20, 60, 300, 120, 200, 600, 100)
-BUDGETS = {"quick": QUICK, "hour": HOUR, "full": FULL}
+#: dataset, and 150 residual episodes (on Fig. 7's peg curves both seeds pass 10 mm of E_r
+#: before episode 140).
+HOUR = Budget(12, 3, 8, 240, 10, 30, 150, 120, 200, 600, 100, name="hour")
+FULL = Budget(24, 16, 8, 2000, 20, 60, 300, 120, 200, 600, 100, name="full")
+BUDGETS = {b.name: b for b in (QUICK, HOUR, FULL)}
 #: The methods reproduce can evaluate: those that need no residual other than its own.
 METHODS = ("base", "b1", "b2", "ours")
 
@@ -107,45 +111,69 @@ class Stages:
         return self.results[name]
 
 
+@dataclass(frozen=True)
+class Names:
+    """What a reproduction of ``task`` on budget ``budget`` calls its artefacts in the
+    workspace (``server.jobs`` lists the same paths; a test keeps them in step)."""
+
+    task: str
+    budget: str
+
+    @property
+    def dataset(self) -> str:
+        return f"repro-{self.budget}-{self.task}"
+
+    def pretrained(self, view: str) -> str:
+        """Shared by the tasks: the rendered set holds both tasks' boards."""
+        return f"repro-{self.budget}-pretrained-{view}"
+
+    def detector(self, view: str) -> str:
+        return f"{self.dataset}-{view}"
+
+    @property
+    def policy(self) -> str:
+        return f"{self.dataset}-ours"
+
+    @property
+    def report(self) -> str:
+        return f"reproduce-{self.task}-{self.budget}"
+
+
 def _s_uncon(task: TaskKind) -> tuple:
     s = load_builtin(task).s_uncon
     return ((s.x.lo, s.x.hi), (s.y.lo, s.y.hi), (s.rz.lo, s.rz.hi))
 
 
-def collect(home: Path, task: TaskKind, b: Budget) -> dict:
+def collect(home: Path, task: TaskKind, b: Budget, n: Names) -> dict:
     """Eq. 9's dataset by the robot's own pick-and-place, varied as the semi-structured cell
     is; its figures (seconds per sample, placement error). A dataset already there is kept."""
-    name = f"repro-{task}"
-    if (home / "datasets" / name / "dataset.json").exists():
-        method = Dataset.load(home / "datasets" / name).collection.get("method", "unknown")
-        return {"written": str(home / "datasets" / name), "reused": True, "method": method}
+    root = home / "datasets" / n.dataset
+    if (root / "dataset.json").exists():
+        method = Dataset.load(root).collection.get("method", "unknown")
+        return {"written": str(root), "reused": True, "method": method}
     cfg = CollectionConfig(b.placements, b.offsets, seed=0, variation=load_scene(SCENE).variation)
-    return {**run_collection(home, task, cfg, name), "method": "embodied"}
+    return {**run_collection(home, task, cfg, n.dataset), "method": "embodied"}
 
 
-def pretrained(view: str) -> str:
-    return f"repro-pretrained-{view}"
-
-
-def pretrain_detectors(home: Path, task: TaskKind, b: Budget) -> dict:
+def pretrain_detectors(home: Path, task: TaskKind, b: Budget, n: Names) -> dict:
     """Both detectors pre-trained on the rendered set; their training summaries."""
     s_uncon = _s_uncon(task)
     bottlenecks = {t: load_builtin(t).key_poses["bottleneck"] for t in TaskKind}
     synthetic = SyntheticConfig(samples=b.synthetic, boards=min(4, b.synthetic))
     return {view: pretrain(home, view, synthetic, DetectorTraining(epochs=b.pre_epochs),
-                           s_uncon, bottlenecks, name=pretrained(view))
+                           s_uncon, bottlenecks, name=n.pretrained(view))
             for view in VIEWS}  # fmt: skip
 
 
-def detectors(home: Path, task: TaskKind, dataset: str, b: Budget) -> dict:
+def detectors(home: Path, task: TaskKind, b: Budget, n: Names) -> dict:
     """Both pre-trained detectors fine-tuned on the auto-labels and evaluated on the held-out
     split (Table II)."""
     rows = {}
     for view in VIEWS:
-        name = f"{dataset}-{view}"
-        train_on_dataset(home, dataset, view, DetectorTraining(epochs=b.fine_epochs),
-                         _s_uncon(task), init=pretrained(view), name=name)  # fmt: skip
-        rows[view] = evaluate_on_dataset(home, dataset, name)
+        training = DetectorTraining(epochs=b.fine_epochs)
+        train_on_dataset(home, n.dataset, view, training, _s_uncon(task),
+                         init=n.pretrained(view), name=n.detector(view))  # fmt: skip
+        rows[view] = evaluate_on_dataset(home, n.dataset, n.detector(view))
     return rows
 
 
@@ -162,39 +190,47 @@ def refit(home: Path, dataset: str, models: dict[str, str]) -> dict:
         return {"skipped": str(e)}
 
 
-def refine(home: Path, dataset: str) -> dict:
+def refine(home: Path, n: Names) -> dict:
     """:func:`refit` on the fine-tuned detectors, and the global detector's figures again
     with the result (its localisation, on the dataset's validation split: images whose boxes
     the refit used, so an in-sample figure)."""
-    result = refit(home, dataset, {view: f"{dataset}-{view}" for view in VIEWS})
+    result = refit(home, n.dataset, {view: n.detector(view) for view in VIEWS})
     if "skipped" in result:
         return result
-    return {**result, "global": evaluate_on_dataset(home, dataset, f"{dataset}-global")}
+    return {**result, "global": evaluate_on_dataset(home, n.dataset, n.detector("global"))}
 
 
-def residual(home: Path, task: TaskKind, b: Budget) -> dict:
+def residual(home: Path, task: TaskKind, b: Budget, n: Names) -> dict:
     agent = AgentConfig(gradient_steps=b.gradient_steps, learning_starts=b.learning_starts)
     cfg = TrainConfig(task=task, method="ours", episodes=b.episodes, max_steps=b.max_steps,
                       agent=agent)  # fmt: skip
-    return train(cfg, home / "policies" / f"repro-{task}-ours")
+    return train(cfg, home / "policies" / n.policy)
 
 
 def evaluate_methods(
-    home: Path, task: TaskKind, dataset: str, b: Budget, methods: tuple[str, ...]
+    home: Path, task: TaskKind, b: Budget, n: Names, methods: tuple[str, ...]
 ) -> dict:
     """Table III: ``methods`` on the same trials, the board pose from the global detector."""
     models = home / "models"
     common = dict(task=task, pose_source="detector", trials=b.trials, seed=11, scene=SCENE,
-                  detector=str(models / f"{dataset}-global"),
-                  calibration=str(home / "datasets" / dataset / CALIBRATION))  # fmt: skip
+                  detector=str(models / n.detector("global")),
+                  calibration=str(home / "datasets" / n.dataset / CALIBRATION))  # fmt: skip
     out = {}
     for method in methods:
         extra = {}
         if method == "ours":
-            extra = {"model": str(home / "policies" / f"repro-{task}-ours"),
-                     "attention_detector": str(models / f"{dataset}-attention")}  # fmt: skip
+            extra = {"model": str(home / "policies" / n.policy),
+                     "attention_detector": str(models / n.detector("attention"))}  # fmt: skip
         out[method] = evaluate(EvalConfig(method=method, **common, **extra), b.workers)["summary"]
     return out
+
+
+def check_methods(methods: tuple[str, ...]) -> tuple[str, ...]:
+    """``methods`` if it is a non-empty list of distinct :data:`METHODS`; else a clear error."""
+    if not methods or set(methods) - set(METHODS) or len(set(methods)) < len(methods):
+        raise ConfigError(f"methods must be distinct ones of {', '.join(METHODS)}, "
+                          f"not {', '.join(methods) or 'none'}")  # fmt: skip
+    return methods
 
 
 def reproduce(
@@ -204,30 +240,27 @@ def reproduce(
     progress: Callable[[dict], None] | None = None,
     methods: tuple[str, ...] = METHODS,
 ) -> Path:
-    """Run every stage in ``home``, evaluating ``methods`` (a subset of :data:`METHODS`, in
-    their order); return the report's path."""
-    task, home = TaskKind(task), Path(home)
-    if not methods or set(methods) - set(METHODS):
-        raise ConfigError(f"methods must be some of {', '.join(METHODS)}, not {methods}")
-    methods = tuple(m for m in METHODS if m in methods)
+    """Run every stage in ``home``, evaluating ``methods`` (distinct ones of
+    :data:`METHODS`, in the order given); return the report's path."""
+    task, home, methods = TaskKind(task), Path(home), check_methods(tuple(methods))
+    n = Names(task.value, budget.name)
     stages = Stages(progress, total=10)
-    stages.run("collect", lambda: collect(home, task, budget))
-    dataset = Dataset.load(home / "datasets" / f"repro-{task}")
-    name = dataset.root.name
-    stages.run("label", lambda: workflow.label_simulated(dataset.root, budget.k))
-    stages.run("calibrate", lambda: workflow.calibrate_dataset(dataset.root))
-    stages.run("pretrain", lambda: pretrain_detectors(home, task, budget))
-    stages.run("self-calibrate", lambda: refit(home, name, {v: pretrained(v) for v in VIEWS}))
-    stages.run("autolabel", lambda: workflow.autolabel_dataset(dataset.root))
-    stages.run("detectors", lambda: detectors(home, task, name, budget))
-    stages.run("refine", lambda: refine(home, name))
-    stages.run("residual", lambda: residual(home, task, budget))
-    stages.run("evaluate", lambda: evaluate_methods(home, task, name, budget, methods))
+    stages.run("collect", lambda: collect(home, task, budget, n))
+    root = home / "datasets" / n.dataset
+    stages.run("label", lambda: workflow.label_simulated(root, budget.k))
+    stages.run("calibrate", lambda: workflow.calibrate_dataset(root))
+    stages.run("pretrain", lambda: pretrain_detectors(home, task, budget, n))
+    pretrained = {v: n.pretrained(v) for v in VIEWS}
+    stages.run("self-calibrate", lambda: refit(home, n.dataset, pretrained))
+    stages.run("autolabel", lambda: workflow.autolabel_dataset(root))
+    stages.run("detectors", lambda: detectors(home, task, budget, n))
+    stages.run("refine", lambda: refine(home, n))
+    stages.run("residual", lambda: residual(home, task, budget, n))
+    stages.run("evaluate", lambda: evaluate_methods(home, task, budget, n, methods))
     from policy.report import write_report  # matplotlib only when the report is written
 
-    curves = _episodes(home / "policies" / f"repro-{task}-ours" / "episodes.csv")
-    out = home / "reports" / f"reproduce-{task}"
-    return write_report(out, task, budget, stages, curves, PAPER)
+    curves = _episodes(home / "policies" / n.policy / "episodes.csv")
+    return write_report(home / "reports" / n.report, task, budget, stages, curves, PAPER)
 
 
 def _episodes(path: Path) -> list[dict]:

@@ -117,17 +117,20 @@ REPRODUCE_RENDERED = {"quick": (24, 4), "hour": (240, 4), "full": (2000, 4)}
 
 
 def _reproduce(request, home: Path, _job_dir: Path) -> Command:
-    """Everything ``policy.reproduce`` writes: its dataset, both views' pre-trained and
-    fine-tuned detectors (the pre-trained ones shared by the tasks), the rendered set, the
-    residual run and the report."""
-    dataset = f"repro-{request.task}"
+    """Everything ``policy.reproduce`` writes (its ``Names``, a test keeps them in step): its
+    dataset and the collection's recording, both views' pre-trained and fine-tuned detectors
+    (the pre-trained ones shared by the tasks), the rendered set, the residual run and the
+    report."""
+    prefix = f"repro-{request.budget}"
+    dataset = f"{prefix}-{request.task}"
     views = View.__args__
-    models = [f"repro-pretrained-{v}" for v in views] + [f"{dataset}-{v}" for v in views]
+    models = [f"{prefix}-pretrained-{v}" for v in views] + [f"{dataset}-{v}" for v in views]
     writes = {home / "models" / m for m in models} | {
         home / "datasets" / dataset,
+        home / "recordings" / f"collect_{dataset}.mcap",
         home / "datasets" / rendered_set(*REPRODUCE_RENDERED[request.budget], seed=0),
-        home / "policies" / f"repro-{request.task}-ours",
-        home / "reports" / f"reproduce-{request.task}",
+        home / "policies" / f"{dataset}-ours",
+        home / "reports" / f"reproduce-{request.task}-{request.budget}",
     }
     return ["reproduce", *_flags(request, set()), "--progress", "json", "--json"], writes
 

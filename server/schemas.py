@@ -73,15 +73,23 @@ class CollectJob(_Strict):
 
 
 class ReproduceJob(_Strict):
-    """``cm4rasse reproduce``: the whole pipeline for TASK in the workspace (its ``repro-``
-    dataset, detectors, residual run and report); budget ``quick``: plumbing, not quality;
-    ``hour``: a deployed policy within an hour; ``full``: the paper's scale."""
+    """``cm4rasse reproduce``: the whole pipeline for TASK in the workspace (its
+    ``repro-BUDGET-TASK`` dataset, detectors, residual run and report); budget ``quick``:
+    plumbing, not quality; ``hour``: a deployed policy within an hour; ``full``: the paper's
+    scale; ``methods``: the distinct ones of base, b1, b2, ours that Table III evaluates."""
 
     kind: Literal["reproduce"]
     task: Task
     budget: Literal["quick", "hour", "full"] = "full"
     methods: str = Field("base,b1,b2,ours", pattern=r"^(base|b1|b2|ours)(,(base|b1|b2|ours))*$",
                          description="comma-separated methods to evaluate")  # fmt: skip
+
+    @model_validator(mode="after")
+    def _distinct(self) -> ReproduceJob:
+        names = self.methods.split(",")
+        if len(set(names)) < len(names):
+            raise ValueError(f"methods are named twice: {self.methods}")
+        return self
 
 
 class TeachJob(_Strict):

@@ -133,6 +133,25 @@ def test_the_api_knows_every_residual_method_scene_and_rendered_set() -> None:
         assert REPRODUCE_RENDERED[name] == (budget.synthetic, min(4, budget.synthetic))
 
 
+@pytest.mark.parametrize("budget", ["quick", "hour", "full"])
+def test_the_reproduce_job_reserves_what_reproduce_names(budget, tmp_path) -> None:
+    from policy.reproduce import VIEWS, Names
+
+    n = Names("gear", budget)
+    request = TypeAdapter(JobRequest).validate_python(
+        {"kind": "reproduce", "task": "gear", "budget": budget}
+    )
+    _, writes = COMMANDS["reproduce"](request, tmp_path, tmp_path / "jobs" / "j")
+    named = {
+        tmp_path / "datasets" / n.dataset,
+        tmp_path / "policies" / n.policy,
+        tmp_path / "reports" / n.report,
+        tmp_path / "recordings" / f"collect_{n.dataset}.mcap",
+        *(tmp_path / "models" / m for v in VIEWS for m in (n.pretrained(v), n.detector(v))),
+    }
+    assert named <= writes and len(writes - named) == 1  # and the rendered set
+
+
 @pytest.mark.parametrize("kind", sorted(COMMANDS))
 def test_every_job_kind_is_a_command_line_the_cli_takes(kind, tmp_path) -> None:
     request = TypeAdapter(JobRequest).validate_python({"kind": kind, **MINIMAL[kind]})
@@ -198,9 +217,11 @@ def idle(tmp_path):
         ({"kind": "reproduce", "task": "peg", "budget": "quick"},
          {"kind": "pretrain_detector", "view": "global", "samples": 24, "boards": 4}, True),
         ({"kind": "reproduce", "task": "peg"},
-         {"kind": "train_policy", "task": "peg", "name": "repro-peg-ours"}, True),
-        ({"kind": "reproduce", "task": "peg"}, {"kind": "calibrate", "dataset": "repro-gear"},
-         False),
+         {"kind": "train_policy", "task": "peg", "name": "repro-full-peg-ours"}, True),
+        ({"kind": "reproduce", "task": "peg"},
+         {"kind": "calibrate", "dataset": "repro-full-gear"}, False),
+        ({"kind": "reproduce", "task": "peg", "budget": "quick"},
+         {"kind": "reproduce", "task": "peg", "budget": "hour"}, False),  # side by side
     ],
 )  # fmt: skip
 def test_jobs_that_write_the_same_output_are_refused(idle, first, second, refused) -> None:
@@ -252,6 +273,9 @@ def test_jobs_that_write_the_same_output_are_refused(idle, first, second, refuse
         ({"kind": "collect", "task": "peg", "points": 3, "poses": 2, "scene": ".."}, "scene"),
         ({"kind": "reproduce", "task": "screw"}, "task"),
         ({"kind": "reproduce", "task": "peg", "budget": "maybe"}, "budget"),
+        ({"kind": "reproduce", "task": "peg", "methods": "ours,b4"}, "methods"),
+        ({"kind": "reproduce", "task": "peg", "methods": ""}, "methods"),
+        ({"kind": "reproduce", "task": "peg", "methods": "ours,ours"}, "named twice"),
     ],
 )
 def test_bad_job_requests_are_refused(api, tmp_path, body, says) -> None:

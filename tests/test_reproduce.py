@@ -9,12 +9,11 @@ import pytest
 
 from server.cli import main
 
-pytestmark = pytest.mark.slow
-
 STAGES = ["collect", "label", "calibrate", "pretrain", "self-calibrate", "autolabel",
           "detectors", "refine", "residual", "evaluate"]  # fmt: skip
 
 
+@pytest.mark.slow
 def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, capsys) -> None:
     argv = ["--home", str(tmp_path), "reproduce", "--task", "peg", "--quick", "--progress", "json"]
     assert main([*argv, "--json"]) == 0
@@ -22,7 +21,7 @@ def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, cap
     report = rows[-1]["report"]
     progress = [(r["stage"], r["progress"]) for r in rows if "stage" in r]  # the jobs table's bar
     assert progress == [(s, (i + 1) / len(STAGES)) for i, s in enumerate(STAGES)]
-    out = tmp_path / "reports" / "reproduce-peg"
+    out = tmp_path / "reports" / "reproduce-peg-quick"
     text = (out / "report.md").read_text()
     assert report == str(out / "report.md")
     for heading in ("Table I", "Table II", "Fig. 7", "Table III"):
@@ -30,15 +29,15 @@ def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, cap
     results = json.loads((out / "results.json").read_text())
     assert list(results["wall_s"]) == STAGES
     assert results["deploy_s"] == pytest.approx(sum(list(results["wall_s"].values())[:-1]), abs=0.2)
-    assert "to a deployed policy (every stage before evaluate)" in text
+    assert "From an empty workspace, to a deployed policy (every stage before evaluate)" in text
     assert set(results["results"]["evaluate"]) == {"base", "b1", "b2", "ours"}
     assert (out / "fig7.png").stat().st_size > 1000
-    assert (tmp_path / "policies" / "repro-peg-ours" / "model.zip").is_file()
-    assert (tmp_path / "models" / "repro-peg-global" / "model.pt").is_file()
+    assert (tmp_path / "policies" / "repro-quick-peg-ours" / "model.zip").is_file()
+    assert (tmp_path / "models" / "repro-quick-peg-global" / "model.pt").is_file()
     # The robot collected the dataset itself (embodied), and the session is recorded.
     collect = results["results"]["collect"]
     assert collect["samples"] == 18 and collect["placement_error"]["max_mm"] < 3.0
-    assert (tmp_path / "recordings" / "collect_repro-peg.mcap").is_file()
+    assert (tmp_path / "recordings" / "collect_repro-quick-peg.mcap").is_file()
     assert "embodied" in text
     # A one-epoch detector may find too little to refit from: then the report says why.
     for stage, whose in (("self-calibrate", "pre-trained"), ("refine", "fine-tuned")):
@@ -54,6 +53,35 @@ def test_reproduce_refuses_an_unknown_method_before_any_stage(tmp_path) -> None:
     from policy.reproduce import QUICK, reproduce
     from workcell.errors import ConfigError
 
-    with pytest.raises(ConfigError, match="methods must be some of base, b1, b2, ours"):
-        reproduce("peg", tmp_path, QUICK, methods=("ours", "b4"))
+    for methods in [("ours", "b4"), ("ours", "ours"), ()]:
+        with pytest.raises(ConfigError, match="methods must be distinct ones of base, b1, b2"):
+            reproduce("peg", tmp_path, QUICK, methods=methods)
     assert not any(tmp_path.iterdir())
+
+
+ALL = ("base", "b1", "b2", "ours")
+
+
+@pytest.mark.parametrize(
+    "flags, budget, methods",
+    [([], "full", ALL), (["--quick"], "quick", ALL),
+     (["--budget", "hour", "--methods", "ours,b1"], "hour", ("ours", "b1"))],
+)  # fmt: skip
+def test_the_cli_hands_reproduce_its_budget_and_methods(flags, budget, methods, tmp_path,
+                                                        monkeypatch) -> None:  # fmt: skip
+    import policy.reproduce
+
+    seen = {}
+
+    def reproduce(task, home, budget, progress, methods):
+        seen.update(b=budget, m=methods)
+        return home
+
+    monkeypatch.setattr(policy.reproduce, "reproduce", reproduce)
+    assert main(["--home", str(tmp_path), "reproduce", "--task", "gear", *flags]) == 0
+    assert seen == {"b": policy.reproduce.BUDGETS[budget], "m": methods}
+
+
+def test_the_cli_refuses_quick_with_another_budget(tmp_path) -> None:
+    with pytest.raises(SystemExit):
+        main(["--home", str(tmp_path), "reproduce", "--task", "peg", "--quick", "--budget=hour"])
