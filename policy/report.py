@@ -68,13 +68,13 @@ def table3(summaries: dict, paper: dict) -> list[str]:
     return out
 
 
-def _deploy(collect: dict, seconds: float) -> str:
+def _deploy(collect: dict, wall: float, cpu: float) -> str:
     """The time to a deployed policy (every stage before evaluate), said to be from an empty
     workspace only when the dataset was collected by this run."""
     start = ("In this workspace, its dataset reused" if collect.get("reused")
              else "From an empty workspace")  # fmt: skip
-    return (f"{start}, to a deployed policy (every stage before evaluate): {seconds:.0f} s "
-            f"({seconds / 60:.1f} min).")  # fmt: skip
+    return (f"{start}, to a deployed policy (every stage before evaluate): {wall:.0f} s "
+            f"({wall / 60:.1f} min) wall-clock, {cpu:.0f} s ({cpu / 60:.1f} min) CPU.")  # fmt: skip
 
 
 def _collection(collect: dict) -> str:
@@ -123,13 +123,15 @@ def write_report(out: Path, task, budget, stages, curves: list[dict], paper: dic
                      f"{', '.join(kept) or 'none'}.")  # fmt: skip
     if "global" in r["refine"]:
         detectors["global, refined calibration (in-sample)"] = r["refine"]["global"]
-    wall = " · ".join(f"{k} {v:.0f} s" for k, v in stages.wall.items())
+    wall = " · ".join(f"{k} {v:.0f} s ({stages.cpu[k]:.0f} s CPU)" for k, v in stages.wall.items())
     deploy = sum(v for k, v in stages.wall.items() if k != "evaluate")
+    deploy_cpu = sum(v for k, v in stages.cpu.items() if k != "evaluate")
     lines = [
         f"# Reproduction report: {task}",
         "",
         f"Budget: `{json.dumps(asdict(budget))}`. Wall-clock per stage: {wall} "
-        f"(total {sum(stages.wall.values()):.0f} s). {_deploy(r['collect'], deploy)} "
+        f"(total {sum(stages.wall.values()):.0f} s, {sum(stages.cpu.values()):.0f} s CPU). "
+        f"{_deploy(r['collect'], deploy, deploy_cpu)} "
         f"{_collection(r['collect'])}",
         "",
         "## Table I — calibration from k manual labels (simulated annotator, 2 px clicks)",
@@ -153,7 +155,8 @@ def write_report(out: Path, task, budget, stages, curves: list[dict], paper: dic
     ]
     path = out / "report.md"
     path.write_text("\n".join(lines))
-    results = {"budget": asdict(budget), "wall_s": stages.wall, "deploy_s": round(deploy, 1),
+    results = {"budget": asdict(budget), "wall_s": stages.wall, "cpu_s": stages.cpu,
+               "deploy_s": round(deploy, 1), "deploy_cpu_s": round(deploy_cpu, 1),
                "results": r}  # fmt: skip
     (out / "results.json").write_text(json.dumps(results, indent=2, default=str) + "\n")
     return path

@@ -18,6 +18,7 @@ hour on a 2-core CPU; ``FULL`` is the paper's scale. Every artefact is named aft
 from __future__ import annotations
 
 import csv
+import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -90,24 +91,34 @@ PAPER = {
 }
 
 
+def cpu_seconds() -> float:
+    """User + system time of this process and of its children that have ended (the learner
+    process, the evaluation workers)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 class Stages:
-    """Runs and times the stages; results and wall-clock per stage; ``progress`` gets each
-    stage's row with the fraction of ``total`` stages done (the jobs table's bar)."""
+    """Runs and times the stages; results, wall-clock and CPU time per stage; ``progress``
+    gets each stage's row with the fraction of ``total`` stages done (the jobs table's bar)."""
 
     def __init__(self, progress: Callable[[dict], None] | None, total: int) -> None:
         self.results: dict[str, object] = {}
         self.wall: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
         self.progress = progress
         self.total = total
 
     def run(self, name: str, fn: Callable[[], object]) -> object:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_seconds()
         self.results[name] = fn()
         self.wall[name] = round(time.perf_counter() - t0, 1)
+        self.cpu[name] = round(cpu_seconds() - c0, 1)
         if self.progress:
             done = len(self.wall)
-            self.progress({"stage": name, "wall_s": self.wall[name], "done": done,
-                           "total": self.total, "progress": done / self.total})  # fmt: skip
+            self.progress({"stage": name, "wall_s": self.wall[name], "cpu_s": self.cpu[name],
+                           "done": done, "total": self.total,
+                           "progress": done / self.total})  # fmt: skip
         return self.results[name]
 
 

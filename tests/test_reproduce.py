@@ -28,6 +28,7 @@ def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, cap
         assert f"## {heading}" in text
     results = json.loads((out / "results.json").read_text())
     assert list(results["wall_s"]) == STAGES
+    assert list(results["cpu_s"]) == STAGES and results["cpu_s"]["residual"] > 0
     assert results["deploy_s"] == pytest.approx(sum(list(results["wall_s"].values())[:-1]), abs=0.2)
     assert "From an empty workspace, to a deployed policy (every stage before evaluate)" in text
     assert set(results["results"]["evaluate"]) == {"base", "b1", "b2", "ours"}
