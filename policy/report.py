@@ -1,5 +1,6 @@
 """The reproduction report: Tables I, II, III and the Fig. 7 curves next to the paper's numbers,
-the wall-clock of every stage, and the budget that produced them (Markdown + PNG)."""
+the wall-clock and CPU time of every stage, and the budget that produced them (Markdown +
+PNG)."""
 
 from __future__ import annotations
 
@@ -68,10 +69,10 @@ def table3(summaries: dict, paper: dict) -> list[str]:
     return out
 
 
-def _deploy(collect: dict, wall: float, cpu: float) -> str:
+def deploy_sentence(reused: list[str], wall: float, cpu: float) -> str:
     """The time to a deployed policy (every stage before evaluate), said to be from an empty
-    workspace only when the dataset was collected by this run."""
-    start = ("In this workspace, its dataset reused" if collect.get("reused")
+    workspace only when the run reused nothing."""
+    start = (f"In this workspace, reusing its {', '.join(reused)}" if reused
              else "From an empty workspace")  # fmt: skip
     return (f"{start}, to a deployed policy (every stage before evaluate): {wall:.0f} s "
             f"({wall / 60:.1f} min) wall-clock, {cpu:.0f} s ({cpu / 60:.1f} min) CPU.")  # fmt: skip
@@ -103,9 +104,11 @@ def fig7(curves: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def write_report(out: Path, task, budget, stages, curves: list[dict], paper: dict) -> Path:
+def write_report(
+    out: Path, task, budget, stages, curves: list[dict], paper: dict, reused: list[str]
+) -> Path:
     """``out/report.md``, ``out/fig7.png`` and ``out/results.json``; ``paper`` holds the
-    paper's Tables I–III."""
+    paper's Tables I–III; ``reused``: what the workspace held before the run."""
     out.mkdir(parents=True, exist_ok=True)
     fig7(curves, out / "fig7.png")
     r = stages.results
@@ -131,7 +134,7 @@ def write_report(out: Path, task, budget, stages, curves: list[dict], paper: dic
         "",
         f"Budget: `{json.dumps(asdict(budget))}`. Wall-clock per stage: {wall} "
         f"(total {sum(stages.wall.values()):.0f} s, {sum(stages.cpu.values()):.0f} s CPU). "
-        f"{_deploy(r['collect'], deploy, deploy_cpu)} "
+        f"{deploy_sentence(reused, deploy, deploy_cpu)} "
         f"{_collection(r['collect'])}",
         "",
         "## Table I — calibration from k manual labels (simulated annotator, 2 px clicks)",
@@ -157,6 +160,6 @@ def write_report(out: Path, task, budget, stages, curves: list[dict], paper: dic
     path.write_text("\n".join(lines))
     results = {"budget": asdict(budget), "wall_s": stages.wall, "cpu_s": stages.cpu,
                "deploy_s": round(deploy, 1), "deploy_cpu_s": round(deploy_cpu, 1),
-               "results": r}  # fmt: skip
+               "reused": reused, "results": r}  # fmt: skip
     (out / "results.json").write_text(json.dumps(results, indent=2, default=str) + "\n")
     return path

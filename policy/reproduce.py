@@ -11,8 +11,10 @@ refitted on the fine-tuned detectors' boxes) → residual (SAC with the curricul
 evaluate the chosen methods with the detector's pose in the semi-structured cell (Table III).
 The report (Markdown + PNG) sets each figure next to the paper's. ``QUICK`` is the same code
 path on a tiny budget (plumbing, not quality); ``HOUR`` is sized to deploy a policy within an
-hour on a 2-core CPU; ``FULL`` is the paper's scale. Every artefact is named after its budget
-(:class:`Names`), so the budgets' runs sit side by side in one workspace.
+hour on a 2-core CPU; ``FULL`` is the paper's scale. The run's dataset, detectors, residual
+and report are named after its budget (:class:`Names`), so the budgets' runs sit side by side
+in one workspace; the rendered pre-training set is named after its size and shared. A stage
+whose output is already there reuses it, and the report then names what it reused.
 """
 
 from __future__ import annotations
@@ -28,7 +30,12 @@ from perception import workflow
 from perception.calibrate import CALIBRATION
 from perception.dataset import Dataset
 from perception.detector_train import TrainConfig as DetectorTraining
-from perception.detector_workflow import evaluate_on_dataset, pretrain, train_on_dataset
+from perception.detector_workflow import (
+    evaluate_on_dataset,
+    pretrain,
+    synthetic_name,
+    train_on_dataset,
+)
 from perception.errors import CalibrationError, DetectorError
 from perception.synthetic import SyntheticConfig
 from policy.collection import CollectionConfig, run_collection
@@ -58,7 +65,9 @@ class Budget:
     learning_starts: int
     trials: int  # per method
     workers: int = 2
-    name: str = "custom"  # names the run's artefacts (:class:`Names`)
+    #: names the run's artefacts (:class:`Names`): two custom budgets under one name would
+    #: reuse each other's dataset and residual
+    name: str = "custom"
 
     def __post_init__(self) -> None:
         counts = [v for k, v in asdict(self).items() if k != "name"]
@@ -92,8 +101,9 @@ PAPER = {
 
 
 def cpu_seconds() -> float:
-    """User + system time of this process and of its children that have ended (the learner
-    process, the evaluation workers)."""
+    """User + system time of this process and of its children that have ended and been
+    waited for (the learner process, joined when training ends; the evaluation workers,
+    reaped when their pool closes)."""
     t = os.times()
     return t.user + t.system + t.children_user + t.children_system
 
@@ -148,6 +158,16 @@ class Names:
     @property
     def report(self) -> str:
         return f"reproduce-{self.task}-{self.budget}"
+
+
+def already_there(home: Path, b: Budget, n: Names) -> list[str]:
+    """The outputs of this run's stages that the workspace already holds, which the stages
+    will reuse (so its times are not those of an empty workspace)."""
+    rendered = synthetic_name(SyntheticConfig(samples=b.synthetic, boards=min(4, b.synthetic)))
+    paths = {"dataset": home / "datasets" / n.dataset, "rendered set": home / "datasets" / rendered,
+             **{f"pre-trained {v} detector": home / "models" / n.pretrained(v) for v in VIEWS},
+             "residual run": home / "policies" / n.policy}  # fmt: skip
+    return [what for what, path in paths.items() if path.exists()]
 
 
 def _s_uncon(task: TaskKind) -> tuple:
@@ -255,6 +275,7 @@ def reproduce(
     :data:`METHODS`, in the order given); return the report's path."""
     task, home, methods = TaskKind(task), Path(home), check_methods(tuple(methods))
     n = Names(task.value, budget.name)
+    reused = already_there(home, budget, n)
     stages = Stages(progress, total=10)
     stages.run("collect", lambda: collect(home, task, budget, n))
     root = home / "datasets" / n.dataset
@@ -271,7 +292,8 @@ def reproduce(
     from policy.report import write_report  # matplotlib only when the report is written
 
     curves = _episodes(home / "policies" / n.policy / "episodes.csv")
-    return write_report(home / "reports" / n.report, task, budget, stages, curves, PAPER)
+    out = home / "reports" / n.report
+    return write_report(out, task, budget, stages, curves, PAPER, reused)
 
 
 def _episodes(path: Path) -> list[dict]:

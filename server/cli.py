@@ -496,7 +496,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--methods",
         default="base,b1,b2,ours",
-        help="comma-separated methods to evaluate (of base, b1, b2, ours)",
+        help="comma-separated methods to evaluate (of base, b1, b2, ours); the residual is "
+        "trained whichever are named",
     )
     s.add_argument("--progress", choices=["bar", "json"], default="bar")
     s.add_argument("--json", action="store_true")

@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import json
+import multiprocessing
+import time
 
 import pytest
 
@@ -31,6 +33,7 @@ def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, cap
     assert list(results["cpu_s"]) == STAGES and results["cpu_s"]["residual"] > 0
     assert results["deploy_s"] == pytest.approx(sum(list(results["wall_s"].values())[:-1]), abs=0.2)
     assert "From an empty workspace, to a deployed policy (every stage before evaluate)" in text
+    assert results["reused"] == []
     assert set(results["results"]["evaluate"]) == {"base", "b1", "b2", "ours"}
     assert (out / "fig7.png").stat().st_size > 1000
     assert (tmp_path / "policies" / "repro-quick-peg-ours" / "model.zip").is_file()
@@ -83,6 +86,47 @@ def test_the_cli_hands_reproduce_its_budget_and_methods(flags, budget, methods, 
     assert seen == {"b": policy.reproduce.BUDGETS[budget], "m": methods}
 
 
-def test_the_cli_refuses_quick_with_another_budget(tmp_path) -> None:
-    with pytest.raises(SystemExit):
+def test_the_cli_refuses_quick_with_another_budget(tmp_path, capsys) -> None:
+    with pytest.raises(SystemExit, match="2"):
         main(["--home", str(tmp_path), "reproduce", "--task", "peg", "--quick", "--budget=hour"])
+    assert "argument --budget: not allowed with argument --quick" in capsys.readouterr().err
+
+
+def _busy(seconds: float) -> None:
+    end = time.process_time() + seconds
+    while time.process_time() < end:
+        pass
+
+
+def test_a_stage_counts_the_cpu_time_of_the_children_it_waited_for() -> None:
+    from policy.reproduce import Stages
+
+    def stage() -> None:
+        child = multiprocessing.get_context("spawn").Process(target=_busy, args=(0.6,))
+        child.start()
+        child.join()
+
+    stages = Stages(None, total=1)
+    t0 = time.process_time()
+    stages.run("child", stage)
+    assert stages.cpu["child"] >= 0.6 > time.process_time() - t0  # the child's, not ours
+
+
+def test_the_report_says_empty_workspace_only_when_nothing_was_reused() -> None:
+    from policy.report import deploy_sentence
+
+    assert deploy_sentence([], 1840, 2503).startswith("From an empty workspace, to a deployed")
+    reused = deploy_sentence(["rendered set", "residual run"], 60, 90)
+    assert reused.startswith("In this workspace, reusing its rendered set, residual run, to")
+    assert "60 s (1.0 min) wall-clock, 90 s (1.5 min) CPU" in reused
+
+
+def test_what_a_run_would_reuse_is_found_before_it_starts(tmp_path) -> None:
+    from policy.reproduce import HOUR, Names, already_there
+
+    n = Names("gear", "hour")
+    assert already_there(tmp_path, HOUR, n) == []
+    (tmp_path / "datasets" / "synthetic-240x4-seed0").mkdir(parents=True)  # peg's run rendered it
+    (tmp_path / "models" / n.pretrained("global")).mkdir(parents=True)
+    (tmp_path / "models" / Names("gear", "quick").pretrained("attention")).mkdir()
+    assert already_there(tmp_path, HOUR, n) == ["rendered set", "pre-trained global detector"]
