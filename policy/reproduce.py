@@ -163,11 +163,16 @@ class Names:
 def already_there(home: Path, b: Budget, n: Names) -> list[str]:
     """The outputs of this run's stages that the workspace already holds, which the stages
     will reuse (so its times are not those of an empty workspace)."""
-    rendered = synthetic_name(SyntheticConfig(samples=b.synthetic, boards=min(4, b.synthetic)))
+    rendered = synthetic_name(_synthetic(b))
     paths = {"dataset": home / "datasets" / n.dataset, "rendered set": home / "datasets" / rendered,
              **{f"pre-trained {v} detector": home / "models" / n.pretrained(v) for v in VIEWS},
              "residual run": home / "policies" / n.policy}  # fmt: skip
     return [what for what, path in paths.items() if path.exists()]
+
+
+def _synthetic(b: Budget) -> SyntheticConfig:
+    """The rendered pre-training set of budget ``b`` (4 board variants at most)."""
+    return SyntheticConfig(samples=b.synthetic, boards=min(4, b.synthetic))
 
 
 def _s_uncon(task: TaskKind) -> tuple:
@@ -190,8 +195,7 @@ def pretrain_detectors(home: Path, task: TaskKind, b: Budget, n: Names) -> dict:
     """Both detectors pre-trained on the rendered set; their training summaries."""
     s_uncon = _s_uncon(task)
     bottlenecks = {t: load_builtin(t).key_poses["bottleneck"] for t in TaskKind}
-    synthetic = SyntheticConfig(samples=b.synthetic, boards=min(4, b.synthetic))
-    return {view: pretrain(home, view, synthetic, DetectorTraining(epochs=b.pre_epochs),
+    return {view: pretrain(home, view, _synthetic(b), DetectorTraining(epochs=b.pre_epochs),
                            s_uncon, bottlenecks, name=n.pretrained(view))
             for view in VIEWS}  # fmt: skip
 
