@@ -78,8 +78,8 @@ class Budget:
 QUICK = Budget(6, 3, 4, 24, 1, 1, 2, 12, 3, 8, 1, workers=1, name="quick")
 #: Sized to deploy a policy within an hour on a 2-core CPU: the small detector stack of
 #: ``bench/detectors.py --small`` (240 rendered samples, 10 + 30 epochs), an embodied 12 × 3
-#: dataset, and 150 residual episodes (on Fig. 7's peg curves both seeds pass 10 mm of E_r
-#: before episode 140).
+#: dataset, and 150 residual episodes (in BENCHMARKS' hour run on the peg, the curriculum
+#: reached 19.5 mm of E_r at episode 150 and the policy 0.99 in the semi-structured cell).
 HOUR = Budget(12, 3, 8, 240, 10, 30, 150, 120, 200, 600, 100, name="hour")
 FULL = Budget(24, 16, 8, 2000, 20, 60, 300, 120, 200, 600, 100, name="full")
 BUDGETS = {b.name: b for b in (QUICK, HOUR, FULL)}

@@ -232,9 +232,8 @@ def _reproduce(args: argparse.Namespace) -> int:
         else:
             print(f"stage {row['stage']}: {row['wall_s']:.0f} s", file=sys.stderr, flush=True)
 
-    budget = BUDGETS["quick" if args.quick else args.budget]
     methods = tuple(args.methods.split(","))
-    path = reproduce(args.task, args.home, budget, report, methods)
+    path = reproduce(args.task, args.home, BUDGETS[args.budget], report, methods)
     print(json.dumps({"report": str(path)}) if args.json else path)
     return 0
 
@@ -488,8 +487,14 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("reproduce", help="the whole pipeline from nothing, and its report")
     s.add_argument("--task", choices=tasks, required=True)
     g = s.add_mutually_exclusive_group()
-    g.add_argument("--quick", action="store_true", help="tiny budget: plumbing, not quality "
-                   "(the same as --budget quick)")  # fmt: skip
+    g.add_argument(
+        "--quick",
+        dest="budget",
+        action="store_const",
+        const="quick",
+        default="full",  # the first of a dest's actions gives its default
+        help="tiny budget: plumbing, not quality (the same as --budget quick)",
+    )
     g.add_argument("--budget", choices=["quick", "hour", "full"], default="full",
                    help="hour: sized to deploy a policy within an hour on a 2-core CPU; "
                         "full: the paper's scale")  # fmt: skip
