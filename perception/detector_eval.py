@@ -1,6 +1,7 @@
 """Evaluating a detector: Table II's precision, recall, mAP@.5 and mAP@.5:.95 by the standard
 COCO evaluator (pycocotools) on a COCO json, the board localisation error of eq. 3–4 against
-the simulator's ground truth, and the inference time per image.
+the simulator's ground truth, the inference time per image, and per-class box errors (IoU,
+centre, width and height: why boxes miss the strict IoUs of mAP@.5:.95).
 
 mAP@.5:.95 and mAP@.5 are ``COCOeval``'s first two statistics (all areas, 100 detections).
 Precision and recall are at the operating point that localisation uses: detections with a
@@ -16,9 +17,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
+from perception.boxes import box_iou
 from perception.calibration import EyeToHandCalibration, wrap_angle
 from perception.dataset import Dataset
 from perception.detector import Detector, best_per_class
@@ -138,3 +141,35 @@ def _stats(unit: str, values: list[float]) -> dict:
         f"p95_{unit}": float(np.percentile(v, 95)),
         f"max_{unit}": float(v.max()),
     }
+
+
+#: IoU levels whose shares of boxes ``summarise_box_errors`` reports.
+IOU_STEPS = (0.5, 0.75, 0.85, 0.95)
+
+
+def box_error(truth: np.ndarray, found: np.ndarray | None) -> dict:
+    """IoU, centre error and signed width / height error (px) of one box ``(u0, v0, u1, v1)``
+    against its label; a missed box has IoU 0 and no pixel errors."""
+    if found is None:
+        return {"iou": 0.0}
+    pair = torch.tensor(np.stack([found, truth]), dtype=torch.float64)
+    iou = float(box_iou(pair[:1], pair[1:])[0, 0])
+    centre = np.hypot(*((found[:2] + found[2:]) - (truth[:2] + truth[2:])) / 2)
+    dw, dh = (found[2:] - found[:2]) - (truth[2:] - truth[:2])
+    return {"iou": iou, "centre_px": float(centre), "dw_px": float(dw), "dh_px": float(dh)}
+
+
+def summarise_box_errors(errors: list[dict], sizes: list[float]) -> dict:
+    """Per-class figures from the errors of its boxes and their sizes (the longer side, px)."""
+    iou = np.array([e["iou"] for e in errors])
+    found = [e for e in errors if "centre_px" in e]
+    out = {"boxes": len(errors), "missed": len(errors) - len(found),
+           "iou_mean": float(iou.mean()), "size_px": float(np.mean(sizes))}  # fmt: skip
+    out |= {f"iou_ge_{t}": float((iou >= t).mean()) for t in IOU_STEPS}
+    if found:
+        c = np.array([e["centre_px"] for e in found])
+        dw, dh = (np.array([e[k] for e in found]) for k in ("dw_px", "dh_px"))
+        out |= {"centre_mean_px": float(c.mean()), "centre_p95_px": float(np.percentile(c, 95)),
+                "dw_mean_px": float(dw.mean()), "dw_abs_px": float(np.abs(dw).mean()),
+                "dh_mean_px": float(dh.mean()), "dh_abs_px": float(np.abs(dh).mean())}  # fmt: skip
+    return out

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from perception.boxes import batched_nms, box_iou, nms
 from perception.detector import Detector
 from perception.detector_data import input_affine, warp_boxes
+from perception.detector_eval import box_error, summarise_box_errors
 from perception.detector_net import STRIDE, CenterNetLite, DetectorConfig
 from perception.detector_targets import decode, detection_loss, encode
 from perception.errors import DetectorError
@@ -186,3 +187,18 @@ def test_pixel_box_rounds_out_and_stays_in_the_image() -> None:
     assert pixel_box((10.2, 5.7, 20.1, 30.0), 64, 48) == (10, 5, 21, 30)
     assert pixel_box((-5.0, -5, 100, 100), 64, 48) == (0, 0, 64, 48)
     assert pixel_box((63.5, 47.5, 63.6, 47.6), 64, 48) == (62, 46, 64, 48)
+
+
+def test_box_errors_of_a_shifted_a_wider_and_a_missed_box() -> None:
+    truth = np.array([10.0, 10.0, 30.0, 20.0])  # 20 × 10 px
+    exact = box_error(truth, truth.copy())
+    assert exact == {"iou": 1.0, "centre_px": 0.0, "dw_px": 0.0, "dh_px": 0.0}
+    shifted = box_error(truth, truth + [1.0, 0.0, 1.0, 0.0])
+    assert shifted["iou"] == pytest.approx(190 / 210) and shifted["centre_px"] == 1.0
+    wider = box_error(truth, truth + [-1.0, 0.0, 1.0, 0.0])
+    assert wider["iou"] == pytest.approx(200 / 220) and wider["dw_px"] == 2.0
+    assert wider["centre_px"] == 0.0 and wider["dh_px"] == 0.0
+    figures = summarise_box_errors([exact, shifted, wider, box_error(truth, None)], [20.0] * 4)
+    assert figures["boxes"] == 4 and figures["missed"] == 1
+    assert figures["iou_ge_0.95"] == 0.25 and figures["iou_ge_0.85"] == 0.75
+    assert figures["dw_mean_px"] == pytest.approx(2 / 3) and figures["centre_mean_px"] == 1 / 3
