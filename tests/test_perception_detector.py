@@ -189,16 +189,26 @@ def test_pixel_box_rounds_out_and_stays_in_the_image() -> None:
     assert pixel_box((63.5, 47.5, 63.6, 47.6), 64, 48) == (62, 46, 64, 48)
 
 
-def test_box_errors_of_a_shifted_a_wider_and_a_missed_box() -> None:
+def test_box_errors_of_a_shifted_a_wider_a_flatter_and_a_missed_box() -> None:
     truth = np.array([10.0, 10.0, 30.0, 20.0])  # 20 × 10 px
     exact = box_error(truth, truth.copy())
     assert exact == {"iou": 1.0, "centre_px": 0.0, "dw_px": 0.0, "dh_px": 0.0}
-    shifted = box_error(truth, truth + [1.0, 0.0, 1.0, 0.0])
-    assert shifted["iou"] == pytest.approx(190 / 210) and shifted["centre_px"] == 1.0
+    diagonal = box_error(truth, truth + [3.0, 4.0, 3.0, 4.0])  # centre 5 px off, same size
+    assert diagonal["centre_px"] == 5.0 and diagonal["dw_px"] == diagonal["dh_px"] == 0.0
+    assert diagonal["iou"] == pytest.approx(17 * 6 / (2 * 200 - 17 * 6))
     wider = box_error(truth, truth + [-1.0, 0.0, 1.0, 0.0])
     assert wider["iou"] == pytest.approx(200 / 220) and wider["dw_px"] == 2.0
     assert wider["centre_px"] == 0.0 and wider["dh_px"] == 0.0
-    figures = summarise_box_errors([exact, shifted, wider, box_error(truth, None)], [20.0] * 4)
-    assert figures["boxes"] == 4 and figures["missed"] == 1
-    assert figures["iou_ge_0.95"] == 0.25 and figures["iou_ge_0.85"] == 0.75
-    assert figures["dw_mean_px"] == pytest.approx(2 / 3) and figures["centre_mean_px"] == 1 / 3
+    flatter = box_error(truth, truth + [0.0, 1.0, -2.0, -1.0])  # 18 × 8 px, inside
+    assert flatter["dw_px"] == -2.0 and flatter["dh_px"] == -2.0
+    assert flatter["iou"] == pytest.approx(144 / 200) and flatter["centre_px"] == 1.0
+    errors = [exact, diagonal, wider, flatter, box_error(truth, None)]
+    f = summarise_box_errors(errors, [20.0, 20.0, 20.0, 20.0, 30.0])
+    assert f["boxes"] == 5 and f["missed"] == 1 and f["size_px"] == 22.0
+    ious = [1.0, 102 / 298, 200 / 220, 144 / 200, 0.0]
+    assert f["iou_mean"] == pytest.approx(np.mean(ious))
+    assert (f["iou_ge_0.5"], f["iou_ge_0.75"], f["iou_ge_0.85"], f["iou_ge_0.95"]) == (
+        0.6, 0.4, 0.4, 0.2)  # fmt: skip
+    assert f["centre_mean_px"] == 1.5 and f["centre_p95_px"] == pytest.approx(4.4)
+    assert f["dw_mean_px"] == 0.0 and f["dw_abs_px"] == 1.0
+    assert f["dh_mean_px"] == -0.5 and f["dh_abs_px"] == 0.5
