@@ -24,6 +24,7 @@ import torch
 from perception.detector import Detector, best_per_class
 from perception.detector_data import load_image, read_coco
 from perception.detector_eval import box_error, summarise_box_errors
+from perception.errors import DetectorError
 from perception.localisation import MIN_SCORE
 
 
@@ -51,10 +52,13 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     model = Path(args.model)
-    detector = Detector.load(model if model.exists() else args.home / "models" / args.model)
     root = args.home / "datasets" / args.dataset
-    coco = root / "export" / detector.cfg.view / "coco" / f"{args.split}.json"
-    figures = measure(detector, coco, root)
+    try:
+        detector = Detector.load(model if model.exists() else args.home / "models" / args.model)
+        coco = root / "export" / detector.cfg.view / "coco" / f"{args.split}.json"
+        figures = measure(detector, coco, root)
+    except DetectorError as e:
+        raise SystemExit(f"box_errors: {e}") from None
     for name, f in figures.items():
         print(f"{name:12s} " + " ".join(f"{k} {v:.3g}" for k, v in f.items()))
     if args.json:
