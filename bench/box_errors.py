@@ -21,20 +21,23 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from perception.detector import Detector, best_per_class
+from perception.dataset import Dataset
+from perception.detector import Detector
 from perception.detector_data import load_image, read_coco
 from perception.detector_eval import box_error, summarise_box_errors
-from perception.errors import DetectorError
+from perception.detector_workflow import coco_path, model_path
+from perception.errors import DatasetError, DetectorError
 from perception.localisation import MIN_SCORE
 
 
-def measure(detector: Detector, coco: Path, root: Path) -> dict[str, dict]:
-    """Class name → its figures, over every labelled box of the images of ``coco``."""
+def measure(detector: Detector, dataset: Dataset, split: str) -> dict[str, dict]:
+    """Class name → its figures, over every labelled box of a split of ``dataset``."""
     classes = detector.cfg.classes
     errors: dict[str, list[dict]] = {c: [] for c in classes}
     sizes: dict[str, list[float]] = {c: [] for c in classes}
-    for item in read_coco(coco, root, classes):
-        best = best_per_class(detector.detect(load_image(item.path)), classes, MIN_SCORE)
+    coco = coco_path(dataset, detector.cfg.view, split)
+    for item in read_coco(coco, dataset.root, classes):
+        best = detector.best_per_class(load_image(item.path), MIN_SCORE)
         for box, k in zip(item.boxes, item.classes, strict=True):
             d = best.get(classes[k])
             errors[classes[k]].append(box_error(box, None if d is None else np.array(d.box)))
@@ -51,13 +54,11 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     torch.set_num_threads(1)
-    model = Path(args.model)
-    root = args.home / "datasets" / args.dataset
     try:
-        detector = Detector.load(model if model.exists() else args.home / "models" / args.model)
-        coco = root / "export" / detector.cfg.view / "coco" / f"{args.split}.json"
-        figures = measure(detector, coco, root)
-    except DetectorError as e:
+        detector = Detector.load(model_path(args.home, args.model))
+        dataset = Dataset.load(args.home / "datasets" / args.dataset)
+        figures = measure(detector, dataset, args.split)
+    except (DetectorError, DatasetError) as e:
         raise SystemExit(f"box_errors: {e}") from None
     for name, f in figures.items():
         print(f"{name:12s} " + " ".join(f"{k} {v:.3g}" for k, v in f.items()))

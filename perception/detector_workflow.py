@@ -64,16 +64,19 @@ def ensure_synthetic(home: Path, cfg: SyntheticConfig, s_uncon, bottlenecks, pro
     return dataset
 
 
+def coco_path(dataset: Dataset, view: str, split: str) -> Path:
+    """The COCO json of a split of a dataset's export for one detector view."""
+    return dataset.root / "export" / view / "coco" / f"{split}.json"
+
+
 def _digest(dataset: Dataset, view: str, split: str) -> str:
     """SHA-256 of a split's COCO json: a run on relabelled data is another run, and a run
     directory that holds one on the old labels refuses it (``--fresh`` replaces it)."""
-    path = dataset.root / "export" / view / "coco" / f"{split}.json"
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    return hashlib.sha256(coco_path(dataset, view, split).read_bytes()).hexdigest()
 
 
 def _items(dataset: Dataset, view: str, cfg: DetectorConfig, split: str):
-    return read_coco(dataset.root / "export" / view / "coco" / f"{split}.json", dataset.root,
-                     cfg.classes)  # fmt: skip
+    return read_coco(coco_path(dataset, view, split), dataset.root, cfg.classes)
 
 
 def pretrain(
@@ -144,8 +147,7 @@ def evaluate_on_dataset(
     detector = Detector.load(model_path(home, model))
     view = detector.cfg.view
     dataset = Dataset.load(Path(home) / "datasets" / dataset_name)
-    coco = dataset.root / "export" / view / "coco" / f"{split}.json"
-    figures = coco_metrics(detector, coco, dataset.root)
+    figures = coco_metrics(detector, coco_path(dataset, view, split), dataset.root)
     detections = figures.pop("detections", {})
     cal_file = Path(calibration) if calibration else dataset.root / CALIBRATION
     if view == "global" and dataset.has_truth and cal_file.exists():
