@@ -304,6 +304,13 @@ def main() -> None:
         metavar="MxN,…",
         help="the budget's task datasets replaced, e.g. 10x20 (placements × offsets)",
     )
+    ap.add_argument(
+        "--fine-epochs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the budget's fine-tuning epochs replaced",
+    )
     ap.add_argument("--home", type=Path, default=None, help="workspace (default: a temp dir)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--labels", choices=LABELS, default=LABELS[0],
@@ -316,6 +323,8 @@ def main() -> None:
     budget = BUDGETS[budget_name]
     if args.sizes:
         budget = budget | {"sizes": [tuple(map(int, s.split("x"))) for s in args.sizes.split(",")]}
+    if args.fine_epochs:
+        budget = budget | {"fine_epochs": args.fine_epochs}
     with tempfile.TemporaryDirectory() as tmp:
         result = run(args.home or Path(tmp), TaskKind(args.task), budget, args.threads, args.out,
                      args.labels)  # fmt: skip
