@@ -89,6 +89,19 @@ LABELS_MODE = "labels-mode.txt"
 LABELS = ("self-calibrated", "clicks", "truth")
 
 
+#: The budget's counts that ``--set`` may replace.
+COUNTS = ("test", "synthetic", "boards", "pre_epochs", "fine_epochs")
+
+
+def _budget_item(text: str) -> tuple[str, int]:
+    """``KEY=N`` of ``--set``: a budget count and its positive value."""
+    key, _, value = text.partition("=")
+    if key not in COUNTS or not value.isdigit() or int(value) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected KEY=N with N ≥ 1 and KEY one of "
+                                         f"{', '.join(COUNTS)}")  # fmt: skip
+    return key, int(value)
+
+
 def s_uncon_of(task: TaskKind):
     s = load_builtin(task).s_uncon
     return ((s.x.lo, s.x.hi), (s.y.lo, s.y.hi), (s.rz.lo, s.rz.hi))
@@ -304,13 +317,9 @@ def main() -> None:
         metavar="MxN,…",
         help="the budget's task datasets replaced, e.g. 10x20 (placements × offsets)",
     )
-    ap.add_argument(
-        "--fine-epochs",
-        type=int,
-        default=None,
-        metavar="N",
-        help="the budget's fine-tuning epochs replaced",
-    )
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=N", type=_budget_item,
+                    help="one of the budget's counts replaced, e.g. fine_epochs=90, synthetic=1000 "
+                    f"(any of {', '.join(COUNTS)}); repeatable")  # fmt: skip
     ap.add_argument("--home", type=Path, default=None, help="workspace (default: a temp dir)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--labels", choices=LABELS, default=LABELS[0],
@@ -323,8 +332,7 @@ def main() -> None:
     budget = BUDGETS[budget_name]
     if args.sizes:
         budget = budget | {"sizes": [tuple(map(int, s.split("x"))) for s in args.sizes.split(",")]}
-    if args.fine_epochs:
-        budget = budget | {"fine_epochs": args.fine_epochs}
+    budget = budget | dict(args.set)
     with tempfile.TemporaryDirectory() as tmp:
         result = run(args.home or Path(tmp), TaskKind(args.task), budget, args.threads, args.out,
                      args.labels)  # fmt: skip
