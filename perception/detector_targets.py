@@ -2,12 +2,16 @@
 
 A box of class ``k`` with centre ``c`` and size ``(w, h)`` (network input pixels) becomes, on
 the stride-``S`` grid, a Gaussian bump on heatmap channel ``k`` peaking at 1 in the cell that
-holds ``c / S`` (spread with the box: σ = 0.09 of its size in cells, at least half a cell), the
-size ``(w, h) / S`` and the sub-cell offset ``c / S − ⌊c / S⌋`` at that cell. The loss is the
-penalty-reduced focal loss on the heatmap plus L1 on size (weight 0.5: our boxes are only
-2–15 cells, CenterNet's 0.1 is for larger ones) and offset at the centre
-cells, each normalised by the number of boxes. Decoding keeps the heatmap's local maxima (3 × 3),
-the best ``max_objects``, and boxes that survive class-wise NMS: eq. 2's
+holds ``c / S`` (spread with the box: σ = 0.09 of its size in cells, at least half a cell).
+The size ``(w, h) / S`` and the offset ``c / S − cell`` are the targets of the centre cell *and
+of its 3 × 3 neighbours*, each weighted by its heat target (1 at the centre): as in TTFNet
+(Liu et al. 2020), the Gaussian's cells are regression samples too, nine per box where
+CenterNet has one, so a few hundred images teach the sizes and centres to a fraction of a
+pixel. The loss is the penalty-reduced focal loss on the heatmap plus the weighted L1 on size
+(weight 0.5: our boxes are only 2–15 cells, CenterNet's 0.1 is for larger ones) and offset,
+each normalised by the number of boxes. Decoding keeps the heatmap's local maxima (3 × 3), the
+best ``max_objects``, each with the heat-weighted mean of the boxes its 3 × 3 cells give (the
+cells trained to give it), and the boxes that survive class-wise NMS: eq. 2's
 ``[c_cate, x, y, w, h, c_con]`` per detection.
 """
 
@@ -47,15 +51,18 @@ def encode(
 ) -> dict[str, np.ndarray]:
     """Targets of one image for boxes ``(N, 4)`` (input px) on a grid ``(W, H)`` of cells.
 
-    Returns ``heat`` ``(C, H, W)``, ``size`` and ``offset`` ``(2, H, W)``, and ``mask``
-    ``(H, W)`` (1 at the boxes' centre cells).
+    Returns ``heat`` ``(C, H, W)``, ``size`` and ``offset`` ``(2, H, W)``, ``mask`` ``(H, W)``
+    (1 at the boxes' centre cells) and ``weight`` ``(H, W)`` (each regression cell's weight: the
+    heat target of the box whose 3 × 3 window holds it, the larger where two windows meet).
     """
     W, H = grid
     heat = np.zeros((n_classes, H, W), np.float32)
     size = np.zeros((2, H, W), np.float32)
     offset = np.zeros((2, H, W), np.float32)
     mask = np.zeros((H, W), np.float32)
+    weight = np.zeros((H, W), np.float32)
     xs, ys = np.arange(W) + 0.5, np.arange(H) + 0.5
+    cells = np.stack(np.meshgrid(np.arange(W), np.arange(H)))  # (2, H, W): each cell's (x, y)
     for box, k in zip(np.asarray(boxes, float).reshape(-1, 4), classes, strict=True):
         wh = (box[2:] - box[:2]) / stride
         c = (box[:2] + box[2:]) / 2.0 / stride
@@ -67,12 +74,17 @@ def encode(
             np.exp(-((xs - c[0]) ** 2) / (2 * sx * sx)),
             np.exp(-((ys - c[1]) ** 2) / (2 * sy * sy)),
         )
-        heat[k] = np.maximum(heat[k], gy[:, None] * gx[None])
-        heat[k, cell[1], cell[0]] = 1.0
-        size[:, cell[1], cell[0]] = wh
-        offset[:, cell[1], cell[0]] = c - cell
+        g = gy[:, None] * gx[None]
+        g[cell[1], cell[0]] = 1.0
+        heat[k] = np.maximum(heat[k], g)
+        window = np.zeros((H, W), bool)
+        window[max(cell[1] - 1, 0) : cell[1] + 2, max(cell[0] - 1, 0) : cell[0] + 2] = True
+        own = window & (g > weight)
+        weight[own] = g[own]
+        size[:, own] = wh[:, None]
+        offset[:, own] = c[:, None] - cells[:, own]
         mask[cell[1], cell[0]] = 1.0
-    return {"heat": heat, "size": size, "offset": offset, "mask": mask}
+    return {"heat": heat, "size": size, "offset": offset, "mask": mask, "weight": weight}
 
 
 def focal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -89,14 +101,15 @@ def focal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 def detection_loss(
     outputs: tuple[torch.Tensor, torch.Tensor, torch.Tensor], targets: dict[str, torch.Tensor]
 ) -> tuple[torch.Tensor, dict[str, float]]:
-    """Total loss and its parts for a batch: heatmap focal + 0.5 · size L1 + offset L1."""
+    """Total loss and its parts for a batch: heatmap focal + 0.5 · size L1 + offset L1, the L1
+    terms weighted per cell (``encode``'s ``weight``)."""
     heat, size, offset = outputs
-    mask = targets["mask"][:, None]
+    weight = targets["weight"][:, None]
     n = targets["mask"].sum().clamp(min=1.0)
     parts = {
         "heat": focal_loss(heat, targets["heat"]) / n,
-        "size": (mask * (size - targets["size"]).abs()).sum() / n,
-        "offset": (mask * (offset - targets["offset"]).abs()).sum() / n,
+        "size": (weight * (size - targets["size"]).abs()).sum() / n,
+        "offset": (weight * (offset - targets["offset"]).abs()).sum() / n,
     }
     total = parts["heat"] + SIZE_WEIGHT * parts["size"] + parts["offset"]
     return total, {k: float(v.detach()) for k, v in parts.items()}
@@ -115,15 +128,30 @@ def decode(
     B, C, H, W = p.shape
     peaks = p * (F.max_pool2d(p, 3, 1, 1) == p)
     scores, idx = peaks.reshape(B, -1).topk(min(max_objects, C * H * W))
+    mean_boxes = _window_mean_boxes(p, size, offset, stride)
     out = []
     for b in range(B):
         keep = scores[b] >= min_score
         s, i = scores[b][keep], idx[b][keep]
         cls, cell = i // (H * W), i % (H * W)
         y, x = cell // W, cell % W
-        centre = torch.stack([x + offset[b, 0, y, x], y + offset[b, 1, y, x]], 1) * stride
-        half = torch.stack([size[b, 0, y, x], size[b, 1, y, x]], 1) * stride / 2
-        boxes = torch.cat([centre - half, centre + half], 1)
+        boxes = mean_boxes[b, cls, :, y, x]
         kept = batched_nms(boxes, s, cls, NMS_IOU)
         out.append([Detection(int(cls[j]), float(s[j]), tuple(map(float, boxes[j]))) for j in kept])
     return out
+
+
+def _window_mean_boxes(
+    p: torch.Tensor, size: torch.Tensor, offset: torch.Tensor, stride: int
+) -> torch.Tensor:
+    """``(B, C, 4, H, W)``: at each cell and class, the mean of the boxes ``(u0, v0, u1, v1)``
+    (input px) that the cell and its 3 × 3 neighbours give, each weighted by its heat ``p`` of
+    that class."""
+    B, C, H, W = p.shape
+    x = torch.arange(W, dtype=p.dtype)[None, :] + offset[:, 0]
+    y = torch.arange(H, dtype=p.dtype)[:, None] + offset[:, 1]
+    w, h = size[:, 0] / 2, size[:, 1] / 2
+    boxes = torch.stack([x - w, y - h, x + w, y + h], 1) * stride  # (B, 4, H, W)
+    weighted = (p[:, :, None] * boxes[:, None]).reshape(B, C * 4, H, W)
+    total = F.avg_pool2d(weighted, 3, 1, 1).reshape(B, C, 4, H, W)
+    return total / F.avg_pool2d(p, 3, 1, 1)[:, :, None].clamp(min=1e-12)

@@ -94,6 +94,32 @@ def test_encoding_then_decoding_gives_the_boxes_back() -> None:
     np.testing.assert_allclose(np.array(got), np.array(want, dtype=float), atol=1e-4)
 
 
+def test_the_centre_cell_and_its_eight_neighbours_each_learn_the_whole_box() -> None:
+    box = np.array([[21.0, 13.0, 47.0, 31.0]])  # centre (34, 22) px: cell (8, 5) at stride 4
+    t = encode(box, np.array([0]), 1, (16, 12), STRIDE)
+    ys, xs = np.nonzero(t["weight"])
+    assert sorted(zip(ys.tolist(), xs.tolist())) == [(y, x) for y in (4, 5, 6) for x in (7, 8, 9)]
+    np.testing.assert_allclose(t["weight"][4:7, 7:10], t["heat"][0, 4:7, 7:10])
+    assert t["weight"][5, 8] == 1.0 and t["weight"][4:7, 7:10].sum() < 9.0
+    for y, x in zip(ys, xs, strict=True):
+        np.testing.assert_allclose((np.array([x, y]) + t["offset"][:, y, x]) * STRIDE, [34, 22])
+        np.testing.assert_allclose(t["size"][:, y, x] * STRIDE, [26, 18])
+
+
+def test_decoding_averages_the_boxes_of_a_peak_s_cells_by_their_heat() -> None:
+    heat = torch.full((1, 1, 8, 8), -20.0)
+    heat[0, 0, 3, 3], heat[0, 0, 3, 2], heat[0, 0, 3, 4] = 2.0, 0.0, -1.0
+    size = torch.full((1, 2, 8, 8), 4.0)
+    cells = torch.arange(8.0)
+    offset = torch.stack([3.5 - cells.expand(8, 8), 3.5 - cells[:, None].expand(8, 8)])[None]
+    offset[0, 0, 3, 2] += 0.75  # every cell points at (14, 14) px; the left one 3 px right
+    (dets,) = decode(heat, size, offset, STRIDE, min_score=0.05)
+    p = torch.sigmoid(torch.tensor([2.0, 0.0, -1.0]))
+    shift = 3.0 * p[1] / p.sum()
+    np.testing.assert_allclose(dets[0].box, [6 + shift, 6, 22 + shift, 22], atol=1e-5)
+    assert dets[0].score == pytest.approx(float(p[0]))
+
+
 def test_encoding_skips_boxes_whose_centre_is_off_the_grid() -> None:
     t = encode(np.array([[-20.0, 0, -10, 10], [0, 0, 0, 8]]), np.array([0, 0]), 1, (8, 8), STRIDE)
     assert t["mask"].sum() == 0 and t["heat"].max() == 0
