@@ -98,7 +98,8 @@ def test_the_centre_cell_and_its_eight_neighbours_each_learn_the_whole_box() -> 
     box = np.array([[21.0, 13.0, 47.0, 31.0]])  # centre (34, 22) px: cell (8, 5) at stride 4
     t = encode(box, np.array([0]), 1, (16, 12), STRIDE)
     ys, xs = np.nonzero(t["weight"])
-    assert sorted(zip(ys.tolist(), xs.tolist(), strict=True)) == [(y, x) for y in (4, 5, 6) for x in (7, 8, 9)]
+    window = [(y, x) for y in (4, 5, 6) for x in (7, 8, 9)]
+    assert sorted(zip(ys.tolist(), xs.tolist(), strict=True)) == window
     np.testing.assert_allclose(t["weight"][4:7, 7:10], t["heat"][0, 4:7, 7:10])
     assert t["weight"][5, 8] == 1.0 and t["weight"][4:7, 7:10].sum() < 9.0
     for y, x in zip(ys, xs, strict=True):
