@@ -256,7 +256,9 @@ def collect(
     progress: Callable[[int, int], None] | None = None,
 ) -> Dataset:
     """Run the collection (eq. 9) and write the dataset to ``root``; the session's MCAP to
-    ``record`` if given. Raises :class:`CollectionError` if a node aborts or times out."""
+    ``record`` if given. Raises :class:`CollectionError` if a node aborts or times out, after
+    writing the samples already taken (the dataset's ``collection.outcome`` says why it
+    stopped), so that one failed motion does not cost the placements before it."""
     plan = plan_collection(spec.s_uncon.bounds, cfg.points, cfg.poses, cfg.offsets, cfg.seed)
     root = new_dataset_dir(root)
     total = cfg.points * cfg.poses
@@ -267,6 +269,13 @@ def collect(
         ctx = CollectionContext(cell, spec, cfg.motion, root, spec.board_pose(*cfg.start),
                                 cfg.holder, _seat(cell, cfg.holder), draws, rec)  # fmt: skip
         outcome = "success"
+
+        def save() -> Dataset:
+            extra = {"start": list(cfg.start), "holder": asdict(cfg.holder),
+                     "sim_time": cell.time, "outcome": outcome}  # fmt: skip
+            meta = collection_metadata("embodied", plan, cfg.seed, cfg.variation, **extra)
+            return save_dataset(root, cell, ctx.samples, meta)
+
         try:
             for i in range(cfg.points):
                 _run_placement(ctx, plan, i)
@@ -274,16 +283,18 @@ def collect(
                     progress(len(ctx.samples), total)
         except CollectionError as e:
             outcome = str(e)
-            raise
+            if not ctx.samples:
+                raise
+            save()
+            raise CollectionError(f"{e}; the {len(ctx.samples)} samples taken before it are "
+                                  f"written to {root}") from None  # fmt: skip
         finally:
             if rec is not None:
                 rec.metadata("session", {"kind": "collect", "task": str(spec.task),
                                          "dataset": str(root), "points": str(cfg.points),
                                          "poses": str(cfg.poses), "seed": str(cfg.seed),
                                          "outcome": outcome})  # fmt: skip
-        extra = {"start": list(cfg.start), "holder": asdict(cfg.holder), "sim_time": cell.time}
-        meta = collection_metadata("embodied", plan, cfg.seed, cfg.variation, **extra)
-        return save_dataset(root, cell, ctx.samples, meta)
+        return save()
 
 
 def _run_placement(ctx: CollectionContext, plan: CollectionPlan, i: int) -> None:

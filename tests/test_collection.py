@@ -10,7 +10,7 @@ import pytest
 from conftest import validate_mcap
 
 from perception.dataset import Dataset
-from policy.collection import CollectionConfig, collect
+from policy.collection import CollectionConfig, CollectionError, collect
 from policy.pick_place import MotionConfig, transit
 from policy.task_spec import load_builtin
 from recordings import iter_messages
@@ -113,6 +113,36 @@ def test_embodied_collection_places_the_board_and_calibrates(tmp_path, capsys) -
     main([*home, "calibrate", "--dataset", "e", "--json"])
     std = json.loads(capsys.readouterr().out.splitlines()[-1])["std"]
     assert std["all"]["rTc_mm"] < 3.0 and std["all"]["J_px"] < 10.0, std
+
+
+def test_a_failed_placement_keeps_the_samples_taken_before_it(tmp_path, monkeypatch) -> None:
+    """The second of two placements times out: the error says so, and the first placement's
+    samples are a dataset that loads, whose record says why the collection stopped."""
+    from policy import collection
+
+    real = collection._run_placement
+
+    def second_fails(ctx, plan, i):
+        if i == 1:
+            raise CollectionError("placement 1: timeout in offset0: reached not reached")
+        real(ctx, plan, i)
+
+    monkeypatch.setattr(collection, "_run_placement", second_fails)
+    cfg = CollectionConfig(points=2, poses=2, seed=1, variation=None)
+    with pytest.raises(CollectionError, match="the 2 samples taken before it are written"):
+        collect(tmp_path / "d", load_builtin(TaskKind.PEG), cfg)
+    dataset = Dataset.load(tmp_path / "d")
+    assert len(dataset.samples) == 2 and len({s.placement for s in dataset.samples}) == 1
+    assert all(set(s.images) == {EYE_TO_HAND, EYE_IN_HAND} for s in dataset.samples)
+    assert dataset.collection["outcome"].startswith("placement 1: timeout")
+
+    def first_fails(ctx, plan, i):
+        raise CollectionError(f"placement {i}: aborted in park_over")
+
+    monkeypatch.setattr(collection, "_run_placement", first_fails)
+    with pytest.raises(CollectionError, match="placement 0: aborted in park_over$"):
+        collect(tmp_path / "e", load_builtin(TaskKind.PEG), cfg)
+    assert not (tmp_path / "e" / "dataset.json").exists()  # nothing taken: nothing written
 
 
 @pytest.mark.slow
