@@ -11,7 +11,8 @@ pixel. The loss is the penalty-reduced focal loss on the heatmap plus the weight
 (weight 0.5: our boxes are only 2–15 cells, CenterNet's 0.1 is for larger ones) and offset,
 each normalised by the number of boxes. Decoding keeps the heatmap's local maxima (3 × 3), the
 best ``max_objects``, each with the heat-weighted mean of the boxes its 3 × 3 cells give (the
-cells trained to give it), and the boxes that survive class-wise NMS: eq. 2's
+cells trained to give it; a neighbour whose box lies off the peak's, trained on another box of
+the class, is left out), and the boxes that survive class-wise NMS: eq. 2's
 ``[c_cate, x, y, w, h, c_con]`` per detection.
 """
 
@@ -128,30 +129,47 @@ def decode(
     B, C, H, W = p.shape
     peaks = p * (F.max_pool2d(p, 3, 1, 1) == p)
     scores, idx = peaks.reshape(B, -1).topk(min(max_objects, C * H * W))
-    mean_boxes = _window_mean_boxes(p, size, offset, stride)
+    cell_boxes = _cell_boxes(size, offset, stride)
     out = []
     for b in range(B):
         keep = scores[b] >= min_score
         s, i = scores[b][keep], idx[b][keep]
         cls, cell = i // (H * W), i % (H * W)
         y, x = cell // W, cell % W
-        boxes = mean_boxes[b, cls, :, y, x]
+        boxes = _window_mean(p[b], cell_boxes[b], cls, y, x, stride)
         kept = batched_nms(boxes, s, cls, NMS_IOU)
         out.append([Detection(int(cls[j]), float(s[j]), tuple(map(float, boxes[j]))) for j in kept])
     return out
 
 
-def _window_mean_boxes(
-    p: torch.Tensor, size: torch.Tensor, offset: torch.Tensor, stride: int
-) -> torch.Tensor:
-    """``(B, C, 4, H, W)``: at each cell and class, the mean of the boxes ``(u0, v0, u1, v1)``
-    (input px) that the cell and its 3 × 3 neighbours give, each weighted by its heat ``p`` of
-    that class."""
-    B, C, H, W = p.shape
-    x = torch.arange(W, dtype=p.dtype)[None, :] + offset[:, 0]
-    y = torch.arange(H, dtype=p.dtype)[:, None] + offset[:, 1]
+def _cell_boxes(size: torch.Tensor, offset: torch.Tensor, stride: int) -> torch.Tensor:
+    """``(B, 4, H, W)``: the box ``(u0, v0, u1, v1)`` (input px) that each cell gives."""
+    _, _, H, W = size.shape
+    x = torch.arange(W, dtype=size.dtype, device=size.device)[None, :] + offset[:, 0]
+    y = torch.arange(H, dtype=size.dtype, device=size.device)[:, None] + offset[:, 1]
     w, h = size[:, 0] / 2, size[:, 1] / 2
-    boxes = torch.stack([x - w, y - h, x + w, y + h], 1) * stride  # (B, 4, H, W)
-    weighted = (p[:, :, None] * boxes[:, None]).reshape(B, C * 4, H, W)
-    total = F.avg_pool2d(weighted, 3, 1, 1).reshape(B, C, 4, H, W)
-    return total / F.avg_pool2d(p, 3, 1, 1)[:, :, None].clamp(min=1e-12)
+    return torch.stack([x - w, y - h, x + w, y + h], 1) * stride
+
+
+#: A 3 × 3 window's cells relative to its centre, (dy, dx).
+_WINDOW = torch.tensor([(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
+
+
+def _window_mean(
+    p: torch.Tensor, boxes: torch.Tensor, cls: torch.Tensor, y: torch.Tensor, x: torch.Tensor,
+    stride: int,
+) -> torch.Tensor:  # fmt: skip
+    """``(K, 4)``: for K peaks of one image (class, row, column), the mean of the boxes that
+    the peak's cell and its 3 × 3 neighbours give (``boxes`` ``(4, H, W)``), each weighted by
+    its heat ``p`` ``(C, H, W)`` of the peak's class. A neighbour whose box centre lies more
+    than a cell from the peak's own is left out: it was trained on another box of the class."""
+    _, H, W = p.shape
+    ys, xs = y[:, None] + _WINDOW[:, 0], x[:, None] + _WINDOW[:, 1]  # (K, 9)
+    inside = (ys >= 0) & (ys < H) & (xs >= 0) & (xs < W)
+    ys, xs = ys.clamp(0, H - 1), xs.clamp(0, W - 1)
+    near = boxes[:, ys, xs].permute(1, 2, 0)  # (K, 9, 4)
+    centres = (near[..., :2] + near[..., 2:]) / 2
+    own = centres[:, 4:5]  # the peak's cell is the window's middle
+    agrees = ((centres - own).abs() <= stride).all(-1)
+    weight = p[cls[:, None], ys, xs] * inside * agrees
+    return (weight[..., None] * near).sum(1) / weight.sum(1, keepdim=True)

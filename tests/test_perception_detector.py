@@ -107,6 +107,34 @@ def test_the_centre_cell_and_its_eight_neighbours_each_learn_the_whole_box() -> 
         np.testing.assert_allclose(t["size"][:, y, x] * STRIDE, [26, 18])
 
 
+def test_a_box_on_the_grid_s_edge_keeps_the_cells_of_its_window_that_are_on_the_grid() -> None:
+    t = encode(np.array([[0.0, 0.0, 6.0, 6.0]]), np.array([0]), 1, (8, 8), STRIDE)
+    ys, xs = np.nonzero(t["weight"])
+    assert sorted(zip(ys.tolist(), xs.tolist(), strict=True)) == [(0, 0), (0, 1), (1, 0), (1, 1)]
+
+
+def test_the_loss_reads_the_neighbours_regression_too() -> None:
+    t = encode(np.array([[21.0, 13.0, 47.0, 31.0]]), np.array([0]), 1, (16, 12), STRIDE)
+    targets = {k: torch.from_numpy(v)[None] for k, v in t.items()}
+    heat = torch.logit(targets["heat"].clamp(1e-3, 1 - 1e-3))
+    right = detection_loss((heat, targets["size"], targets["offset"]), targets)[1]
+    size = targets["size"].clone()
+    size[0, :, 4, 7] += 1.0  # one neighbour of the centre cell (5, 8) gets the size wrong
+    wrong = detection_loss((heat, size, targets["offset"]), targets)[1]
+    assert wrong["size"] - right["size"] == pytest.approx(2 * t["weight"][4, 7], rel=1e-5)
+
+
+def test_two_boxes_of_a_class_two_cells_apart_decode_as_they_were_encoded() -> None:
+    boxes = np.array([[12.0, 12.0, 32.0, 32.0], [20.0, 12.0, 40.0, 32.0]])  # 8 px apart
+    t = encode(boxes, np.array([0, 0]), 1, (16, 16), STRIDE)
+    logits = torch.logit(torch.from_numpy(t["heat"]).clamp(1e-4, 1 - 1e-4))[None]
+    size, offset = (torch.from_numpy(t[k])[None] for k in ("size", "offset"))
+    both = (torch.cat([logits, logits]), torch.cat([size, size]), torch.cat([offset, offset]))
+    for dets in decode(*both, STRIDE, min_score=0.5):  # and the batch's second image alike
+        got = sorted(d.box for d in dets)
+        np.testing.assert_allclose(np.array(got), boxes, atol=1e-4)
+
+
 def test_decoding_averages_the_boxes_of_a_peak_s_cells_by_their_heat() -> None:
     heat = torch.full((1, 1, 8, 8), -20.0)
     heat[0, 0, 3, 3], heat[0, 0, 3, 2], heat[0, 0, 3, 4] = 2.0, 0.0, -1.0
