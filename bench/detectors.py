@@ -21,11 +21,14 @@ distractors; board localisation error (eq. 3–4); training and inference time.
 
 Budgets (``BUDGETS``): the default is the full run (about 2 h of one core for pre-training
 and 8 min per fine-tuning of the 120-sample set); ``--budget sizes`` has every row of Table II
-after the small pre-training (about an hour); ``--small`` is a run of a few minutes. A run
+after the small pre-training (about an hour); ``--small`` is a run of a few minutes. ``--set
+KEY=N`` replaces one of a budget's counts: issue 4's goals are met by ``--small --sizes 30x4
+--set synthetic=1000 --set pre_epochs=20 --set fine_epochs=90`` (BENCHMARKS.md). A run
 killed part-way resumes where it stopped when given the same ``--home``.
 
     python bench/detectors.py [--budget full|sizes|small] [--small] [--sizes 10x20] [--home DIR]
-                              [--threads 1] [--labels self-calibrated|clicks|truth]
+                              [--set KEY=N …] [--threads 1]
+                              [--labels self-calibrated|clicks|truth]
 """
 
 from __future__ import annotations

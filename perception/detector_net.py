@@ -3,8 +3,9 @@
 An anchor-free, CenterNet-style network small enough to train on a CPU in minutes: a
 five-stage convolutional backbone (strides 2 … 32) with a top-down path back to stride 4, and
 three heads on the stride-4 grid — a class heatmap (each object is a peak at its centre cell),
-the box size ``(w, h)`` and the centre's sub-cell offset. One network per view: ``global``
-(eye-to-hand: board, feature_1, feature_2; objects 9–30 px, so at full resolution, on the
+the box size ``(w, h)`` and the offset from the cell to the box's centre. One network per
+view: ``global`` (eye-to-hand: board, feature_1, feature_2; objects 9–30 px, so at full
+resolution, on the
 crop of the image where the board can lie) and ``attention`` (eye-in-hand: the ROI, a large
 box, so on the whole image at half resolution). Targets, loss and decoding are in
 ``perception.detector_targets``.
@@ -125,8 +126,8 @@ class CenterNetLite(nn.Module):
     """Backbone (strides 2–32), top-down path to stride 4, heatmap / size / offset heads.
 
     ``forward`` takes images ``(B, 3, h, w)`` scaled to [0, 1] and returns the heatmap logits
-    ``(B, C, h/4, w/4)``, the size ``(B, 2, h/4, w/4)`` in grid cells, and the sub-cell offset
-    ``(B, 2, h/4, w/4)``.
+    ``(B, C, h/4, w/4)``, the size ``(B, 2, h/4, w/4)`` in grid cells, and the offset to the
+    box's centre ``(B, 2, h/4, w/4)``.
     """
 
     def __init__(self, cfg: DetectorConfig) -> None:

@@ -53,8 +53,9 @@ def encode(
     """Targets of one image for boxes ``(N, 4)`` (input px) on a grid ``(W, H)`` of cells.
 
     Returns ``heat`` ``(C, H, W)``, ``size`` and ``offset`` ``(2, H, W)``, ``mask`` ``(H, W)``
-    (1 at the boxes' centre cells) and ``weight`` ``(H, W)`` (each regression cell's weight: the
-    heat target of the box whose 3 × 3 window holds it, the larger where two windows meet).
+    (1 at the boxes' centre cells: the loss's count of boxes) and ``weight`` ``(H, W)`` (each
+    regression cell's weight: the heat target of the box whose 3 × 3 window holds it, the
+    larger where two windows meet).
     """
     W, H = grid
     heat = np.zeros((n_classes, H, W), np.float32)
