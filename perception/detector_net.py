@@ -5,9 +5,8 @@ five-stage convolutional backbone (strides 2 … 32) with a top-down path back t
 three heads on the stride-4 grid — a class heatmap (each object is a peak at its centre cell),
 the box size ``(w, h)`` and the offset from the cell to the box's centre. One network per
 view: ``global`` (eye-to-hand: board, feature_1, feature_2; objects 9–30 px, so at full
-resolution, on the
-crop of the image where the board can lie) and ``attention`` (eye-in-hand: the ROI, a large
-box, so on the whole image at half resolution). Targets, loss and decoding are in
+resolution, on the crop of the image where the board can lie) and ``attention`` (eye-in-hand:
+the ROI, a large box, so on the whole image at half resolution). Targets, loss and decoding are in
 ``perception.detector_targets``.
 """
 
