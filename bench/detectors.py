@@ -170,7 +170,8 @@ def task_dataset(home: Path, task: TaskKind, m: int, n: int, labels: str) -> tup
     workflow.label_simulated(dataset.root, k=8)
     calibration = workflow.calibrate_dataset(dataset.root)
     shutil.copyfile(dataset.root / CALIBRATION, dataset.root / CLICKS)
-    figures = {"samples": len(dataset.samples), "capture_s_per_sample": capture_s, "std": calibration["std"]}
+    figures = {"samples": len(dataset.samples), "capture_s_per_sample": capture_s,
+               "std": calibration["std"]}  # fmt: skip
     if labels == "self-calibrated":
         t0 = time.perf_counter()
         selfcal = refit(home, name, {v: f"pretrained-{v}" for v in DETECTORS})
