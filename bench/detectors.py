@@ -23,7 +23,7 @@ Budgets (``BUDGETS``): the default is the full run (about 2 h of one core for pr
 and 8 min per fine-tuning of the 120-sample set); ``--budget sizes`` has every row of Table II
 after the small pre-training (about an hour); ``--small`` is a run of a few minutes. ``--set
 KEY=N`` replaces one of a budget's counts: issue 4's goals are met by ``--small --sizes 30x4
---set synthetic=1000 --set pre_epochs=20 --set fine_epochs=90`` (BENCHMARKS.md). A run
+--set synthetic=1000 --set pre_epochs=20 --set fine_epochs=60`` (BENCHMARKS.md). A run
 killed part-way resumes where it stopped when given the same ``--home``.
 
     python bench/detectors.py [--budget full|sizes|small] [--small] [--sizes 10x20] [--home DIR]
