@@ -63,6 +63,7 @@ from perception.detector_workflow import (
 )
 from perception.export import DETECTORS, export_all, export_coco
 from perception.synthetic import SyntheticConfig
+from policy.collection import placement_errors
 from policy.reproduce import refit
 from policy.task_spec import load_builtin
 from workcell.scene import EYE_TO_HAND, BoardMode, SceneConfig
@@ -172,6 +173,8 @@ def task_dataset(home: Path, task: TaskKind, m: int, n: int, labels: str) -> tup
     shutil.copyfile(dataset.root / CALIBRATION, dataset.root / CLICKS)
     figures = {"samples": len(dataset.samples), "capture_s_per_sample": capture_s,
                "std": calibration["std"]}  # fmt: skip
+    if dataset.collection["method"] == "embodied":  # where the robot put the board, vs the truth
+        figures["placement_error"] = placement_errors(dataset)
     if labels == "self-calibrated":
         t0 = time.perf_counter()
         selfcal = refit(home, name, {v: f"pretrained-{v}" for v in DETECTORS})

@@ -270,7 +270,7 @@ def collect(
                                 cfg.holder, _seat(cell, cfg.holder), draws, rec)  # fmt: skip
         outcome = "success"
 
-        def save() -> Dataset:
+        def save(outcome: str) -> Dataset:
             extra = {"start": list(cfg.start), "holder": asdict(cfg.holder),
                      "sim_time": cell.time, "outcome": outcome}  # fmt: skip
             meta = collection_metadata("embodied", plan, cfg.seed, cfg.variation, **extra)
@@ -285,7 +285,7 @@ def collect(
             outcome = str(e)
             if not ctx.samples:
                 raise
-            save()
+            save(outcome)
             raise CollectionError(f"{e}; the {len(ctx.samples)} samples taken before it are "
                                   f"written to {root}") from None  # fmt: skip
         finally:
@@ -294,7 +294,7 @@ def collect(
                                          "dataset": str(root), "points": str(cfg.points),
                                          "poses": str(cfg.poses), "seed": str(cfg.seed),
                                          "outcome": outcome})  # fmt: skip
-        return save()
+        return save(outcome)
 
 
 def _run_placement(ctx: CollectionContext, plan: CollectionPlan, i: int) -> None:
