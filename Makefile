@@ -9,7 +9,7 @@ export PYOPENGL_PLATFORM ?= egl
 
 SYSTEM_PACKAGES := libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libglx-mesa0 chromium
 
-.PHONY: run test lint format system-deps clean
+.PHONY: run test test-fast lint format system-deps clean
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -38,6 +38,10 @@ format: $(STAMP)
 # Two workers (one per core), each test file on one of them (module fixtures built once).
 test: system-deps $(STAMP) lint
 	$(PY) -m pytest -q -n 2 --dist loadfile
+
+# The unmarked tests (no simulator run to an outcome, no browser): seconds, for the edit loop.
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -n 2 -m "not slow"
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -19,7 +19,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from policy.evaluation import EvalConfig, evaluate  # noqa: E402
+from policy.experiments.evaluation import EvalConfig, evaluate  # noqa: E402
 from workcell.task_geometry import TaskKind  # noqa: E402
 
 SWEEP_MM = (0.0, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0)

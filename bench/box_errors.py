@@ -21,13 +21,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from perception.dataset import Dataset
-from perception.detector import Detector
-from perception.detector_data import load_image, read_coco
-from perception.detector_eval import box_error, summarise_box_errors
-from perception.detector_workflow import coco_path, model_path
+from perception.dataset.directory import Dataset
+from perception.detector.data import load_image, read_coco
+from perception.detector.model import Detector
 from perception.errors import DatasetError, DetectorError
 from perception.localisation import MIN_SCORE
+from perception.workflow.detector_metrics import box_error, summarise_box_errors
+from perception.workflow.detector_runs import coco_path, model_path
 
 
 def measure(detector: Detector, dataset: Dataset, split: str) -> dict[str, dict]:

@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.annotator import SimulatedAnnotator
-from perception.calibrate import calibrate, calibration_std, choose_images
-from perception.collection import plan_collection, write_staged_dataset
-from perception.dataset import Dataset
-from policy.task_spec import load_builtin
+from perception.calibration.calibration_file import calibrate, calibration_std, choose_images
+from perception.dataset.collection_plan import plan_collection, write_staged_dataset
+from perception.dataset.directory import Dataset
+from perception.labelling.annotator import SimulatedAnnotator
+from policy.task.task_spec import load_builtin
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig

@@ -19,18 +19,23 @@ import numpy as np
 from calibration_std import FIGURES, std_rows
 from PIL import Image
 
-from perception.collection import plan_collection, write_staged_dataset
-from perception.dataset import Dataset
-from policy.collection import CollectionConfig, collect, collection_cell, placement_errors
-from policy.deployment import SafetyLimits
-from policy.pick_place import Grip, MotionConfig, Move, raised
-from policy.scene_file import load_scene
-from policy.skill_graph import SkillGraph
-from policy.task_spec import load_builtin
-from policy.teaching import HANDLE_GRASP
+from perception.dataset.collection_plan import plan_collection, write_staged_dataset
+from perception.dataset.directory import Dataset
+from policy.experiments.embodied_collection import (
+    CollectionConfig,
+    collect,
+    collection_cell,
+    placement_errors,
+)
+from policy.skills.deployment import SafetyLimits
+from policy.skills.pick_place import Grip, MotionConfig, Move, raised
+from policy.skills.skill_graph import SkillGraph
+from policy.task.scene_file import load_scene
+from policy.task.task_spec import load_builtin
+from policy.task.teaching import HANDLE_GRASP
 from workcell.controller import Setpoint
+from workcell.maths.spatial import Pose
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND
-from workcell.spatial import Pose
 from workcell.task_geometry import TaskKind
 from workcell.workcell import TOOL_DOWN
 

@@ -20,12 +20,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from perception.dataset import Dataset
-from perception.detector import Detector
-from perception.detector_data import load_image
-from perception.detector_workflow import model_path
-from perception.export import DETECTORS
+from perception.dataset.directory import Dataset
+from perception.detector.data import load_image
+from perception.detector.model import Detector
+from perception.labelling.export import DETECTORS
 from perception.localisation import MIN_SCORE
+from perception.workflow.detector_runs import model_path
 
 WARM_UP = 3
 

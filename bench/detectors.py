@@ -45,27 +45,27 @@ import cv2
 import numpy as np
 import torch
 
-from perception import workflow
-from perception.autolabel import truth_labels
-from perception.calibrate import CALIBRATION, Calibration
-from perception.calibration import wrap_angle
-from perception.collection import plan_collection, write_staged_dataset
-from perception.dataset import Dataset
-from perception.detector import Detector
-from perception.detector_data import load_image
-from perception.detector_train import TrainConfig
-from perception.detector_workflow import (
+from perception.calibration.calibration_file import CALIBRATION, Calibration
+from perception.calibration.fits import wrap_angle
+from perception.dataset.collection_plan import plan_collection, write_staged_dataset
+from perception.dataset.directory import Dataset
+from perception.detector.data import load_image
+from perception.detector.model import Detector
+from perception.detector.train import TrainConfig
+from perception.labelling.autolabel import truth_labels
+from perception.labelling.export import DETECTORS, export_all, export_coco
+from perception.workflow import labelling_steps as workflow
+from perception.workflow.detector_runs import (
     ensure_synthetic,
     evaluate_on_dataset,
     pretrain,
     synthetic_name,
     train_on_dataset,
 )
-from perception.export import DETECTORS, export_all, export_coco
-from perception.synthetic import SyntheticConfig
-from policy.collection import placement_errors
-from policy.reproduce import refit
-from policy.task_spec import load_builtin
+from perception.workflow.pretraining_set import SyntheticConfig
+from policy.experiments.embodied_collection import placement_errors
+from policy.experiments.reproduce import refit
+from policy.task.task_spec import load_builtin
 from workcell.scene import EYE_TO_HAND, BoardMode, SceneConfig
 from workcell.task_geometry import TaskKind
 from workcell.variation import SceneVariation

@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.calibration import wrap_angle
-from perception.detector import best_per_class
+from perception.calibration.fits import wrap_angle
+from perception.detector.model import best_per_class
 from perception.localisation import MIN_SCORE, pose_from_detections
-from policy.evaluation import LOCALISATIONS, EvalConfig, _slots, trial_setup, vary_scene
+from policy.experiments.evaluation import LOCALISATIONS, EvalConfig, _slots, trial_setup, vary_scene
 from workcell.scene import EYE_TO_HAND
 
 

@@ -19,6 +19,7 @@ import json
 import numpy as np
 
 from workcell.controller import Setpoint
+from workcell.maths.spatial import Pose
 from workcell.probes import (
     B_CONTACT,
     depth_below_entry,
@@ -30,7 +31,6 @@ from workcell.probes import (
     step_response,
 )
 from workcell.scene import BoardMode, SceneConfig
-from workcell.spatial import Pose
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig
 

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from policy.evaluation import EvalConfig, _cell, _residual, run_trial
+from policy.experiments.evaluation import EvalConfig, _cell, _residual, run_trial
 from recordings.recorder import WriterProcess
 from workcell.task_geometry import TaskKind
 
@@ -54,8 +54,8 @@ def variants(stack: str, task: str, trials: int, tmp: str) -> dict[str, EvalConf
 
 
 def _tiny_model(task: str, tmp: str) -> str:
-    from policy.residual_agent import AgentConfig
-    from policy.training import TrainConfig, train
+    from policy.residual.agent import AgentConfig
+    from policy.residual.training import TrainConfig, train
 
     agent = AgentConfig(gradient_steps=2, learning_starts=4, batch_size=4)
     train(TrainConfig(task=task, episodes=1, max_steps=4, agent=agent), Path(tmp) / "model")

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 from stable_baselines3 import SAC
 
-from policy.residual_env import WRENCH_AXES, InsertionEnv
-from policy.training import TrainConfig
+from policy.residual.env import WRENCH_AXES, InsertionEnv
+from policy.residual.training import TrainConfig
 
 
 def load(run: Path) -> tuple[SAC, TrainConfig]:

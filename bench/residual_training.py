@@ -34,9 +34,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from policy.methods import method as method_spec  # noqa: E402
-from policy.observation import ImageInput  # noqa: E402
-from policy.training import trailing_mean  # noqa: E402
+from policy.residual.methods import method as method_spec  # noqa: E402
+from policy.residual.observation import ImageInput  # noqa: E402
+from policy.residual.training import trailing_mean  # noqa: E402
 
 TARGET_E_R = 0.020  # m: the goal, reached within 200 episodes
 COLOURS = {"ours": "tab:red", "b3": "tab:gray", "b4": "tab:blue", "b5": "tab:green"}

@@ -16,8 +16,8 @@ import json
 import time
 from pathlib import Path
 
-from policy.evaluation import EvalConfig, evaluate
-from policy.residual_agent import PolicyCard
+from policy.experiments.evaluation import EvalConfig, evaluate
+from policy.residual.agent import PolicyCard
 
 
 def arm(task: str, method: str, model: Path | None, error_mm: float, a) -> dict:

@@ -25,8 +25,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from policy.evaluation import EvalConfig, evaluate  # noqa: E402
-from policy.scene_file import SceneFile, load_scene  # noqa: E402
+from policy.experiments.evaluation import EvalConfig, evaluate  # noqa: E402
+from policy.task.scene_file import SceneFile, load_scene  # noqa: E402
 
 #: sweep → (values, axis label). The rz range stays inside the task spec's ±30°: beyond it,
 #: c1 refuses the board whatever perception does.

@@ -26,9 +26,10 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from policy.methods import method
-from policy.observation import ObservationConfig, Observer
-from policy.residual_agent import AgentConfig, TdFeatureCritic, make_sac
+from policy.residual.actor_critic import TdFeatureCritic
+from policy.residual.agent import AgentConfig, make_sac
+from policy.residual.methods import method
+from policy.residual.observation import ObservationConfig, Observer
 
 BATCH_FILL = 1000  # transitions in the replay buffer
 

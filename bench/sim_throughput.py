@@ -27,9 +27,9 @@ from importlib.metadata import version
 import numpy as np
 
 from workcell.controller import Setpoint
+from workcell.maths.spatial import Pose
 from workcell.probes import B_CONTACT, K_STIFF, object_above
 from workcell.scene import EYE_IN_HAND, BoardMode, PhysicsConfig, SceneConfig
-from workcell.spatial import Pose
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig
 

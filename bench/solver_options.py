@@ -23,7 +23,7 @@ import time
 
 import mujoco
 
-from policy.evaluation import EvalConfig, _run, _slots
+from policy.experiments.evaluation import EvalConfig, _run, _slots
 from workcell.errors import ConfigError
 
 #: Motion of the object in the hand within one physics step that no slip reaches.

@@ -31,8 +31,8 @@ import numpy as np
 
 from server.app import create_app, serving
 from server.jobs import JobRunner
-from server.live_view import LiveView
-from server.viser_wire import receive
+from server.live.live_view import LiveView
+from server.viewer.viser_wire import receive
 from workcell.task_geometry import TaskKind
 
 WRIST = "/cell/wrist_3_link"

@@ -21,9 +21,9 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from policy.evaluation import EvalConfig, evaluate
-from policy.report import table3
-from policy.reproduce import PAPER
+from policy.experiments.evaluation import EvalConfig, evaluate
+from policy.experiments.report import table3
+from policy.experiments.reproduce import PAPER
 
 RESIDUAL = ("b4", "b5", "ours")
 

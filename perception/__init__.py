@@ -1,14 +1,17 @@
-"""Images in, geometry out: label files, the simulated annotator, collection plans, the
-hand-eye-task calibration (eq. 10–12), localisation (eq. 3–4), auto-labelling and export, and
-the two detectors (eq. 2, 5): pre-training set, training, evaluation, pose and attention.
+"""Images in, geometry out, in layers (each imports only those before it):
 
-Public API for the other packages: :class:`LabelSet` (``perception.labels``),
-:class:`Dataset` / :class:`Sample` (``perception.dataset``), :class:`SimulatedAnnotator`
-(``perception.annotator``), :func:`plan_collection` / :func:`capture_sample`
-(``perception.collection``), :class:`Calibration` / :func:`calibrate` / :func:`choose_images`
-(``perception.calibrate``), :func:`autolabel` (``perception.autolabel``), :func:`export_all`
-(``perception.export``), the steps in ``perception.workflow``; :class:`Detector`
-(``perception.detector``), :class:`DetectorPose` / :class:`DetectorAttention`
-(``perception.localisation``, shaped like ``policy``'s PoseSource / AttentionSource), and the
-detector steps in ``perception.detector_workflow``.
+- ``dataset``: a dataset directory (``directory``), its label files (``label_set``), the
+  simulator's ground-truth labels (``ground_truth``), collection plans (eq. 9,
+  ``collection_plan``);
+- ``calibration``: the least-squares fits of eq. 10–12 (``fits``) and the calibration file of a
+  dataset (``calibration_file``);
+- ``labelling``: the simulated annotator, auto-labelling from a calibration, a person's review,
+  YOLO / COCO export;
+- ``detector``: the CenterNet-style detector of eq. 2 and 5 (network, targets, data, model,
+  training);
+- ``localisation``: eq. 3–4's board pose and eq. 5's attention box from a detector;
+- ``workflow``: the steps the CLI and the dashboard run on a dataset directory (labelling,
+  calibration, self-calibration, auto-labelling; pre-training set, detector runs, metrics).
+
+``errors``, ``json_files`` (atomic JSON files) and ``boxes`` are shared by all of them.
 """

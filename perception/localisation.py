@@ -1,11 +1,11 @@
 """Detector-based global perception (eq. 2–4) and local attention (eq. 5) for the skill graph.
 
-:class:`DetectorPose` is a pose source (the shape of ``policy.deployment.PoseSource``): the
+:class:`DetectorPose` is a pose source (the shape of ``policy.skills.deployment.PoseSource``): the
 global detector's best board, feature_1 and feature_2 boxes on the eye-to-hand image, their
 centres mapped to the robot frame: by the paper's eq. 3–4 (the origin's pixel through ``rTc``,
 ``rz = atan2(y2 − y1, x2 − x1) − baseline``), or by default jointly, every box found through the
 calibration's forward maps at once, which needs only two of the three boxes.
-:class:`DetectorAttention` is an attention source (``policy.observation.AttentionSource``):
+:class:`DetectorAttention` is an attention source (``policy.residual.observation.AttentionSource``):
 the attention detector's best ROI box on the eye-in-hand image, rounded out to whole pixels as
 the oracle's box is. Both live here because perception must not import policy; they match
 those protocols by shape. :func:`global_crop` is the part of the eye-to-hand image where the
@@ -20,13 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.calibration import EyeToHandCalibration
-from perception.detector import Detector
-from perception.detector_targets import Detection
+from perception.calibration.fits import EyeToHandCalibration
+from perception.detector.model import Detector
+from perception.detector.targets import Detection
 from perception.errors import DetectorError
 from workcell.cameras import CameraModel
+from workcell.maths.spatial import Pose
 from workcell.scene import EYE_TO_HAND
-from workcell.spatial import Pose
 from workcell.workcell import Workcell
 
 #: Farthest a global box's edge lies from the board origin (m): features at up to ~95 mm
@@ -154,7 +154,7 @@ class DetectorAttention:
 
 def pixel_box(box, width: int, height: int) -> tuple[int, int, int, int]:
     """A box rounded out to whole pixels inside the image, at least 2 px a side (as
-    ``policy.observation.OracleAttention`` rounds the projected square)."""
+    ``policy.residual.observation.OracleAttention`` rounds the projected square)."""
     u0, v0 = np.clip(np.floor(box[:2]), 0, [width - 2, height - 2]).astype(int)
     u1, v1 = np.clip(np.ceil(box[2:]), [u0 + 2, v0 + 2], [width, height]).astype(int)
     return int(u0), int(v0), int(u1), int(v1)

@@ -1,6 +1,6 @@
 """The FastAPI backend: REST under ``/api``, the browser pages of ``web_assets/`` at ``/``.
 
-Every request is validated by the models of :mod:`server.schemas`; bad input gets a 4xx with a
+Every request is validated by the models of :mod:`server.api_models`; bad input gets a 4xx with a
 message that says what is wrong, and changes nothing. Mutating requests need the token when the
 server was started with one (binding anything but loopback requires it), and so do the 3D
 views, which the app relays from loopback (:mod:`server.viser_proxy`).
@@ -12,6 +12,7 @@ import contextlib
 import threading
 from collections.abc import Iterator
 from contextlib import asynccontextmanager
+from importlib import resources
 from pathlib import Path
 from typing import Annotated
 
@@ -19,12 +20,7 @@ from fastapi import Body, Depends, FastAPI, Header, HTTPException
 from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 
-from server.auth import token_matches
-from server.jobs import JobConflict, JobRunner, NotAJobFile, UnknownJob
-from server.labelling_api import labelling_routes
-from server.recording_list import BadRecordingPath, NoSuchRecording, list_recordings, recording_path
-from server.replay_host import ReplayError, ReplayHost
-from server.schemas import (
+from server.api_models import (
     INVALID,
     UNREADABLE_BODY,
     ErrorMessage,
@@ -36,9 +32,20 @@ from server.schemas import (
     ReplayRequest,
     ReplayState,
 )
+from server.auth import token_matches
+from server.jobs import JobConflict, JobRunner, NotAJobFile, UnknownJob
+from server.labelling.labelling_api import labelling_routes
+from server.replay.recording_list import (
+    BadRecordingPath,
+    NoSuchRecording,
+    list_recordings,
+    recording_path,
+)
+from server.replay.replay_host import ReplayError, ReplayHost
 from server.viser_proxy import viser_routes
 
-WEB_ASSETS = Path(__file__).resolve().parents[1] / "web_assets"
+#: The pages, as package data: found in a wheel's site-packages as in a source checkout.
+WEB_ASSETS = Path(str(resources.files("web_assets")))
 MAX_BODY = 64 * 1024  # bytes: no job request is anywhere near this
 
 

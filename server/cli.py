@@ -13,7 +13,7 @@ import signal
 import sys
 from pathlib import Path
 
-from policy.methods import METHODS
+from policy.residual.methods import METHODS
 from recordings import RecordingError
 from workcell.errors import Cm4rasseError
 from workcell.task_geometry import TaskKind
@@ -54,7 +54,7 @@ def _progress(mode: str):
 
 
 def _teach(args: argparse.Namespace) -> int:
-    from policy.teaching import teach_builtin
+    from policy.task.teaching import teach_builtin
 
     spec = teach_builtin(TaskKind(args.task))
     out = Path(args.out) if args.out else args.home / "tasks" / f"{args.task}.json"
@@ -64,8 +64,8 @@ def _teach(args: argparse.Namespace) -> int:
 
 
 def _collect(args: argparse.Namespace) -> int:
-    from policy.collection import CollectionConfig, run_collection
-    from policy.scene_file import load_scene
+    from policy.experiments.embodied_collection import CollectionConfig, run_collection
+    from policy.task.scene_file import load_scene
 
     variation = load_scene(args.scene).variation
     cfg = CollectionConfig(args.points, args.poses, args.seed, variation=variation)
@@ -79,13 +79,13 @@ def _model(args: argparse.Namespace, name: str | None) -> str | None:
     """A detector model given by name (under HOME/models) or by path."""
     if not name:
         return None
-    from perception.detector_workflow import model_path
+    from perception.workflow.detector_runs import model_path
 
     return str(model_path(args.home, name))
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from policy.evaluation import EvalConfig, evaluate, write_json
+    from policy.experiments.evaluation import EvalConfig, evaluate, write_json
 
     cfg = EvalConfig(
         task=args.task,
@@ -120,8 +120,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _train_policy(args: argparse.Namespace) -> int:
-    from policy.residual_agent import AgentConfig
-    from policy.training import TrainConfig, set_threads, train
+    from policy.residual.agent import AgentConfig
+    from policy.residual.training import TrainConfig, set_threads, train
 
     set_threads(args.threads)
     agent = AgentConfig(gradient_steps=args.gradient_steps, learning_starts=args.learning_starts)
@@ -154,7 +154,7 @@ def _train_policy(args: argparse.Namespace) -> int:
 
 def _perception_step(args: argparse.Namespace) -> int:
     """``label``, ``calibrate``, ``autolabel``: one step on HOME/datasets/NAME."""
-    from perception import workflow
+    from perception.workflow import labelling_steps as workflow
 
     root = args.home / "datasets" / args.dataset
     if args.command == "label":
@@ -167,7 +167,7 @@ def _perception_step(args: argparse.Namespace) -> int:
         print("cm4rasse calibrate: --refine-attention needs --refine-global", file=sys.stderr)
         return 2
     elif args.command == "calibrate" and args.refine_global:
-        from perception.detector_workflow import model_path
+        from perception.workflow.detector_runs import model_path
 
         attention = args.refine_attention and model_path(args.home, args.refine_attention)
         result = workflow.refine_calibration(root, model_path(args.home, args.refine_global),
@@ -185,11 +185,11 @@ def _detector_step(args: argparse.Namespace) -> int:
     """``pretrain-detector``, ``train-detector``, ``eval-detector`` (detector_workflow)."""
     import torch
 
-    from perception import detector_workflow as dw
-    from perception.dataset import Dataset
-    from perception.detector_train import TrainConfig
-    from perception.synthetic import SyntheticConfig
-    from policy.task_spec import load_builtin
+    from perception.dataset.directory import Dataset
+    from perception.detector.train import TrainConfig
+    from perception.workflow import detector_runs as dw
+    from perception.workflow.pretraining_set import SyntheticConfig
+    from policy.task.task_spec import load_builtin
 
     torch.set_num_threads(args.threads)
     if args.command == "eval-detector":
@@ -224,7 +224,7 @@ def _detector_step(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from policy.reproduce import BUDGETS, reproduce
+    from policy.experiments.reproduce import BUDGETS, reproduce
 
     def report(row: dict) -> None:
         if args.progress == "json":
@@ -255,7 +255,7 @@ def _recordings_info(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from server.replay_view import replay
+    from server.replay.replay_view import replay
 
     if args.host not in LOOPBACK:  # viser has no authentication; serve relays it behind a token
         print(f"refusing to bind {args.host}: replay serves loopback only (for other machines,"
@@ -267,7 +267,7 @@ def _replay(args: argparse.Namespace) -> int:
 
 def _live_stack(args: argparse.Namespace):
     """The live cell's detectors and policy from the serve flags, checked before starting."""
-    from server.sim_process import LiveStack
+    from server.live.protocol import LiveStack
 
     def under(folder: str, name: str | None) -> str | None:
         if name is None:
@@ -292,8 +292,8 @@ def _serve(args: argparse.Namespace) -> int:
 
     from server.app import create_app
     from server.jobs import JobRunner
-    from server.live_view import LiveView
-    from server.replay_host import ReplayHost
+    from server.live.live_view import LiveView
+    from server.replay.replay_host import ReplayHost
 
     if args.host not in LOOPBACK and not args.token:
         print(f"refusing to bind {args.host} without --token", file=sys.stderr)

@@ -21,8 +21,8 @@ import time
 import uuid
 from pathlib import Path
 
-from perception.calibrate import CALIBRATION
-from server.schemas import JobInfo, JobRequest, JobState, View
+from perception.calibration.calibration_file import CALIBRATION
+from server.api_models import JobInfo, JobRequest, JobState, View
 
 TERMINAL = {JobState.SUCCEEDED, JobState.FAILED, JobState.CANCELLED}
 
@@ -60,7 +60,7 @@ def _teach(request, home: Path, _job_dir: Path) -> Command:
     return ["teach", "--builtin", "--task", request.task, "--out", str(out)], {out}
 
 
-#: The built-in scenes of ``policy/scenes`` (a test keeps the two in step); any other scene
+#: The built-in scenes of ``policy/task/scenes`` (a test keeps the two in step); any other scene
 #: name is a file ``HOME/scenes/NAME.json``.
 BUILTIN_SCENES = ("clean", "semi_structured")
 
@@ -111,13 +111,14 @@ def _collect(request, home: Path, _job_dir: Path) -> Command:
     return argv, writes
 
 
-#: What ``policy.reproduce`` pre-trains on, by budget: its rendered-set sizes (samples,
+#: What ``policy.experiments.reproduce`` pre-trains on, by budget: its rendered-set sizes (samples,
 #: boards; a test keeps them in step).
 REPRODUCE_RENDERED = {"quick": (24, 4), "hour": (240, 4), "full": (2000, 4)}
 
 
 def _reproduce(request, home: Path, _job_dir: Path) -> Command:
-    """Everything ``policy.reproduce`` writes (its ``Names``, a test keeps them in step): its
+    """Everything ``policy.experiments.reproduce`` writes (its ``Names``, a test keeps them in
+    step): its
     dataset and the collection's recording, both views' pre-trained and fine-tuned detectors
     (the pre-trained ones shared by the tasks), the rendered set, the residual run and the
     report."""
@@ -155,7 +156,7 @@ def _detector_run(command: str, request, name: str) -> list[str]:
 
 def rendered_set(samples: int, boards: int, seed: int) -> str:
     """The rendered pre-training set a pretrain writes unless it exists: the name
-    ``perception.detector_workflow.synthetic_name`` gives it (a test keeps the two in step;
+    ``perception.workflow.detector_runs.synthetic_name`` gives it (a test keeps the two in step;
     importing it would load torch into the server)."""
     return f"synthetic-{samples}x{boards}-seed{seed}"
 

@@ -23,8 +23,8 @@ from fastapi import APIRouter, HTTPException, Request, WebSocket
 from fastapi.responses import HTMLResponse
 from starlette.websockets import WebSocketDisconnect
 
+from server.api_models import ErrorMessage
 from server.auth import cookie_value, token_matches
-from server.schemas import ErrorMessage
 
 #: viser's stock client, one self-contained HTML file in the installed package.
 CLIENT_PAGE = Path(viser.__file__).parent / "client" / "build" / "index.html"

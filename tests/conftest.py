@@ -36,8 +36,8 @@ def validate_mcap(path: Path) -> dict[str, int]:
 
 @pytest.fixture(scope="session")
 def _staged_dataset(tmp_path_factory) -> Path:
-    from perception.collection import plan_collection, write_staged_dataset
-    from policy.task_spec import load_builtin
+    from perception.dataset.collection_plan import plan_collection, write_staged_dataset
+    from policy.task.task_spec import load_builtin
     from workcell.scene import BoardMode, SceneConfig
     from workcell.task_geometry import TaskKind
     from workcell.workcell import Workcell, WorkcellConfig
@@ -68,8 +68,8 @@ def true_marks(root: Path, image_id: str) -> dict:
     image — in the terms of ``PUT /api/datasets/NAME/labels/ID``."""
     import numpy as np
 
-    from perception.dataset import Dataset
-    from perception.labels import POINTS
+    from perception.dataset.directory import Dataset
+    from perception.dataset.label_set import POINTS
 
     dataset = Dataset.load(root)
     camera, sample = next((c, s) for c, i, s in dataset.images() if i == image_id)

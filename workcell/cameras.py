@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from workcell.spatial import Pose
+from workcell.maths.spatial import Pose
 
 _MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workcell.errors import ConfigError
-from workcell.spatial import Pose
+from workcell.maths.spatial import Pose
 
 Vec6 = tuple[float, float, float, float, float, float]
 

@@ -7,7 +7,7 @@ import numpy as np
 
 from workcell.controller import damped_pinv_solve
 from workcell.errors import KinematicsError
-from workcell.spatial import Pose
+from workcell.maths.spatial import Pose
 
 
 def site_pose(data: mujoco.MjData, site_id: int) -> Pose:

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from workcell.spatial import quat_to_matrix
+from workcell.maths.spatial import quat_to_matrix
 
 VISIBLE_GROUPS = (0, 1, 2, 4)
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from workcell.controller import Setpoint
-from workcell.spatial import Pose, rotvec_to_matrix
+from workcell.maths.spatial import Pose, rotvec_to_matrix
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell
 

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from workcell.maths.spatial import Pose
 from workcell.probes import BOTTLENECK_CLEARANCE
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, BoardMode, SceneConfig
-from workcell.spatial import Pose
 from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig
 

@@ -19,9 +19,9 @@ from workcell.cameras import CameraModel, CameraRenderer, camera_model
 from workcell.controller import ComplianceController, ControllerConfig, Setpoint
 from workcell.errors import ConfigError
 from workcell.kinematics import site_jacobian, site_pose, solve_ik
-from workcell.spatial import Pose, rpy_to_matrix
+from workcell.maths.spatial import Pose, rpy_to_matrix
+from workcell.maths.wrench import Payload, WrenchZero
 from workcell.task_geometry import TaskKind
-from workcell.wrench import Payload, WrenchZero
 
 SetpointSource = Setpoint | Callable[[float], Setpoint]
 TickObserver = Callable[["Workcell", Setpoint], None]

@@ -1,0 +1,211 @@
+"""Task specification: the taught Object-Embodiment-Centric geometry of one insertion task.
+
+A spec file (JSON, schema ``cm4rasse.task/1``) holds the key poses — home in the robot base frame
+B (outside the workspace), grasp, bottleneck and goal in the task-board frame O — the
+constrained part of the board pose (z, rx, ry), the unconstrained ranges ``S_uncon``, and the
+limits the planner and the skill graph use (``F_max``, ``E_th``, ``E_r``, ``F_z^max``). Loading
+validates every field and names the one that is wrong.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from workcell.errors import ConfigError
+from workcell.maths.spatial import Pose
+from workcell.task_geometry import FitGeometry, TaskKind
+
+SCHEMA = "cm4rasse.task/1"
+KEY_POSES = ("home", "grasp", "bottleneck", "goal")
+
+
+class SpecError(ConfigError):
+    """A task spec file is malformed; the message names the field."""
+
+
+@dataclass(frozen=True)
+class Range:
+    lo: float
+    hi: float
+
+    def __post_init__(self) -> None:
+        if not self.lo <= self.hi:
+            raise SpecError(f"range [{self.lo}, {self.hi}] has lo > hi")
+
+    @property
+    def centre(self) -> float:
+        return (self.lo + self.hi) / 2.0
+
+    def contains(self, v: float, margin: float = 0.0) -> bool:
+        return self.lo - margin <= v <= self.hi + margin
+
+    def sample(self, rng: np.random.Generator) -> float:
+        return float(rng.uniform(self.lo, self.hi))
+
+
+@dataclass(frozen=True)
+class Unconstrained:
+    """``S_uncon = [(x_min, x_max), (y_min, y_max), (rz_min, rz_max)]`` in the base frame."""
+
+    x: Range
+    y: Range
+    rz: Range
+
+    def contains(self, x: float, y: float, rz: float, margin: tuple[float, float] = (0, 0)) -> bool:
+        """Whether ``(x, y, rz)`` lies in S_uncon grown by ``margin = (m, rad)``."""
+        m, a = margin
+        return self.x.contains(x, m) and self.y.contains(y, m) and self.rz.contains(rz, a)
+
+    @property
+    def bounds(self) -> tuple[tuple[float, float], ...]:
+        """``((x_min, x_max), (y_min, y_max), (rz_min, rz_max))``, as collection plans take it."""
+        return tuple((r.lo, r.hi) for r in (self.x, self.y, self.rz))
+
+    def sample(self, rng: np.random.Generator) -> tuple[float, float, float]:
+        return self.x.sample(rng), self.y.sample(rng), self.rz.sample(rng)
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """One insertion task, as taught. Key poses: ``home`` in B, the others in O (xyz + rpy)."""
+
+    name: str
+    task: TaskKind
+    key_poses: dict[str, Pose]
+    z_con: float
+    rx_con: float
+    ry_con: float
+    s_uncon: Unconstrained
+    F_max: np.ndarray  # N (x, y, z), N·m (rx, ry, rz)
+    E_th: tuple[float, float]  # (m, rad): reached-pose tolerance of c3 and c4
+    E_r: np.ndarray  # error range of the base policy's goal (m, rad)
+    fz_seat: float  # F_z^max of c4 (N)
+    fit: FitGeometry = field(default_factory=FitGeometry)
+
+    def __post_init__(self) -> None:
+        missing = [k for k in KEY_POSES if k not in self.key_poses]
+        if missing:
+            raise SpecError(f"key_poses lacks {', '.join(missing)}")
+        for name, v in (("F_max", self.F_max), ("E_r", self.E_r)):
+            a = np.asarray(v, dtype=float)
+            if a.shape != (6,) or np.any(a <= 0) or not np.all(np.isfinite(a)):
+                raise SpecError(f"{name} must be 6 positive numbers, got {v}")
+            object.__setattr__(self, name, a)
+        if self.fz_seat <= 0 or self.fz_seat >= self.F_max[2]:
+            raise SpecError("fz_seat must be positive and below F_max[z]")
+        if min(self.E_th) <= 0:
+            raise SpecError("E_th must be positive")
+
+    def board_pose(self, x: float, y: float, rz: float) -> Pose:
+        """Eq. 4: ``X_O = [x, y, z_con, rx_con, ry_con, rz]``."""
+        return Pose.from_xyzrpy([x, y, self.z_con, self.rx_con, self.ry_con, rz])
+
+    def in_base(self, name: str, X_O: Pose) -> Pose:
+        """A key pose in the base frame, given the board pose (home is already in B)."""
+        pose = self.key_poses[name]
+        return pose if name == "home" else X_O @ pose
+
+    # ------------------------------------------------------------------ file format
+    def to_json(self) -> dict:
+        return {
+            "schema": SCHEMA,
+            "name": self.name,
+            "task": str(self.task),
+            "key_poses": {
+                k: {"frame": "base" if k == "home" else "board", "xyzrpy": _rounded(p.to_xyzrpy())}
+                for k, p in self.key_poses.items()
+            },
+            "constrained": {"z": self.z_con, "rx": self.rx_con, "ry": self.ry_con},
+            "s_uncon": {
+                "x": [self.s_uncon.x.lo, self.s_uncon.x.hi],
+                "y": [self.s_uncon.y.lo, self.s_uncon.y.hi],
+                "rz": [self.s_uncon.rz.lo, self.s_uncon.rz.hi],
+            },
+            "F_max": self.F_max.tolist(),
+            "E_th": {"position": self.E_th[0], "rotation": self.E_th[1]},
+            "E_r": self.E_r.tolist(),
+            "fz_seat": self.fz_seat,
+            "fit": asdict(self.fit),
+        }
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_json(), indent=2) + "\n")
+
+    @staticmethod
+    def from_json(d: dict, source: str = "spec") -> TaskSpec:
+        try:
+            return _parse(d)
+        except SpecError as e:
+            raise SpecError(f"{source}: {e}") from None
+        except (KeyError, TypeError, ValueError) as e:
+            raise SpecError(f"{source}: malformed field ({type(e).__name__}: {e})") from None
+
+    @staticmethod
+    def load(path: Path) -> TaskSpec:
+        try:
+            d = json.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise SpecError(f"{path}: no such task spec") from None
+        except json.JSONDecodeError as e:
+            raise SpecError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
+        return TaskSpec.from_json(d, str(path))
+
+
+def _rounded(v: np.ndarray) -> list[float]:
+    return [round(float(x), 9) for x in v]
+
+
+def _pose(d: dict, name: str) -> Pose:
+    if name not in d:
+        raise SpecError(f"key_poses lacks {name}")
+    entry = d[name]
+    want = "base" if name == "home" else "board"
+    if entry.get("frame") != want:
+        raise SpecError(f"key_poses.{name}.frame must be '{want}'")
+    v = entry.get("xyzrpy")
+    if not isinstance(v, list) or len(v) != 6 or not all(isinstance(x, int | float) for x in v):
+        raise SpecError(f"key_poses.{name}.xyzrpy must be 6 numbers")
+    if not all(math.isfinite(x) for x in v):
+        raise SpecError(f"key_poses.{name}.xyzrpy must be finite")
+    return Pose.from_xyzrpy(v)
+
+
+def _parse(d: dict) -> TaskSpec:
+    if not isinstance(d, dict):
+        raise SpecError("top level must be a JSON object")
+    if d.get("schema") != SCHEMA:
+        raise SpecError(f"schema must be '{SCHEMA}', got {d.get('schema')!r}")
+    task = d["task"]
+    if task not in {str(t) for t in TaskKind}:
+        raise SpecError(f"task must be one of {', '.join(map(str, TaskKind))}, got {task!r}")
+    s = d["s_uncon"]
+    return TaskSpec(
+        name=str(d["name"]),
+        task=TaskKind(task),
+        key_poses={k: _pose(d["key_poses"], k) for k in KEY_POSES},
+        z_con=float(d["constrained"]["z"]),
+        rx_con=float(d["constrained"]["rx"]),
+        ry_con=float(d["constrained"]["ry"]),
+        s_uncon=Unconstrained(Range(*s["x"]), Range(*s["y"]), Range(*s["rz"])),
+        F_max=np.asarray(d["F_max"], dtype=float),
+        E_th=(float(d["E_th"]["position"]), float(d["E_th"]["rotation"])),
+        E_r=np.asarray(d["E_r"], dtype=float),
+        fz_seat=float(d["fz_seat"]),
+        fit=FitGeometry(**d["fit"]),
+    )
+
+
+def builtin_spec_path(task: TaskKind) -> Path:
+    return Path(str(resources.files("policy.task") / "tasks" / f"{TaskKind(task)}.json"))
+
+
+def load_builtin(task: TaskKind) -> TaskSpec:
+    """The shipped spec of a built-in task (written by ``cm4rasse teach --builtin``)."""
+    return TaskSpec.load(builtin_spec_path(task))

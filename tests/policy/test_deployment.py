@@ -1,0 +1,185 @@
+"""The skill graph driving the real cell: teaching, reproducible trials, each failure kind."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from policy.experiments.evaluation import (
+    EvalConfig,
+    _cell,
+    ground_truth_seated,
+    run_trial,
+    run_trials,
+)
+from policy.skills.coarse_planner import PlannerConfig
+from policy.skills.deployment import NoResidual, OraclePose, SafetyLimits, TrialContext, deploy
+from policy.skills.skill_graph import Outcome
+from policy.task.task_spec import load_builtin
+from policy.task.teaching import teach_builtin
+from server.cli import main
+from workcell.errors import ConfigError
+from workcell.maths.spatial import Pose
+from workcell.task_geometry import TaskKind
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module", params=[TaskKind.PEG, TaskKind.GEAR], ids=str)
+def setup(request):
+    cfg = EvalConfig(task=request.param, trials=3, seed=7)
+    with _cell(cfg) as cell:
+        yield cell, load_builtin(request.param), cfg
+
+
+def test_teaching_by_demonstration_reproduces_the_shipped_spec(setup) -> None:
+    _, shipped, cfg = setup
+    taught = teach_builtin(cfg.task)
+    for name, pose in shipped.key_poses.items():
+        dp, dr = taught.key_poses[name].distance(pose)
+        assert dp < 1e-4 and np.degrees(dr) < 0.1, name
+    assert taught.z_con == pytest.approx(shipped.z_con, abs=1e-4)
+
+
+def test_base_policy_seats_the_object_on_a_free_board(setup) -> None:
+    cell, spec, cfg = setup
+    r = run_trial(cell, spec, cfg, 0)
+    assert r.success and r.outcome == "success", r
+    assert 20 <= r.steps <= 120 and r.peak_force < 20.0
+
+
+def test_trials_are_reproducible_across_workers(setup) -> None:
+    _, _, cfg = setup
+    serial = list(run_trials(cfg, workers=1))
+    parallel = list(run_trials(cfg, workers=2))
+    assert [(t.success, t.steps, t.board_xyrz) for t in serial] == [
+        (t.success, t.steps, t.board_xyrz) for t in parallel
+    ]
+
+
+def test_large_goal_error_times_out_on_the_face(setup) -> None:
+    cell, spec, cfg = setup
+    r = run_trial(
+        cell, spec, EvalConfig(task=cfg.task, error_mm=5.0, seed=7), 0, SafetyLimits(cr_steps=40)
+    )
+    assert r.outcome == Outcome.TIMEOUT and not r.success
+
+
+def test_excessive_force_aborts(setup) -> None:
+    cell, spec, cfg = setup
+    r = run_trial(cell, spec, cfg, 0, SafetyLimits(max_force=3.0))
+    assert r.outcome == Outcome.EXCESSIVE_FORCE
+
+
+class OpensGripper(NoResidual):
+    """A 'residual' that lets go of the object on its third step."""
+
+    def reset(self) -> None:
+        self.n = 0
+
+    def act(self, ctx):
+        self.n += 1
+        if self.n == 3:
+            ctx.cell.set_gripper(closed=False)
+        return np.zeros(6)
+
+
+def test_object_slipping_out_aborts(setup) -> None:
+    cell, spec, cfg = setup
+    r = run_trial(cell, spec, cfg, 0, residual=OpensGripper())
+    assert r.outcome == Outcome.SLIP
+
+
+def test_board_outside_the_workspace_aborts_at_global_perception(setup) -> None:
+    cell, spec, _ = setup
+    cell.reset((spec.s_uncon.x.hi + 0.03, 0.0, 0.0))
+    events = []
+    ctx = TrialContext(cell, spec, OraclePose(), NoResidual(), PlannerConfig(), SafetyLimits())
+    r = deploy(ctx, subscribers=[events.append])
+    assert r.outcome == Outcome.OUT_OF_WORKSPACE
+    assert [e.kind for e in events] == ["enter", "abort", "end"] and r.steps["n3_contact_free"] == 0
+
+
+def test_an_estimate_just_past_the_workspace_edge_is_a_board_at_the_edge(setup) -> None:
+    """c1 allows the detector's error: 0.5° beyond the rz limit is a board at the limit."""
+    cell, spec, _ = setup
+    events = []
+    cell.reset((spec.s_uncon.x.centre, 0.0, spec.s_uncon.rz.hi + math.radians(0.5)))
+    ctx = TrialContext(cell, spec, OraclePose(), NoResidual(), PlannerConfig(), SafetyLimits())
+    deploy(ctx, subscribers=[events.append])
+    assert [e.node for e in events if e.kind == "enter"][:2] == ["n1_global_perception", "n2_plan"]
+    strict = SafetyLimits(workspace_margin=(0.0, 0.0))
+    ctx = TrialContext(cell, spec, OraclePose(), NoResidual(), PlannerConfig(), strict)
+    assert deploy(ctx).outcome == Outcome.OUT_OF_WORKSPACE
+
+
+def test_a_diverged_simulation_ends_the_trial_instead_of_going_on_from_a_reset(setup) -> None:
+    cell, spec, _ = setup
+    cell.reset()
+    cell.data.qvel[0] = np.inf  # MuJoCo warns at the next step and resets the whole state
+    ctx = TrialContext(cell, spec, OraclePose(), NoResidual(), PlannerConfig(), SafetyLimits())
+    r = deploy(ctx)
+    assert r.outcome == Outcome.DIVERGED and cell.diverged()
+    cell.reset()
+    assert not cell.diverged()
+
+
+def test_evaluate_command_writes_trials_and_summary(tmp_path, capsys) -> None:
+    out = tmp_path / "eval.json"
+    argv = ["evaluate", "--task", "peg", "--trials", "2", "--seed", "3", "--json", str(out)]
+    assert main(argv) == 0
+    d = json.loads(out.read_text())
+    assert d["summary"]["trials"] == 2 and len(d["trials"]) == 2
+    assert set(d["trials"][0]) >= {"success", "steps", "sim_time", "peak_force", "outcome"}
+    with pytest.raises(SystemExit) as bad:  # argparse names the choices
+        main(["evaluate", "--task", "peg", "--method", "magic"])
+    assert bad.value.code == 2
+    assert main(["evaluate", "--task", "peg", "--pose-source", "detector"]) == 1
+    assert "needs --detector" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="localisation must be one of joint, eq34"):
+        EvalConfig(task="peg", localisation="centroid")
+
+
+def test_ground_truth_needs_the_object_on_the_fit_axis(setup) -> None:
+    """A gear lying flat on the plate beside the shaft is at the seat height but not seated."""
+    cell, _, _ = setup
+    cell.reset()
+    _, seat = cell.fit_frames()
+    beside = seat @ Pose(np.array([0.03, 0.0, 0.0002]), np.eye(3))
+    cell.teleport_tcp(cell.tcp_for_object(beside))
+    assert cell.slip().in_hand and not ground_truth_seated(cell)
+
+
+def _classroom(method: str, error_mm: float, trial: int = 1) -> dict:
+    """Trial ``trial`` (seed 3: error direction and placement fixed) in the classroom."""
+    from policy.experiments.evaluation import evaluate
+
+    cfg = EvalConfig(task="peg", method=method, error_mm=error_mm, trials=trial + 1, seed=3,
+                     cell="classroom")  # fmt: skip
+    return evaluate(cfg)["trials"][trial]
+
+
+def test_baseline_1_open_loop_reaches_the_seat_on_a_right_pose_and_jams_on_a_wrong_one() -> None:
+    """Tracked stiffly, the peg bangs into the bottom of the hole and rings there (−5 … 50 N
+    at 120 Hz): whether the 5 Hz reading at the end of n4 catches a trough (c4, success) or a
+    peak (excessive force) is the phase of that ringing. What an open loop decides is whether
+    the peg gets down to the seat at all."""
+    cfg = EvalConfig(task="peg", method="b1", trials=1, seed=3, cell="classroom")
+    spec = load_builtin(TaskKind.PEG)
+    with _cell(cfg) as cell:
+        right = run_trial(cell, spec, cfg, 0)
+        assert ground_truth_seated(cell), right
+        assert right.outcome in {"success", "excessive_force"}, right
+        wrong = run_trial(cell, spec, dataclasses.replace(cfg, error_mm=3.0), 0)
+        assert not ground_truth_seated(cell), wrong
+        assert not wrong.success and wrong.outcome in {"timeout", "excessive_force"}, wrong
+
+
+def test_baseline_2_spiral_finds_a_hole_the_base_policy_misses() -> None:
+    assert not _classroom("base", 2.0)["success"]
+    found = _classroom("b2", 2.0)
+    assert found["success"], found["outcome"]

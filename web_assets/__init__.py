@@ -1,0 +1,1 @@
+"""The browser pages (labelling, runs, home): package data, served by ``server.app``."""

@@ -1,0 +1,1 @@
+"""Pure maths of the cell, no simulator: SE(3) poses, the arm's kinematics, wrench frames."""
