@@ -20,7 +20,7 @@ from workcell.controller import ComplianceController, ControllerConfig, Setpoint
 from workcell.errors import ConfigError
 from workcell.kinematics import site_jacobian, site_pose, solve_ik
 from workcell.maths.spatial import Pose, rpy_to_matrix
-from workcell.maths.wrench import Payload, WrenchZero
+from workcell.maths.wrench import Payload, WrenchWatch, WrenchZero, low_pass_gain
 from workcell.task_geometry import TaskKind
 
 SetpointSource = Setpoint | Callable[[float], Setpoint]
@@ -61,6 +61,12 @@ class WorkcellConfig:
     policy_rate_hz: float = 5.0
     home: tuple[float, float, float] = (0.3, -0.33, 0.32)
     grasp: GraspConfig | None = None
+    #: Cut-off (Hz) of the first-order low-pass through which the safety monitors and c4 read
+    #: the wrench at every controller tick (:class:`WrenchWatch`). A stiff seat rings at about
+    #: 14–15 Hz (baseline 1: −4 … 26 N from tick to tick, ``bench/wrench_filter.py``); at 5 Hz
+    #: (τ = 32 ms) a force held for one policy step (200 ms) is read to within 0.2 %, and a
+    #: 15 Hz ringing at a third of its amplitude.
+    wrench_cutoff_hz: float = 5.0
 
     def __post_init__(self) -> None:
         ratio = self.controller.rate_hz / self.policy_rate_hz
@@ -143,6 +149,10 @@ class Workcell:
         self.observers: list[TickObserver] = []
         self._raw_wrench = np.zeros(6)
         self._zero: WrenchZero | None = None
+        #: What the safety monitors and c4 read: the wrench low-passed at every tick.
+        self.wrench_watch = WrenchWatch(
+            low_pass_gain(self.cfg.wrench_cutoff_hz, self.cfg.controller.rate_hz)
+        )
         self._home_q = solve_ik(
             m,
             self._tcp,
@@ -284,6 +294,7 @@ class Workcell:
             # the reading of the reset state stands in, so no NaN reaches a policy or a plot.
             finite = np.isfinite(acc).all()
             self._raw_wrench = self._read_raw(acc / n if finite else None)
+            self.wrench_watch.update(self.wrench())
             for observer in self.observers:
                 observer(self, sp)
 
@@ -354,6 +365,7 @@ class Workcell:
         """Zero the wrist sensor (call in free space, at rest), like a UR's 'zero F/T sensor'."""
         R = self.data.site_xmat[self._ft].reshape(3, 3)
         self._zero = WrenchZero.tare(self._raw_wrench, self.payload(), R)
+        self.wrench_watch.reset()
 
     def wrench(self) -> np.ndarray:
         """``F``: external wrench on the tool, base frame, moment about the TCP (zeroed)."""

@@ -17,7 +17,7 @@ import json
 import math
 import multiprocessing as mp
 from collections import Counter
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -218,14 +218,10 @@ def run_trial(
             })  # fmt: skip
     else:
         result = deploy(ctx, n4=n4)
-    outcome, reason = str(result.outcome), result.reason
-    success = result.outcome == "success" and ground_truth_seated(cell)
-    if result.outcome == "success" and not success:
-        along, across = seat_offset(cell)
-        outcome = "false_success"
-        reason = (f"c4 held but the object is {1000 * along:+.2f} mm along the axis from the "
-                  f"seat, {1000 * across:.2f} mm off it; {1000 * cell.slip().offset:.2f} mm "
-                  "moved in the hand")  # fmt: skip
+    success, outcome, reason = verdict(
+        str(result.outcome), result.reason, ground_truth_seated(cell), seat_offset(cell),
+        cell.slip().offset,
+    )  # fmt: skip
     return TrialResult(
         index=i,
         success=success,
@@ -239,6 +235,28 @@ def run_trial(
         * float(np.linalg.norm(cell.board_pose().p[:2] - start_board.p[:2])),
         board_xyrz=tuple(round(v, 6) for v in board),
         error_direction=direction,
+    )
+
+
+def verdict(
+    outcome: str, reason: str, seated: bool, offset: tuple[float, float], slip: float
+) -> tuple[bool, str, str]:
+    """A trial judged twice: by the policy's own c4 (``outcome``) and by the simulator's truth
+    (``seated``; ``offset`` from the seat along and across the axis, m; ``slip`` in the hand,
+    m). Success needs both; a c4 the truth contradicts is relabelled ``false_success``, with
+    where the object really is. Returns (success, outcome, reason)."""
+    if outcome != "success":
+        return False, outcome, reason
+    if seated:
+        return True, outcome, reason
+    along, across = offset
+    return (
+        False,
+        "false_success",
+        (
+            f"c4 held but the object is {1000 * along:+.2f} mm along the axis from the seat, "
+            f"{1000 * across:.2f} mm off it; {1000 * slip:.2f} mm moved in the hand"
+        ),
     )
 
 
@@ -317,16 +335,21 @@ def _work(i: int) -> TrialResult:
     return _run(_WORKER, i)
 
 
-def run_trials(cfg: EvalConfig, workers: int = 1) -> Iterator[TrialResult]:
-    """All trials, in index order, on ``workers`` processes (each builds its cell once)."""
+def run_trials(
+    cfg: EvalConfig, workers: int = 1, indices: Sequence[int] | None = None
+) -> Iterator[TrialResult]:
+    """Trials ``indices`` (default: all of ``cfg.trials``), in that order, on ``workers``
+    processes (each builds its cell once). A trial depends on (seed, index) only, so a subset
+    reruns exactly the trials of a full run."""
+    indices = range(cfg.trials) if indices is None else indices
     if workers <= 1:
         slots = _slots(cfg)
-        for i in range(cfg.trials):
+        for i in indices:
             yield _run(slots, i)
         return
     ctx = mp.get_context("spawn")
     with ctx.Pool(workers, initializer=_init_worker, initargs=(cfg,)) as pool:
-        yield from pool.imap(_work, range(cfg.trials))
+        yield from pool.imap(_work, indices)
 
 
 def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:

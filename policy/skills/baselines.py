@@ -1,6 +1,6 @@
 """The paper's model-based baselines for node n4 (§V-A), on the same skill graph as ours.
 
-- Baseline 1, open-loop insertion: the planned contact-rich trajectory tracked with the stiff
+- Baseline 1, open-loop insertion: the coarse plan to the goal tracked with the stiff
   contact-free gains, no residual, no force adaptation. It succeeds only when the pose is
   right to within the chamfers' lead-in.
 - Baseline 2's search: an Archimedean spiral of the lateral setpoint under the compliant
@@ -16,16 +16,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from policy.skills.coarse_planner import contact_rich_trajectory
 from policy.skills.deployment import ContactRich, TrialContext
 from workcell.controller import Setpoint
 
 
 class OpenLoopInsertion(ContactRich):
-    """n4 of baseline 1: the same trajectory as the base policy, tracked stiffly (``K_cf``)."""
+    """n4 of baseline 1: the coarse plan from the bottleneck to the goal tracked stiffly
+    (``K_cf``), its overshoot past the goal sized for that stiffness, so that a seated object
+    is pressed with the same ``seat_margin × F_z^max`` as under the base policy's ``K_cr``."""
+
+    def enter(self, ctx: TrialContext) -> None:
+        super().enter(ctx)
+        plan = ctx.plan
+        K_z = float(plan.K_cf[2])
+        self.tau = contact_rich_trajectory(plan.X_m, plan.X_g, K_z, ctx.spec.fz_seat, ctx.planner)
 
     def step(self, ctx: TrialContext) -> None:
-        plan, t0 = ctx.plan, ctx.node_t0
-        ctx.cell.step_policy(lambda t: Setpoint(plan.tau_cr.at(t - t0), K=plan.K_cf))
+        tau, K, t0 = self.tau, ctx.plan.K_cf, ctx.node_t0
+        ctx.cell.step_policy(lambda t: Setpoint(tau.at(t - t0), K=K))
 
 
 @dataclass

@@ -145,10 +145,18 @@ def plan_coarse_operation(
     )
     W = exploration_space(E_r, X_m, X_g)
     K_cr = contact_rich_stiffness(F_max, W)
-    # Go past the goal along the approach axis so that, once seated, K_cr presses with
-    # seat_margin × F_z^max (the K_z component is the one along the insertion).
-    overshoot = cfg.seat_margin * fz_seat / K_cr[2]
-    end = Pose(X_g.p + overshoot * approach_axis, X_g.R)
-    depth = float(np.linalg.norm(end.p - X_m.p))
-    tau_cr = Trajectory((Segment(X_m, end, 1.875 * depth / cfg.cr_speed),))
+    tau_cr = contact_rich_trajectory(X_m, X_g, float(K_cr[2]), fz_seat, cfg)
     return CoarsePlan(X_m, X_g, tau_cf, np.array(cfg.K_cf), tau_cr, K_cr, np.array(cfg.B_cr), W)
+
+
+def contact_rich_trajectory(
+    X_m: Pose, X_g: Pose, K_z: float, fz_seat: float, cfg: PlannerConfig
+) -> Trajectory:
+    """Eq. 7's slow τ_cr from the bottleneck past the goal, along the approach axis, by the
+    depth at which a spring of stiffness ``K_z`` (N/m, along the insertion) presses with
+    ``seat_margin × F_z^max`` once the object is seated: ``K_cr``'s for the base policy,
+    ``K_cf``'s for baseline 1's stiff open loop."""
+    overshoot = cfg.seat_margin * fz_seat / K_z
+    end = Pose(X_g.p + overshoot * X_m.R[:, 2], X_g.R)
+    depth = float(np.linalg.norm(end.p - X_m.p))
+    return Trajectory((Segment(X_m, end, 1.875 * depth / cfg.cr_speed),))

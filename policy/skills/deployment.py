@@ -218,7 +218,7 @@ class ContactRich:
 
     def condition(self, ctx: TrialContext) -> Check:
         check = seated_condition(
-            ctx.cell.tcp_pose(), ctx.cell.wrench(), ctx.plan, ctx.spec, ctx.last_depth
+            ctx.cell.tcp_pose(), ctx.cell.wrench_watch.filtered, ctx.plan, ctx.spec, ctx.last_depth
         )
         ctx.last_depth = check.values["depth_error"]
         return check
@@ -258,8 +258,9 @@ def seated_condition(
 
 # ---------------------------------------------------------------------- safety monitors
 def force_monitor(ctx: TrialContext) -> None:
-    F = ctx.cell.wrench()
-    f, tau = float(np.linalg.norm(F[:3])), float(np.linalg.norm(F[3:]))
+    """Excessive force: the largest low-passed ``|f|`` or ``|τ|`` of any controller tick since
+    the last policy step (the cell's ``wrench_watch``) past its limit."""
+    f, tau = ctx.cell.wrench_watch.take_peak()
     ctx.peak_force = max(ctx.peak_force, f)
     if f > ctx.limits.max_force or tau > ctx.limits.max_torque:
         raise Abort(

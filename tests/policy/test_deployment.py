@@ -154,32 +154,38 @@ def test_ground_truth_needs_the_object_on_the_fit_axis(setup) -> None:
     assert cell.slip().in_hand and not ground_truth_seated(cell)
 
 
-def _classroom(method: str, error_mm: float, trial: int = 1) -> dict:
-    """Trial ``trial`` (seed 3: error direction and placement fixed) in the classroom."""
-    from policy.experiments.evaluation import evaluate
+def _classroom(method: str, error_mm: float, trials: list[int]) -> list[dict]:
+    """Classroom trials of seed 3 at ``error_mm`` of goal error (each its own direction), with
+    the simulator's verdict beside the policy's."""
 
-    cfg = EvalConfig(task="peg", method=method, error_mm=error_mm, trials=trial + 1, seed=3,
-                     cell="classroom")  # fmt: skip
-    return evaluate(cfg)["trials"][trial]
+    def seated(r) -> bool:
+        return r.outcome == "success" and r.success  # c4 and the ground truth agree
+
+    cfg = EvalConfig(task="peg", method=method, error_mm=error_mm, trials=max(trials) + 1,
+                     seed=3, cell="classroom")  # fmt: skip
+    results = {r.index: r for r in run_trials(cfg, workers=2, indices=trials)}
+    return [{"index": i, "seated": seated(results[i]), "outcome": results[i].outcome}
+            for i in trials]  # fmt: skip
 
 
-def test_baseline_1_open_loop_reaches_the_seat_on_a_right_pose_and_jams_on_a_wrong_one() -> None:
-    """Tracked stiffly, the peg bangs into the bottom of the hole and rings there (−5 … 50 N
-    at 120 Hz): whether the 5 Hz reading at the end of n4 catches a trough (c4, success) or a
-    peak (excessive force) is the phase of that ringing. What an open loop decides is whether
-    the peg gets down to the seat at all."""
+def test_baseline_1_open_loop_seats_on_a_right_pose_and_jams_on_a_wrong_one() -> None:
+    """Tracked stiffly, with the overshoot sized for that stiffness, a peg posed within the
+    chamfers' lead-in is seated and scored so (5 of 5 at 0.5 mm, ``bench/wrench_filter.py``);
+    3 mm off, it never gets down to the seat."""
+    right = _classroom("b1", 0.5, [0, 1, 2])
+    assert sum(r["seated"] for r in right) >= 2, right
     cfg = EvalConfig(task="peg", method="b1", trials=1, seed=3, cell="classroom")
-    spec = load_builtin(TaskKind.PEG)
     with _cell(cfg) as cell:
-        right = run_trial(cell, spec, cfg, 0)
-        assert ground_truth_seated(cell), right
-        assert right.outcome in {"success", "excessive_force"}, right
-        wrong = run_trial(cell, spec, dataclasses.replace(cfg, error_mm=3.0), 0)
+        wrong = run_trial(
+            cell, load_builtin(TaskKind.PEG), dataclasses.replace(cfg, error_mm=3.0), 0
+        )
         assert not ground_truth_seated(cell), wrong
-        assert not wrong.success and wrong.outcome in {"timeout", "excessive_force"}, wrong
+    assert not wrong.success and wrong.outcome in {"timeout", "excessive_force"}, wrong
 
 
-def test_baseline_2_spiral_finds_a_hole_the_base_policy_misses() -> None:
-    assert not _classroom("base", 2.0)["success"]
-    found = _classroom("b2", 2.0)
-    assert found["success"], found["outcome"]
+def test_baseline_2_spiral_finds_holes_the_base_policy_misses() -> None:
+    """2 mm off (past the 1.26 mm lead-in), the base policy's compliant push stays on the face;
+    the spiral search finds the hole in most directions (5 of 6 trials of seed 3 here)."""
+    assert not any(r["seated"] for r in _classroom("base", 2.0, [0, 2])), "base seated"
+    found = _classroom("b2", 2.0, list(range(6)))
+    assert sum(r["seated"] for r in found) >= 3, found

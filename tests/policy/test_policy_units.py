@@ -7,9 +7,17 @@ import json
 import numpy as np
 import pytest
 
+from policy.experiments.evaluation import (
+    EvalConfig,
+    TrialResult,
+    summarize,
+    verdict,
+    wilson_interval,
+)
 from policy.skills.coarse_planner import (
     PlannerConfig,
     contact_rich_stiffness,
+    contact_rich_trajectory,
     exploration_space,
     min_jerk,
     plan_coarse_operation,
@@ -66,6 +74,55 @@ def test_plan_reaches_the_bottleneck_from_above_and_presses_past_the_goal() -> N
         for t in np.arange(0, plan.tau_cr.duration, 0.01)
     )
     assert peak == pytest.approx(cfg.cr_speed, rel=0.01)
+
+
+def test_an_open_loop_overshoot_is_sized_for_the_stiffness_that_tracks_it() -> None:
+    """Baseline 1 tracks with K_cf: its τ_cr presses a seated object with the same
+    seat_margin × F_z^max as the base policy's K_cr does, not K_cf / K_cr times more."""
+    X_m = Pose(np.array([0.5, 0.0, 0.08]), DOWN)
+    X_g = Pose(np.array([0.5, 0.0, 0.055]), DOWN)
+    cfg = PlannerConfig()
+    for K_z in (cfg.K_cf[2], 450.0):
+        end = contact_rich_trajectory(X_m, X_g, K_z, 5.0, cfg).end
+        assert K_z * (X_g.p[2] - end.p[2]) == pytest.approx(cfg.seat_margin * 5.0)
+
+
+def test_wilson_interval_matches_its_closed_form_and_stays_in_zero_one() -> None:
+    assert wilson_interval(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
+    assert wilson_interval(10, 10) == pytest.approx((0.7225, 1.0), abs=1e-4)
+    assert wilson_interval(5, 10) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+    assert wilson_interval(99, 100) == pytest.approx((0.9455, 0.9982), abs=1e-4)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_a_c4_that_the_truth_contradicts_is_a_false_success() -> None:
+    assert verdict("success", "", True, (0.0, 0.0), 0.0) == (True, "success", "")
+    ok, outcome, reason = verdict("success", "", False, (0.0012, 0.0001), 0.0003)
+    assert (ok, outcome) == (False, "false_success")
+    assert "+1.20 mm along" in reason and "0.30 mm moved" in reason
+    assert verdict("timeout", "n4", True, (0.0, 0.0), 0.0) == (False, "timeout", "n4")
+
+
+def _trial(i: int, success: bool, outcome: str, steps: int, force: float) -> TrialResult:
+    return TrialResult(i, success, outcome, "", steps, steps + 10, 1.0, force, 0.1,
+                       (0.5, 0.0, 0.0), 0.0)  # fmt: skip
+
+
+def test_summary_counts_rates_steps_of_successes_and_failures_by_kind() -> None:
+    cfg = EvalConfig(task="peg", trials=4)
+    trials = [
+        _trial(0, True, "success", 40, 5.0),
+        _trial(1, True, "success", 60, 7.0),
+        _trial(2, False, "false_success", 30, 9.0),
+        _trial(3, False, "timeout", 120, 3.0),
+    ]
+    s = summarize(cfg, trials)
+    assert (s["trials"], s["success_rate"]) == (4, 0.5)
+    assert s["success_ci95"] == pytest.approx(list(wilson_interval(2, 4)))
+    assert (s["steps_mean"], s["steps_std"]) == (50.0, 10.0)  # successes only
+    assert s["peak_force_max"] == 9.0
+    assert s["failures"] == {"false_success": 1, "timeout": 1}
+    assert summarize(cfg, trials[2:])["steps_mean"] is None
 
 
 def test_c4_needs_depth_lateral_window_force_and_a_settled_tool() -> None:

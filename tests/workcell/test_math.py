@@ -25,7 +25,13 @@ from workcell.maths.spatial import (
     quat_to_matrix,
     rotvec_to_matrix,
 )
-from workcell.maths.wrench import Payload, WrenchZero, payload_reading
+from workcell.maths.wrench import (
+    Payload,
+    WrenchWatch,
+    WrenchZero,
+    low_pass_gain,
+    payload_reading,
+)
 from workcell.task_geometry import Box, FitGeometry, bore, chamfer_boxes, ring_boxes
 
 vec3 = st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3).map(np.array)
@@ -215,3 +221,49 @@ def test_pose_toward_is_rate_limited_and_reaches_the_target() -> None:
     for _ in range(20):
         x = x.toward(b, 0.01, 0.1)
     np.testing.assert_allclose(x.matrix(), b.matrix(), atol=1e-12)
+
+
+def test_low_pass_gain_is_the_exact_rc_step() -> None:
+    a = low_pass_gain(5.0, 120.0)
+    assert a == pytest.approx(1.0 - math.exp(-2.0 * math.pi * 5.0 / 120.0))
+    with pytest.raises(ValueError):
+        low_pass_gain(60.0, 120.0)  # at Nyquist: no longer a low-pass
+
+
+def _ringing_seat(ticks: int = 120, push: float = 4.5, amplitude: float = 12.0) -> np.ndarray:
+    """A stiff seat as baseline 1 presses it (``bench/wrench_filter.py``): F_z ringing at
+    15 Hz about the spring's push, −4 … 26 N from one 120 Hz tick to the next, dying out."""
+    t = np.arange(ticks) / 120.0
+    fz = push + amplitude * np.sin(2.0 * math.pi * 15.0 * t) * np.exp(-t / 0.3)
+    return np.stack([np.zeros(ticks), np.zeros(ticks), fz, *np.zeros((3, ticks))], axis=1)
+
+
+def test_wrench_watch_reads_a_ringing_seat_by_its_push_not_by_the_phase_of_one_sample() -> None:
+    watch = WrenchWatch(low_pass_gain(5.0, 120.0))
+    wrenches = _ringing_seat()
+    peaks = []
+    for step in range(0, len(wrenches), 24):  # five policy steps of 24 ticks
+        for w in wrenches[step : step + 24]:
+            watch.update(w)
+        peaks.append(watch.take_peak()[0])
+    assert max(peaks) < 0.6 * wrenches[:, 2].max()  # the ringing is a third of itself
+    assert watch.filtered[2] == pytest.approx(4.5, abs=0.5)  # the push, whatever the phase
+    assert watch.take_peak() == (0.0, 0.0)  # taken: starts anew
+
+
+def test_wrench_watch_catches_a_spike_between_two_policy_samples() -> None:
+    """A 10-tick 100 N blow that ends before the policy step does still trips a 40 N limit."""
+    watch = WrenchWatch(low_pass_gain(5.0, 120.0))
+    blow = np.array([0.0, 0.0, 100.0, 0.0, 0.0, 0.0])
+    for k in range(24):
+        watch.update(blow if 5 <= k < 15 else np.zeros(6))
+    assert abs(watch.filtered[2]) < 40.0  # what one sample at the step's end reads
+    assert watch.take_peak()[0] > 40.0
+
+
+def test_wrench_watch_reads_a_held_force_within_a_policy_step() -> None:
+    watch = WrenchWatch(low_pass_gain(5.0, 120.0))
+    for _ in range(24):
+        watch.update(np.array([0.0, 0.0, 10.0, 0.0, 0.3, 0.0]))
+    assert watch.filtered[2] == pytest.approx(10.0, rel=0.002)
+    assert watch.take_peak()[1] == pytest.approx(0.3, rel=0.002)

@@ -9,7 +9,8 @@ is the negated change of the reading once the payload's own weight is taken out;
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -73,3 +74,42 @@ class WrenchZero:
         dx, dy, dz = sx - px, sy - py, sz - pz
         return np.array([f[0], f[1], f[2], t[0] + dy * f[2] - dz * f[1],
                          t[1] + dz * f[0] - dx * f[2], t[2] + dx * f[1] - dy * f[0]])  # fmt: skip
+
+
+def low_pass_gain(cutoff_hz: float, rate_hz: float) -> float:
+    """The gain α of a first-order low-pass ``y ← y + α (x − y)`` sampled at ``rate_hz``: the
+    RC filter ``τ ẏ = x − y``, ``τ = 1 / (2π f_c)``, discretised exactly for a held input,
+    ``α = 1 − exp(−2π f_c / f_s)``."""
+    if not 0.0 < cutoff_hz < rate_hz / 2.0:
+        raise ValueError("the cut-off must lie between 0 and the Nyquist rate")
+    return 1.0 - math.exp(-2.0 * math.pi * cutoff_hz / rate_hz)
+
+
+@dataclass
+class WrenchWatch:
+    """The wrench as the safety monitors and c4 read it: low-pass filtered at every controller
+    tick (:func:`low_pass_gain`), with the largest filtered ``|f|`` and ``|τ|`` since the last
+    :meth:`take_peak`, so that a policy step's check sees every tick of it, not one sample."""
+
+    gain: float
+    filtered: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    peak_force: float = 0.0
+    peak_torque: float = 0.0
+
+    def reset(self) -> None:
+        """Back to a zeroed sensor at rest (after a tare)."""
+        self.filtered = np.zeros(6)
+        self.peak_force = self.peak_torque = 0.0
+
+    def update(self, wrench: np.ndarray) -> None:
+        """One controller tick's reading."""
+        self.filtered = self.filtered + self.gain * (wrench - self.filtered)
+        f = self.filtered.tolist()
+        self.peak_force = max(self.peak_force, math.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2))
+        self.peak_torque = max(self.peak_torque, math.sqrt(f[3] ** 2 + f[4] ** 2 + f[5] ** 2))
+
+    def take_peak(self) -> tuple[float, float]:
+        """The largest filtered ``|f|`` (N) and ``|τ|`` (N·m) since the last call; starts anew."""
+        peak = (self.peak_force, self.peak_torque)
+        self.peak_force = self.peak_torque = 0.0
+        return peak
