@@ -44,7 +44,7 @@ LAYERS = {
         ("policy.experiments",),
     ],
     "server": [
-        ("server.auth", "server.api_models", "server.jobs"),
+        ("server.auth", "server.api_models", "server.jobs", "server.guard", "server.strict_json"),
         ("server.viewer",),
         ("server.live", "server.replay", "server.labelling"),
         ("server.app", "server.viser_proxy"),
@@ -53,7 +53,7 @@ LAYERS = {
     "workcell": [
         ("workcell.errors", "workcell.maths"),
         ("workcell.task_geometry", "workcell.cameras", "workcell.meshes"),
-        ("workcell.controller", "workcell.kinematics", "workcell.scene"),
+        ("workcell.controller", "workcell.kinematics", "workcell.scene", "workcell.robot"),
         ("workcell.workcell", "workcell.variation", "workcell.probes", "workcell.snapshot"),
         ("workcell.recording",),
     ],

@@ -17,6 +17,7 @@ Everything here is a pure function of arrays; the :class:`~workcell.workcell.Wor
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -92,6 +93,10 @@ class Setpoint:
             object.__setattr__(self, "B", _vec6(self.B, "B"))
             if (self.B <= 0).any():
                 raise ConfigError("damping B must be positive")
+
+
+#: A setpoint, or a function of the controller's time that gives one at every tick.
+SetpointSource = Setpoint | Callable[[float], Setpoint]
 
 
 def admittance_damping(sp: Setpoint, cfg: ControllerConfig) -> np.ndarray:

@@ -16,14 +16,13 @@ import numpy as np
 
 from workcell import scene as sc
 from workcell.cameras import CameraModel, CameraRenderer, camera_model
-from workcell.controller import ComplianceController, ControllerConfig, Setpoint
+from workcell.controller import ComplianceController, ControllerConfig, Setpoint, SetpointSource
 from workcell.errors import ConfigError
 from workcell.kinematics import site_jacobian, site_pose, solve_ik
 from workcell.maths.spatial import Pose, rpy_to_matrix
 from workcell.maths.wrench import Payload, WrenchWatch, WrenchZero, low_pass_gain
 from workcell.task_geometry import TaskKind
 
-SetpointSource = Setpoint | Callable[[float], Setpoint]
 TickObserver = Callable[["Workcell", Setpoint], None]
 
 #: Tool pointing straight down (TCP z along −world z), fingers closing along world x (TCP y).
@@ -272,6 +271,11 @@ class Workcell:
     @property
     def time(self) -> float:
         return float(self.data.time)
+
+    @property
+    def policy_period(self) -> float:
+        """Seconds of one policy step (5 Hz: 0.2 s)."""
+        return self.cfg.ticks_per_policy_step / self.cfg.controller.rate_hz
 
     def _read_raw(self, sensordata: np.ndarray | None = None) -> np.ndarray:
         s = self.data.sensordata if sensordata is None else sensordata

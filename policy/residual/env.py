@@ -231,9 +231,11 @@ class _ActionResidual(NoResidual):
 
 
 def register() -> None:
-    """Register ``cm4rasse/PegInsertion-v0`` and ``cm4rasse/GearInsertion-v0``."""
+    """Register ``cm4rasse/PegInsertion-v1`` and ``cm4rasse/GearInsertion-v1``: v1 since c4 and
+    the force abort read the low-passed wrench of every controller tick (``WrenchWatch``)
+    instead of one sample per step; v0's episodes ended by the phase of a ringing contact."""
     for task, name in ((TaskKind.PEG, "PegInsertion"), (TaskKind.GEAR, "GearInsertion")):
-        env_id = f"cm4rasse/{name}-v0"
+        env_id = f"cm4rasse/{name}-v1"
         if env_id not in gym.registry:
             gym.register(
                 env_id,

@@ -67,7 +67,7 @@ class SpiralSearch:
         return F_d
 
     def _offset(self, ctx: TrialContext, step: int) -> np.ndarray:
-        dt = ctx.cell.cfg.ticks_per_policy_step / ctx.cell.cfg.controller.rate_hz
+        dt = ctx.cell.policy_period
         s = self.speed * dt * step  # arc length so far
         theta = math.sqrt(4.0 * math.pi * s / self.pitch)  # arc of r = pθ/2π is ≈ pθ²/4π
         r = min(self.pitch * theta / (2.0 * math.pi), float(np.min(ctx.plan.W[:2])))

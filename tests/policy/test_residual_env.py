@@ -79,11 +79,19 @@ def test_a_failed_approach_is_tried_again_with_a_fresh_offset(env, monkeypatch) 
         env.reset(seed=6)
 
 
-def test_registered_ids() -> None:
+def test_every_registered_env_makes_resets_steps_and_passes_the_checker() -> None:
     register()
-    assert (
-        "cm4rasse/PegInsertion-v0" in gym.registry and "cm4rasse/GearInsertion-v0" in gym.registry
-    )
+    ids = sorted(i for i in gym.registry if i.startswith("cm4rasse/"))
+    assert ids == ["cm4rasse/GearInsertion-v1", "cm4rasse/PegInsertion-v1"]
+    for env_id in ids:
+        env = gym.make(env_id, max_steps=5)
+        try:
+            check_env(env.unwrapped, skip_render_check=True)
+            env.reset(seed=0)
+            *_, info = env.step(env.action_space.sample())
+            assert "is_success" in info, env_id
+        finally:
+            env.close()
 
 
 def _episode(env: InsertionEnv, action: np.ndarray, seed: int, E_r: float) -> dict:
