@@ -96,6 +96,16 @@ def make_sac(
 MODEL_FILE, CARD_FILE = "model.zip", "policy.json"
 
 
+def load_model(path: Path) -> SAC:
+    """A saved residual; one saved by cm4rasse before 0.4, whose classes lived in modules that
+    have moved (``policy.residual_agent``), is refused with what to do."""
+    try:
+        return SAC.load(path, device="cpu")
+    except ModuleNotFoundError as e:
+        raise ConfigError(f"{path}: saved by an older cm4rasse ({e.name} no longer exists); "
+                          "train it again with this version") from e  # fmt: skip
+
+
 @dataclass(frozen=True)
 class PolicyCard:
     """What a trained residual needs at deployment, saved next to its model."""
@@ -140,7 +150,7 @@ class SacResidual:
         self.base = METHODS[self.card.method].base
         attention = attention or self._trained_attention(directory)
         self.observer = Observer(ObservationConfig(**self.card.observation), attention)
-        self.model = SAC.load(Path(directory) / MODEL_FILE, device="cpu")
+        self.model = load_model(Path(directory) / MODEL_FILE)
         if self.model.action_space.shape != (len(self.card.axes),):
             raise ConfigError(f"{directory}: the model acts on {self.model.action_space.shape} "
                               f"axes, its card names {self.card.axes}")  # fmt: skip

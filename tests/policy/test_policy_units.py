@@ -435,3 +435,25 @@ def test_a_checkpointed_buffer_keeps_its_transitions_and_not_its_empty_rows(tmp_
         np.testing.assert_array_equal(back.observations[key], a)  # whole again: 400 rows
     np.testing.assert_array_equal(back.actions, buffer.actions)
     assert back.sample(8).observations["image"].shape == (8, 3, 16, 16)
+
+
+def test_a_model_saved_before_the_move_of_its_classes_is_refused_with_what_to_do(
+    tmp_path, monkeypatch
+) -> None:
+    import sys
+
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from policy.residual import actor_critic
+    from policy.residual.agent import AgentConfig, load_model, make_sac
+
+    model = make_sac(DummyVecEnv([_random_env()]), AgentConfig(), seed=0)
+    model.save(tmp_path / "new.zip")
+    assert load_model(tmp_path / "new.zip").policy is not None
+    with monkeypatch.context() as m:  # saved as 0.3 did: its classes in policy.residual_agent
+        m.setitem(sys.modules, "policy.residual_agent", actor_critic)
+        for cls in (actor_critic.ResidualPolicy, actor_critic.ResidualFeatures):
+            m.setattr(cls, "__module__", "policy.residual_agent")
+        model.save(tmp_path / "old.zip")
+    with pytest.raises(ConfigError, match="older cm4rasse"):
+        load_model(tmp_path / "old.zip")
