@@ -63,8 +63,12 @@ def main() -> None:
     for name, f in figures.items():
         print(f"{name:12s} " + " ".join(f"{k} {v:.3g}" for k, v in f.items()))
     if args.json:
-        record = {"home": str(args.home), "model": str(args.model), "dataset": args.dataset,
-                  "split": args.split}  # fmt: skip
+        record = {
+            "home": str(args.home),
+            "model": str(args.model),
+            "dataset": args.dataset,
+            "split": args.split,
+        }
         args.json.write_text(json.dumps(record | {"classes": figures}, indent=1) + "\n")
 
 

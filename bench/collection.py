@@ -49,8 +49,15 @@ def grasp_turn(task: TaskKind, grasp: np.ndarray) -> tuple[float, float]:
     with collection_cell(task, cfg) as cell:
         cell.reset(cfg.start)
         cell.set_object_pose(Pose(np.array([0.1, 0.35, 0.01]), np.eye(3)))  # put aside
-        ctx = SimpleNamespace(cell=cell, motion=cfg.motion, holding=None, contacts={},
-                              grip_ref=None, limits=SafetyLimits(), peak_force=0.0)  # fmt: skip
+        ctx = SimpleNamespace(
+            cell=cell,
+            motion=cfg.motion,
+            holding=None,
+            contacts={},
+            grip_ref=None,
+            limits=SafetyLimits(),
+            peak_force=0.0,
+        )
         handle = cell.board_pose() @ Pose(np.zeros(3), grasp)
         nodes = [
             Grip("open", False, "object"),
@@ -70,8 +77,11 @@ def embodied(root: Path, task: TaskKind, m: int, n: int, variation) -> tuple[Dat
     dataset = collect(root, load_builtin(task), cfg, root.parent / "collection.mcap")
     wall = time.perf_counter() - t0
     k = len(dataset.samples)
-    return dataset, {"sim_s_per_sample": dataset.collection["sim_time"] / k,
-                     "wall_s_per_sample": wall / k, **placement_errors(dataset)}  # fmt: skip
+    return dataset, {
+        "sim_s_per_sample": dataset.collection["sim_time"] / k,
+        "wall_s_per_sample": wall / k,
+        **placement_errors(dataset),
+    }
 
 
 def staged(root: Path, task: TaskKind, m: int, n: int, variation) -> Dataset:
@@ -112,8 +122,10 @@ def main() -> None:
     args = ap.parse_args()
     task, m, n = TaskKind(args.task), args.points, args.poses
     variation = load_scene("semi_structured").variation
-    turn = {name: grasp_turn(TaskKind.PEG, R) for name, R in
-            (("across the handle", HANDLE_GRASP), ("along the handle", TOOL_DOWN))}  # fmt: skip
+    turn = {
+        name: grasp_turn(TaskKind.PEG, R)
+        for name, R in (("across the handle", HANDLE_GRASP), ("along the handle", TOOL_DOWN))
+    }
     with tempfile.TemporaryDirectory() as tmp:
         ds, figures = embodied(Path(tmp) / "embodied", task, m, n, variation)
         RESULTS.mkdir(parents=True, exist_ok=True)
@@ -121,8 +133,15 @@ def main() -> None:
         rows = [{"dataset": "embodied", **r} for r in std_rows(ds, args.ks, args.seeds, ("fps",))]
         st = staged(Path(tmp) / "staged", task, m, n, variation)
         rows += [{"dataset": "staged", **r} for r in std_rows(st, args.ks, args.seeds, ("fps",))]
-    result = {"task": args.task, "points": m, "poses": n, "seeds": args.seeds,
-              "collection": figures, "grasp_turn": turn, "table_I": rows}  # fmt: skip
+    result = {
+        "task": args.task,
+        "points": m,
+        "poses": n,
+        "seeds": args.seeds,
+        "collection": figures,
+        "grasp_turn": turn,
+        "table_I": rows,
+    }
     (RESULTS / "collection.json").write_text(json.dumps(result, indent=1) + "\n")
     print(f"{args.task}: {m} × {n} = {m * n} embodied samples, semi-structured variation")
     print(json.dumps(figures, indent=1))

@@ -71,12 +71,18 @@ def main() -> None:
             }
             for k, v in runs.items()
         }
-        r |= {"view": frozen.cfg.view, "input_size": list(frozen.cfg.input_size),
-              "images": len(images), "rounds": runs}  # fmt: skip
+        r |= {
+            "view": frozen.cfg.view,
+            "input_size": list(frozen.cfg.input_size),
+            "images": len(images),
+            "rounds": runs,
+        }
         result["models"][name] = r
-        print(f"{name} ({r['view']}, input {r['input_size']}): frozen median "
-              f"{r['frozen']['median_ms']:.1f} ms (p95 {r['frozen']['p95_ms']:.1f}), eager "
-              f"{r['eager']['median_ms']:.1f} ms (p95 {r['eager']['p95_ms']:.1f})")  # fmt: skip
+        print(
+            f"{name} ({r['view']}, input {r['input_size']}): frozen median "
+            f"{r['frozen']['median_ms']:.1f} ms (p95 {r['frozen']['p95_ms']:.1f}), eager "
+            f"{r['eager']['median_ms']:.1f} ms (p95 {r['eager']['p95_ms']:.1f})"
+        )
     if a.json:
         a.json.write_text(json.dumps(result, indent=2) + "\n")
 

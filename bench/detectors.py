@@ -77,13 +77,37 @@ TABLE2_SIZES = [(5, 2), (10, 3), (10, 6), (15, 8), (18, 10), (24, 16)]
 #: pre-training; sizes: the same rows after the small pre-training, from scratch only at
 #: 10 × 3 (about an hour of one core); small: one size, a few minutes.
 BUDGETS = {
-    "full": dict(sizes=TABLE2_SIZES, scratch=TABLE2_SIZES, augmented=((5, 2), 300), test=100,
-                 synthetic=2000, boards=8, pre_epochs=20, fine_epochs=60),
-    "sizes": dict(sizes=TABLE2_SIZES, scratch=[(10, 3)], augmented=((5, 2), 300), test=100,
-                  synthetic=240, boards=4, pre_epochs=10, fine_epochs=30),
-    "small": dict(sizes=[(10, 3)], scratch=[(10, 3)], augmented=None, test=20, synthetic=240,
-                  boards=4, pre_epochs=10, fine_epochs=30),
-}  # fmt: skip
+    "full": dict(
+        sizes=TABLE2_SIZES,
+        scratch=TABLE2_SIZES,
+        augmented=((5, 2), 300),
+        test=100,
+        synthetic=2000,
+        boards=8,
+        pre_epochs=20,
+        fine_epochs=60,
+    ),
+    "sizes": dict(
+        sizes=TABLE2_SIZES,
+        scratch=[(10, 3)],
+        augmented=((5, 2), 300),
+        test=100,
+        synthetic=240,
+        boards=4,
+        pre_epochs=10,
+        fine_epochs=30,
+    ),
+    "small": dict(
+        sizes=[(10, 3)],
+        scratch=[(10, 3)],
+        augmented=None,
+        test=20,
+        synthetic=240,
+        boards=4,
+        pre_epochs=10,
+        fine_epochs=30,
+    ),
+}
 COLOURS = [(0, 255, 0), (255, 60, 60), (60, 120, 255)]
 REFINED = "calibration-refined.json"
 #: The fit to the 8 clicks alone, kept beside the self-calibrated ``calibration.json``.
@@ -101,8 +125,9 @@ def _budget_item(text: str) -> tuple[str, int]:
     """``KEY=N`` of ``--set``: a budget count and its positive value."""
     key, _, value = text.partition("=")
     if key not in COUNTS or not value.isdigit() or int(value) < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected KEY=N with N ≥ 1 and KEY one of "
-                                         f"{', '.join(COUNTS)}")  # fmt: skip
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected KEY=N with N ≥ 1 and KEY one of " f"{', '.join(COUNTS)}"
+        )
     return key, int(value)
 
 
@@ -143,8 +168,15 @@ def draw(model: Path, dataset: Dataset, camera: str, out: Path, n: int = 4) -> N
         for d in detector.detect(image, 0.3):
             u0, v0, u1, v1 = (round(c) for c in d.box)
             cv2.rectangle(image, (u0, v0), (u1, v1), COLOURS[d.cls % 3], 1)
-            cv2.putText(image, f"{detector.cfg.classes[d.cls]} {d.score:.2f}", (u0, v0 - 3),
-                        cv2.FONT_HERSHEY_SIMPLEX, 0.35, COLOURS[d.cls % 3], 1)  # fmt: skip
+            cv2.putText(
+                image,
+                f"{detector.cfg.classes[d.cls]} {d.score:.2f}",
+                (u0, v0 - 3),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.35,
+                COLOURS[d.cls % 3],
+                1,
+            )
         tiles.append(image)
     rows = [np.hstack(tiles[i : i + 2]) for i in range(0, len(tiles), 2)]
     tiled = np.vstack(rows)
@@ -166,13 +198,18 @@ def task_dataset(home: Path, task: TaskKind, m: int, n: int, labels: str) -> tup
     capture_s = None if reused else (time.perf_counter() - t0) / len(dataset.samples)
     mode = dataset.root / LABELS_MODE
     if mode.exists() and mode.read_text() != labels:
-        raise SystemExit(f"{dataset.root} was labelled with --labels {mode.read_text()}, and its "
-                         "models trained on those labels: use another --home")  # fmt: skip
+        raise SystemExit(
+            f"{dataset.root} was labelled with --labels {mode.read_text()}, and its "
+            "models trained on those labels: use another --home"
+        )
     workflow.label_simulated(dataset.root, k=8)
     calibration = workflow.calibrate_dataset(dataset.root)
     shutil.copyfile(dataset.root / CALIBRATION, dataset.root / CLICKS)
-    figures = {"samples": len(dataset.samples), "capture_s_per_sample": capture_s,
-               "std": calibration["std"]}  # fmt: skip
+    figures = {
+        "samples": len(dataset.samples),
+        "capture_s_per_sample": capture_s,
+        "std": calibration["std"],
+    }
     if dataset.collection["method"] == "embodied":  # where the robot put the board, vs the truth
         figures["placement_error"] = placement_errors(dataset)
     if labels == "self-calibrated":
@@ -204,8 +241,12 @@ def calibration_floor(test: Dataset, calibration: Path) -> dict:
         x, y, rz = cal.localise(px["board_origin"], px["feature_1"], px["feature_2"])[0]
         mm.append(1e3 * np.hypot(x - t.board[0], y - t.board[1]))
         deg.append(abs(np.degrees(wrap_angle(rz - t.board[5]))))
-    return {"mean_mm": float(np.mean(mm)), "max_mm": float(np.max(mm)),
-            "mean_deg": float(np.mean(deg)), "max_deg": float(np.max(deg))}  # fmt: skip
+    return {
+        "mean_mm": float(np.mean(mm)),
+        "max_mm": float(np.max(mm)),
+        "mean_deg": float(np.mean(deg)),
+        "max_deg": float(np.max(deg)),
+    }
 
 
 def run(home: Path, task: TaskKind, b: dict, threads: int, out: Path, labels: str) -> dict:
@@ -231,8 +272,10 @@ def run(home: Path, task: TaskKind, b: dict, threads: int, out: Path, labels: st
     for view, pre_run in pre_runs.items():
         rows.append(_row(home, test, view, "pretrained only", None, f"pretrained-{view}", pre_run))
         for name, figures in datasets.items():
-            for label, init in (("pretrained + fine-tuned", f"pretrained-{view}"),
-                                ("from scratch", None)):  # fmt: skip
+            for label, init in (
+                ("pretrained + fine-tuned", f"pretrained-{view}"),
+                ("from scratch", None),
+            ):
                 if init is None and name not in scratch:
                     continue
                 summary = train_on_dataset(home, name, view, fine, s_uncon, init=init)
@@ -243,24 +286,45 @@ def run(home: Path, task: TaskKind, b: dict, threads: int, out: Path, labels: st
         if b["augmented"]:
             rows.append(augmented_row(home, test, task, view, b["augmented"], fine, labels))
         largest = f"{list(datasets)[-1]}-{view}"
-        draw(home / "models" / largest, test, DETECTORS[view][0],
-             out.with_name(f"{out.stem}_{view}.png"))  # fmt: skip
-    return {"task": str(task), "budget": b, "manual_labels_per_camera": 8, "labels": labels,
-            "render_s_per_sample": render_s,
-            "datasets": datasets, "test_samples": len(test.samples), "rows": rows}  # fmt: skip
+        draw(
+            home / "models" / largest,
+            test,
+            DETECTORS[view][0],
+            out.with_name(f"{out.stem}_{view}.png"),
+        )
+    return {
+        "task": str(task),
+        "budget": b,
+        "manual_labels_per_camera": 8,
+        "labels": labels,
+        "render_s_per_sample": render_s,
+        "datasets": datasets,
+        "test_samples": len(test.samples),
+        "rows": rows,
+    }
 
 
-def augmented_row(home: Path, test: Dataset, task: TaskKind, view: str, augmented,
-                  fine: TrainConfig, labels: str) -> dict:  # fmt: skip
+def augmented_row(
+    home: Path, test: Dataset, task: TaskKind, view: str, augmented, fine: TrainConfig, labels: str
+) -> dict:
     """Table II's "10 augmented to 300": the pre-trained detector fine-tuned on the smallest
     dataset, each epoch 300 fresh augmentations of its training images."""
     (m, n), k = augmented
     name, _ = task_dataset(home, task, m, n, labels)  # staged, labelled, calibrated (or reused)
     model = f"{name}-{view}-aug{k}"
-    summary = train_on_dataset(home, name, view, fine, s_uncon_of(task), init=f"pretrained-{view}",
-                               name=model, augment_to=k)  # fmt: skip
-    return _row(home, test, view, f"pretrained + fine-tuned, augmented to {k}", name, model,
-                summary)  # fmt: skip
+    summary = train_on_dataset(
+        home,
+        name,
+        view,
+        fine,
+        s_uncon_of(task),
+        init=f"pretrained-{view}",
+        name=model,
+        augment_to=k,
+    )
+    return _row(
+        home, test, view, f"pretrained + fine-tuned, augmented to {k}", name, model, summary
+    )
 
 
 def refined_row(home: Path, name: str, model: str, summary, test: Dataset, figures: dict) -> dict:
@@ -269,25 +333,42 @@ def refined_row(home: Path, name: str, model: str, summary, test: Dataset, figur
     calibration's Table I figures and floor go into the dataset's figures."""
     t0 = time.perf_counter()
     out = home / "datasets" / name / REFINED  # beside the one the labels came from
-    refined = workflow.refine_calibration(home / "datasets" / name, home / "models" / model,
-                                          out=out)  # fmt: skip
-    figures["refined"] = {"std": refined["std"], "rejected": refined["refined_with"]["rejected"],
-                          "agreement": refined["refined_with"]["agreement"],
-                          "refine_s": time.perf_counter() - t0,
-                          "calibration_floor": calibration_floor(test, out)}  # fmt: skip
-    return _row(home, test, "global", "fine-tuned + refined calibration", name, model, summary,
-                out)  # fmt: skip
+    refined = workflow.refine_calibration(
+        home / "datasets" / name, home / "models" / model, out=out
+    )
+    figures["refined"] = {
+        "std": refined["std"],
+        "rejected": refined["refined_with"]["rejected"],
+        "agreement": refined["refined_with"]["agreement"],
+        "refine_s": time.perf_counter() - t0,
+        "calibration_floor": calibration_floor(test, out),
+    }
+    return _row(home, test, "global", "fine-tuned + refined calibration", name, model, summary, out)
 
 
-def _row(home: Path, test: Dataset, view: str, label: str, dataset: str | None, model: str,
-         summary, calibration: Path | None = None) -> dict:  # fmt: skip
+def _row(
+    home: Path,
+    test: Dataset,
+    view: str,
+    label: str,
+    dataset: str | None,
+    model: str,
+    summary,
+    calibration: Path | None = None,
+) -> dict:
     """Table II's figures of one model on the test set; localisation with ``calibration``, by
     default the one the labels of the dataset it was trained on came from (for the pre-trained
     one: of the largest task dataset)."""
     cal = calibration or home / "datasets" / (dataset or largest_task_dataset(home)) / CALIBRATION
     figures = evaluate_on_dataset(home, test.root.name, model, "val", calibration=cal)
-    return {"view": view, "training": label, "dataset": dataset, "train_s": summary["seconds"],
-            "train_images": summary["images"], **figures}  # fmt: skip
+    return {
+        "view": view,
+        "training": label,
+        "dataset": dataset,
+        "train_s": summary["seconds"],
+        "train_images": summary["images"],
+        **figures,
+    }
 
 
 def table(result: dict) -> str:
@@ -324,15 +405,25 @@ def main() -> None:
         metavar="MxN,…",
         help="the budget's task datasets replaced, e.g. 10x20 (placements × offsets)",
     )
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=N", type=_budget_item,
-                    help="one of the budget's counts replaced, e.g. fine_epochs=90, synthetic=1000 "
-                    f"(any of {', '.join(COUNTS)}); repeatable")  # fmt: skip
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=N",
+        type=_budget_item,
+        help="one of the budget's counts replaced, e.g. fine_epochs=90, synthetic=1000 "
+        f"(any of {', '.join(COUNTS)}); repeatable",
+    )
     ap.add_argument("--home", type=Path, default=None, help="workspace (default: a temp dir)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
-    ap.add_argument("--labels", choices=LABELS, default=LABELS[0],
-                    help="auto-labels from the calibration self-calibrated on the pre-trained "
-                    "detectors' boxes (default), or from the 8 clicks' fit alone; or the "
-                    "simulator's true boxes, the ceiling of any labelling")  # fmt: skip
+    ap.add_argument(
+        "--labels",
+        choices=LABELS,
+        default=LABELS[0],
+        help="auto-labels from the calibration self-calibrated on the pre-trained "
+        "detectors' boxes (default), or from the 8 clicks' fit alone; or the "
+        "simulator's true boxes, the ceiling of any labelling",
+    )
     ap.add_argument("--out", type=Path, default=Path("bench/results/detectors.json"))
     args = ap.parse_args()
     budget_name = "small" if args.small else args.budget
@@ -341,8 +432,9 @@ def main() -> None:
         budget = budget | {"sizes": [tuple(map(int, s.split("x"))) for s in args.sizes.split(",")]}
     budget = budget | dict(args.set)
     with tempfile.TemporaryDirectory() as tmp:
-        result = run(args.home or Path(tmp), TaskKind(args.task), budget, args.threads, args.out,
-                     args.labels)  # fmt: skip
+        result = run(
+            args.home or Path(tmp), TaskKind(args.task), budget, args.threads, args.out, args.labels
+        )
     result |= {"budget_name": budget_name, "threads": args.threads}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
@@ -356,8 +448,10 @@ def main() -> None:
         for which, f in floors.items():
             mm = f"{f['mean_mm']:.2f} / {f['max_mm']:.2f}"
             deg = f"{f['mean_deg']:.2f} / {f['max_deg']:.2f}"
-            print(f"{name}, {which}: eq. 3-4 from the true pixels (the calibration alone): "
-                  f"{mm} mm, {deg}°")  # fmt: skip
+            print(
+                f"{name}, {which}: eq. 3-4 from the true pixels (the calibration alone): "
+                f"{mm} mm, {deg}°"
+            )
 
 
 if __name__ == "__main__":

@@ -63,18 +63,37 @@ def main() -> None:
     ap.add_argument("--scene", default="semi_structured")
     ap.add_argument("--out", type=Path, default=Path("bench/results"))
     a = ap.parse_args()
-    cfg = EvalConfig(task=a.task, pose_source="detector", trials=a.trials, seed=a.seed,
-                     scene=a.scene, detector=a.detector, calibration=a.calibration)  # fmt: skip
-    result = {"task": a.task, "trials": a.trials, "seed": a.seed, "scene": a.scene,
-              "detector": a.detector, "calibration": a.calibration, "fits": {}}  # fmt: skip
+    cfg = EvalConfig(
+        task=a.task,
+        pose_source="detector",
+        trials=a.trials,
+        seed=a.seed,
+        scene=a.scene,
+        detector=a.detector,
+        calibration=a.calibration,
+    )
+    result = {
+        "task": a.task,
+        "trials": a.trials,
+        "seed": a.seed,
+        "scene": a.scene,
+        "detector": a.detector,
+        "calibration": a.calibration,
+        "fits": {},
+    }
     for fit, e in errors(cfg).items():
-        result["fits"][fit] = {"not_found": e["not_found"], "mm": stats(e["mm"]),
-                               "deg": stats(e["deg"])}  # fmt: skip
+        result["fits"][fit] = {
+            "not_found": e["not_found"],
+            "mm": stats(e["mm"]),
+            "deg": stats(e["deg"]),
+        }
         r = result["fits"][fit]
-        print(f"{fit:6} not found {r['not_found']:3d}/{a.trials}  position "
-              f"{r['mm']['mean']:.2f} / {r['mm']['p95']:.2f} / {r['mm']['max']:.2f} mm  rz "
-              f"{r['deg']['mean']:.2f} / {r['deg']['p95']:.2f} / {r['deg']['max']:.2f}° "
-              "(mean / p95 / max)")  # fmt: skip
+        print(
+            f"{fit:6} not found {r['not_found']:3d}/{a.trials}  position "
+            f"{r['mm']['mean']:.2f} / {r['mm']['p95']:.2f} / {r['mm']['max']:.2f} mm  rz "
+            f"{r['deg']['mean']:.2f} / {r['deg']['p95']:.2f} / {r['deg']['max']:.2f}° "
+            "(mean / p95 / max)"
+        )
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / f"localisation_{a.task}.json").write_text(json.dumps(result, indent=1) + "\n")
 

@@ -47,27 +47,37 @@ def press_face(w: Workcell, task: TaskKind, K: float, case: str) -> dict:
     w.step(Setpoint(Xd, K=np.array([3000.0, 3000.0, K, 80, 80, 80]), B=B_CONTACT), 360)
     F, truth = w.wrench(), w.contact_force_on_tool()
     dx = w.tcp_pose().p[2] - Xd.p[2]
-    return {"task": str(task), "case": case, "force_N": float(F[2]),
-            "force_over_K_dx": float(F[2] / (K * dx)),
-            "sensor_error_pct": float(100 * np.linalg.norm(F[:3] - truth) / np.linalg.norm(truth)),
-            "penetration_mm": 1000 * object_board_penetration(w)}  # fmt: skip
+    return {
+        "task": str(task),
+        "case": case,
+        "force_N": float(F[2]),
+        "force_over_K_dx": float(F[2] / (K * dx)),
+        "sensor_error_pct": float(100 * np.linalg.norm(F[:3] - truth) / np.linalg.norm(truth)),
+        "penetration_mm": 1000 * object_board_penetration(w),
+    }
 
 
 def step_overshoot(w: Workcell, task: TaskKind, K: float) -> dict:
     """A 20 mm step in X_d in free space: the largest excursion past it, in % of the step."""
     step = 0.02
     xs = step_response(w, step, K)
-    return {"task": str(task), "case": f"free step 20 mm, K={K:.0f} N/m",
-            "overshoot_pct": 100 * (max(xs) - step) / step,
-            "final_error_mm": 1000 * abs(xs[-1] - step)}  # fmt: skip
+    return {
+        "task": str(task),
+        "case": f"free step 20 mm, K={K:.0f} N/m",
+        "overshoot_pct": 100 * (max(xs) - step) / step,
+        "final_error_mm": 1000 * abs(xs[-1] - step),
+    }
 
 
 def free_motion(w: Workcell, task: TaskKind, turn) -> dict:
     """The zeroed sensor's peak |force| over a 150 mm smoothstep move turning by ``turn``."""
     peak, _ = free_motion_peak_force(w, turn)
     deg = np.degrees(np.linalg.norm(turn))
-    return {"task": str(task), "case": f"free motion 150 mm, turning {deg:.0f}°",
-            "peak_force_N": peak}  # fmt: skip
+    return {
+        "task": str(task),
+        "case": f"free motion 150 mm, turning {deg:.0f}°",
+        "peak_force_N": peak,
+    }
 
 
 def aligned(w: Workcell, task: TaskKind) -> dict:
@@ -76,10 +86,13 @@ def aligned(w: Workcell, task: TaskKind) -> dict:
     go_above_entry(w, 0.003, (0.00003, 0.0))
     push_down(w, 10.0, K_lateral=300.0, seconds=4.0)
     seat_error = abs(w.object_pose().p[2] - w.fit_frames()[1].p[2])
-    return {"task": str(task), "case": "aligned within 0.03 mm, 10 N",
-            "depth_mm": 1000 * depth_below_entry(w),
-            "fit_depth_mm": 1000 * w.cfg.scene.slave.fit.depth,
-            "seat_error_mm": 1000 * seat_error}  # fmt: skip
+    return {
+        "task": str(task),
+        "case": "aligned within 0.03 mm, 10 N",
+        "depth_mm": 1000 * depth_below_entry(w),
+        "fit_depth_mm": 1000 * w.cfg.scene.slave.fit.depth,
+        "seat_error_mm": 1000 * seat_error,
+    }
 
 
 def misaligned(w: Workcell, task: TaskKind, beyond: str) -> dict:
@@ -90,9 +103,13 @@ def misaligned(w: Workcell, task: TaskKind, beyond: str) -> dict:
     go_above_entry(w, 0.003, (offset, 0.0))
     push_down(w, 10.0, K_lateral=20000.0, seconds=2.0, K_rot=60.0)
     case = f"misaligned {beyond} + 0.5 mm ({1e3 * offset:.3f} mm), 10 N"
-    return {"task": str(task), "case": case,
-            "force_N": float(w.wrench()[2]), "depth_mm": 1000 * depth_below_entry(w),
-            "penetration_mm": 1000 * object_board_penetration(w)}  # fmt: skip
+    return {
+        "task": str(task),
+        "case": case,
+        "force_N": float(w.wrench()[2]),
+        "depth_mm": 1000 * depth_below_entry(w),
+        "penetration_mm": 1000 * object_board_penetration(w),
+    }
 
 
 def measure(task: TaskKind) -> list[dict]:

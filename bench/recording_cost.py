@@ -42,14 +42,18 @@ def variants(stack: str, task: str, trials: int, tmp: str) -> dict[str, EvalConf
     """Plain, 30 Hz and 120 Hz recording of one stack's trials."""
     extra = {}
     if stack == "ours":
-        extra = {"method": "ours", "model": _tiny_model(task, tmp), "cell": "classroom",
-                 "error_mm": 5.0}  # fmt: skip
+        extra = {
+            "method": "ours",
+            "model": _tiny_model(task, tmp),
+            "cell": "classroom",
+            "error_mm": 5.0,
+        }
     return {
         "plain": EvalConfig(task=task, trials=trials, **extra),
         "30 Hz": EvalConfig(task=task, trials=trials, record_dir=f"{tmp}/{stack}30", **extra),
         "120 Hz": EvalConfig(
             task=task, trials=trials, record_dir=f"{tmp}/{stack}120", record_every=1, **extra
-        ),  # fmt: skip
+        ),
     }
 
 
@@ -89,8 +93,11 @@ def measure(stack: str, task: str, trials: int) -> None:
                 r = run_trial(cell, spec, cfgs[name], i, residual=residual)
                 per_sim[name]["wall"].append((time.perf_counter() - t0) / r.sim_time)
                 per_sim[name]["CPU"].append((cpu_time() - c0) / r.sim_time)
-        sizes = {k: sum(p.stat().st_size for p in Path(c.record_dir).glob("*.mcap")) / trials
-                 for k, c in cfgs.items() if c.record_dir}  # fmt: skip
+        sizes = {
+            k: sum(p.stat().st_size for p in Path(c.record_dir).glob("*.mcap")) / trials
+            for k, c in cfgs.items()
+            if c.record_dir
+        }
     for clock in ("wall", "CPU"):
         base = np.array(per_sim["plain"][clock])
         print(f"{task}, stack {stack}: {clock} time per sim second, median of {trials} trials")

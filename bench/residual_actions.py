@@ -27,8 +27,13 @@ def load(run: Path) -> tuple[SAC, TrainConfig]:
     if not model.is_file():
         model = run / json.loads((run / "latest.json").read_text())["folder"] / "model.zip"
     axes = tuple(cfg.get("axes", WRENCH_AXES))  # runs from before --axes set all six
-    train = TrainConfig(cfg["task"], cfg["method"], max_steps=cfg["max_steps"],
-                        image_size=cfg["image_size"], axes=axes)  # fmt: skip
+    train = TrainConfig(
+        cfg["task"],
+        cfg["method"],
+        max_steps=cfg["max_steps"],
+        image_size=cfg["image_size"],
+        axes=axes,
+    )
     return SAC.load(model, device="cpu"), train
 
 
@@ -56,8 +61,10 @@ def main() -> None:
             mean_abs.append(np.mean(actions, axis=0))
         means = np.mean(mean_abs, axis=0)
         per_axis = ", ".join(f"{n} {v:.2f}" for n, v in zip(cfg.axes, means, strict=True))
-        print(f"  E_r {1000 * E_r:4.1f} mm: success {wins}/{args.episodes}, "
-              f"steps {np.mean(steps):5.1f}, mean |a|: {per_axis}")  # fmt: skip
+        print(
+            f"  E_r {1000 * E_r:4.1f} mm: success {wins}/{args.episodes}, "
+            f"steps {np.mean(steps):5.1f}, mean |a|: {per_axis}"
+        )
     env.close()
 
 

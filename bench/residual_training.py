@@ -40,20 +40,47 @@ from policy.residual.training import trailing_mean  # noqa: E402
 
 TARGET_E_R = 0.020  # m: the goal, reached within 200 episodes
 COLOURS = {"ours": "tab:red", "b3": "tab:gray", "b4": "tab:blue", "b5": "tab:green"}
-LABELS = {"ours": "ours (attention)", "b3": "baseline 3 (pure RL)",
-          "b4": "baseline 4 (force only)", "b5": "baseline 5 (raw image)"}  # fmt: skip
+LABELS = {
+    "ours": "ours (attention)",
+    "b3": "baseline 3 (pure RL)",
+    "b4": "baseline 4 (force only)",
+    "b5": "baseline 5 (raw image)",
+}
 
 
 def run_dir(home: Path, task: str, method: str, seed: int) -> Path:
     return home / "policies" / f"{task}_{method}_s{seed}"
 
 
-def train(home: Path, task: str, method: str, seed: int, episodes: int,
-          attention_detector: str | None = None) -> int:  # fmt: skip
+def train(
+    home: Path,
+    task: str,
+    method: str,
+    seed: int,
+    episodes: int,
+    attention_detector: str | None = None,
+) -> int:
     out = run_dir(home, task, method, seed)
-    cmd = [sys.executable, "-m", "server.cli", "--home", str(home), "train-policy",
-           "--task", task, "--method", method, "--seed", str(seed), "--episodes", str(episodes),
-           "--out", str(out), "--progress", "json"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "server.cli",
+        "--home",
+        str(home),
+        "train-policy",
+        "--task",
+        task,
+        "--method",
+        method,
+        "--seed",
+        str(seed),
+        "--episodes",
+        str(episodes),
+        "--out",
+        str(out),
+        "--progress",
+        "json",
+    ]
     if attention_detector and method_spec(method).image is ImageInput.ATTENTION:
         cmd += ["--attention-detector", attention_detector]
     out.mkdir(parents=True, exist_ok=True)
@@ -83,9 +110,11 @@ def read_rows(path: Path) -> list[dict]:
 
 def run_summary(rows: list[dict], out: Path) -> dict:
     reached = [r["episode"] for r in rows if r["E_r"] >= TARGET_E_R - 1e-9]
-    final = json.loads(out.joinpath("summary.json").read_text()) if out.joinpath(
-        "summary.json"
-    ).is_file() else {}  # fmt: skip
+    final = (
+        json.loads(out.joinpath("summary.json").read_text())
+        if out.joinpath("summary.json").is_file()
+        else {}
+    )
     return {
         "episodes": len(rows),
         "complete": bool(final),
@@ -104,8 +133,12 @@ def plot(curves: dict[str, list[list[dict]]], task: str, path: Path) -> None:
     for method, runs in curves.items():
         for i, rows in enumerate(r for r in runs if r):
             ep = np.array([r["episode"] for r in rows])
-            kw = {"color": COLOURS[method], "alpha": 0.85, "lw": 1.4,
-                  "label": LABELS[method] if i == 0 else None}  # fmt: skip
+            kw = {
+                "color": COLOURS[method],
+                "alpha": 0.85,
+                "lw": 1.4,
+                "label": LABELS[method] if i == 0 else None,
+            }
             a1.plot(ep, trailing_mean(np.array([r["reward"] for r in rows])), **kw)
             a2.plot(ep, 1000 * np.array([r["E_r"] for r in rows]), **kw)
     a1.set(xlabel="episode", ylabel="episode reward (10-episode mean)", title=f"{task}: reward")
@@ -139,11 +172,16 @@ def main() -> None:
     jobs = [(m, s) for s in seeds for m in methods]
     if not a.plot_only:
         with ThreadPoolExecutor(a.workers) as pool:
-            list(pool.map(lambda j: train(a.home, a.task, *j, a.episodes, a.attention_detector),
-                          jobs))  # fmt: skip
+            list(
+                pool.map(
+                    lambda j: train(a.home, a.task, *j, a.episodes, a.attention_detector), jobs
+                )
+            )
     logged = logged_runs(a.home, a.task)  # every run of the task, not only those asked for
-    curves = {m: [read_rows(run_dir(a.home, a.task, m, s) / "episodes.csv") for s in ss]
-              for m, ss in logged.items()}  # fmt: skip
+    curves = {
+        m: [read_rows(run_dir(a.home, a.task, m, s) / "episodes.csv") for s in ss]
+        for m, ss in logged.items()
+    }
     result = {
         "task": a.task,
         "episodes": a.episodes,
@@ -151,14 +189,16 @@ def main() -> None:
             f"{m}_s{s}": run_summary(curves[m][i], run_dir(a.home, a.task, m, s))
             for m, ss in logged.items()
             for i, s in enumerate(ss)
-        },  # fmt: skip
+        },
     }
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / f"residual_training_{a.task}.json").write_text(json.dumps(result, indent=2) + "\n")
     plot(curves, a.task, a.out / f"residual_training_{a.task}.png")
     for name, r in result["runs"].items():
-        print(f"{name:10} {r['episodes']:4d} episodes  max E_r {r['max_E_r_mm']:5.1f} mm  "
-              f"20 mm at episode {r['first_episode_at_20mm']}  wall {r['wall_s']} s")  # fmt: skip
+        print(
+            f"{name:10} {r['episodes']:4d} episodes  max E_r {r['max_E_r_mm']:5.1f} mm  "
+            f"20 mm at episode {r['first_episode_at_20mm']}  wall {r['wall_s']} s"
+        )
 
 
 if __name__ == "__main__":

@@ -34,9 +34,12 @@ def arm(task: str, method: str, model: Path | None, error_mm: float, a) -> dict:
     s = evaluate(cfg, workers=a.workers)["summary"]
     s["wall_s"] = round(time.perf_counter() - t0, 1)
     steps = f"{s['steps_mean']:.1f} ± {s['steps_std']:.1f}" if s["steps_mean"] else "—"
-    print(f"{task} {method:5} {error_mm} mm: success {s['success_rate']:.2f} "
-          f"[{s['success_ci95'][0]:.2f}, {s['success_ci95'][1]:.2f}] steps {steps} "
-          f"failures {s['failures']} ({s['wall_s']} s)", flush=True)  # fmt: skip
+    print(
+        f"{task} {method:5} {error_mm} mm: success {s['success_rate']:.2f} "
+        f"[{s['success_ci95'][0]:.2f}, {s['success_ci95'][1]:.2f}] steps {steps} "
+        f"failures {s['failures']} ({s['wall_s']} s)",
+        flush=True,
+    )
     return s
 
 
@@ -53,11 +56,17 @@ def main() -> None:
     model = a.model or Path("cm4rasse-home/policies") / f"{a.task}_ours_s0"
     card = PolicyCard.load(model)
     errors = [float(e) for e in a.error_mm.split(",")]
-    result = {"task": a.task, "model": {"dir": str(model), **card.__dict__}, "by_error_mm": {
-        str(e): {"base": arm(a.task, "base", None, e, a),
-                 card.method: arm(a.task, card.method, model, e, a)}
-        for e in errors
-    }}  # fmt: skip
+    result = {
+        "task": a.task,
+        "model": {"dir": str(model), **card.__dict__},
+        "by_error_mm": {
+            str(e): {
+                "base": arm(a.task, "base", None, e, a),
+                card.method: arm(a.task, card.method, model, e, a),
+            }
+            for e in errors
+        },
+    }
     a.out.mkdir(parents=True, exist_ok=True)
     path = a.out / f"residual_vs_base_{a.task}_{card.method}.json"
     path.write_text(json.dumps(result, indent=2) + "\n")

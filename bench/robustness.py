@@ -53,8 +53,14 @@ def scene_at(base: SceneFile, sweep: str, value: float) -> SceneFile:
 def run(a: argparse.Namespace, tmp: Path) -> dict:
     base = load_scene("semi_structured")
     methods = a.methods.split(",") + (["ours"] if a.model else [])
-    common = {"task": a.task, "pose_source": "detector", "trials": a.trials, "seed": a.seed,
-              "detector": a.detector, "calibration": a.calibration}  # fmt: skip
+    common = {
+        "task": a.task,
+        "pose_source": "detector",
+        "trials": a.trials,
+        "seed": a.seed,
+        "detector": a.detector,
+        "calibration": a.calibration,
+    }
     out: dict = {"task": a.task, "trials": a.trials, "seed": a.seed, "sweeps": {}}
     for sweep, (values, _) in SWEEPS.items():
         points = []
@@ -63,13 +69,19 @@ def run(a: argparse.Namespace, tmp: Path) -> dict:
             path.write_text(json.dumps(scene_at(base, sweep, value).to_json()))
             row = {"value": value}
             for method in methods:
-                extra = ({"model": a.model, "attention_detector": a.attention_detector}
-                         if method == "ours" else {})  # fmt: skip
+                extra = (
+                    {"model": a.model, "attention_detector": a.attention_detector}
+                    if method == "ours"
+                    else {}
+                )
                 cfg = EvalConfig(method=method, scene=str(path), **common, **extra)
                 s = evaluate(cfg, a.workers)["summary"]
                 row[method] = s
-                print(f"{sweep} = {value}: {method} success {s['success_rate']:.2f} "
-                      f"{s['success_ci95']} failures {s['failures']}", flush=True)  # fmt: skip
+                print(
+                    f"{sweep} = {value}: {method} success {s['success_rate']:.2f} "
+                    f"{s['success_ci95']} failures {s['failures']}",
+                    flush=True,
+                )
             points.append(row)
         out["sweeps"][sweep] = points
     return out

@@ -72,8 +72,12 @@ def main() -> None:
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     forwards = {"ours": TdFeatureCritic.forward, "sb3 critic": ContinuousCritic.forward}
-    result = {"machine": platform.processor() or platform.machine(), "threads": a.threads,
-              "updates": a.updates, "methods": {}}  # fmt: skip
+    result = {
+        "machine": platform.processor() or platform.machine(),
+        "threads": a.threads,
+        "updates": a.updates,
+        "methods": {},
+    }
     for name in a.methods.split(","):
         model = sac_for(name)
         model.train(gradient_steps=5, batch_size=model.batch_size)  # warm-up
@@ -84,11 +88,16 @@ def main() -> None:
                 rounds[label].append(ms_per_update(model, a.updates))
         TdFeatureCritic.forward = forwards["ours"]
         med = {k: float(np.median(v)) for k, v in rounds.items()}
-        result["methods"][name] = {"ms_per_update": med, "rounds": rounds,
-                                   "saving": 1 - med["ours"] / med["sb3 critic"]}  # fmt: skip
-        print(f"{name}: ours {med['ours']:.1f} ms, sb3 critic {med['sb3 critic']:.1f} ms per "
-              f"update (rounds {[round(x, 1) for x in rounds['ours']]} / "
-              f"{[round(x, 1) for x in rounds['sb3 critic']]})")  # fmt: skip
+        result["methods"][name] = {
+            "ms_per_update": med,
+            "rounds": rounds,
+            "saving": 1 - med["ours"] / med["sb3 critic"],
+        }
+        print(
+            f"{name}: ours {med['ours']:.1f} ms, sb3 critic {med['sb3 critic']:.1f} ms per "
+            f"update (rounds {[round(x, 1) for x in rounds['ours']]} / "
+            f"{[round(x, 1) for x in rounds['sb3 critic']]})"
+        )
     if a.json:
         with open(a.json, "w") as f:
             json.dump(result, f, indent=2)

@@ -112,9 +112,10 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3, help="report the median run of each row")
     ap.add_argument("--eye-in-hand-px", default="128,256", help="camera sizes, comma-separated")
     ap.add_argument(
-        "--ls-iterations", default=str(PhysicsConfig().ls_iterations),
+        "--ls-iterations",
+        default=str(PhysicsConfig().ls_iterations),
         help="line-search budgets to compare, comma-separated",
-    )  # fmt: skip
+    )
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     sizes = [None, *(int(px) for px in args.eye_in_hand_px.split(","))]

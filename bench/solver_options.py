@@ -28,8 +28,13 @@ from workcell.errors import ConfigError
 
 #: Motion of the object in the hand within one physics step that no slip reaches.
 JUMP_M, JUMP_RAD = 0.0015, 0.05
-OPTIONS = {"ls_iterations": int, "ls_tolerance": float, "noslip_iterations": int,
-           "impratio": float, "iterations": int}  # fmt: skip
+OPTIONS = {
+    "ls_iterations": int,
+    "ls_tolerance": float,
+    "noslip_iterations": int,
+    "impratio": float,
+    "iterations": int,
+}
 
 
 def parse_variant(text: str) -> dict:
@@ -86,8 +91,13 @@ def run_variant(cfg: EvalConfig, options: dict) -> dict:
             blowups.start()
             outcomes[_run(slots, i).outcome] += 1
             with_blowup += blowups.count > 0
-    return {"options": options, "outcomes": dict(outcomes), "trials": cfg.trials,
-            "trials_with_blowup": with_blowup, "wall_s": time.monotonic() - t0}  # fmt: skip
+    return {
+        "options": options,
+        "outcomes": dict(outcomes),
+        "trials": cfg.trials,
+        "trials_with_blowup": with_blowup,
+        "wall_s": time.monotonic() - t0,
+    }
 
 
 def main() -> None:
@@ -105,18 +115,29 @@ def main() -> None:
     args = ap.parse_args()
     try:
         variants = [(text, parse_variant(text)) for text in args.variants]  # all checked first
-        cfg = EvalConfig(task=args.task, method=args.method, model=args.model,
-                         pose_source="detector", detector=args.detector,
-                         calibration=args.calibration, attention_detector=args.attention_detector,
-                         trials=args.trials, seed=args.seed, scene="semi_structured")  # fmt: skip
+        cfg = EvalConfig(
+            task=args.task,
+            method=args.method,
+            model=args.model,
+            pose_source="detector",
+            detector=args.detector,
+            calibration=args.calibration,
+            attention_detector=args.attention_detector,
+            trials=args.trials,
+            seed=args.seed,
+            scene="semi_structured",
+        )
     except (ValueError, ConfigError) as e:
         ap.error(str(e))
     rows = []
     for text, options in variants:
         row = run_variant(cfg, options)
         rows.append(row)
-        print(f"{text:40} {row['outcomes']}  blow-ups in {row['trials_with_blowup']} trials "
-              f"({row['wall_s']:.0f} s)", flush=True)  # fmt: skip
+        print(
+            f"{text:40} {row['outcomes']}  blow-ups in {row['trials_with_blowup']} trials "
+            f"({row['wall_s']:.0f} s)",
+            flush=True,
+        )
     if args.json:
         config = dataclasses.asdict(cfg) | {"task": str(cfg.task)}
         with open(args.json, "w") as f:

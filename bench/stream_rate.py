@@ -73,8 +73,11 @@ def rate(ts: list[float]) -> dict:
     if len(ts) < 2:
         return {"hz": 0.0, "count": len(ts)}
     gaps = np.diff(ts)
-    return {"hz": (len(ts) - 1) / (ts[-1] - ts[0]), "count": len(ts),
-            "gap_p95_ms": 1000 * float(np.percentile(gaps, 95))}  # fmt: skip
+    return {
+        "hz": (len(ts) - 1) / (ts[-1] - ts[0]),
+        "count": len(ts),
+        "gap_p95_ms": 1000 * float(np.percentile(gaps, 95)),
+    }
 
 
 def start_training(app: str) -> str:

@@ -34,10 +34,18 @@ def method_config(a: argparse.Namespace, method: str) -> EvalConfig:
         extra["model"] = str(a.policies / f"{a.task}_{method}_s{a.run_seed}")
     if method == "ours":
         extra["attention_detector"] = a.attention_detector
-    return EvalConfig(task=a.task, method=method, pose_source="detector", trials=a.trials,
-                      seed=a.seed, scene=a.scene, detector=a.detector,
-                      calibration=a.calibration, localisation=a.localisation,
-                      **extra)  # fmt: skip
+    return EvalConfig(
+        task=a.task,
+        method=method,
+        pose_source="detector",
+        trials=a.trials,
+        seed=a.seed,
+        scene=a.scene,
+        detector=a.detector,
+        calibration=a.calibration,
+        localisation=a.localisation,
+        **extra,
+    )
 
 
 def main() -> None:
@@ -69,11 +77,18 @@ def main() -> None:
         t0 = time.monotonic()
         summary = evaluate(cfg, a.workers)["summary"]
         wall = round(time.monotonic() - t0, 1)
-        done[method] = {"config": settings, "summary": summary, "wall_s": wall,
-                        "workers": a.workers}  # fmt: skip
+        done[method] = {
+            "config": settings,
+            "summary": summary,
+            "wall_s": wall,
+            "workers": a.workers,
+        }
         path.write_text(json.dumps({"task": a.task, "methods": done}, indent=1) + "\n")
-        print(f"{method}: success {summary['success_rate']:.2f} {summary['success_ci95']} steps "
-              f"{summary['steps_mean']} failures {summary['failures']}", flush=True)  # fmt: skip
+        print(
+            f"{method}: success {summary['success_rate']:.2f} {summary['success_ci95']} steps "
+            f"{summary['steps_mean']} failures {summary['failures']}",
+            flush=True,
+        )
     rows = table3({m: r["summary"] for m, r in done.items()}, PAPER["table3"])
     (a.out / f"table3_{a.task}{suffix}.md").write_text("\n".join(rows) + "\n")
     print("\n".join(rows))

@@ -50,8 +50,15 @@ def trace(cfg: EvalConfig, i: int) -> dict:
         rate = cell.cfg.controller.rate_hz
         every = cell.cfg.ticks_per_policy_step
     t, fz, along = (np.array(x) for x in zip(*ticks, strict=True))
-    return {"result": dataclasses.asdict(result), "seated": seated, "t": t, "fz": fz,
-            "along": along, "rate": rate, "every": every}  # fmt: skip
+    return {
+        "result": dataclasses.asdict(result),
+        "seated": seated,
+        "t": t,
+        "fz": fz,
+        "along": along,
+        "rate": rate,
+        "every": every,
+    }
 
 
 def ringing(fz: np.ndarray, rate: float) -> dict:
@@ -61,8 +68,13 @@ def ringing(fz: np.ndarray, rate: float) -> dict:
     spectrum = np.abs(np.fft.rfft(fz - fz.mean()))
     freqs = np.fft.rfftfreq(len(fz), 1.0 / rate)
     dominant = float(freqs[1:][np.argmax(spectrum[1:])])
-    return {"ticks": int(len(fz)), "peak_N": float(fz.max()), "min_N": float(fz.min()),
-            "std_N": float(fz.std()), "dominant_hz": dominant}  # fmt: skip
+    return {
+        "ticks": int(len(fz)),
+        "peak_N": float(fz.max()),
+        "min_N": float(fz.min()),
+        "std_N": float(fz.std()),
+        "dominant_hz": dominant,
+    }
 
 
 def filtered(fz: np.ndarray, cutoff: float, rate: float) -> np.ndarray:
@@ -86,7 +98,7 @@ def summarise(run: dict, cutoffs: list[float]) -> dict:
         "seated_raw": ringing(fz[near], rate),
         "filtered_peak_seated": {
             str(c): float(filtered(fz, c, rate)[near].max(initial=0.0)) for c in cutoffs
-        },  # fmt: skip
+        },
         "policy_rate_samples_max": float(samples.max(initial=0.0)),
     }
 
@@ -102,8 +114,11 @@ def plot(run: dict, cutoffs: list[float], path: Path) -> None:
         ax.plot(t, filtered(run["fz"], c, run["rate"]), lw=1.2, label=f"low-pass {c:g} Hz")
     every = run["every"]
     ax.plot(t[every - 1 :: every], run["fz"][every - 1 :: every], "k.", label="5 Hz samples")
-    ax.set(xlabel="time in the trial (s)", ylabel="F_z at the TCP (N)",
-           title=f"baseline 1, {run['result']['outcome']}, seated: {run['seated']}")  # fmt: skip
+    ax.set(
+        xlabel="time in the trial (s)",
+        ylabel="F_z at the TCP (N)",
+        title=f"baseline 1, {run['result']['outcome']}, seated: {run['seated']}",
+    )
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -119,12 +134,17 @@ def main() -> None:
     args = ap.parse_args()
     cutoffs = [float(c) for c in args.cutoffs.split(",")]
     args.out.mkdir(parents=True, exist_ok=True)
-    out: dict = {"seed": args.seed, "error_mm": args.error_mm, "cutoffs_hz": cutoffs,
-                 "methods": {}}  # fmt: skip
+    out: dict = {"seed": args.seed, "error_mm": args.error_mm, "cutoffs_hz": cutoffs, "methods": {}}
     t0 = time.perf_counter()
     for method in ("b1", "base"):
-        cfg = EvalConfig(task="peg", method=method, trials=args.trials, seed=args.seed,
-                         error_mm=args.error_mm, cell="classroom")  # fmt: skip
+        cfg = EvalConfig(
+            task="peg",
+            method=method,
+            trials=args.trials,
+            seed=args.seed,
+            error_mm=args.error_mm,
+            cell="classroom",
+        )
         runs = [trace(cfg, i) for i in range(args.trials)]
         out["methods"][method] = [summarise(r, cutoffs) for r in runs]
         for i, s in enumerate(out["methods"][method]):

@@ -4,22 +4,26 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 from pathlib import Path
 
 
 def write_json_atomic(path: Path, obj: object) -> None:
     """Write ``obj`` as JSON so that a reader sees the old file or the new one, never half.
 
-    The text goes to a temporary file in the same directory, is flushed to disk, and replaces
-    the target by ``os.replace`` (atomic on POSIX within one file system).
+    The text goes to a temporary file of a name of its own in the same directory (so that two
+    writers, threads or processes, never share one), is flushed to disk, and replaces the
+    target by ``os.replace`` (atomic on POSIX within one file system): the last writer wins.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = Path(name)
     try:
-        with tmp.open("w") as f:
+        with os.fdopen(fd, "w") as f:
             f.write(json.dumps(obj, indent=1) + "\n")
             f.flush()
+            os.fchmod(f.fileno(), 0o644)  # mkstemp's file is 0600; a JSON file is for all
             os.fsync(f.fileno())
         os.replace(tmp, path)
     finally:

@@ -112,8 +112,12 @@ class WriterProcess:
     def __init__(self) -> None:
         self.owner = os.getpid()
         self._stderr = tempfile.TemporaryFile()
-        self.proc = subprocess.Popen([sys.executable, *COMMAND], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, stderr=self._stderr)  # fmt: skip
+        self.proc = subprocess.Popen(
+            [sys.executable, *COMMAND],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self._stderr,
+        )
         self.error: str | None = None
         self.closed = False
         self._ids = itertools.count(1)

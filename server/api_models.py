@@ -51,8 +51,9 @@ class EvaluateJob(_Strict):
     @model_validator(mode="after")
     def _detector_pose(self) -> EvaluateJob:
         if (self.pose_source == "detector") != (None not in (self.detector, self.calibration)):
-            raise ValueError("pose_source 'detector' needs detector and calibration, "
-                             "'oracle' neither")  # fmt: skip
+            raise ValueError(
+                "pose_source 'detector' needs detector and calibration, " "'oracle' neither"
+            )
         return self
 
 
@@ -81,8 +82,11 @@ class ReproduceJob(_Strict):
     kind: Literal["reproduce"]
     task: Task
     budget: Literal["quick", "hour", "full"] = "full"
-    methods: str = Field("base,b1,b2,ours", pattern=r"^(base|b1|b2|ours)(,(base|b1|b2|ours))*$",
-                         description="comma-separated methods to evaluate")  # fmt: skip
+    methods: str = Field(
+        "base,b1,b2,ours",
+        pattern=r"^(base|b1|b2|ours)(,(base|b1|b2|ours))*$",
+        description="comma-separated methods to evaluate",
+    )
 
     @model_validator(mode="after")
     def _distinct(self) -> ReproduceJob:
@@ -205,10 +209,19 @@ class EvalDetectorJob(_Strict):
 
 
 JobRequest = Annotated[
-    EvaluateJob | CollectJob | ReproduceJob | TeachJob | TrainPolicyJob | LabelSimulatedJob
-    | CalibrateJob | AutolabelJob | PretrainDetectorJob | TrainDetectorJob | EvalDetectorJob,
+    EvaluateJob
+    | CollectJob
+    | ReproduceJob
+    | TeachJob
+    | TrainPolicyJob
+    | LabelSimulatedJob
+    | CalibrateJob
+    | AutolabelJob
+    | PretrainDetectorJob
+    | TrainDetectorJob
+    | EvalDetectorJob,
     Field(discriminator="kind"),
-]  # fmt: skip
+]
 
 
 class JobState(StrEnum):
@@ -356,8 +369,9 @@ class RoiMark(_Strict):
         drawn = self.top_left is not None and self.bottom_right is not None
         bare = self.top_left is None and self.bottom_right is None
         if not (drawn and self.occluded is None or bare and self.occluded):
-            raise ValueError('an ROI is {"top_left": [u, v], "bottom_right": [u, v]} or '
-                             '{"occluded": true}')  # fmt: skip
+            raise ValueError(
+                'an ROI is {"top_left": [u, v], "bottom_right": [u, v]} or ' '{"occluded": true}'
+            )
         return self
 
 

@@ -1,22 +1,24 @@
 """The FastAPI backend: REST under ``/api``, the browser pages of ``web_assets/`` at ``/``.
 
-Every request is validated by the models of :mod:`server.api_models`; bad input gets a 4xx with a
-message that says what is wrong, and changes nothing. Mutating requests need the token when the
-server was started with one (binding anything but loopback requires it), and so do the 3D
-views, which the app relays from loopback (:mod:`server.viser_proxy`).
+Every request is validated by the models of :mod:`server.api_models` (bodies parsed as strict
+JSON, :mod:`server.strict_json`); bad input gets a 4xx with a message that says what is wrong,
+and changes nothing. In front of every route and websocket, :mod:`server.guard` checks Host,
+Origin and Content-Type, and the token when the server has one: every request under ``/api``
+but health and config needs it, and so do the 3D views, which the app relays from loopback
+(:mod:`server.viser_proxy`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import threading
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import asynccontextmanager
 from importlib import resources
 from pathlib import Path
 from typing import Annotated
 
-from fastapi import Body, Depends, FastAPI, Header, HTTPException
+from fastapi import Body, FastAPI, HTTPException
 from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse
 from fastapi.staticfiles import StaticFiles
 
@@ -32,7 +34,7 @@ from server.api_models import (
     ReplayRequest,
     ReplayState,
 )
-from server.auth import token_matches
+from server.guard import Guard, allowed_hosts
 from server.jobs import JobConflict, JobRunner, NotAJobFile, UnknownJob
 from server.labelling.labelling_api import labelling_routes
 from server.replay.recording_list import (
@@ -42,11 +44,22 @@ from server.replay.recording_list import (
     recording_path,
 )
 from server.replay.replay_host import ReplayError, ReplayHost
+from server.strict_json import StrictJSONRoute
 from server.viser_proxy import viser_routes
 
 #: The pages, as package data: found in a wheel's site-packages as in a source checkout.
 WEB_ASSETS = Path(str(resources.files("web_assets")))
 MAX_BODY = 64 * 1024  # bytes: no job request is anywhere near this
+#: The refusals of :mod:`server.guard`, which any route may answer.
+GUARD_RESPONSES = {
+    code: {"model": ErrorMessage, "description": what}
+    for code, what in (
+        (401, "the token is due and missing or wrong"),
+        (404, "a path component over 255 bytes"),
+        (403, "a Host this server does not answer to, or a page of another origin"),
+        (415, "a request that changes state without Content-Type: application/json"),
+    )
+}
 
 
 class BodyLimit:
@@ -84,9 +97,14 @@ def create_app(
     token: str | None = None,
     viser_port: int = 8080,
     replays: ReplayHost | None = None,
+    allow_hosts: Iterable[str] = (),
 ) -> FastAPI:
-    """The app; ``viser_port`` is the live 3D view's on loopback, ``replays`` serves the replay
-    view (default: loopback, a port the OS picks); both are relayed under ``/viser/``."""
+    """The app; ``token``: the one every request for data needs (None: none); ``viser_port`` is
+    the live 3D view's on loopback, ``replays`` serves the replay view (default: loopback, a
+    port the OS picks), both relayed under ``/viser/``; ``allow_hosts``: the host names it
+    answers to besides loopback and its own address (:func:`server.guard.allowed_hosts`;
+    ValueError for one that is no host name)."""
+    hosts = allowed_hosts(allow_hosts)
     replays = replays or ReplayHost()
 
     @asynccontextmanager
@@ -95,14 +113,15 @@ def create_app(
         replays.close()
 
     app = FastAPI(
-        title="cm4rasse", version="0.2.0", description=__doc__.splitlines()[0], lifespan=lifespan
+        title="cm4rasse",
+        version="0.2.0",
+        description=__doc__.splitlines()[0],
+        lifespan=lifespan,
+        responses=GUARD_RESPONSES,
     )
-
-    def authorised(x_cm4rasse_token: str | None = Header(default=None)) -> None:
-        if not token_matches(x_cm4rasse_token, token):
-            raise HTTPException(401, "missing or wrong X-Cm4rasse-Token header")
-
+    app.router.route_class = StrictJSONRoute
     app.add_middleware(BodyLimit, limit=MAX_BODY)
+    app.add_middleware(Guard, token=token, hosts=hosts)
 
     missing = {404: {"model": ErrorMessage}}
 
@@ -123,17 +142,22 @@ def create_app(
     @app.get("/api/config")
     def config() -> dict:
         """What the pages need to know: where the 3D views are relayed, whether a token is due."""
-        return {"live_view": "/viser/live/", "replay_view": "/viser/replay/",
-                "token_required": token is not None}  # fmt: skip
+        return {
+            "live_view": "/viser/live/",
+            "replay_view": "/viser/replay/",
+            "token_required": token is not None,
+        }
 
     @app.get("/api/jobs", response_model=JobList)
     def list_jobs() -> JobList:
         return JobList(jobs=runner.list())
 
     @app.post(
-        "/api/jobs", response_model=JobInfo, status_code=201, dependencies=[Depends(authorised)],
+        "/api/jobs",
+        response_model=JobInfo,
+        status_code=201,
         responses={409: {"model": ErrorMessage}, **UNREADABLE_BODY},
-    )  # fmt: skip
+    )
     def start_job(request: Annotated[JobRequest, Body()]) -> JobInfo:
         try:
             return runner.start(request)
@@ -145,9 +169,10 @@ def create_app(
         return job_or_404(job_id)
 
     @app.post(
-        "/api/jobs/{job_id}/cancel", response_model=JobInfo, dependencies=[Depends(authorised)],
+        "/api/jobs/{job_id}/cancel",
+        response_model=JobInfo,
         responses={404: {"model": ErrorMessage}},
-    )  # fmt: skip
+    )
     def cancel_job(job_id: str) -> JobInfo:
         job_or_404(job_id)
         return runner.cancel(job_id)
@@ -167,8 +192,7 @@ def create_app(
         job_or_404(job_id)
         return JobFiles(files=runner.files(job_id))
 
-    @app.get("/api/jobs/{job_id}/files/{path:path}", response_class=FileResponse,
-             responses=missing)  # fmt: skip
+    @app.get("/api/jobs/{job_id}/files/{path:path}", response_class=FileResponse, responses=missing)
     def job_file(job_id: str, path: str) -> FileResponse:
         job_or_404(job_id)
         try:
@@ -182,9 +206,10 @@ def create_app(
         return RecordingList(recordings=list_recordings(runner.home))
 
     @app.post(
-        "/api/replay", response_model=ReplayState, dependencies=[Depends(authorised)],
+        "/api/replay",
+        response_model=ReplayState,
         responses={**missing, **INVALID, **UNREADABLE_BODY},
-    )  # fmt: skip
+    )
     def open_replay(request: Annotated[ReplayRequest, Body()]) -> ReplayState:
         """Replay a recording in the replay 3D view (replacing the one open); where it is served."""
         try:
@@ -203,8 +228,8 @@ def create_app(
             raise HTTPException(404, "no replay is open")
         return state
 
-    app.include_router(labelling_routes(runner, authorised))
-    app.include_router(viser_routes(token, {"live": lambda: viser_port, "replay": replay_port}))
+    app.include_router(labelling_routes(runner))
+    app.include_router(viser_routes({"live": lambda: viser_port, "replay": replay_port}))
     if WEB_ASSETS.is_dir():
         app.mount("/", StaticFiles(directory=WEB_ASSETS, html=True), name="web")
     return app

@@ -1,8 +1,10 @@
-"""The dashboard's token: one comparison for the REST API and the 3D views' relay."""
+"""The dashboard's token: one comparison for every route and websocket, and the session
+cookie that stands for it."""
 
 from __future__ import annotations
 
 import hashlib
+import hmac
 import secrets
 
 
@@ -14,6 +16,7 @@ def token_matches(given: str | None, token: str | None) -> bool:
     return given is not None and secrets.compare_digest(given.encode(), token.encode())
 
 
-def cookie_value(token: str) -> str:
-    """What the relay's cookie holds: a digest of the token, never the token itself."""
-    return hashlib.sha256(f"cm4rasse-view:{token}".encode()).hexdigest()
+def cookie_value(token: str, run_key: bytes) -> str:
+    """What the session cookie holds: a digest of the token keyed by the server run's own
+    random ``run_key``, never the token itself, and void once that run ends."""
+    return hmac.new(run_key, f"cm4rasse-session:{token}".encode(), hashlib.sha256).hexdigest()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import secrets
 import signal
 import sys
 from pathlib import Path
@@ -69,8 +70,15 @@ def _collect(args: argparse.Namespace) -> int:
 
     variation = load_scene(args.scene).variation
     cfg = CollectionConfig(args.points, args.poses, args.seed, variation=variation)
-    result = run_collection(args.home, TaskKind(args.task), cfg, args.dataset, args.spec,
-                            not args.no_record, _progress(args.progress))  # fmt: skip
+    result = run_collection(
+        args.home,
+        TaskKind(args.task),
+        cfg,
+        args.dataset,
+        args.spec,
+        not args.no_record,
+        _progress(args.progress),
+    )
     print(json.dumps(result) if args.json else json.dumps(result, indent=1))
     return 0
 
@@ -159,8 +167,11 @@ def _perception_step(args: argparse.Namespace) -> int:
     root = args.home / "datasets" / args.dataset
     if args.command == "label":
         if not args.simulated:
-            print("cm4rasse label: manual labels come from the browser labelling page; "
-                  "--simulated runs the simulated annotator instead", file=sys.stderr)  # fmt: skip
+            print(
+                "cm4rasse label: manual labels come from the browser labelling page; "
+                "--simulated runs the simulated annotator instead",
+                file=sys.stderr,
+            )
             return 2
         result = workflow.label_simulated(root, args.k, args.sigma, args.seed)
     elif args.command == "calibrate" and args.refine_attention and not args.refine_global:
@@ -170,9 +181,12 @@ def _perception_step(args: argparse.Namespace) -> int:
         from perception.workflow.detector_runs import model_path
 
         attention = args.refine_attention and model_path(args.home, args.refine_attention)
-        result = workflow.refine_calibration(root, model_path(args.home, args.refine_global),
-                                             attention or None,
-                                             progress=_progress(args.progress))  # fmt: skip
+        result = workflow.refine_calibration(
+            root,
+            model_path(args.home, args.refine_global),
+            attention or None,
+            progress=_progress(args.progress),
+        )
     elif args.command == "calibrate":
         result = workflow.calibrate_dataset(root)
     else:
@@ -193,8 +207,9 @@ def _detector_step(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     if args.command == "eval-detector":
-        result = dw.evaluate_on_dataset(args.home, args.dataset, args.model, args.split,
-                                        args.calibration)  # fmt: skip
+        result = dw.evaluate_on_dataset(
+            args.home, args.dataset, args.model, args.split, args.calibration
+        )
         print(json.dumps(result) if args.json else json.dumps(result, indent=1))
         return 0
     task = args.task if args.command == "pretrain-detector" else None
@@ -207,18 +222,37 @@ def _detector_step(args: argparse.Namespace) -> int:
         if args.progress == "json":
             print(json.dumps(row | {"progress": row["epoch"] / row["epochs"]}), flush=True)
         else:
-            print(f"epoch {row['epoch']:3d}/{row['epochs']}  loss {row['loss']:.4f}  "
-                  f"{row['seconds']:.1f} s", file=sys.stderr)  # fmt: skip
+            print(
+                f"epoch {row['epoch']:3d}/{row['epochs']}  loss {row['loss']:.4f}  "
+                f"{row['seconds']:.1f} s",
+                file=sys.stderr,
+            )
 
     common = dict(name=args.name, width=args.width, fresh=args.fresh, progress=report)
     if args.command == "pretrain-detector":
         synthetic = SyntheticConfig(samples=args.samples, boards=args.boards, seed=args.seed)
         bottlenecks = {t: load_builtin(t).key_poses["bottleneck"] for t in TaskKind}
-        result = dw.pretrain(args.home, args.view, synthetic, train, s_uncon, bottlenecks,
-                             render_progress=_progress(args.progress), **common)  # fmt: skip
+        result = dw.pretrain(
+            args.home,
+            args.view,
+            synthetic,
+            train,
+            s_uncon,
+            bottlenecks,
+            render_progress=_progress(args.progress),
+            **common,
+        )
     else:
-        result = dw.train_on_dataset(args.home, args.dataset, args.view, train, s_uncon,
-                                     args.init, augment_to=args.augment_to, **common)  # fmt: skip
+        result = dw.train_on_dataset(
+            args.home,
+            args.dataset,
+            args.view,
+            train,
+            s_uncon,
+            args.init,
+            augment_to=args.augment_to,
+            **common,
+        )
     print(json.dumps(result) if args.json else json.dumps(result, indent=1))
     return 0
 
@@ -258,8 +292,11 @@ def _replay(args: argparse.Namespace) -> int:
     from server.replay.replay_view import replay
 
     if args.host not in LOOPBACK:  # viser has no authentication; serve relays it behind a token
-        print(f"refusing to bind {args.host}: replay serves loopback only (for other machines,"
-              " `cm4rasse serve --token` relays it)", file=sys.stderr)  # fmt: skip
+        print(
+            f"refusing to bind {args.host}: replay serves loopback only (for other machines,"
+            " `cm4rasse serve --token` relays it)",
+            file=sys.stderr,
+        )
         return 2
     replay(Path(args.file), args.host, args.port, args.progress)
     return 0
@@ -287,16 +324,53 @@ def _live_stack(args: argparse.Namespace):
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 
+class TokenRefused(ValueError):
+    """The serve flags give no usable token for the address, or a token where none may be."""
+
+
+def _token(args: argparse.Namespace) -> tuple[str | None, bool]:
+    """The dashboard's token from ``--token-file``, ``CM4RASSE_TOKEN`` or ``--token`` (in that
+    order), else a random one on loopback, or none with ``--no-token`` on loopback; and
+    whether it was made here (and so is shown in the URL printed)."""
+    loopback = args.host in LOOPBACK
+    if args.no_token:
+        if not loopback:
+            raise TokenRefused(
+                f"refusing --no-token on {args.host}: only loopback may go " "without a token"
+            )
+        return None, False
+    token = os.environ.get("CM4RASSE_TOKEN") or args.token
+    if args.token_file:
+        try:
+            token = Path(args.token_file).read_text().strip()
+        except (OSError, UnicodeDecodeError) as e:
+            raise TokenRefused(f"cannot read --token-file: {e}") from None
+        if not token:
+            raise TokenRefused(f"--token-file {args.token_file} is empty")
+    if token:
+        return token, False
+    if not loopback:
+        raise TokenRefused(
+            f"refusing to bind {args.host} without a token (--token-file, "
+            "CM4RASSE_TOKEN or --token)"
+        )
+    return secrets.token_urlsafe(32), True
+
+
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from server.app import create_app
+    from server.guard import allowed_hosts
     from server.jobs import JobRunner
     from server.live.live_view import LiveView
     from server.replay.replay_host import ReplayHost
 
-    if args.host not in LOOPBACK and not args.token:
-        print(f"refusing to bind {args.host} without --token", file=sys.stderr)
+    try:
+        token, made = _token(args)
+        allowed_hosts(args.allow_host)
+    except ValueError as e:  # TokenRefused too
+        print(f"cm4rasse serve: {e}", file=sys.stderr)
         return 2
     try:
         stack = _live_stack(args)
@@ -309,14 +383,23 @@ def _serve(args: argparse.Namespace) -> int:
     # The 3D views listen on loopback only: other machines reach them through the app's
     # token-checked relay (server.viser_proxy), as viser has no authentication of its own.
     live = LiveView(
-        "127.0.0.1", args.viser_port, TaskKind(args.task), args.speed, record, tasks_dir,
-        runs_dir=args.home / "policies", stack=stack,
-    )  # fmt: skip
+        "127.0.0.1",
+        args.viser_port,
+        TaskKind(args.task),
+        args.speed,
+        record,
+        tasks_dir,
+        runs_dir=args.home / "policies",
+        stack=stack,
+    )
     with live as view:
         replays = ReplayHost("127.0.0.1", args.replay_port)
-        app = create_app(runner, args.token, view.server.get_port(), replays)
-        print(f"cm4rasse dashboard on http://{args.host}:{args.port}  (3D view at /viser/live/,"
-              " Ctrl-C to stop)", flush=True)  # fmt: skip
+        app = create_app(runner, token, view.server.get_port(), replays, args.allow_host)
+        print(
+            f"cm4rasse dashboard on {_dashboard_url(args, token if made else None)}  (3D view "
+            "at /viser/live/, Ctrl-C to stop)",
+            flush=True,
+        )
         # SIGTERM stops like Ctrl-C: uvicorn shuts down, then re-raises the signal it caught,
         # and this handler turns it into KeyboardInterrupt so that the jobs, the live cell and
         # its recording are closed here rather than killed by the default handler.
@@ -328,6 +411,12 @@ def _serve(args: argparse.Namespace) -> int:
         finally:
             runner.shutdown()
     return 0
+
+
+def _dashboard_url(args: argparse.Namespace, token: str | None) -> str:
+    """The URL to open: with ``?token=`` when the token is shown (one made for this run)."""
+    host = f"[{args.host}]" if ":" in args.host else args.host
+    return f"http://{host}:{args.port}/" + (f"?token={token}" if token else "")
 
 
 def _interrupt(signum, frame) -> None:
@@ -357,11 +446,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--task", choices=tasks, required=True)
     s.add_argument("--points", type=int, required=True, help="board placements (m)")
     s.add_argument("--poses", type=int, required=True, help="bottleneck offsets per placement (n)")
-    s.add_argument("--dataset", default=None, help="name under HOME/datasets "
-                   "(default: TASK_embodied_MxN_sSEED)")  # fmt: skip
+    s.add_argument(
+        "--dataset",
+        default=None,
+        help="name under HOME/datasets " "(default: TASK_embodied_MxN_sSEED)",
+    )
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--scene", default="semi_structured", help="scene-variation file, or "
-                   "semi_structured|clean")  # fmt: skip
+    s.add_argument(
+        "--scene",
+        default="semi_structured",
+        help="scene-variation file, or " "semi_structured|clean",
+    )
     s.add_argument("--spec", default=None, help="task spec file (default: the built-in one)")
     s.add_argument("--no-record", action="store_true", help="do not record the session to MCAP")
     s.add_argument("--progress", choices=["bar", "json"], default="bar")
@@ -377,8 +472,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--detector", default=None, help="global detector (name in HOME/models)")
     s.add_argument("--calibration", type=Path, default=None, help="the cell's calibration.json")
     s.add_argument("--attention-detector", default=None, help="attention detector for the crop")
-    s.add_argument("--localisation", choices=["joint", "eq34"], default="joint",
-                   help="board pose from every box at once, or the paper's eq. 3-4")  # fmt: skip
+    s.add_argument(
+        "--localisation",
+        choices=["joint", "eq34"],
+        default="joint",
+        help="board pose from every box at once, or the paper's eq. 3-4",
+    )
     s.add_argument("--scene", default=None, help="scene-variation file, or semi_structured|clean")
     s.add_argument("--error-mm", type=float, default=0.0, help="injected goal error (mm)")
     s.add_argument("--trials", type=int, default=100)
@@ -403,14 +502,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-steps", type=int, default=120, help="policy steps per episode")
     s.add_argument("--gradient-steps", type=int, default=200, help="SAC updates per episode")
     s.add_argument("--learning-starts", type=int, default=600, help="random steps first")
-    s.add_argument("--axes", default="x,y,z",
-                   help="components of F_d the residual sets (of x,y,z,rx,ry,rz)")  # fmt: skip
-    s.add_argument("--attention-detector", default=None, metavar="MODEL",
-                   help="crop with this attention detector, as deployed (default: the "
-                        "simulator's box)")  # fmt: skip
-    s.add_argument("--sequential", action="store_true",
-                   help="run each episode's updates before the next episode, as SB3 orders "
-                        "them (default: beside it, on a second core)")  # fmt: skip
+    s.add_argument(
+        "--axes", default="x,y,z", help="components of F_d the residual sets (of x,y,z,rx,ry,rz)"
+    )
+    s.add_argument(
+        "--attention-detector",
+        default=None,
+        metavar="MODEL",
+        help="crop with this attention detector, as deployed (default: the " "simulator's box)",
+    )
+    s.add_argument(
+        "--sequential",
+        action="store_true",
+        help="run each episode's updates before the next episode, as SB3 orders "
+        "them (default: beside it, on a second core)",
+    )
     s.add_argument("--progress", choices=["bar", "json"], default="bar")
     s.set_defaults(func=_train_policy)
 
@@ -439,11 +545,18 @@ def build_parser() -> argparse.ArgumentParser:
                 "autolabel (self-calibration), the fine-tuned one after; a refit that "
                 "disagrees with the clicks is not used",
             )
-            s.add_argument("--refine-attention", default=None, metavar="MODEL",
-                           help="with --refine-global: refit J on this attention detector's "
-                           "ROI boxes")  # fmt: skip
-            s.add_argument("--progress", choices=["bar", "json"], default="bar",
-                           help="of a refit, image by image")  # fmt: skip
+            s.add_argument(
+                "--refine-attention",
+                default=None,
+                metavar="MODEL",
+                help="with --refine-global: refit J on this attention detector's " "ROI boxes",
+            )
+            s.add_argument(
+                "--progress",
+                choices=["bar", "json"],
+                default="bar",
+                help="of a refit, image by image",
+            )
         if name == "autolabel":
             s.add_argument("--val-fraction", type=float, default=0.2)
 
@@ -461,8 +574,11 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--dataset", required=True, help="name under HOME/datasets")
             s.add_argument("--model", required=True, help="name under HOME/models, or a path")
             s.add_argument("--split", choices=["train", "val"], default="val")
-            s.add_argument("--calibration", default=None, help="calibration.json for eq. 3-4 "
-                           "(default: the dataset's)")  # fmt: skip
+            s.add_argument(
+                "--calibration",
+                default=None,
+                help="calibration.json for eq. 3-4 " "(default: the dataset's)",
+            )
             continue
         s.add_argument("--view", choices=views, required=True)
         s.add_argument("--epochs", type=int, default=30 if name == "pretrain-detector" else 60)
@@ -480,9 +596,13 @@ def build_parser() -> argparse.ArgumentParser:
         else:
             s.add_argument("--dataset", required=True, help="name under HOME/datasets")
             s.add_argument("--init", default=None, help="pre-trained model (name or path)")
-            s.add_argument("--augment-to", type=int, default=None, metavar="N",
-                           help="images per epoch: the training split repeated, each draw "
-                                "augmented afresh")  # fmt: skip
+            s.add_argument(
+                "--augment-to",
+                type=int,
+                default=None,
+                metavar="N",
+                help="images per epoch: the training split repeated, each draw " "augmented afresh",
+            )
 
     s = sub.add_parser("reproduce", help="the whole pipeline from nothing, and its report")
     s.add_argument("--task", choices=tasks, required=True)
@@ -495,9 +615,13 @@ def build_parser() -> argparse.ArgumentParser:
         default="full",  # the first of a dest's actions gives its default
         help="tiny budget: plumbing, not quality (the same as --budget quick)",
     )
-    g.add_argument("--budget", choices=["quick", "hour", "full"], default="full",
-                   help="hour: sized to deploy a policy within an hour on a 2-core CPU; "
-                        "full: the paper's scale")  # fmt: skip
+    g.add_argument(
+        "--budget",
+        choices=["quick", "hour", "full"],
+        default="full",
+        help="hour: sized to deploy a policy within an hour on a 2-core CPU; "
+        "full: the paper's scale",
+    )
     s.add_argument(
         "--methods",
         default="base,b1,b2,ours",
@@ -519,8 +643,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("file")
     s.add_argument("--host", default="127.0.0.1")
     s.add_argument("--port", type=int, default=8080)
-    s.add_argument("--progress", choices=["bar", "json"], default="bar",
-                   help="json: print the state as JSON lines, stop when stdin closes")  # fmt: skip
+    s.add_argument(
+        "--progress",
+        choices=["bar", "json"],
+        default="bar",
+        help="json: print the state as JSON lines, stop when stdin closes",
+    )
     s.set_defaults(func=_replay)
 
     s = sub.add_parser("serve", help="the dashboard: REST API, pages, live 3D view (viser)")
@@ -528,7 +656,33 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--port", type=int, default=8000, help="the dashboard and its API")
     s.add_argument("--viser-port", type=int, default=8080, help="live 3D view (loopback)")
     s.add_argument("--replay-port", type=int, default=8081, help="replay 3D view (loopback)")
-    s.add_argument("--token", default=None, help="required to bind a non-loopback address")
+    s.add_argument(
+        "--token-file",
+        default=None,
+        metavar="PATH",
+        help="the token every request for data needs, from this file (preferred; "
+        "or the environment's CM4RASSE_TOKEN); required off loopback, where a "
+        "random one is made per run and printed in the URL to open",
+    )
+    s.add_argument(
+        "--token",
+        default=None,
+        help="the token on the command line (visible in ps and shell history: "
+        "prefer --token-file or CM4RASSE_TOKEN)",
+    )
+    s.add_argument(
+        "--no-token",
+        action="store_true",
+        help="no token on loopback (refused on any other address)",
+    )
+    s.add_argument(
+        "--allow-host",
+        action="append",
+        default=[],
+        metavar="NAME[:PORT]",
+        help="a host name the dashboard answers to besides loopback and the address "
+        "it is reached at (a name in DNS or behind a proxy); repeatable",
+    )
     s.add_argument("--task", choices=list(map(str, TaskKind)), default=str(TaskKind.PEG))
     s.add_argument("--speed", type=float, default=1.0, help="simulation speed (× real time)")
     s.add_argument("--no-record", action="store_true", help="do not record the session to MCAP")
@@ -566,8 +720,12 @@ def _home_on_every_command(*groups) -> None:
     """``--home`` also after the command (``cm4rasse serve --home DIR``), where it wins over
     one given before it."""
     for parser in (p for group in groups for p in group.choices.values()):
-        parser.add_argument("--home", type=Path, default=argparse.SUPPRESS,
-                            help="workspace directory (as before the command)")  # fmt: skip
+        parser.add_argument(
+            "--home",
+            type=Path,
+            default=argparse.SUPPRESS,
+            help="workspace directory (as before the command)",
+        )
 
 
 def main(argv: list[str] | None = None) -> int:

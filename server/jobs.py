@@ -261,14 +261,24 @@ class JobRunner:
             job_dir.mkdir(parents=True)
             now = time.time()
             outputs = sorted(str(p.relative_to(self.home)) for p in writes)
-            job = JobInfo(id=job_id, kind=request.kind, request=request.model_dump(),
-                          state=JobState.RUNNING, created=now, started=now,
-                          outputs=outputs)  # fmt: skip
+            job = JobInfo(
+                id=job_id,
+                kind=request.kind,
+                request=request.model_dump(),
+                state=JobState.RUNNING,
+                created=now,
+                started=now,
+                outputs=outputs,
+            )
             log = open(job_dir / "log.txt", "w")  # noqa: SIM115 - handed to the child
             proc = subprocess.Popen(
-                argv, stdout=subprocess.PIPE, stderr=log, text=True, start_new_session=True,
+                argv,
+                stdout=subprocess.PIPE,
+                stderr=log,
+                text=True,
+                start_new_session=True,
                 cwd=Path(__file__).resolve().parents[1],
-            )  # fmt: skip
+            )
             self._jobs[job_id], self._procs[job_id], self._writes[job_id] = job, proc, writes
             self._done[job_id] = threading.Event()
             self._save(job)
@@ -344,13 +354,10 @@ class JobRunner:
         outputs = [(self.home / o).resolve() for o in self.get(job_id).outputs]
         try:
             target = (self.home / path).resolve()
-        except (ValueError, OSError):  # a NUL byte, a name too long
-            target = None
-        if (
-            target is None
-            or not target.is_file()
-            or not any(target == o or target.is_relative_to(o) for o in outputs)
-        ):
+            ours = target.is_file() and any(target.is_relative_to(o) for o in outputs)
+        except (ValueError, OSError):  # a NUL byte, a name or a path too long
+            ours = False
+        if not ours:
             raise NotAJobFile(f"{path!r} is not a file that job {job_id} wrote")
         return target
 

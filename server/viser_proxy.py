@@ -1,12 +1,12 @@
-"""The 3D views (viser) through the dashboard's own port, behind its token.
+"""The 3D views (viser) through the dashboard's own port.
 
 Viser's server has no authentication of its own, so ``cm4rasse serve`` binds it (and the
 replay's) to loopback only and relays it here: ``GET /viser/NAME/`` serves viser's client page
 and ``/viser/NAME`` (the URL that page opens by default: its own address, slash dropped) is a
 websocket relayed message for message to the viser server on loopback. A browser on another
-machine therefore reaches a 3D view only through this relay, which needs the dashboard's
-token when the server has one: as ``?token=`` on the page (the relay then sets an HttpOnly
-cookie that the page's websocket carries) or as ``?token=`` on the websocket itself.
+machine therefore reaches a 3D view only through this relay, and so through the app's
+:mod:`server.guard`: its Host and Origin checks, and its token when the server has one (the
+session cookie that the page's websocket carries, or ``?token=`` on the websocket itself).
 """
 
 from __future__ import annotations
@@ -14,81 +14,60 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Callable
 from pathlib import Path
-from urllib.parse import urlsplit
 
 import anyio
 import viser
 import websockets
-from fastapi import APIRouter, HTTPException, Request, WebSocket
+from fastapi import APIRouter, HTTPException, WebSocket
 from fastapi.responses import HTMLResponse
 from starlette.websockets import WebSocketDisconnect
 
 from server.api_models import ErrorMessage
-from server.auth import cookie_value, token_matches
 
 #: viser's stock client, one self-contained HTML file in the installed package.
 CLIENT_PAGE = Path(viser.__file__).parent / "client" / "build" / "index.html"
 PAGE_HTML = CLIENT_PAGE.read_bytes()
-COOKIE = "cm4rasse_token"
 MAX_MESSAGE = 50 * 1024 * 1024  # bytes: viser's own limit on its websocket
-#: websocket close codes (RFC 6455): policy violation, try again later.
-WS_POLICY, WS_TRY_AGAIN = 1008, 1013
+#: websocket close code (RFC 6455): try again later.
+WS_TRY_AGAIN = 1013
 #: Close codes a close frame must not carry (RFC 6455 §7.4.1); "going away" stands in.
 UNSENDABLE = (None, 1005, 1006, 1015)
 #: what either side raises once the other has gone: the relay then ends.
 CLOSED = (websockets.ConnectionClosed, WebSocketDisconnect, RuntimeError, OSError)
 
 
-def viser_routes(token: str | None, upstreams: dict[str, Callable[[], int | None]]) -> APIRouter:
+def viser_routes(upstreams: dict[str, Callable[[], int | None]]) -> APIRouter:
     """Page and relay for each ``name → port()`` (``None``: nothing served there now)."""
     router = APIRouter(tags=["3d views"])
     for name, port in upstreams.items():
-        _add_view(router, name, port, token)
+        _add_view(router, name, port)
     return router
 
 
-def _add_view(router: APIRouter, name: str, port: Callable[[], int | None], token) -> None:
-    def cookie_ok(value: str | None) -> bool:
-        return token is None or (value is not None and token_matches(value, cookie_value(token)))
-
-    def page(request: Request) -> HTMLResponse:
-        given = request.query_params.get("token")
-        if not (token_matches(given, token) or cookie_ok(request.cookies.get(COOKIE))):
-            raise HTTPException(401, "open the 3D view with ?token=… (the dashboard's token)")
+def _add_view(router: APIRouter, name: str, port: Callable[[], int | None]) -> None:
+    def page() -> HTMLResponse:
         if port() is None:
             raise HTTPException(404, f"no {name} 3D view is open")
-        response = HTMLResponse(PAGE_HTML)
-        if token is not None and given is not None:
-            response.set_cookie(COOKIE, cookie_value(token), httponly=True, samesite="strict",
-                                path="/viser")  # fmt: skip
-        return response
+        return HTMLResponse(PAGE_HTML)
 
     for path in (f"/viser/{name}/", f"/viser/{name}"):  # the websocket's URL is the page's too
         router.get(
-            path, summary=f"the {name} 3D view (viser's page)", include_in_schema=path[-1] == "/",
-            responses={200: {"content": {"text/html": {"schema": {"type": "string"}}}},
-                       401: {"model": ErrorMessage}, 404: {"model": ErrorMessage}},
-        )(page)  # fmt: skip
+            path,
+            summary=f"the {name} 3D view (viser's page)",
+            include_in_schema=path[-1] == "/",
+            responses={
+                200: {"content": {"text/html": {"schema": {"type": "string"}}}},
+                404: {"model": ErrorMessage},
+            },
+        )(page)
 
     @router.websocket(f"/viser/{name}")
     async def relay(ws: WebSocket) -> None:
-        given = ws.query_params.get("token")
-        if not _same_origin(ws) or not (
-            token_matches(given, token) or cookie_ok(ws.cookies.get(COOKIE))
-        ):
-            await ws.close(WS_POLICY, "missing or wrong token, or a page of another origin")
-            return
         upstream = port()
         if upstream is None:
             await ws.close(WS_TRY_AGAIN, f"no {name} 3D view is open")
             return
         await _relay(ws, upstream)
-
-
-def _same_origin(ws: WebSocket) -> bool:
-    """A browser names the page that opens a websocket; other clients send no Origin."""
-    origin = ws.headers.get("origin")
-    return origin is None or urlsplit(origin).netloc == ws.headers.get("host")
 
 
 async def _relay(ws: WebSocket, port: int) -> None:
@@ -97,9 +76,12 @@ async def _relay(ws: WebSocket, port: int) -> None:
     protocols = ws.scope.get("subprotocols") or None
     try:
         upstream = await websockets.connect(
-            f"ws://127.0.0.1:{port}", subprotocols=protocols, max_size=MAX_MESSAGE,
-            compression=None, open_timeout=10,
-        )  # fmt: skip
+            f"ws://127.0.0.1:{port}",
+            subprotocols=protocols,
+            max_size=MAX_MESSAGE,
+            compression=None,
+            open_timeout=10,
+        )
     except (OSError, websockets.WebSocketException, TimeoutError):
         await ws.close(WS_TRY_AGAIN, "the 3D view is not answering")
         return

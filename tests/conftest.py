@@ -79,10 +79,13 @@ def true_marks(root: Path, image_id: str) -> dict:
         box = np.clip(truth.roi_box(), 0, [w, h, w, h]).tolist()
         return {"roi": {"top_left": box[:2], "bottom_right": box[2:]}}
     pixels = truth.pixels()
-    seen = {n: 0 <= pixels[n][0] <= w and 0 <= pixels[n][1] <= h and n not in truth.hidden
-            for n in POINTS}  # fmt: skip
-    return {"points": {n: {"uv": pixels[n].tolist()} if seen[n] else {"occluded": True}
-                       for n in POINTS}}  # fmt: skip
+    seen = {
+        n: 0 <= pixels[n][0] <= w and 0 <= pixels[n][1] <= h and n not in truth.hidden
+        for n in POINTS
+    }
+    return {
+        "points": {n: {"uv": pixels[n].tolist()} if seen[n] else {"occluded": True} for n in POINTS}
+    }
 
 
 def next_frame(frames: queue.Queue, predicate, timeout: float = 60.0):

@@ -81,6 +81,9 @@ def test_every_documented_command_parses(doc: Path) -> None:
 
 def test_a_wrong_command_is_caught() -> None:
     assert _concrete("cm4rasse evaluate --task peg|gear [--trials 3 [--seed 1]]") == [
-        "evaluate", "--task", "peg"]  # fmt: skip
+        "evaluate",
+        "--task",
+        "peg",
+    ]
     with pytest.raises(SystemExit), contextlib.redirect_stderr(io.StringIO()):
         build_parser().parse_args(_concrete("cm4rasse evaluate --no-such-flag"))

@@ -1,7 +1,11 @@
-// What the dashboard's pages share: the REST helper (with the token, when the server wants
-// one: open a page once with ?token=… and it is kept for the tab), and HTML escaping.
-const TOKEN = new URLSearchParams(location.search).get("token") ?? sessionStorage.getItem("cm4rasse-token");
-if (TOKEN) sessionStorage.setItem("cm4rasse-token", TOKEN);
+// What the dashboard's pages share: the REST helper and HTML escaping. A page opened once with
+// ?token=… has had the server set its session cookie (HttpOnly: no script reads it), which every
+// later request of the tab carries; the token then leaves the address bar and the history.
+if (new URLSearchParams(location.search).has("token")) {
+  const url = new URL(location.href);
+  url.searchParams.delete("token");
+  history.replaceState(history.state, "", url);
+}
 
 /** A FastAPI error's detail as one line: a string, or pydantic's list of field errors. */
 function describeError(detail) {
@@ -12,9 +16,8 @@ function describeError(detail) {
 
 /** Call the API; JSON in and out, an Error with the server's message on a 4xx/5xx. */
 async function api(path, { method = "GET", body } = {}) {
-  const headers = {};
-  if (body !== undefined) headers["Content-Type"] = "application/json";
-  if (TOKEN && method !== "GET") headers["X-Cm4rasse-Token"] = TOKEN;
+  // A request that changes state is JSON, with a body or without (the server refuses others).
+  const headers = method === "GET" ? {} : { "Content-Type": "application/json" };
   const r = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
   if (r.status === 204) return null;
   const data = await r.json().catch(() => ({ detail: `${r.status} ${r.statusText}` }));
@@ -22,12 +25,10 @@ async function api(path, { method = "GET", body } = {}) {
   return data;
 }
 
-/** A 3D view relayed by the dashboard (``/viser/…``), with the tab's token when it has one:
- *  the relay then sets the cookie that the view's websocket carries. */
+/** A 3D view relayed by the dashboard (``/viser/…``): the session cookie lets it and its
+ *  websocket in, so the URL carries no token. */
 function viewUrl(path, params = {}) {
-  const query = new URLSearchParams(params);
-  if (TOKEN) query.set("token", TOKEN);
-  const q = query.toString();
+  const q = new URLSearchParams(params).toString();
   return q ? `${path}?${q}` : path;
 }
 

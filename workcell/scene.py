@@ -569,8 +569,18 @@ def _hole_plate(
     ring = bore(fit, a * math.sqrt(2) + 0.0005, z_top, geo.plate_top - floor, entry_up=True)
     hole = ring.shifted((ix, iy))
     grey = [0.45, 0.46, 0.48, 1]
-    _add_box_set(spec, body, "hole", hole.mouth, grey, BOARD, phys, phys.metal_friction,
-                 sink=VISUAL_GAP, walls=hole.walls)  # fmt: skip
+    _add_box_set(
+        spec,
+        body,
+        "hole",
+        hole.mouth,
+        grey,
+        BOARD,
+        phys,
+        phys.metal_friction,
+        sink=VISUAL_GAP,
+        walls=hole.walls,
+    )
     _disc(body, "hole_floor", fit.hole_radius + 0.0005, (ix, iy, z_bottom + floor), DARK)
     marker_r = fit.hole_radius + fit.chamfer + 0.003
     _disc(body, "hole_marker", marker_r, (ix, iy, z_top + VISUAL_GAP), MARKER)
@@ -709,8 +719,18 @@ def _slave(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
         # gear 10 mm off the axis drop down over the shaft and "seat" beside it.
         hole = bore(fit, r_hub, 0.0, H, entry_up=False)
         stops = hole.mouth + ring_boxes(r_hub, R, 0.0, h_disk, DISK_FACETS)
-        _add_box_set(spec, body, "gear", stops, metal, BORE, phys, phys.metal_friction, looks,
-                     walls=hole.walls)  # fmt: skip
+        _add_box_set(
+            spec,
+            body,
+            "gear",
+            stops,
+            metal,
+            BORE,
+            phys,
+            phys.metal_friction,
+            looks,
+            walls=hole.walls,
+        )
     body.add_site(name="object_tip", pos=[0, 0, 0], group=4)
 
 
@@ -733,8 +753,17 @@ def _holder(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
         ring = bore(fit, fit.hole_radius + h.lead + 0.003, top, h.depth, True, chamfer=h.lead)
         grey = [0.45, 0.46, 0.48, 1]
         sleeve = ring.shifted(h.xy)
-        _add_box_set(spec, world, "holder_sleeve", sleeve.mouth, grey, TABLE, phys,
-                     phys.metal_friction, walls=sleeve.walls)  # fmt: skip
+        _add_box_set(
+            spec,
+            world,
+            "holder_sleeve",
+            sleeve.mouth,
+            grey,
+            TABLE,
+            phys,
+            phys.metal_friction,
+            walls=sleeve.walls,
+        )
     else:
         radius = h.post_radius(cfg.slave.fit)
         _shaft(spec, world, "holder_post", (x, y, h.height), radius, h.depth, h.lead, phys)

@@ -157,9 +157,13 @@ _WINDOW = torch.tensor([(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
 
 
 def _window_mean(
-    p: torch.Tensor, boxes: torch.Tensor, cls: torch.Tensor, y: torch.Tensor, x: torch.Tensor,
+    p: torch.Tensor,
+    boxes: torch.Tensor,
+    cls: torch.Tensor,
+    y: torch.Tensor,
+    x: torch.Tensor,
     stride: int,
-) -> torch.Tensor:  # fmt: skip
+) -> torch.Tensor:
     """``(K, 4)``: for K peaks of one image (class, row, column), the mean of the boxes that
     the peak's cell and its 3 × 3 neighbours give (``boxes`` ``(4, H, W)``), each weighted by
     its heat ``p`` ``(C, H, W)`` of the peak's class. A neighbour whose box centre lies more

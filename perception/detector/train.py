@@ -79,8 +79,10 @@ def _initial(cfg: DetectorConfig, init: Path | None, seed: int) -> CenterNetLite
     pre = Detector.load(init)
     same = (pre.cfg.view, pre.cfg.classes, pre.cfg.width) == (cfg.view, cfg.classes, cfg.width)
     if not same:
-        raise DetectorError(f"{init}: a {pre.cfg.view} detector of width {pre.cfg.width} with "
-                            f"classes {pre.cfg.classes} cannot initialise this one")  # fmt: skip
+        raise DetectorError(
+            f"{init}: a {pre.cfg.view} detector of width {pre.cfg.width} with "
+            f"classes {pre.cfg.classes} cannot initialise this one"
+        )
     net.load_state_dict(pre.net.state_dict())
     return net
 
@@ -105,8 +107,10 @@ def _prepare(run_dir: Path, record: dict, fresh: bool) -> dict | None:
         return None
     previous = read_json(run_dir / RUN, DetectorError, "detector run")
     if not isinstance(previous, dict) or {k: previous.get(k) for k in record} != record:
-        raise DetectorError(f"{run_dir}: holds a run with other configs or data; "
-                            "choose another name, or pass --fresh to replace it")  # fmt: skip
+        raise DetectorError(
+            f"{run_dir}: holds a run with other configs or data; "
+            "choose another name, or pass --fresh to replace it"
+        )
     return previous
 
 
@@ -177,8 +181,12 @@ def _epoch(net, opt, sched, items, cfg: DetectorConfig, train: TrainConfig, epoc
             sums[k] += v
         n += 1
     row = {k: v / max(n, 1) for k, v in sums.items()}
-    return {"epoch": epoch + 1, **row, "lr": sched.get_last_lr()[0],
-            "seconds": time.perf_counter() - t0}  # fmt: skip
+    return {
+        "epoch": epoch + 1,
+        **row,
+        "lr": sched.get_last_lr()[0],
+        "seconds": time.perf_counter() - t0,
+    }
 
 
 def _log(path: Path, row: dict) -> None:

@@ -78,8 +78,9 @@ def coco_metrics(
     gt = _quiet(COCO, str(coco_json))
     names = [c["name"] for c in gt.loadCats(gt.getCatIds())]
     if tuple(names) != detector.cfg.classes:
-        raise DetectorError(f"{coco_json}: classes {names} are not the detector's "
-                            f"{list(detector.cfg.classes)}")  # fmt: skip
+        raise DetectorError(
+            f"{coco_json}: classes {names} are not the detector's " f"{list(detector.cfg.classes)}"
+        )
     images = gt.loadImgs(gt.getImgIds())
     detections, ms = detect_all(detector, [root / i["file_name"] for i in images])
     results = [
@@ -163,13 +164,22 @@ def summarise_box_errors(errors: list[dict], sizes: list[float]) -> dict:
     """Per-class figures from the errors of its boxes and their sizes (the longer side, px)."""
     iou = np.array([e["iou"] for e in errors])
     found = [e for e in errors if "centre_px" in e]
-    out = {"boxes": len(errors), "missed": len(errors) - len(found),
-           "iou_mean": float(iou.mean()), "size_px": float(np.mean(sizes))}  # fmt: skip
+    out = {
+        "boxes": len(errors),
+        "missed": len(errors) - len(found),
+        "iou_mean": float(iou.mean()),
+        "size_px": float(np.mean(sizes)),
+    }
     out |= {f"iou_ge_{t}": float((iou >= t).mean()) for t in IOU_STEPS}
     if found:
         c = np.array([e["centre_px"] for e in found])
         dw, dh = (np.array([e[k] for e in found]) for k in ("dw_px", "dh_px"))
-        out |= {"centre_mean_px": float(c.mean()), "centre_p95_px": float(np.percentile(c, 95)),
-                "dw_mean_px": float(dw.mean()), "dw_abs_px": float(np.abs(dw).mean()),
-                "dh_mean_px": float(dh.mean()), "dh_abs_px": float(np.abs(dh).mean())}  # fmt: skip
+        out |= {
+            "centre_mean_px": float(c.mean()),
+            "centre_p95_px": float(np.percentile(c, 95)),
+            "dw_mean_px": float(dw.mean()),
+            "dw_abs_px": float(np.abs(dw).mean()),
+            "dh_mean_px": float(dh.mean()),
+            "dh_abs_px": float(np.abs(dh).mean()),
+        }
     return out

@@ -94,12 +94,12 @@ def refine_calibration(
     passes = 1 if attention_model is None else 2
     tick = _counter(passes * len(samples), progress)
     found = _best_boxes(Detector.load(global_model), dataset, EYE_TO_HAND, min_score, tick)
-    pixels = {point: np.array([_centre(f.get(cls)) for f in found])
-              for cls, point in CENTRE_POINT.items()}  # fmt: skip
+    pixels = {
+        point: np.array([_centre(f.get(cls)) for f in found]) for cls, point in CENTRE_POINT.items()
+    }
     placements = np.array([s.placement for s in samples])
     eye_to_hand, rejected = refine_eye_to_hand(placements, pixels)
-    J, refined = cal.J, {"global": str(global_model), "images": len(samples),
-                         "rejected": rejected}  # fmt: skip
+    J, refined = cal.J, {"global": str(global_model), "images": len(samples), "rejected": rejected}
     if attention_model is not None:
         rois = _best_boxes(Detector.load(attention_model), dataset, EYE_IN_HAND, min_score, tick)
         boxes = np.array([f["roi"].box if "roi" in f else [np.nan] * 4 for f in rois])
@@ -111,11 +111,18 @@ def refine_calibration(
     kept = {m: m in verdict and verdict[m]["kept"] for m in ("eye_to_hand", "J")}
     before = (cal.refined_with or {}).get("maps", {})
     maps = {m: before.get(m, "clicks") for m in kept}
-    maps |= {m: str(model) for m, model in (("eye_to_hand", global_model),
-                                            ("J", attention_model)) if kept[m]}  # fmt: skip
+    maps |= {
+        m: str(model)
+        for m, model in (("eye_to_hand", global_model), ("J", attention_model))
+        if kept[m]
+    }
     refined |= {"agreement": verdict, "maps": maps, "previous": cal.refined_with}
-    new = Calibration(eye_to_hand if kept["eye_to_hand"] else cal.eye_to_hand,
-                      J if kept["J"] else cal.J, cal.labelled, refined)  # fmt: skip
+    new = Calibration(
+        eye_to_hand if kept["eye_to_hand"] else cal.eye_to_hand,
+        J if kept["J"] else cal.J,
+        cal.labelled,
+        refined,
+    )
     out = Path(out) if out else dataset.root / CALIBRATION
     new.save(out)
     std = calibration_std(new, dataset, labels)
@@ -134,21 +141,29 @@ def agreement(refit: Calibration, dataset: Dataset, labels: LabelSet) -> dict:
     seen = {n: int(np.isfinite(uv).all(axis=1).sum()) for n, uv in pixels.items()}
     counts = {  # (labelled coordinates, unknowns) of each map
         "cTr_px": (2 * seen["board_origin"], UNKNOWNS["cTr_px"]),
-        "features_px": (2 * sum(v for n, v in seen.items() if n != "board_origin"),
-                        UNKNOWNS["features_px"] * (len(seen) - 1)),
+        "features_px": (
+            2 * sum(v for n, v in seen.items() if n != "board_origin"),
+            UNKNOWNS["features_px"] * (len(seen) - 1),
+        ),
         "J_px": (4 * len(eye_in_hand_observations(dataset, labels)[0]), UNKNOWNS["J_px"]),
-    }  # fmt: skip
+    }
 
     def judged(keys: tuple[str, ...]) -> dict:
         if any(n - p < MIN_DOF for n, p in (counts[k] for k in keys)):
-            return {"refit_px": None, "clicks_noise_px": None, "kept": False,
-                    "why": f"too few clicks to judge a refit (fewer than {MIN_DOF} beyond "
-                           "the map's unknowns)"}  # fmt: skip
-        noise = {k: clicks[k] * np.sqrt(counts[k][0] / (counts[k][0] - counts[k][1]))
-                 for k in keys}  # fmt: skip
+            return {
+                "refit_px": None,
+                "clicks_noise_px": None,
+                "kept": False,
+                "why": f"too few clicks to judge a refit (fewer than {MIN_DOF} beyond "
+                "the map's unknowns)",
+            }
+        noise = {k: clicks[k] * np.sqrt(counts[k][0] / (counts[k][0] - counts[k][1])) for k in keys}
         worst = max(keys, key=lambda k: mine[k] / noise[k])
-        return {"refit_px": round(mine[worst], 3), "clicks_noise_px": round(float(noise[worst]), 3),
-                "kept": all(mine[k] <= AGREEMENT * noise[k] for k in keys)}  # fmt: skip
+        return {
+            "refit_px": round(mine[worst], 3),
+            "clicks_noise_px": round(float(noise[worst]), 3),
+            "kept": all(mine[k] <= AGREEMENT * noise[k] for k in keys),
+        }
 
     return {"eye_to_hand": judged(("cTr_px", "features_px")), "J": judged(("J_px",))}
 

@@ -136,8 +136,12 @@ class Snap:
 
     def __init__(self, name: str, camera: str, sid: str, board: Pose, placement) -> None:
         self.name, self.camera, self.sid, self.board, self.placement = (
-            name, camera, sid, board, placement,
-        )  # fmt: skip
+            name,
+            camera,
+            sid,
+            board,
+            placement,
+        )
 
     def enter(self, ctx: CollectionContext) -> None:
         if ctx.draws:
@@ -155,8 +159,12 @@ class Snap:
             ctx.samples.append(new_sample(self.sid, self.placement, offset, eth, shot))
         if ctx.recorder is not None:
             t = ctx.cell.time
-            ctx.recorder.log(f"/camera/{self.camera}", "foxglove.CompressedImage", t,
-                             jpeg_image(t, self.camera, shot.image))  # fmt: skip
+            ctx.recorder.log(
+                f"/camera/{self.camera}",
+                "foxglove.CompressedImage",
+                t,
+                jpeg_image(t, self.camera, shot.image),
+            )
 
     def condition(self, ctx: CollectionContext) -> Check:
         return Check(True, {"image": f"{self.camera}/{self.sid}.png"})
@@ -214,8 +222,9 @@ def placement_graph(ctx: CollectionContext, plan: CollectionPlan, i: int) -> Ski
     nodes = _swap_nodes(m, ctx.holder, board)
     nodes.append(Move("home_with_object", lambda c: home))
     sids = [sample_id(plan, i, j) for j in range(len(plan.offsets[i]))]
-    nodes += [Snap(f"eye_to_hand{j}", EYE_TO_HAND, sid, board, placement)
-              for j, sid in enumerate(sids)]  # fmt: skip
+    nodes += [
+        Snap(f"eye_to_hand{j}", EYE_TO_HAND, sid, board, placement) for j, sid in enumerate(sids)
+    ]
     for j, (sid, offset) in enumerate(zip(sids, plan.offsets[i], strict=True)):
         target = offset_pose(board, spec.key_poses["bottleneck"], offset)
         nodes += [
@@ -230,8 +239,9 @@ def collection_cell(task, cfg: CollectionConfig) -> Workcell:
     """The semi-structured cell with the holder, and the variation's slots if it has one."""
     v = cfg.variation
     slots = {"distractors": v.distractors, "table_textures": len(TABLE_TEXTURES)} if v else {}
-    scene = SceneConfig(task=task, board_mode=BoardMode.FREE, board_xyrz=cfg.start,
-                        holder=cfg.holder, **slots)  # fmt: skip
+    scene = SceneConfig(
+        task=task, board_mode=BoardMode.FREE, board_xyrz=cfg.start, holder=cfg.holder, **slots
+    )
     return Workcell(WorkcellConfig(scene=scene))
 
 
@@ -274,13 +284,26 @@ def collect(
         cell.reset(cfg.start)
         rng = np.random.default_rng(cfg.seed)
         draws = SceneDraws(Variator(cell), cfg.variation, rng) if cfg.variation else None
-        ctx = CollectionContext(cell, spec, cfg.motion, root, spec.board_pose(*cfg.start),
-                                cfg.holder, _seat(cell, cfg.holder), draws, rec)  # fmt: skip
+        ctx = CollectionContext(
+            cell,
+            spec,
+            cfg.motion,
+            root,
+            spec.board_pose(*cfg.start),
+            cfg.holder,
+            _seat(cell, cfg.holder),
+            draws,
+            rec,
+        )
         outcome = "success"
 
         def save(outcome: str) -> Dataset:
-            extra = {"start": list(cfg.start), "holder": asdict(cfg.holder),
-                     "sim_time": cell.time, "outcome": outcome}  # fmt: skip
+            extra = {
+                "start": list(cfg.start),
+                "holder": asdict(cfg.holder),
+                "sim_time": cell.time,
+                "outcome": outcome,
+            }
             meta = collection_metadata("embodied", plan, cfg.seed, cfg.variation, **extra)
             return save_dataset(root, cell, ctx.samples, meta)
 
@@ -294,14 +317,23 @@ def collect(
             if not ctx.samples:
                 raise
             save(outcome)
-            raise CollectionError(f"{e}; the {len(ctx.samples)} samples taken before it are "
-                                  f"written to {root}") from None  # fmt: skip
+            raise CollectionError(
+                f"{e}; the {len(ctx.samples)} samples taken before it are " f"written to {root}"
+            ) from None
         finally:
             if rec is not None:
-                rec.metadata("session", {"kind": "collect", "task": str(spec.task),
-                                         "dataset": str(root), "points": str(cfg.points),
-                                         "poses": str(cfg.poses), "seed": str(cfg.seed),
-                                         "outcome": outcome})  # fmt: skip
+                rec.metadata(
+                    "session",
+                    {
+                        "kind": "collect",
+                        "task": str(spec.task),
+                        "dataset": str(root),
+                        "points": str(cfg.points),
+                        "poses": str(cfg.poses),
+                        "seed": str(cfg.seed),
+                        "outcome": outcome,
+                    },
+                )
         return save(outcome)
 
 
@@ -310,8 +342,11 @@ def _run_placement(ctx: CollectionContext, plan: CollectionPlan, i: int) -> None
     if ctx.recorder is not None:
         graph.subscribe(event_logger(ctx.recorder))
         x, y, rz = plan.placements[i]
-        log_line(ctx.recorder, ctx.cell.time,
-                 f"placement {i}: x {x:.4f} m, y {y:.4f} m, rz {np.degrees(rz):.2f}°")  # fmt: skip
+        log_line(
+            ctx.recorder,
+            ctx.cell.time,
+            f"placement {i}: x {x:.4f} m, y {y:.4f} m, rz {np.degrees(rz):.2f}°",
+        )
     result = graph.run(ctx, clock=lambda: ctx.cell.time)
     if result.outcome is not Outcome.SUCCESS:
         node = result.events[-1].node
@@ -319,8 +354,12 @@ def _run_placement(ctx: CollectionContext, plan: CollectionPlan, i: int) -> None
     ctx.believed = ctx.spec.board_pose(*plan.placements[i])
     if ctx.recorder is not None:
         t = ctx.cell.time
-        ctx.recorder.log("/tf/board_estimate", "foxglove.FrameTransform", t,
-                         frame_transform(t, "world", "board_estimate", ctx.believed))  # fmt: skip
+        ctx.recorder.log(
+            "/tf/board_estimate",
+            "foxglove.FrameTransform",
+            t,
+            frame_transform(t, "world", "board_estimate", ctx.believed),
+        )
 
 
 def placement_errors(dataset: Dataset) -> dict:

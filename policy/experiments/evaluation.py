@@ -105,8 +105,10 @@ class EvalConfig:
             raise ConfigError(f"localisation must be one of {', '.join(LOCALISATIONS)}")
         self.scene_file()  # a bad scene file fails here, before any worker starts
         if (self.pose_source == "detector") != bool(self.detector and self.calibration):
-            raise ConfigError("pose source 'detector' needs --detector MODEL and --calibration "
-                              "FILE (and the oracle neither)")  # fmt: skip
+            raise ConfigError(
+                "pose source 'detector' needs --detector MODEL and --calibration "
+                "FILE (and the oracle neither)"
+            )
         if self.error_mm < 0 or self.trials < 1:
             raise ConfigError("error_mm must be ≥ 0 and trials ≥ 1")
 
@@ -190,8 +192,16 @@ def run_trial(
     residual = residual or NoResidual()
     n4 = contact_rich_node(cfg.method, limits, residual)
     told = planner_uncertainty(0.001 * cfg.error_mm, residual)
-    ctx = TrialContext(cell, spec, pose_source or OraclePose(), residual, PlannerConfig(),
-                       limits, offset, pose_uncertainty=told)  # fmt: skip
+    ctx = TrialContext(
+        cell,
+        spec,
+        pose_source or OraclePose(),
+        residual,
+        PlannerConfig(),
+        limits,
+        offset,
+        pose_uncertainty=told,
+    )
     if cfg.record_dir:
         with McapRecorder(
             Path(cfg.record_dir) / f"{cfg.task}_{cfg.method}_s{cfg.seed}_t{i:04d}.mcap"
@@ -206,22 +216,39 @@ def run_trial(
                 cell.observers.remove(telemetry)
             why = f" ({result.reason})" if result.reason else ""
             log_line(rec, cell.time, f"trial {i}: {result.outcome}{why}", name="evaluate")
-            rec.metadata("session", {
-                "kind": "evaluate", "task": str(cfg.task), "method": cfg.method,
-                "pose_source": cfg.pose_source, "seed": str(cfg.seed), "trial": str(i),
-                "error_mm": str(cfg.error_mm), "outcome": str(result.outcome),
-                "cell": cfg.cell, "scene": str(cfg.scene), "model": str(cfg.model),
-                "detector": str(cfg.detector), "calibration": str(cfg.calibration),
-                "attention_detector": str(cfg.attention_detector),
-                **model_versions(model=cfg.model, detector=cfg.detector,
-                                 attention_detector=cfg.attention_detector),
-            })  # fmt: skip
+            rec.metadata(
+                "session",
+                {
+                    "kind": "evaluate",
+                    "task": str(cfg.task),
+                    "method": cfg.method,
+                    "pose_source": cfg.pose_source,
+                    "seed": str(cfg.seed),
+                    "trial": str(i),
+                    "error_mm": str(cfg.error_mm),
+                    "outcome": str(result.outcome),
+                    "cell": cfg.cell,
+                    "scene": str(cfg.scene),
+                    "model": str(cfg.model),
+                    "detector": str(cfg.detector),
+                    "calibration": str(cfg.calibration),
+                    "attention_detector": str(cfg.attention_detector),
+                    **model_versions(
+                        model=cfg.model,
+                        detector=cfg.detector,
+                        attention_detector=cfg.attention_detector,
+                    ),
+                },
+            )
     else:
         result = deploy(ctx, n4=n4)
     success, outcome, reason = verdict(
-        str(result.outcome), result.reason, ground_truth_seated(cell), seat_offset(cell),
+        str(result.outcome),
+        result.reason,
+        ground_truth_seated(cell),
+        seat_offset(cell),
         cell.slip().offset,
-    )  # fmt: skip
+    )
     return TrialResult(
         index=i,
         success=success,
@@ -264,9 +291,14 @@ def _cell(cfg: EvalConfig) -> Workcell:
     """The cell of the trials, with distractor and texture slots when a scene file asks."""
     mode = BoardMode.FIXTURED if cfg.cell == "classroom" else BoardMode.FREE
     scene = cfg.scene_file()
-    slots = {} if scene is None else {
-        "distractors": scene.variation.distractors, "table_textures": len(TABLE_TEXTURES),
-    }  # fmt: skip
+    slots = (
+        {}
+        if scene is None
+        else {
+            "distractors": scene.variation.distractors,
+            "table_textures": len(TABLE_TEXTURES),
+        }
+    )
     return Workcell(WorkcellConfig(scene=SceneConfig(task=cfg.task, board_mode=mode, **slots)))
 
 
@@ -316,15 +348,27 @@ _WORKER: dict = {}  # per worker process: its cell, spec, slots and config, buil
 def _slots(cfg: EvalConfig) -> dict:
     """What one process builds once for all its trials."""
     cell = _cell(cfg)
-    return {"cell": cell, "spec": cfg.spec(), "cfg": cfg, "residual": _residual(cfg),
-            "pose_source": _pose_source(cfg),
-            "variator": Variator(cell) if cfg.scene else None}  # fmt: skip
+    return {
+        "cell": cell,
+        "spec": cfg.spec(),
+        "cfg": cfg,
+        "residual": _residual(cfg),
+        "pose_source": _pose_source(cfg),
+        "variator": Variator(cell) if cfg.scene else None,
+    }
 
 
 def _run(slots: dict, i: int) -> TrialResult:
     w = slots
-    return run_trial(w["cell"], w["spec"], w["cfg"], i, residual=w["residual"],
-                     pose_source=w["pose_source"], variator=w["variator"])  # fmt: skip
+    return run_trial(
+        w["cell"],
+        w["spec"],
+        w["cfg"],
+        i,
+        residual=w["residual"],
+        pose_source=w["pose_source"],
+        variator=w["variator"],
+    )
 
 
 def _init_worker(cfg: EvalConfig) -> None:

@@ -36,46 +36,63 @@ def table1(stds: dict[str, dict], k: int, paper: dict) -> list[str]:
             f"{_f(a.get('J_px'), 2)} | {_f(m['rTc_mm'], 2)} | {_f(a.get('rTc_mm'), 2)} |"
         )
     if p:
-        rows.append(f"| paper, k = {k} (its units) | {p[0]} | {p[1]} | {p[2]} | {p[3]} | "
-                    f"{p[4]} | — |")  # fmt: skip
+        rows.append(
+            f"| paper, k = {k} (its units) | {p[0]} | {p[1]} | {p[2]} | {p[3]} | " f"{p[4]} | — |"
+        )
     return rows
 
 
 def table2(rows: dict, paper: dict) -> list[str]:
-    out = ["| detector | P | R | mAP@.5 | mAP@.5:.95 | localisation mean (mm) | inference (ms) |",
-           "|---|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    out = [
+        "| detector | P | R | mAP@.5 | mAP@.5:.95 | localisation mean (mm) | inference (ms) |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
     for view, r in rows.items():
         loc = (r.get("localisation") or {}).get("mean_mm")
         ms = r.get("inference_ms")
-        out.append(f"| {view} | {_f(r['precision'])} | {_f(r['recall'])} | {_f(r['mAP50'])} | "
-                   f"{_f(r['mAP50_95'])} | {_f(loc, 2)} | {_f(ms, 1)} |")  # fmt: skip
+        out.append(
+            f"| {view} | {_f(r['precision'])} | {_f(r['recall'])} | {_f(r['mAP50'])} | "
+            f"{_f(r['mAP50_95'])} | {_f(loc, 2)} | {_f(ms, 1)} |"
+        )
         p = paper.get(view)
         if p:
-            out.append(f"| paper, {view}, 384 samples | {p[0]} | {p[1]} | {p[2]} | {p[3]} | — "
-                       "| — |")  # fmt: skip
+            out.append(
+                f"| paper, {view}, 384 samples | {p[0]} | {p[1]} | {p[2]} | {p[3]} | — " "| — |"
+            )
     return out
 
 
 def table3(summaries: dict, paper: dict) -> list[str]:
-    out = ["| method | trials | success (95 % CI) | steps mean ± std | failures | paper success | "
-           "paper steps |", "|---|---:|---|---|---|---:|---|"]  # fmt: skip
+    out = [
+        "| method | trials | success (95 % CI) | steps mean ± std | failures | paper success | "
+        "paper steps |",
+        "|---|---:|---|---|---|---:|---|",
+    ]
     for method, s in summaries.items():
         lo, hi = s["success_ci95"]
-        steps = (f"{s['steps_mean']:.1f} ± {s['steps_std']:.1f}"
-                 if s["steps_mean"] is not None else "—")  # fmt: skip
+        steps = (
+            f"{s['steps_mean']:.1f} ± {s['steps_std']:.1f}" if s["steps_mean"] is not None else "—"
+        )
         p = paper.get(method, ("—", "—"))
-        out.append(f"| {method} | {s['trials']} | {s['success_rate']:.2f} ({lo:.2f}–{hi:.2f}) | "
-                   f"{steps} | {s['failures'] or '—'} | {p[0]} | {p[1]} |")  # fmt: skip
+        out.append(
+            f"| {method} | {s['trials']} | {s['success_rate']:.2f} ({lo:.2f}–{hi:.2f}) | "
+            f"{steps} | {s['failures'] or '—'} | {p[0]} | {p[1]} |"
+        )
     return out
 
 
 def deploy_sentence(reused: list[str], wall: float, cpu: float) -> str:
     """The time to a deployed policy (every stage before evaluate), said to be from an empty
     workspace only when the run reused nothing."""
-    start = (f"In this workspace, reusing its {', '.join(reused)}" if reused
-             else "From an empty workspace")  # fmt: skip
-    return (f"{start}, to a deployed policy (every stage before evaluate): {wall:.0f} s "
-            f"({wall / 60:.1f} min) wall-clock, {cpu:.0f} s ({cpu / 60:.1f} min) CPU.")  # fmt: skip
+    start = (
+        f"In this workspace, reusing its {', '.join(reused)}"
+        if reused
+        else "From an empty workspace"
+    )
+    return (
+        f"{start}, to a deployed policy (every stage before evaluate): {wall:.0f} s "
+        f"({wall / 60:.1f} min) wall-clock, {cpu:.0f} s ({cpu / 60:.1f} min) CPU."
+    )
 
 
 def _collection(collect: dict) -> str:
@@ -84,10 +101,16 @@ def _collection(collect: dict) -> str:
     if collect.get("method") != "embodied":
         return f"Collection: {collect.get('method')}{reused}."
     e = collect.get("placement_error")
-    error = (f"; placement error against the simulator {e['mean_mm']:.2f} mm mean, "
-             f"{e['max_mm']:.2f} mm max" if e else "")  # fmt: skip
-    return ("Collection is embodied: the robot picks the board by its handle and places it "
-            f"(`cm4rasse collect`){reused}{error}.")  # fmt: skip
+    error = (
+        f"; placement error against the simulator {e['mean_mm']:.2f} mm mean, "
+        f"{e['max_mm']:.2f} mm max"
+        if e
+        else ""
+    )
+    return (
+        "Collection is embodied: the robot picks the board by its handle and places it "
+        f"(`cm4rasse collect`){reused}{error}."
+    )
 
 
 def fig7(curves: list[dict], path: Path) -> None:
@@ -114,16 +137,20 @@ def write_report(
     r = stages.results
     fits, detectors = {f"k = {budget.k} clicks": r["calibrate"]["std"]}, dict(r["detectors"])
     notes = []
-    for stage, fit, whose in (("self-calibrate", "self-calibrated", "pre-trained"),
-                              ("refine", "refined", "fine-tuned")):  # fmt: skip
+    for stage, fit, whose in (
+        ("self-calibrate", "self-calibrated", "pre-trained"),
+        ("refine", "refined", "fine-tuned"),
+    ):
         if "skipped" in r[stage]:
             notes.append(f"No refit on the {whose} detectors' boxes: {r[stage]['skipped']}.")
             continue
         fits[f"{fit} on the {whose} detectors' boxes"] = r[stage]["std"]
         kept = [m for m, v in r[stage]["refined_with"]["agreement"].items() if v["kept"]]
-        notes.append(f"{fit.capitalize()}: the maps refitted on the {whose} detectors' boxes "
-                     f"over every image; kept where they agree with the clicks: "
-                     f"{', '.join(kept) or 'none'}.")  # fmt: skip
+        notes.append(
+            f"{fit.capitalize()}: the maps refitted on the {whose} detectors' boxes "
+            f"over every image; kept where they agree with the clicks: "
+            f"{', '.join(kept) or 'none'}."
+        )
     if "global" in r["refine"]:
         detectors["global, refined calibration (in-sample)"] = r["refine"]["global"]
     wall = " · ".join(f"{k} {v:.0f} s ({stages.cpu[k]:.0f} s CPU)" for k, v in stages.wall.items())
@@ -158,8 +185,14 @@ def write_report(
     ]
     path = out / "report.md"
     path.write_text("\n".join(lines))
-    results = {"budget": asdict(budget), "wall_s": stages.wall, "cpu_s": stages.cpu,
-               "deploy_s": round(deploy, 1), "deploy_cpu_s": round(deploy_cpu, 1),
-               "reused": reused, "results": r}  # fmt: skip
+    results = {
+        "budget": asdict(budget),
+        "wall_s": stages.wall,
+        "cpu_s": stages.cpu,
+        "deploy_s": round(deploy, 1),
+        "deploy_cpu_s": round(deploy_cpu, 1),
+        "reused": reused,
+        "results": r,
+    }
     (out / "results.json").write_text(json.dumps(results, indent=2, default=str) + "\n")
     return path

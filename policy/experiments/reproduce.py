@@ -96,7 +96,7 @@ PAPER = {
         "b4": (0.87, "85.3 ± 19.11"),
         "b5": (0.67, "73.4 ± 32.86"),
         "ours": (1.0, "54.4 ± 17.17"),
-    },  # fmt: skip
+    },
 }
 
 
@@ -126,9 +126,16 @@ class Stages:
         self.cpu[name] = round(cpu_seconds() - c0, 1)
         if self.progress:
             done = len(self.wall)
-            self.progress({"stage": name, "wall_s": self.wall[name], "cpu_s": self.cpu[name],
-                           "done": done, "total": self.total,
-                           "progress": done / self.total})  # fmt: skip
+            self.progress(
+                {
+                    "stage": name,
+                    "wall_s": self.wall[name],
+                    "cpu_s": self.cpu[name],
+                    "done": done,
+                    "total": self.total,
+                    "progress": done / self.total,
+                }
+            )
         return self.results[name]
 
 
@@ -164,9 +171,12 @@ def already_there(home: Path, b: Budget, n: Names) -> list[str]:
     """The outputs of this run's stages that the workspace already holds, which the stages
     will reuse (so its times are not those of an empty workspace)."""
     rendered = synthetic_name(_synthetic(b))
-    paths = {"dataset": home / "datasets" / n.dataset, "rendered set": home / "datasets" / rendered,
-             **{f"pre-trained {v} detector": home / "models" / n.pretrained(v) for v in VIEWS},
-             "residual run": home / "policies" / n.policy}  # fmt: skip
+    paths = {
+        "dataset": home / "datasets" / n.dataset,
+        "rendered set": home / "datasets" / rendered,
+        **{f"pre-trained {v} detector": home / "models" / n.pretrained(v) for v in VIEWS},
+        "residual run": home / "policies" / n.policy,
+    }
     return [what for what, path in paths.items() if path.exists()]
 
 
@@ -195,9 +205,18 @@ def pretrain_detectors(home: Path, task: TaskKind, b: Budget, n: Names) -> dict:
     """Both detectors pre-trained on the rendered set; their training summaries."""
     s_uncon = _s_uncon(task)
     bottlenecks = {t: load_builtin(t).key_poses["bottleneck"] for t in TaskKind}
-    return {view: pretrain(home, view, _synthetic(b), DetectorTraining(epochs=b.pre_epochs),
-                           s_uncon, bottlenecks, name=n.pretrained(view))
-            for view in VIEWS}  # fmt: skip
+    return {
+        view: pretrain(
+            home,
+            view,
+            _synthetic(b),
+            DetectorTraining(epochs=b.pre_epochs),
+            s_uncon,
+            bottlenecks,
+            name=n.pretrained(view),
+        )
+        for view in VIEWS
+    }
 
 
 def detectors(home: Path, task: TaskKind, b: Budget, n: Names) -> dict:
@@ -206,8 +225,15 @@ def detectors(home: Path, task: TaskKind, b: Budget, n: Names) -> dict:
     rows = {}
     for view in VIEWS:
         training = DetectorTraining(epochs=b.fine_epochs)
-        train_on_dataset(home, n.dataset, view, training, _s_uncon(task),
-                         init=n.pretrained(view), name=n.detector(view))  # fmt: skip
+        train_on_dataset(
+            home,
+            n.dataset,
+            view,
+            training,
+            _s_uncon(task),
+            init=n.pretrained(view),
+            name=n.detector(view),
+        )
         rows[view] = evaluate_on_dataset(home, n.dataset, n.detector(view))
     return rows
 
@@ -219,8 +245,9 @@ def refit(home: Path, dataset: str, models: dict[str, str]) -> dict:
     why."""
     root, where = home / "datasets" / dataset, home / "models"
     try:
-        return workflow.refine_calibration(root, where / models["global"],
-                                           where / models["attention"])  # fmt: skip
+        return workflow.refine_calibration(
+            root, where / models["global"], where / models["attention"]
+        )
     except (CalibrationError, DetectorError) as e:
         return {"skipped": str(e)}
 
@@ -237,8 +264,9 @@ def refine(home: Path, n: Names) -> dict:
 
 def residual(home: Path, task: TaskKind, b: Budget, n: Names) -> dict:
     agent = AgentConfig(gradient_steps=b.gradient_steps, learning_starts=b.learning_starts)
-    cfg = TrainConfig(task=task, method="ours", episodes=b.episodes, max_steps=b.max_steps,
-                      agent=agent)  # fmt: skip
+    cfg = TrainConfig(
+        task=task, method="ours", episodes=b.episodes, max_steps=b.max_steps, agent=agent
+    )
     return train(cfg, home / "policies" / n.policy)
 
 
@@ -247,15 +275,23 @@ def evaluate_methods(
 ) -> dict:
     """Table III: ``methods`` on the same trials, the board pose from the global detector."""
     models = home / "models"
-    common = dict(task=task, pose_source="detector", trials=b.trials, seed=11, scene=SCENE,
-                  detector=str(models / n.detector("global")),
-                  calibration=str(home / "datasets" / n.dataset / CALIBRATION))  # fmt: skip
+    common = dict(
+        task=task,
+        pose_source="detector",
+        trials=b.trials,
+        seed=11,
+        scene=SCENE,
+        detector=str(models / n.detector("global")),
+        calibration=str(home / "datasets" / n.dataset / CALIBRATION),
+    )
     out = {}
     for method in methods:
         extra = {}
         if method == "ours":
-            extra = {"model": str(home / "policies" / n.policy),
-                     "attention_detector": str(models / n.detector("attention"))}  # fmt: skip
+            extra = {
+                "model": str(home / "policies" / n.policy),
+                "attention_detector": str(models / n.detector("attention")),
+            }
         out[method] = evaluate(EvalConfig(method=method, **common, **extra), b.workers)["summary"]
     return out
 
@@ -263,8 +299,10 @@ def evaluate_methods(
 def check_methods(methods: tuple[str, ...]) -> tuple[str, ...]:
     """``methods`` if it is a non-empty list of distinct :data:`METHODS`; else a clear error."""
     if not methods or set(methods) - set(METHODS) or len(set(methods)) < len(methods):
-        raise ConfigError(f"methods must be distinct ones of {', '.join(METHODS)}, "
-                          f"not {', '.join(methods) or 'none'}")  # fmt: skip
+        raise ConfigError(
+            f"methods must be distinct ones of {', '.join(METHODS)}, "
+            f"not {', '.join(methods) or 'none'}"
+        )
     return methods
 
 

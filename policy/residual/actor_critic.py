@@ -69,8 +69,11 @@ class TdFeatureCritic(ContinuousCritic):
     update is about 10 % cheaper (``bench/sac_update.py``)."""
 
     def forward(self, obs, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        grad = (torch.is_grad_enabled() and not self.share_features_extractor
-                and not actions.requires_grad)  # π's action: the actor's loss  # fmt: skip
+        grad = (
+            torch.is_grad_enabled()
+            and not self.share_features_extractor
+            and not actions.requires_grad
+        )  # π's action: the actor's loss
         with torch.set_grad_enabled(grad):
             features = self.extract_features(obs, self.features_extractor)
         return tuple(q(torch.cat([features, actions], dim=1)) for q in self.q_networks)

@@ -102,8 +102,10 @@ def load_model(path: Path) -> SAC:
     try:
         return SAC.load(path, device="cpu")
     except ModuleNotFoundError as e:
-        raise ConfigError(f"{path}: saved by an older cm4rasse ({e.name} no longer exists); "
-                          "train it again with this version") from e  # fmt: skip
+        raise ConfigError(
+            f"{path}: saved by an older cm4rasse ({e.name} no longer exists); "
+            "train it again with this version"
+        ) from e
 
 
 @dataclass(frozen=True)
@@ -152,8 +154,10 @@ class SacResidual:
         self.observer = Observer(ObservationConfig(**self.card.observation), attention)
         self.model = load_model(Path(directory) / MODEL_FILE)
         if self.model.action_space.shape != (len(self.card.axes),):
-            raise ConfigError(f"{directory}: the model acts on {self.model.action_space.shape} "
-                              f"axes, its card names {self.card.axes}")  # fmt: skip
+            raise ConfigError(
+                f"{directory}: the model acts on {self.model.action_space.shape} "
+                f"axes, its card names {self.card.axes}"
+            )
 
     def _trained_attention(self, directory: Path) -> AttentionSource | None:
         if not self.card.attention_detector:
@@ -164,9 +168,11 @@ class SacResidual:
         try:
             return DetectorAttention.load(self.card.attention_detector)
         except DetectorError as e:
-            raise ConfigError(f"{directory} was trained on the crops of "
-                              f"{self.card.attention_detector}, which does not load ({e}); "
-                              "pass the attention detector to use") from e  # fmt: skip
+            raise ConfigError(
+                f"{directory} was trained on the crops of "
+                f"{self.card.attention_detector}, which does not load ({e}); "
+                "pass the attention detector to use"
+            ) from e
 
     def reset(self) -> None:
         self.observer.reset()

@@ -151,15 +151,24 @@ class InsertionEnv(gym.Env):
             else:
                 self.cell.reset(spec.s_uncon.sample(rng))
             offset = np.append(rng.uniform(-E_r, E_r, size=2), 0.0)
-            self.ctx = TrialContext(self.cell, spec, self.pose, _ActionResidual(self),
-                                    PlannerConfig(), self.limits, offset,
-                                    pose_uncertainty=E_r)  # fmt: skip
+            self.ctx = TrialContext(
+                self.cell,
+                spec,
+                self.pose,
+                _ActionResidual(self),
+                PlannerConfig(),
+                self.limits,
+                offset,
+                pose_uncertainty=E_r,
+            )
             run = self._approach.run(self.ctx, clock=lambda: self.cell.time)
             if run.outcome is Outcome.SUCCESS:
                 break
         else:
-            raise RuntimeError(f"could not reach the bottleneck in {APPROACH_TRIES} tries, the "
-                               f"last: {run.outcome} ({run.reason})")  # fmt: skip
+            raise RuntimeError(
+                f"could not reach the bottleneck in {APPROACH_TRIES} tries, the "
+                f"last: {run.outcome} ({run.reason})"
+            )
         self._n4.enter(self.ctx)
         self.observer.reset()
         self._action = np.zeros(6)
@@ -205,9 +214,17 @@ class InsertionEnv(gym.Env):
     def _record(self, r) -> None:
         t, F_max = self.clock, self.ctx.spec.F_max
         log_residual(self.recorder, t, "agent", self._action, self._action * F_max)
-        log_scalars(self.recorder, "/reward", t, {
-            "guide": r.guide, "force": r.force, "success": r.success, "total": r.total,
-        })  # fmt: skip
+        log_scalars(
+            self.recorder,
+            "/reward",
+            t,
+            {
+                "guide": r.guide,
+                "force": r.force,
+                "success": r.success,
+                "total": r.total,
+            },
+        )
 
     def render(self) -> np.ndarray:
         return self.cell.render(EYE_IN_HAND)

@@ -127,8 +127,10 @@ def expand(buffer: DictReplayBuffer) -> DictReplayBuffer:
 
 
 def _map(path: str, layout: list[tuple[str, str, tuple, int]]) -> dict[str, np.ndarray]:
-    return {name: np.memmap(path, dtype=np.dtype(dtype), mode="r+", offset=offset, shape=shape)
-            for name, dtype, shape, offset in layout}  # fmt: skip
+    return {
+        name: np.memmap(path, dtype=np.dtype(dtype), mode="r+", offset=offset, shape=shape)
+        for name, dtype, shape, offset in layout
+    }
 
 
 def share_buffer(buffer: DictReplayBuffer) -> tuple[str, list]:
@@ -153,8 +155,9 @@ def _learner(conn, model_zip: bytes, image_shift: int, path: str, layout: list, 
     """The learner process: rounds of SAC updates on the shared buffer, on request."""
     torch.set_num_threads(1)
 
-    model = SAC.load(io.BytesIO(model_zip), device="cpu",
-                     custom_objects={"policy_class": ResidualPolicy})  # fmt: skip
+    model = SAC.load(
+        io.BytesIO(model_zip), device="cpu", custom_objects={"policy_class": ResidualPolicy}
+    )
     model.set_random_seed(seed)
     model.replay_buffer = with_image_shift(model.replay_buffer, image_shift)  # as load made it
     for name, view in _map(path, layout).items():
@@ -221,8 +224,9 @@ class PipelinedSAC(SAC):
         if self._conn is None:
             self._start_learner()
         buf = self.replay_buffer
-        self._conn.send((buf.pos, buf.full, gradient_steps, batch_size,
-                         self._current_progress_remaining))  # fmt: skip
+        self._conn.send(
+            (buf.pos, buf.full, gradient_steps, batch_size, self._current_progress_remaining)
+        )
         self._in_flight = True
 
     def _start_learner(self) -> None:
@@ -283,5 +287,4 @@ class PipelinedSAC(SAC):
         super().save_replay_buffer(path)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_conn", "_in_flight", "_pending",
-                "_learner"]  # fmt: skip
+        return [*super()._excluded_save_params(), "_conn", "_in_flight", "_pending", "_learner"]

@@ -177,9 +177,15 @@ def _write_atomic(path: Path, text: str) -> None:
 class EpisodeLog(BaseCallback):
     """Per episode: a CSV row, TensorBoard scalars, progress; checkpoints; stop after N."""
 
-    def __init__(self, run: RunDir, cfg: TrainConfig, curriculum: ErrorCurriculum,
-                 episodes: int, progress: Callable[[dict], None] | None,
-                 recorder: Recorder) -> None:  # fmt: skip
+    def __init__(
+        self,
+        run: RunDir,
+        cfg: TrainConfig,
+        curriculum: ErrorCurriculum,
+        episodes: int,
+        progress: Callable[[dict], None] | None,
+        recorder: Recorder,
+    ) -> None:
         super().__init__()
         self.run, self.cfg, self.curriculum, self.recorder = run, cfg, curriculum, recorder
         self.episodes, self.saved_at, self.progress = episodes, episodes, progress
@@ -229,15 +235,31 @@ class EpisodeLog(BaseCallback):
         """Curriculum state, progress and a log line of the episode, on the env's clock."""
         t = self.training_env.envs[0].unwrapped.clock
         rate = self.curriculum.success_rate
-        log_scalars(self.recorder, "/curriculum", t, {
-            "E_r": row["E_r"], "E_r_next": row["E_r_next"],
-            "success_rate": -1.0 if rate is None else rate,
-        })  # fmt: skip
-        log_scalars(self.recorder, "/progress", t, {
-            "episode": row["episode"], "progress": row["episode"] / self.cfg.episodes,
-        })  # fmt: skip
-        log_line(self.recorder, t, f"episode {row['episode']}: reward {row['reward']:.1f}, "
-                 f"success {row['success']}, E_r {1000 * row['E_r']:.1f} mm")  # fmt: skip
+        log_scalars(
+            self.recorder,
+            "/curriculum",
+            t,
+            {
+                "E_r": row["E_r"],
+                "E_r_next": row["E_r_next"],
+                "success_rate": -1.0 if rate is None else rate,
+            },
+        )
+        log_scalars(
+            self.recorder,
+            "/progress",
+            t,
+            {
+                "episode": row["episode"],
+                "progress": row["episode"] / self.cfg.episodes,
+            },
+        )
+        log_line(
+            self.recorder,
+            t,
+            f"episode {row['episode']}: reward {row['reward']:.1f}, "
+            f"success {row['success']}, E_r {1000 * row['E_r']:.1f} mm",
+        )
 
 
 # ---------------------------------------------------------------------- training
@@ -265,10 +287,18 @@ def _attention(cfg: TrainConfig) -> AttentionSource | None:
 def _recorder(run: RunDir, cfg: TrainConfig, start_episode: int) -> McapRecorder:
     """This session's recording: one file per start (an MCAP file cannot be appended to)."""
     rec = McapRecorder(run.root / f"training-{start_episode:05d}.mcap")
-    rec.metadata("session", {
-        "kind": "train", "task": str(cfg.task), "method": cfg.method, "seed": str(cfg.seed),
-        "start_episode": str(start_episode), "episodes": str(cfg.episodes), **model_versions(),
-    })  # fmt: skip
+    rec.metadata(
+        "session",
+        {
+            "kind": "train",
+            "task": str(cfg.task),
+            "method": cfg.method,
+            "seed": str(cfg.seed),
+            "start_episode": str(start_episode),
+            "episodes": str(cfg.episodes),
+            **model_versions(),
+        },
+    )
     return rec
 
 
@@ -320,15 +350,18 @@ def train(
     PolicyCard(
         task=str(cfg.task),
         method=cfg.method,
-        observation={"image": str(cfg.observation().image), "size": cfg.image_size,
-                     "history": cfg.observation().history},
+        observation={
+            "image": str(cfg.observation().image),
+            "size": cfg.image_size,
+            "history": cfg.observation().history,
+        },
         seed=cfg.seed,
         episodes=cfg.episodes,
         final_E_r=curriculum.E_r,
         axes=list(cfg.axes),
         trained_range=trained_range(run),
         attention_detector=cfg.attention_detector,
-    ).save(run.root)  # fmt: skip
+    ).save(run.root)
     env.close()
     recorder.close()
     result = summary(run, model)

@@ -37,23 +37,39 @@ def event_logger(recorder: Recorder, offset: Callable[[], float] = lambda: 0.0) 
 
     def log(e: Event) -> None:
         data, t = _jsonable(e.data), e.time + offset()
-        recorder.log("/skill", "cm4rasse.SkillEvent", t, {
-            "timestamp": timestamp(t), "kind": e.kind, "node": e.node, "data": data,
-        })  # fmt: skip
+        recorder.log(
+            "/skill",
+            "cm4rasse.SkillEvent",
+            t,
+            {
+                "timestamp": timestamp(t),
+                "kind": e.kind,
+                "node": e.node,
+                "data": data,
+            },
+        )
         if "X_O" in data:
             pose = Pose.from_xyzrpy(data["X_O"])
             recorder.log(
-                "/tf/board_estimate", "foxglove.FrameTransform", t,
+                "/tf/board_estimate",
+                "foxglove.FrameTransform",
+                t,
                 frame_transform(t, "world", "board_estimate", pose),
-            )  # fmt: skip
+            )
 
     return log
 
 
 def log_scalars(recorder: Recorder, topic: str, t: float, values: dict[str, float]) -> None:
-    recorder.log(topic, "cm4rasse.Scalars", t, {
-        "timestamp": timestamp(t), "values": {k: float(v) for k, v in values.items()},
-    })  # fmt: skip
+    recorder.log(
+        topic,
+        "cm4rasse.Scalars",
+        t,
+        {
+            "timestamp": timestamp(t),
+            "values": {k: float(v) for k, v in values.items()},
+        },
+    )
 
 
 def model_versions(**files: str | None) -> dict[str, str]:
@@ -79,18 +95,34 @@ def _digest(path: Path) -> str:
 
 
 def log_line(recorder: Recorder, t: float, message: str, name: str = "cm4rasse") -> None:
-    recorder.log("/log", "foxglove.Log", t, {
-        "timestamp": timestamp(t), "level": LOG_INFO, "message": message, "name": name,
-        "file": "", "line": 0,
-    })  # fmt: skip
+    recorder.log(
+        "/log",
+        "foxglove.Log",
+        t,
+        {
+            "timestamp": timestamp(t),
+            "level": LOG_INFO,
+            "message": message,
+            "name": name,
+            "file": "",
+            "line": 0,
+        },
+    )
 
 
 def log_residual(recorder: Recorder, t: float, policy: str, action, F_d) -> None:
     """The residual's normalised action ``a`` and the wrench ``F_d = a ⊙ F_max`` it asked for."""
-    recorder.log("/residual", "cm4rasse.Residual", t, {
-        "timestamp": timestamp(t), "action": np.asarray(action, float).tolist(),
-        "wrench": np.asarray(F_d, float).tolist(), "policy": policy,
-    })  # fmt: skip
+    recorder.log(
+        "/residual",
+        "cm4rasse.Residual",
+        t,
+        {
+            "timestamp": timestamp(t),
+            "action": np.asarray(action, float).tolist(),
+            "wrench": np.asarray(F_d, float).tolist(),
+            "policy": policy,
+        },
+    )
 
 
 def _boxes(t: float, boxes) -> dict:
@@ -100,17 +132,27 @@ def _boxes(t: float, boxes) -> dict:
     for box in boxes:
         u0, v0, u1, v1 = (float(v) for v in box)
         points = [{"x": x, "y": y} for x, y in ((u0, v0), (u1, v0), (u1, v1), (u0, v1))]
-        loops.append({"timestamp": timestamp(t), "type": 2, "outline_color": red,
-                      "thickness": 2.0, "points": points})  # fmt: skip
+        loops.append(
+            {
+                "timestamp": timestamp(t),
+                "type": 2,
+                "outline_color": red,
+                "thickness": 2.0,
+                "points": points,
+            }
+        )
     return {"circles": [], "texts": [], "points": loops}
 
 
 def log_attention(recorder: Recorder, t: float, crop: np.ndarray, box) -> None:
     """The attention crop the policy saw (JPEG) and its box on the eye-in-hand image."""
-    recorder.log("/camera/attention_crop", "foxglove.CompressedImage", t,
-                 jpeg_image(t, "attention_crop", crop))  # fmt: skip
-    recorder.log("/camera/eye_in_hand/attention", "foxglove.ImageAnnotations", t,
-                 _boxes(t, [box]))  # fmt: skip
+    recorder.log(
+        "/camera/attention_crop",
+        "foxglove.CompressedImage",
+        t,
+        jpeg_image(t, "attention_crop", crop),
+    )
+    recorder.log("/camera/eye_in_hand/attention", "foxglove.ImageAnnotations", t, _boxes(t, [box]))
 
 
 @dataclass
@@ -131,10 +173,18 @@ class RecordedPoseSource:
         if seen is not None:
             image, best = seen
             t = cell.time
-            self.recorder.log("/camera/eye_to_hand", "foxglove.CompressedImage", t,
-                              jpeg_image(t, "eye_to_hand", image))  # fmt: skip
-            self.recorder.log("/camera/eye_to_hand/detections", "foxglove.ImageAnnotations", t,
-                              _boxes(t, [d.box for d in best.values()]))  # fmt: skip
+            self.recorder.log(
+                "/camera/eye_to_hand",
+                "foxglove.CompressedImage",
+                t,
+                jpeg_image(t, "eye_to_hand", image),
+            )
+            self.recorder.log(
+                "/camera/eye_to_hand/detections",
+                "foxglove.ImageAnnotations",
+                t,
+                _boxes(t, [d.box for d in best.values()]),
+            )
         return pose
 
 

@@ -7,8 +7,10 @@ image   (a person's change makes the file's annotator ``human``, even of a simul
   or a restarted server loses nothing; an image is in one file or the other;
 - ``labels/review.json``: rejected and corrected auto-labels (``perception.labelling.review``).
 
-Every change is checked by perception's parsers before it is written (atomically, under one
-lock); one that does not pass raises :class:`LabelError` and leaves the files as they were.
+Every change is checked by perception's parsers before it is written (atomically, under the
+dataset's lock, which calibration holds too); one that does not pass raises
+:class:`LabelError` and leaves the files as they were. A dataset, and the folder its labels
+are written to, must lie inside the workspace once links are resolved, as its images must.
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ from perception.labelling.review import REVIEW, Review, apply_review
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND
 
 DRAFTS = "labels/draft.json"
-_lock = threading.Lock()
+_locks: dict[Path, threading.Lock] = {}
+_locks_lock = threading.Lock()
 
 
 class NoSuchDataset(LookupError):
@@ -42,12 +45,31 @@ class NoSuchImage(LookupError):
     pass
 
 
+def _inside(home: Path, path: Path) -> bool:
+    return path.resolve().is_relative_to(Path(home).resolve())
+
+
 def open_dataset(home: Path, name: str) -> Dataset:
-    """``HOME/datasets/NAME`` (``name`` is checked by the API to be a plain name)."""
+    """``HOME/datasets/NAME`` (``name`` is checked by the API to be a plain name); a link to a
+    folder outside the workspace is none of its datasets."""
     root = Path(home) / "datasets" / name
     if not (root / MANIFEST).is_file():
         raise NoSuchDataset(f"no dataset {name!r} in the workspace")
+    if not _inside(home, root):
+        raise NoSuchDataset(f"dataset {name!r} lies outside the workspace (a link)")
     return Dataset.load(root)
+
+
+def check_writable(home: Path, dataset: Dataset) -> None:
+    """Refuse a dataset whose labels folder leads out of the workspace (a link)."""
+    if not _inside(home, dataset.root / "labels"):
+        raise NoSuchDataset(f"the labels of {dataset.root.name!r} lie outside the workspace")
+
+
+def lock_of(dataset: Dataset) -> threading.Lock:
+    """The lock that every write to the dataset's labels, and its calibration, hold."""
+    with _locks_lock:
+        return _locks.setdefault(dataset.root.resolve(), threading.Lock())
 
 
 def camera_of(dataset: Dataset, image_id: str) -> str:
@@ -121,7 +143,7 @@ def _label(dataset: Dataset, image_id: str, marks: dict) -> tuple[dict, bool]:
 def save_marks(dataset: Dataset, image_id: str, marks: dict) -> bool:
     """Store what a person marked on one image; True when the image is finished."""
     label, finished = _label(dataset, image_id, marks)
-    with _lock:
+    with lock_of(dataset):
         manual, drafts = _manual(dataset), _drafts(dataset)
         images = {i: v for i, v in manual.images.items() if i != image_id}
         drafts.pop(image_id, None)
@@ -135,7 +157,7 @@ def save_marks(dataset: Dataset, image_id: str, marks: dict) -> bool:
 
 def delete_marks(dataset: Dataset, image_id: str) -> None:
     camera_of(dataset, image_id)
-    with _lock:
+    with lock_of(dataset):
         manual, drafts = _manual(dataset), _drafts(dataset)
         drafts.pop(image_id, None)
         images = {i: v for i, v in manual.images.items() if i != image_id}
@@ -155,7 +177,7 @@ def review_of(dataset: Dataset) -> Review:
 
 def set_rejected(dataset: Dataset, image_id: str, rejected: bool) -> None:
     camera_of(dataset, image_id)
-    with _lock:
+    with lock_of(dataset):
         review = review_of(dataset)
         ids = review.rejected | {image_id} if rejected else review.rejected - {image_id}
         Review(ids, review.corrected).save(dataset.root / REVIEW)
@@ -169,7 +191,7 @@ def save_correction(dataset: Dataset, image_id: str, marks: dict | None) -> None
         if not finished:
             raise LabelError("a corrected label marks every named point (placed or occluded)")
         corrected = _parse(image_id, label)
-    with _lock:
+    with lock_of(dataset):
         review = review_of(dataset)
         by_image = {i: v for i, v in review.corrected.items() if i != image_id}
         by_image |= {image_id: corrected} if corrected else {}

@@ -9,11 +9,11 @@ corrections. A write into a dataset that a running job writes is refused (409).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Annotated
 
-from fastapi import APIRouter, Body, Depends, HTTPException, Query
+from fastapi import APIRouter, Body, HTTPException, Query
 from fastapi import Path as PathParam
 from fastapi.responses import FileResponse
 
@@ -34,12 +34,19 @@ from server.api_models import (
 )
 from server.jobs import JobConflict, JobRunner
 from server.labelling import label_store as store
+from server.strict_json import StrictJSONRoute
 
 DatasetName = Annotated[
     str, PathParam(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$", examples=["d"])
 ]
-ImageId = Annotated[str, PathParam(max_length=300, description="the image's path in the dataset",
-                                   examples=["eye_to_hand/000000.png"])]  # fmt: skip
+ImageId = Annotated[
+    str,
+    PathParam(
+        max_length=300,
+        description="the image's path in the dataset",
+        examples=["eye_to_hand/000000.png"],
+    ),
+]
 ERRORS = {404: {"model": ErrorMessage}, 409: {"model": ErrorMessage}, **INVALID}
 
 
@@ -56,14 +63,14 @@ def _refusals() -> Iterator[None]:
         raise HTTPException(422, str(e)) from None
 
 
-def labelling_routes(runner: JobRunner, authorised: Callable) -> APIRouter:
+def labelling_routes(runner: JobRunner) -> APIRouter:
     home = runner.home
-    r = APIRouter(prefix="/api/datasets", responses=ERRORS)
-    writes = dict(dependencies=[Depends(authorised)])
+    r = APIRouter(prefix="/api/datasets", responses=ERRORS, route_class=StrictJSONRoute)
 
     def writable(name: str):
-        """The dataset, once no running job writes into it."""
+        """The dataset, once no running job writes into it (and its labels in the workspace)."""
         dataset = store.open_dataset(home, name)
+        store.check_writable(home, dataset)
         runner.check_free(dataset.root / "labels")
         return dataset
 
@@ -73,7 +80,7 @@ def labelling_routes(runner: JobRunner, authorised: Callable) -> APIRouter:
         for d in sorted((home / "datasets").glob("*/dataset.json")):
             try:
                 found.append(store.summary(store.open_dataset(home, d.parent.name)))
-            except PerceptionError as e:
+            except (PerceptionError, store.NoSuchDataset) as e:
                 errors[d.parent.name] = str(e)
         return DatasetList(datasets=found, errors=errors)
 
@@ -94,8 +101,7 @@ def labelling_routes(runner: JobRunner, authorised: Callable) -> APIRouter:
         with _refusals():
             return LabelsState(**store.read_labels(store.open_dataset(home, name)))
 
-    @r.put("/{name}/labels/{image_id:path}", response_model=SavedLabel, responses=UNREADABLE_BODY,
-           **writes)  # fmt: skip
+    @r.put("/{name}/labels/{image_id:path}", response_model=SavedLabel, responses=UNREADABLE_BODY)
     def put_label(
         name: DatasetName, image_id: ImageId, marks: Annotated[ImageMarks, Body()]
     ) -> SavedLabel:
@@ -104,18 +110,19 @@ def labelling_routes(runner: JobRunner, authorised: Callable) -> APIRouter:
             finished = store.save_marks(writable(name), image_id, _json(marks))
         return SavedLabel(id=image_id, finished=finished)
 
-    @r.delete("/{name}/labels/{image_id:path}", status_code=204, **writes)
+    @r.delete("/{name}/labels/{image_id:path}", status_code=204)
     def delete_label(name: DatasetName, image_id: ImageId) -> None:
         with _refusals():
             store.delete_marks(writable(name), image_id)
 
-    @r.post("/{name}/calibrate", response_model=CalibrationResult, **writes)
+    @r.post("/{name}/calibrate", response_model=CalibrationResult)
     def calibrate(name: DatasetName) -> CalibrationResult:
         """Fit eq. 10-12 from the finished manual labels; write ``calibration.json``."""
         with _refusals():
             dataset = store.open_dataset(home, name)
             runner.check_free(dataset.root / CALIBRATION)
-            return CalibrationResult(**calibrate_dataset(dataset.root))
+            with store.lock_of(dataset):
+                return CalibrationResult(**calibrate_dataset(dataset.root))
 
     @r.get("/{name}/calibration", response_model=CalibrationResult)
     def calibration(name: DatasetName) -> CalibrationResult:
@@ -129,19 +136,20 @@ def labelling_routes(runner: JobRunner, authorised: Callable) -> APIRouter:
         with _refusals():
             return AutoLabels(**store.auto_labels(store.open_dataset(home, name)))
 
-    @r.put("/{name}/rejected/{image_id:path}", status_code=204, **writes)
+    @r.put("/{name}/rejected/{image_id:path}", status_code=204)
     def reject(name: DatasetName, image_id: ImageId) -> None:
         """Leave the image out of the export (``autolabel``)."""
         with _refusals():
             store.set_rejected(writable(name), image_id, True)
 
-    @r.delete("/{name}/rejected/{image_id:path}", status_code=204, **writes)
+    @r.delete("/{name}/rejected/{image_id:path}", status_code=204)
     def unreject(name: DatasetName, image_id: ImageId) -> None:
         with _refusals():
             store.set_rejected(writable(name), image_id, False)
 
-    @r.put("/{name}/corrections/{image_id:path}", response_model=SavedLabel,
-           responses=UNREADABLE_BODY, **writes)  # fmt: skip
+    @r.put(
+        "/{name}/corrections/{image_id:path}", response_model=SavedLabel, responses=UNREADABLE_BODY
+    )
     def correct(
         name: DatasetName, image_id: ImageId, marks: Annotated[ImageMarks, Body()]
     ) -> SavedLabel:
@@ -150,7 +158,7 @@ def labelling_routes(runner: JobRunner, authorised: Callable) -> APIRouter:
             store.save_correction(writable(name), image_id, _json(marks))
         return SavedLabel(id=image_id, finished=True)
 
-    @r.delete("/{name}/corrections/{image_id:path}", status_code=204, **writes)
+    @r.delete("/{name}/corrections/{image_id:path}", status_code=204)
     def uncorrect(name: DatasetName, image_id: ImageId) -> None:
         with _refusals():
             store.save_correction(writable(name), image_id, None)

@@ -14,9 +14,21 @@ import numpy as np
 STREAM_HZ = 30.0  # state frames per second of wall time
 IMAGE_HZ = 3.0  # camera images per second of wall time
 OPS = (
-    "pause", "resume", "step", "reset", "place", "task", "speed", "trial", "stop",
-    "jog", "gripper", "record", "save_spec", "images",
-)  # fmt: skip
+    "pause",
+    "resume",
+    "step",
+    "reset",
+    "place",
+    "task",
+    "speed",
+    "trial",
+    "stop",
+    "jog",
+    "gripper",
+    "record",
+    "save_spec",
+    "images",
+)
 
 
 @dataclass(frozen=True)
@@ -39,9 +51,11 @@ class LiveStack:
             raise ValueError("--detector and --calibration go together")
         if self.calibration:
             Calibration.load(Path(self.calibration))
-        for flag, path, need in (("--detector", self.detector, "model.pt"),
-                                 ("--attention-detector", self.attention_detector, "model.pt"),
-                                 ("--policy", self.policy, "model.zip")):  # fmt: skip
+        for flag, path, need in (
+            ("--detector", self.detector, "model.pt"),
+            ("--attention-detector", self.attention_detector, "model.pt"),
+            ("--policy", self.policy, "model.zip"),
+        ):
             if path and not (Path(path) / need).is_file():
                 raise ValueError(f"{flag} {path}: no {need} there")
 

@@ -83,9 +83,16 @@ class _Interrupt(Exception):
 
 class SimLoop:
     def __init__(
-        self, commands, frames, task, speed, record_dir=None, tasks_dir=None, stack=None,
+        self,
+        commands,
+        frames,
+        task,
+        speed,
+        record_dir=None,
+        tasks_dir=None,
+        stack=None,
         parent: int | None = None,
-    ) -> None:  # fmt: skip
+    ) -> None:
         self.commands, self.frames = commands, frames
         self.speed, self.record_dir = speed, record_dir
         self.tasks_dir = Path(tasks_dir) if tasks_dir else None
@@ -120,12 +127,21 @@ class SimLoop:
             stamp = time.strftime("%Y%m%d-%H%M%S")
             self.recorder = McapRecorder(Path(self.record_dir) / f"live-{task}-{stamp}.mcap")
             stack = self.stack
-            self.recorder.metadata("session", {
-                "kind": "live", "task": task, "detector": str(stack.detector),
-                "calibration": str(stack.calibration), "policy": str(stack.policy),
-                **model_versions(detector=stack.detector, policy=stack.policy,
-                                 attention_detector=stack.attention_detector),
-            })  # fmt: skip
+            self.recorder.metadata(
+                "session",
+                {
+                    "kind": "live",
+                    "task": task,
+                    "detector": str(stack.detector),
+                    "calibration": str(stack.calibration),
+                    "policy": str(stack.policy),
+                    **model_versions(
+                        detector=stack.detector,
+                        policy=stack.policy,
+                        attention_detector=stack.attention_detector,
+                    ),
+                },
+            )
             telemetry = CellTelemetry(self.recorder, every=4, clock=lambda _: self.session_time)
             self.cell.observers.append(telemetry)
         self.cell.observers.insert(1, self._on_tick)  # after the clock, before the telemetry
@@ -293,9 +309,14 @@ class SimLoop:
         p, limits = self.perception, SafetyLimits()
         residual = p.residual_for(self.task) or NoResidual()
         ctx = TrialContext(
-            self.cell, self.spec, p.pose or OraclePose(), residual, PlannerConfig(), limits,
+            self.cell,
+            self.spec,
+            p.pose or OraclePose(),
+            residual,
+            PlannerConfig(),
+            limits,
             pose_uncertainty=planner_uncertainty(0.0, residual),
-        )  # fmt: skip
+        )
         subscribers = [lambda e: self._on_event(e, ctx)]
         if self.recorder is not None:
             subscribers.append(event_logger(self.recorder, lambda: self.clock.offset))
@@ -412,8 +433,10 @@ class LivePerception:
         """The panel copy of the eye-to-hand ``image`` and the best box per class in it."""
         best = self.pose.detector.best_per_class(image, self.pose.min_score)
         sx, sy = size[0] / image.shape[1], size[1] / image.shape[0]
-        scaled = {c: (d.score, (d.box[0] * sx, d.box[1] * sy, d.box[2] * sx, d.box[3] * sy))
-                  for c, d in best.items()}  # fmt: skip
+        scaled = {
+            c: (d.score, (d.box[0] * sx, d.box[1] * sy, d.box[2] * sx, d.box[3] * sy))
+            for c, d in best.items()
+        }
         return cv2.resize(image, size, interpolation=cv2.INTER_AREA), scaled
 
 

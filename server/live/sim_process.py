@@ -45,7 +45,7 @@ class SimProcess:
                 tasks_dir,
                 stack,
                 os.getpid(),
-            ),  # fmt: skip
+            ),
             name="cm4rasse-sim",
             daemon=True,
         )

@@ -18,8 +18,14 @@ from server.live.protocol import Frame
 from workcell.maths.spatial import Pose, quat_to_matrix
 
 STEPS_MM = ("1", "5", "20")
-AXES = {"+X": (1, 0, 0), "−X": (-1, 0, 0), "+Y": (0, 1, 0), "−Y": (0, -1, 0),
-        "+Z": (0, 0, 1), "−Z": (0, 0, -1)}  # fmt: skip
+AXES = {
+    "+X": (1, 0, 0),
+    "−X": (-1, 0, 0),
+    "+Y": (0, 1, 0),
+    "−Y": (0, -1, 0),
+    "+Z": (0, 0, 1),
+    "−Z": (0, 0, -1),
+}
 
 
 class TeachPanel:

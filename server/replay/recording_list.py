@@ -13,6 +13,7 @@ from pathlib import Path
 
 from recordings import RecordingError, info
 from server.api_models import RecordingSummary
+from server.guard import MAX_PART, too_long
 
 SUFFIX = ".mcap"
 
@@ -28,15 +29,18 @@ class NoSuchRecording(LookupError):
 def recording_path(home: Path, path: str) -> Path:
     """The file that ``path`` (relative to ``home``, or absolute inside it) names, checked."""
     root = Path(home).resolve()
+    if too_long(path):
+        raise BadRecordingPath(f"a component of the path is over {MAX_PART} bytes")
     try:
         target = (root / path).resolve()  # resolves ``..`` and symbolic links
-    except (ValueError, OSError) as e:  # a NUL byte, a name too long
+        found = target.is_file()
+    except (ValueError, OSError) as e:  # a NUL byte, a path too long
         raise BadRecordingPath(f"{path!r} is not a usable path: {e}") from None
     if not target.is_relative_to(root):
         raise BadRecordingPath(f"{path!r} is outside the workspace")
     if target.suffix != SUFFIX:
         raise BadRecordingPath(f"{path!r} is not an MCAP recording (*{SUFFIX})")
-    if not target.is_file():
+    if not found:
         raise NoSuchRecording(f"no recording {path!r} in the workspace")
     return target
 

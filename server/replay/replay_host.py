@@ -43,8 +43,19 @@ class ReplayHost:
         with self._open_lock:
             self.close()
             err = tempfile.TemporaryFile("w+")  # noqa: SIM115 - closed below
-            argv = [sys.executable, "-m", "server.cli", "replay", str(path), "--host", self.host,
-                    "--port", str(self.port), "--progress", "json"]  # fmt: skip
+            argv = [
+                sys.executable,
+                "-m",
+                "server.cli",
+                "replay",
+                str(path),
+                "--host",
+                self.host,
+                "--port",
+                str(self.port),
+                "--progress",
+                "json",
+            ]
             proc = subprocess.Popen(
                 argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, text=True, cwd=ROOT
             )

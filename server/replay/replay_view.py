@@ -230,10 +230,13 @@ class ReplayView:
         """Where the replay is: time from the start, playing, speed, node, TCP position."""
         active, outcome = self.graph_at(self.t)
         return {
-            "t": round(self.t - self.times[0], 6), "duration": self.duration,
-            "playing": self.playing.is_set(), "speed": self.speed,
-            "node": active or f"ended: {outcome}", "tcp": self.cell.tcp_pose().p.tolist(),
-        }  # fmt: skip
+            "t": round(self.t - self.times[0], 6),
+            "duration": self.duration,
+            "playing": self.playing.is_set(),
+            "speed": self.speed,
+            "node": active or f"ended: {outcome}",
+            "tcp": self.cell.tcp_pose().p.tolist(),
+        }
 
     def _report(self) -> None:
         if self._on_state is not None:

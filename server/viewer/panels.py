@@ -105,8 +105,16 @@ def draw_detections(image: np.ndarray, detections: dict) -> np.ndarray:
         colour = CLASS_COLOURS.get(cls, (255, 255, 0))
         u0, v0, u1, v1 = (int(round(v)) for v in box)
         cv2.rectangle(out, (u0, v0), (u1, v1), colour, 1)
-        cv2.putText(out, f"{cls} {score:.2f}", (u0, max(8, v0 - 3)), cv2.FONT_HERSHEY_SIMPLEX,
-                    0.3, colour, 1, cv2.LINE_AA)  # fmt: skip
+        cv2.putText(
+            out,
+            f"{cls} {score:.2f}",
+            (u0, max(8, v0 - 3)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.3,
+            colour,
+            1,
+            cv2.LINE_AA,
+        )
     return out
 
 

@@ -28,9 +28,14 @@ CHROMIUM = "/usr/bin/chromium"
 #: after "Connected", close to 10 s with both cores busy (CI failed at 10 s): wait up to 30 s.
 VIEW_MS = 30000
 FLAGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-]  # fmt: skip
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 
 
 @pytest.fixture(scope="module")
@@ -149,8 +154,18 @@ def test_replay_a_recorded_trial_from_the_page_and_scrub_to_the_middle(
     from server.cli import main
 
     out = home / "recordings" / "eval"
-    argv = ["--home", str(home), "evaluate", "--task", "peg", "--trials", "1",
-            "--record", str(out), "--record-images"]  # fmt: skip
+    argv = [
+        "--home",
+        str(home),
+        "evaluate",
+        "--task",
+        "peg",
+        "--trials",
+        "1",
+        "--record",
+        str(out),
+        "--record-images",
+    ]
     assert main(argv) == 0
     (path,) = out.glob("*.mcap")
     url = dashboard[0]
@@ -337,8 +352,15 @@ def test_runs_start_with_their_options_and_open_with_curve_result_and_recording(
     dashboard, page, tmp_path
 ) -> None:
     page.goto(dashboard[0])
-    options = {"task": "gear", "method": "b4", "episodes": "4", "max_steps": "3",
-               "gradient_steps": "2", "learning_starts": "4", "name": "from-the-page"}  # fmt: skip
+    options = {
+        "task": "gear",
+        "method": "b4",
+        "episodes": "4",
+        "max_steps": "3",
+        "gradient_steps": "2",
+        "learning_starts": "4",
+        "name": "from-the-page",
+    }
     _start_from_the_form(page, "train_policy", options, checks=["fresh"])
     row = page.locator("#jobs tr", has_text="train_policy").first
     assert "name=from-the-page" in row.inner_text()

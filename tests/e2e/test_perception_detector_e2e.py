@@ -60,8 +60,9 @@ def home(tmp_path_factory):
     bottlenecks = {t: load_builtin(t).key_poses["bottleneck"] for t in TaskKind}
     tiny = SyntheticConfig(samples=4, boards=2)
     for view in ("global", "attention"):
-        pretrain(home, view, tiny, TrainConfig(epochs=1, batch_size=2), S_UNCON, bottlenecks,
-                 width=8)  # fmt: skip
+        pretrain(
+            home, view, tiny, TrainConfig(epochs=1, batch_size=2), S_UNCON, bottlenecks, width=8
+        )
     root = home / "datasets" / "task"
     with Workcell(WorkcellConfig(scene=SceneConfig(board_mode=BoardMode.FREE))) as cell:
         plan = plan_collection(NEAR_CENTRE, 6, 1, seed=0)
@@ -147,10 +148,15 @@ def test_evaluation_with_the_detector_pose_records_what_it_saw(home, tmp_path) -
 
     from policy.experiments.evaluation import EvalConfig, evaluate
 
-    cfg = EvalConfig(task="peg", pose_source="detector", trials=1, seed=2,
-                     detector=str(home / "models" / "task-global"),
-                     calibration=str(home / "datasets" / "task" / CALIBRATION),
-                     record_dir=str(tmp_path))  # fmt: skip
+    cfg = EvalConfig(
+        task="peg",
+        pose_source="detector",
+        trials=1,
+        seed=2,
+        detector=str(home / "models" / "task-global"),
+        calibration=str(home / "datasets" / "task" / CALIBRATION),
+        record_dir=str(tmp_path),
+    )
     trial = evaluate(cfg)["trials"][0]
     assert trial["outcome"] in {"success", "timeout", "out_of_workspace", "excessive_force"}
     (path,) = tmp_path.glob("*.mcap")
@@ -160,8 +166,18 @@ def test_evaluation_with_the_detector_pose_records_what_it_saw(home, tmp_path) -
 
 def test_refined_calibration_localises_from_the_detectors_boxes(home, capsys) -> None:
     shutil.copytree(home / "datasets" / "task", home / "datasets" / "refined")
-    argv = ["--home", str(home), "calibrate", "--dataset", "refined", "--json",
-            "--refine-global", "task-global", "--refine-attention", "task-attention"]  # fmt: skip
+    argv = [
+        "--home",
+        str(home),
+        "calibrate",
+        "--dataset",
+        "refined",
+        "--json",
+        "--refine-global",
+        "task-global",
+        "--refine-attention",
+        "task-attention",
+    ]
     assert main(argv) == 0
     result = json.loads(capsys.readouterr().out)
     refined = Calibration.load(home / "datasets" / "refined" / CALIBRATION)
@@ -176,7 +192,7 @@ def test_refined_calibration_localises_from_the_detectors_boxes(home, capsys) ->
         split="train",
         calibration=home / "datasets" / "refined" / CALIBRATION,
     )
-    loc = figures["localisation"]  # fmt: skip
+    loc = figures["localisation"]
     assert loc["not_found"] == 0 and loc["max_mm"] < 5.0, loc
     before = (home / "datasets" / "refined" / CALIBRATION).read_bytes()
     assert main([*argv[:-4], "--refine-global", "no-such-model"]) != 0

@@ -11,8 +11,18 @@ import pytest
 
 from server.cli import main
 
-STAGES = ["collect", "label", "calibrate", "pretrain", "self-calibrate", "autolabel",
-          "detectors", "refine", "residual", "evaluate"]  # fmt: skip
+STAGES = [
+    "collect",
+    "label",
+    "calibrate",
+    "pretrain",
+    "self-calibrate",
+    "autolabel",
+    "detectors",
+    "refine",
+    "residual",
+    "evaluate",
+]
 
 
 @pytest.mark.slow
@@ -68,11 +78,15 @@ ALL = ("base", "b1", "b2", "ours")
 
 @pytest.mark.parametrize(
     "flags, budget, methods",
-    [([], "full", ALL), (["--quick"], "quick", ALL),
-     (["--budget", "hour", "--methods", "ours,b1"], "hour", ("ours", "b1"))],
-)  # fmt: skip
-def test_the_cli_hands_reproduce_its_budget_and_methods(flags, budget, methods, tmp_path,
-                                                        monkeypatch) -> None:  # fmt: skip
+    [
+        ([], "full", ALL),
+        (["--quick"], "quick", ALL),
+        (["--budget", "hour", "--methods", "ours,b1"], "hour", ("ours", "b1")),
+    ],
+)
+def test_the_cli_hands_reproduce_its_budget_and_methods(
+    flags, budget, methods, tmp_path, monkeypatch
+) -> None:
     import policy.experiments.reproduce
 
     seen = {}

@@ -33,7 +33,7 @@ def sample(i: int, board_xy=(0.5, 0.0), hidden=frozenset(), roi_at=(0.5, 0.0)) -
         "eye_to_hand": ImageTruth(ETH, points, frozenset(hidden), board),
         "eye_in_hand": ImageTruth(
             EIH, dict(zip(ROI_CORNERS, square, strict=True)), frozenset(), board
-        ),  # fmt: skip
+        ),
     }
     images = {c: f"{c}/{i:06d}.png" for c in truth}
     return Sample(f"{i:06d}", (x, y, 0.0), (0.0, 0.0, 0.0), images, truth)

@@ -123,8 +123,9 @@ def test_joint_localisation_beats_eq_3_4_on_noisy_boxes() -> None:
     rng = np.random.default_rng(7)
     noisy = {n: uv + rng.normal(0, 1.0, uv.shape) for n, uv in true_pixels(test).items()}
     eq34 = cal.localise(noisy["board_origin"], noisy["feature_1"], noisy["feature_2"])
-    joint = np.array([cal.localise_joint({n: noisy[n][i] for n in TARGETS})[0]
-                      for i in range(len(test))])  # fmt: skip
+    joint = np.array(
+        [cal.localise_joint({n: noisy[n][i] for n in TARGETS})[0] for i in range(len(test))]
+    )
     xy = [rms(e[:, :2] - test[:, :2]) for e in (joint, eq34)]
     rz = [rms(wrap_angle(e[:, 2] - test[:, 2])) for e in (joint, eq34)]
     assert xy[0] < 0.8 * xy[1] and rz[0] < rz[1]  # 0.83 vs 1.30 mm, 0.84 vs 0.87°

@@ -91,8 +91,14 @@ def test_a_refit_is_kept_only_where_it_agrees_with_the_clicks(home, monkeypatch,
             found = []
             for s in dataset.samples:
                 boxes = true_boxes(s.truth[camera])
-                found.append({names[b.cls]: Detection(b.cls, 1.0, (b.u0 + shift, b.v0 + shift,
-                              b.u1 + shift, b.v1 + shift)) for b in boxes})  # fmt: skip
+                found.append(
+                    {
+                        names[b.cls]: Detection(
+                            b.cls, 1.0, (b.u0 + shift, b.v0 + shift, b.u1 + shift, b.v1 + shift)
+                        )
+                        for b in boxes
+                    }
+                )
                 tick()
             return found
 
@@ -111,7 +117,9 @@ def test_a_refit_is_kept_only_where_it_agrees_with_the_clicks(home, monkeypatch,
     np.testing.assert_array_equal(kept.J.matrix, first.J.matrix)
     assert kept.refined_with["maps"] == {"eye_to_hand": "clicks", "J": "clicks"}
     assert Calibration.load(tmp_path / "exact.json").refined_with["maps"] == {
-        "eye_to_hand": "g", "J": "a"}  # fmt: skip
+        "eye_to_hand": "g",
+        "J": "a",
+    }
     # Four clicks per camera cannot tell a good refit from a bad one: none is used.
     workflow.label_simulated(root, k=4)
     workflow.calibrate_dataset(root)

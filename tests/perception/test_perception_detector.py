@@ -263,7 +263,11 @@ def test_box_errors_of_a_shifted_a_wider_a_flatter_and_a_missed_box() -> None:
     ious = [1.0, 102 / 298, 200 / 220, 144 / 200, 0.0]
     assert f["iou_mean"] == pytest.approx(np.mean(ious))
     assert (f["iou_ge_0.5"], f["iou_ge_0.75"], f["iou_ge_0.85"], f["iou_ge_0.95"]) == (
-        0.6, 0.4, 0.4, 0.2)  # fmt: skip
+        0.6,
+        0.4,
+        0.4,
+        0.2,
+    )
     assert f["centre_mean_px"] == 1.5 and f["centre_p95_px"] == pytest.approx(4.4)
     assert f["dw_mean_px"] == 0.0 and f["dw_abs_px"] == 1.0
     assert f["dh_mean_px"] == -0.5 and f["dh_abs_px"] == 0.5

@@ -21,8 +21,14 @@ ETH, EIH = "eye_to_hand/000004.png", "eye_in_hand/000007.png"
 def test_round_trip_and_errors_that_name_the_field(tmp_path) -> None:
     path = tmp_path / "review.json"
     assert Review.load(path) == Review()
-    review = Review(frozenset({EIH}), {ETH: EyeToHandLabel((640, 480), dict.fromkeys(
-        ("board_origin", "feature_1", "feature_2"), (10.0, 20.0)))})  # fmt: skip
+    review = Review(
+        frozenset({EIH}),
+        {
+            ETH: EyeToHandLabel(
+                (640, 480), dict.fromkeys(("board_origin", "feature_1", "feature_2"), (10.0, 20.0))
+            )
+        },
+    )
     review.save(path)
     assert Review.load(path) == review
     d = json.loads(path.read_text())
@@ -43,8 +49,9 @@ def test_rejected_images_leave_and_corrected_ones_take_their_label(tmp_path, sta
     boxes = autolabel(dataset, cal)
     points = {"board_origin": (300.0, 200.0), "feature_1": (250.0, 210.0), "feature_2": None}
     corrected = {ETH: EyeToHandLabel((640, 480), points), EIH: EyeInHandLabel((256, 256), None)}
-    out = apply_review(boxes, dataset, cal, Review(frozenset({"eye_to_hand/000001.png"}),
-                                                   corrected))  # fmt: skip
+    out = apply_review(
+        boxes, dataset, cal, Review(frozenset({"eye_to_hand/000001.png"}), corrected)
+    )
     assert "eye_to_hand/000001.png" not in out["eye_to_hand"] and len(out["eye_to_hand"]) == 11
     board, feature_1 = out["eye_to_hand"][ETH]
     assert (board.cls, feature_1.cls) == (0, 1)

@@ -31,8 +31,14 @@ def test_the_holder_is_optional_and_out_of_the_eye_to_hand_view(task) -> None:
         names = {cell.model.geom(i).name for i in range(cell.model.ngeom)}
         assert "holder" in names and ("holder_post" in names) == (task is TaskKind.GEAR)
         (x, y), top = h.xy, h.height + h.depth
-        corners = np.array([[x + dx, y + dy, z] for dx in (-h.half, h.half)
-                            for dy in (-h.half, h.half) for z in (0.0, top)])  # fmt: skip
+        corners = np.array(
+            [
+                [x + dx, y + dy, z]
+                for dx in (-h.half, h.half)
+                for dy in (-h.half, h.half)
+                for z in (0.0, top)
+            ]
+        )
         assert not cell.camera(EYE_TO_HAND).in_view(corners).any()
 
 
@@ -56,8 +62,10 @@ def _in_hand(entry) -> Pose:
 
     def pose(name: str) -> Pose:
         t, q = frames[name]["translation"], frames[name]["rotation"]
-        return Pose(np.array([t["x"], t["y"], t["z"]]),
-                    quat_to_matrix(np.array([q["w"], q["x"], q["y"], q["z"]])))  # fmt: skip
+        return Pose(
+            np.array([t["x"], t["y"], t["z"]]),
+            quat_to_matrix(np.array([q["w"], q["x"], q["y"], q["z"]])),
+        )
 
     return pose("tcp").inverse() @ pose("object")
 
@@ -95,8 +103,21 @@ def test_embodied_collection_places_the_board_and_calibrates(tmp_path, capsys) -
     put, the peg is back in the hand, the offsets are the plan's, the recording validates, and
     ``label --simulated`` and ``calibrate`` run on the dataset."""
     home = ["--home", str(tmp_path)]
-    main([*home, "collect", "--task", "peg", "--points", "3", "--poses", "2", "--dataset", "e",
-          "--json"])  # fmt: skip
+    main(
+        [
+            *home,
+            "collect",
+            "--task",
+            "peg",
+            "--points",
+            "3",
+            "--poses",
+            "2",
+            "--dataset",
+            "e",
+            "--json",
+        ]
+    )
     result = json.loads(capsys.readouterr().out)
     dataset = Dataset.load(tmp_path / "datasets" / "e")
     assert result["samples"] == len(dataset.samples) == 6

@@ -161,11 +161,18 @@ def _classroom(method: str, error_mm: float, trials: list[int]) -> list[dict]:
     def seated(r) -> bool:
         return r.outcome == "success" and r.success  # c4 and the ground truth agree
 
-    cfg = EvalConfig(task="peg", method=method, error_mm=error_mm, trials=max(trials) + 1,
-                     seed=3, cell="classroom")  # fmt: skip
+    cfg = EvalConfig(
+        task="peg",
+        method=method,
+        error_mm=error_mm,
+        trials=max(trials) + 1,
+        seed=3,
+        cell="classroom",
+    )
     results = {r.index: r for r in run_trials(cfg, workers=2, indices=trials)}
-    return [{"index": i, "seated": seated(results[i]), "outcome": results[i].outcome}
-            for i in trials]  # fmt: skip
+    return [
+        {"index": i, "seated": seated(results[i]), "outcome": results[i].outcome} for i in trials
+    ]
 
 
 def test_baseline_1_open_loop_seats_on_a_right_pose_and_jams_on_a_wrong_one() -> None:

@@ -104,8 +104,9 @@ def test_a_c4_that_the_truth_contradicts_is_a_false_success() -> None:
 
 
 def _trial(i: int, success: bool, outcome: str, steps: int, force: float) -> TrialResult:
-    return TrialResult(i, success, outcome, "", steps, steps + 10, 1.0, force, 0.1,
-                       (0.5, 0.0, 0.0), 0.0)  # fmt: skip
+    return TrialResult(
+        i, success, outcome, "", steps, steps + 10, 1.0, force, 0.1, (0.5, 0.0, 0.0), 0.0
+    )
 
 
 def test_summary_counts_rates_steps_of_successes_and_failures_by_kind() -> None:
@@ -241,11 +242,13 @@ def test_image_shift_moves_whole_images_of_sampled_batches_only() -> None:
         assert any(np.array_equal(img, w) for w in windows)
     assert not np.array_equal(shifted, images)  # 16 draws of 25 shifts: not all zero
 
-    space = gym.spaces.Dict({
-        "image": gym.spaces.Box(0, 255, (3, 16, 16), np.uint8),
-        "wrench": gym.spaces.Box(-1, 1, (4, 6), np.float32),
-        "relative_pose": gym.spaces.Box(-1, 1, (6,), np.float32),
-    })  # fmt: skip
+    space = gym.spaces.Dict(
+        {
+            "image": gym.spaces.Box(0, 255, (3, 16, 16), np.uint8),
+            "wrench": gym.spaces.Box(-1, 1, (4, 6), np.float32),
+            "relative_pose": gym.spaces.Box(-1, 1, (6,), np.float32),
+        }
+    )
     buffer = ShiftedReplayBuffer(8, space, gym.spaces.Box(-1, 1, (3,)), image_shift=3)
     for _ in range(8):
         o = {k: v[None] for k, v in space.sample().items()}
@@ -253,8 +256,10 @@ def test_image_shift_moves_whole_images_of_sampled_batches_only() -> None:
     stored = buffer.observations["image"].copy()
     batch = buffer.sample(64)
     assert batch.observations["image"].dtype == torch.uint8
-    moved = [not any(np.array_equal(b, s) for s in stored[:, 0]) for b in
-             batch.observations["image"].numpy()]  # fmt: skip
+    moved = [
+        not any(np.array_equal(b, s) for s in stored[:, 0])
+        for b in batch.observations["image"].numpy()
+    ]
     assert any(moved)  # most of 64 draws are shifted, and the buffer keeps the originals
     np.testing.assert_array_equal(buffer.observations["image"], stored)
 
@@ -300,8 +305,11 @@ def test_actor_loss_builds_no_graph_through_the_critics_features_and_learns_the_
     Still = _random_env()
     space = Still.observation_space
     policy = make_sac(DummyVecEnv([Still]), AgentConfig(image_shift=0), seed=0).policy
-    obs = {"image": torch.rand(5, 3, 16, 16), "wrench": torch.rand(5, 4, 6),
-           "relative_pose": torch.rand(5, 6)}  # fmt: skip
+    obs = {
+        "image": torch.rand(5, 3, 16, 16),
+        "wrench": torch.rand(5, 4, 6),
+        "relative_pose": torch.rand(5, 6),
+    }
 
     def actor_loss_grads(critic_forward) -> tuple[list, list]:
         policy.zero_grad(set_to_none=True)
@@ -390,11 +398,13 @@ def _random_env(steps: int | None = None) -> type:
     observations are random; it truncates after ``steps`` steps (never, if None)."""
     import gymnasium as gym
 
-    space = gym.spaces.Dict({
-        "image": gym.spaces.Box(0, 255, (16, 16, 3), np.uint8),
-        "wrench": gym.spaces.Box(-1, 1, (4, 6), np.float32),
-        "relative_pose": gym.spaces.Box(-1, 1, (6,), np.float32),
-    })  # fmt: skip
+    space = gym.spaces.Dict(
+        {
+            "image": gym.spaces.Box(0, 255, (16, 16, 3), np.uint8),
+            "wrench": gym.spaces.Box(-1, 1, (4, 6), np.float32),
+            "relative_pose": gym.spaces.Box(-1, 1, (6,), np.float32),
+        }
+    )
 
     class RandomObservations(gym.Env):
         observation_space, action_space = space, gym.spaces.Box(-1, 1, (3,), np.float32)

@@ -73,8 +73,11 @@ def test_a_failed_approach_is_tried_again_with_a_fresh_offset(env, monkeypatch) 
     _, info = env.reset(seed=5, options={"E_r": 0.004})
     assert info["approaches"] == 2 and len(calls) == 2
     assert not np.allclose(calls[0], calls[1]) and np.allclose(info["goal_offset"], calls[1])
-    monkeypatch.setattr(env._approach, "run", lambda ctx, clock: RunResult(
-        Outcome.TIMEOUT, "c3 not reached in 60 steps", {}, []))  # fmt: skip
+    monkeypatch.setattr(
+        env._approach,
+        "run",
+        lambda ctx, clock: RunResult(Outcome.TIMEOUT, "c3 not reached in 60 steps", {}, []),
+    )
     with pytest.raises(RuntimeError, match="in 5 tries"):
         env.reset(seed=6)
 

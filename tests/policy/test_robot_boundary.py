@@ -25,9 +25,13 @@ def _cell_attributes(path: Path) -> set[str]:
     found = set()
     for node in ast.walk(ast.parse(path.read_text())):
         inner = getattr(node, "value", None)
-        if (isinstance(node, ast.Attribute) and isinstance(inner, ast.Attribute)
-                and inner.attr == "cell" and isinstance(inner.value, ast.Name)
-                and inner.value.id == "ctx"):  # fmt: skip
+        if (
+            isinstance(node, ast.Attribute)
+            and isinstance(inner, ast.Attribute)
+            and inner.attr == "cell"
+            and isinstance(inner.value, ast.Name)
+            and inner.value.id == "ctx"
+        ):
             found.add(node.attr)
     return found
 

@@ -57,8 +57,9 @@ def test_trials_under_a_scene_vary_looks_but_not_placements_or_physics() -> None
     cell = slots["cell"]
     images = []
     for i in range(2):
-        result = run_trial(cell, spec, varied, i, pose_source=slots["pose_source"],
-                           variator=slots["variator"])  # fmt: skip
+        result = run_trial(
+            cell, spec, varied, i, pose_source=slots["pose_source"], variator=slots["variator"]
+        )
         assert result.success, result.outcome  # the oracle pose: looks do not matter
         images.append((cell.render(EYE_TO_HAND), cell.render(EYE_TO_HAND)))
     (a1, a2), (b1, _) = images

@@ -61,8 +61,16 @@ def test_short_run_writes_logs_checkpoint_and_a_deployable_model(tmp_path: Path)
     states = [e.time for e in iter_messages(tmp_path / "training-00000.mcap", {"/state"})]
     assert len(states) > steps and np.all(np.diff(states) > 0)
     # The trained residual plugs into deployment; a recorded trial holds what it did and saw.
-    result = evaluate(EvalConfig(task="peg", method="ours", model=str(tmp_path), trials=1,
-                                 cell="classroom", record_dir=str(tmp_path / "rec")))  # fmt: skip
+    result = evaluate(
+        EvalConfig(
+            task="peg",
+            method="ours",
+            model=str(tmp_path),
+            trials=1,
+            cell="classroom",
+            record_dir=str(tmp_path / "rec"),
+        )
+    )
     trial = result["trials"][0]
     assert trial["outcome"] in {"success", "timeout", "excessive_force", "slip"}
     (path,) = (tmp_path / "rec").glob("*.mcap")
@@ -85,8 +93,22 @@ def test_baseline_4_sees_no_image_and_baseline_3_has_no_base_motion(tmp_path: Pa
 
 
 def test_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path) -> None:
-    args = ["--task", "peg", "--episodes", "5", "--checkpoint-every", "2", "--max-steps", "4",
-            "--gradient-steps", "2", "--learning-starts", "6", "--out", str(tmp_path)]  # fmt: skip
+    args = [
+        "--task",
+        "peg",
+        "--episodes",
+        "5",
+        "--checkpoint-every",
+        "2",
+        "--max-steps",
+        "4",
+        "--gradient-steps",
+        "2",
+        "--learning-starts",
+        "6",
+        "--out",
+        str(tmp_path),
+    ]
     cmd = [sys.executable, "-m", "server.cli", "train-policy", *args, "--progress", "json"]
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
@@ -134,8 +156,10 @@ def test_a_run_directory_with_another_config_is_refused(tmp_path: Path) -> None:
     # …and not at another.
     config.write_text(json.dumps(old))
     with pytest.raises(ConfigError, match="another config"):
-        train(TrainConfig("peg", episodes=3, max_steps=2, agent=TINY, attention_detector="m"),
-              tmp_path)  # fmt: skip
+        train(
+            TrainConfig("peg", episodes=3, max_steps=2, agent=TINY, attention_detector="m"),
+            tmp_path,
+        )
 
 
 def test_missing_model_is_a_clear_error(tmp_path: Path) -> None:

@@ -303,10 +303,19 @@ def test_an_idle_recorder_still_makes_its_last_message_durable(tmp_path) -> None
     path = tmp_path / "idle.mcap"
     rec = McapRecorder(path, flush_interval=0.2)
     try:
-        rec.log("/log", "foxglove.Log", 0.5, {
-            "timestamp": timestamp(0.5), "level": 2, "message": "command pause",
-            "name": "live", "file": "", "line": 0,
-        })  # fmt: skip
+        rec.log(
+            "/log",
+            "foxglove.Log",
+            0.5,
+            {
+                "timestamp": timestamp(0.5),
+                "level": 2,
+                "message": "command pause",
+                "name": "live",
+                "file": "",
+                "line": 0,
+            },
+        )
         deadline = time.monotonic() + 10.0
         entries = []
         while not entries and time.monotonic() < deadline:

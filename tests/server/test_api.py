@@ -21,12 +21,14 @@ from server.cli import build_parser
 from server.jobs import BUILTIN_SCENES, COMMANDS, REPRODUCE_RENDERED, JobRunner, rendered_set
 
 pytestmark = pytest.mark.slow
+#: What the page sends with every request that changes state (the server refuses others).
+JSON = {"Content-Type": "application/json"}
 
 
 @pytest.fixture
 def api(tmp_path):
     runner = JobRunner(tmp_path)
-    with TestClient(create_app(runner)) as client:
+    with TestClient(create_app(runner), headers=JSON) as client:
         yield client, runner
     runner.shutdown()
 
@@ -106,7 +108,7 @@ MINIMAL = {
         "scene": "clean",
         "no_record": True,
         "spec": "taught",
-    },  # fmt: skip
+    },
     "reproduce": {"task": "gear", "budget": "quick"},
     "teach": {"task": "gear"},
     "train_policy": {"task": "peg", "method": "b4", "fresh": True},
@@ -181,7 +183,7 @@ def idle(tmp_path):
     """An API whose jobs run a stand-in that only waits (to hold its outputs)."""
     sleeper = (sys.executable, "-c", "import time; time.sleep(60)")
     runner = JobRunner(tmp_path, program=sleeper)
-    with TestClient(create_app(runner)) as client:
+    with TestClient(create_app(runner), headers=JSON) as client:
         yield client
     runner.shutdown()
 
@@ -190,40 +192,91 @@ def idle(tmp_path):
     ("first", "second", "refused"),
     [
         ({"kind": "train_policy", "task": "peg"}, {"kind": "train_policy", "task": "peg"}, True),
-        ({"kind": "train_policy", "task": "peg"},
-         {"kind": "train_policy", "task": "peg", "name": "peg_ours_s0"}, True),
-        ({"kind": "train_policy", "task": "peg"},
-         {"kind": "train_policy", "task": "peg", "seed": 1}, False),
+        (
+            {"kind": "train_policy", "task": "peg"},
+            {"kind": "train_policy", "task": "peg", "name": "peg_ours_s0"},
+            True,
+        ),
+        (
+            {"kind": "train_policy", "task": "peg"},
+            {"kind": "train_policy", "task": "peg", "seed": 1},
+            False,
+        ),
         ({"kind": "label_simulated", "dataset": "d"}, {"kind": "calibrate", "dataset": "d"}, True),
         ({"kind": "autolabel", "dataset": "d"}, {"kind": "calibrate", "dataset": "e"}, False),
-        ({"kind": "train_detector", "dataset": "d", "view": "global"},
-         {"kind": "train_detector", "dataset": "e", "view": "global", "name": "d-global-scratch"},
-         True),
-        ({"kind": "pretrain_detector", "view": "global"},
-         {"kind": "pretrain_detector", "view": "attention"}, True),  # one rendered set
-        ({"kind": "pretrain_detector", "view": "global"},
-         {"kind": "pretrain_detector", "view": "attention", "seed": 1}, False),
-        ({"kind": "eval_detector", "dataset": "d", "model": "m"},
-         {"kind": "eval_detector", "dataset": "d", "model": "m"}, False),
-        ({"kind": "collect", "task": "peg", "points": 3, "poses": 2},
-         {"kind": "collect", "task": "gear", "points": 1, "poses": 1,
-          "dataset": "peg_embodied_3x2_s0"}, True),
-        ({"kind": "collect", "task": "peg", "points": 3, "poses": 2, "dataset": "d"},
-         {"kind": "label_simulated", "dataset": "d"}, True),
-        ({"kind": "collect", "task": "peg", "points": 3, "poses": 2},
-         {"kind": "collect", "task": "peg", "points": 3, "poses": 2, "seed": 1}, False),
-        ({"kind": "reproduce", "task": "peg"}, {"kind": "reproduce", "task": "gear"},
-         True),  # the pre-trained detectors are shared
-        ({"kind": "reproduce", "task": "peg", "budget": "quick"},
-         {"kind": "pretrain_detector", "view": "global", "samples": 24, "boards": 4}, True),
-        ({"kind": "reproduce", "task": "peg"},
-         {"kind": "train_policy", "task": "peg", "name": "repro-full-peg-ours"}, True),
-        ({"kind": "reproduce", "task": "peg"},
-         {"kind": "calibrate", "dataset": "repro-full-gear"}, False),
-        ({"kind": "reproduce", "task": "peg", "budget": "quick"},
-         {"kind": "reproduce", "task": "peg", "budget": "hour"}, False),  # side by side
+        (
+            {"kind": "train_detector", "dataset": "d", "view": "global"},
+            {
+                "kind": "train_detector",
+                "dataset": "e",
+                "view": "global",
+                "name": "d-global-scratch",
+            },
+            True,
+        ),
+        (
+            {"kind": "pretrain_detector", "view": "global"},
+            {"kind": "pretrain_detector", "view": "attention"},
+            True,
+        ),  # one rendered set
+        (
+            {"kind": "pretrain_detector", "view": "global"},
+            {"kind": "pretrain_detector", "view": "attention", "seed": 1},
+            False,
+        ),
+        (
+            {"kind": "eval_detector", "dataset": "d", "model": "m"},
+            {"kind": "eval_detector", "dataset": "d", "model": "m"},
+            False,
+        ),
+        (
+            {"kind": "collect", "task": "peg", "points": 3, "poses": 2},
+            {
+                "kind": "collect",
+                "task": "gear",
+                "points": 1,
+                "poses": 1,
+                "dataset": "peg_embodied_3x2_s0",
+            },
+            True,
+        ),
+        (
+            {"kind": "collect", "task": "peg", "points": 3, "poses": 2, "dataset": "d"},
+            {"kind": "label_simulated", "dataset": "d"},
+            True,
+        ),
+        (
+            {"kind": "collect", "task": "peg", "points": 3, "poses": 2},
+            {"kind": "collect", "task": "peg", "points": 3, "poses": 2, "seed": 1},
+            False,
+        ),
+        (
+            {"kind": "reproduce", "task": "peg"},
+            {"kind": "reproduce", "task": "gear"},
+            True,
+        ),  # the pre-trained detectors are shared
+        (
+            {"kind": "reproduce", "task": "peg", "budget": "quick"},
+            {"kind": "pretrain_detector", "view": "global", "samples": 24, "boards": 4},
+            True,
+        ),
+        (
+            {"kind": "reproduce", "task": "peg"},
+            {"kind": "train_policy", "task": "peg", "name": "repro-full-peg-ours"},
+            True,
+        ),
+        (
+            {"kind": "reproduce", "task": "peg"},
+            {"kind": "calibrate", "dataset": "repro-full-gear"},
+            False,
+        ),
+        (
+            {"kind": "reproduce", "task": "peg", "budget": "quick"},
+            {"kind": "reproduce", "task": "peg", "budget": "hour"},
+            False,
+        ),  # side by side
     ],
-)  # fmt: skip
+)
 def test_jobs_that_write_the_same_output_are_refused(idle, first, second, refused) -> None:
     assert idle.post("/api/jobs", json=first).status_code == 201
     r = idle.post("/api/jobs", json=second)
@@ -304,8 +357,14 @@ def test_dataset_and_detector_jobs_run_with_progress_and_results(
     assert std["all"]["cTr_px"] < 5.0
     counts = _run(client, runner, {"kind": "autolabel", "dataset": "d"})["result"]["images"]
     assert counts == {"train": 10, "val": 2}
-    body = {"kind": "train_detector", "dataset": "d", "view": "attention", "epochs": 2,
-            "width": 4, "batch_size": 4}  # fmt: skip
+    body = {
+        "kind": "train_detector",
+        "dataset": "d",
+        "view": "attention",
+        "epochs": 2,
+        "width": 4,
+        "batch_size": 4,
+    }
     trained = _run(client, runner, body)
     assert trained["progress"] == 1.0 and trained["result"]["epochs"] == 2
     assert '"progress": 0.5' in client.get(f"/api/jobs/{trained['id']}/log").text
@@ -314,10 +373,24 @@ def test_dataset_and_detector_jobs_run_with_progress_and_results(
     body = {"kind": "eval_detector", "dataset": "d", "model": "d-attention-scratch"}
     figures = _run(client, runner, body)["result"]
     assert figures["view"] == "attention" and 0.0 <= figures["mAP50_95"] <= 1.0
-    _run(client, runner, {"kind": "train_detector", "dataset": "d", "view": "global",
-                          "epochs": 1, "width": 4, "batch_size": 4})  # fmt: skip
-    refit = {"kind": "calibrate", "dataset": "d", "refine_global": "d-global-scratch",
-             "refine_attention": "d-attention-scratch"}  # fmt: skip
+    _run(
+        client,
+        runner,
+        {
+            "kind": "train_detector",
+            "dataset": "d",
+            "view": "global",
+            "epochs": 1,
+            "width": 4,
+            "batch_size": 4,
+        },
+    )
+    refit = {
+        "kind": "calibrate",
+        "dataset": "d",
+        "refine_global": "d-global-scratch",
+        "refine_attention": "d-attention-scratch",
+    }
     refined = client.post("/api/jobs", json=refit).json()["id"]
     job = runner.wait(refined, timeout=180)
     log = runner.log(job.id)  # a refit reports image by image
@@ -359,18 +432,39 @@ def test_an_oversize_chunked_body_is_refused_while_read(api) -> None:
 
 def test_token_is_required_when_set(tmp_path) -> None:
     runner = JobRunner(tmp_path)
-    with TestClient(create_app(runner, token="s3cret")) as client:
+    with TestClient(create_app(runner, token="s3cret"), headers=JSON) as client:
         assert client.post("/api/jobs", json={"kind": "teach", "task": "peg"}).status_code == 401
         marks = {"roi": {"occluded": True}}
         assert client.put("/api/datasets/d/labels/a.png", json=marks).status_code == 401
         assert client.post("/api/datasets/d/calibrate").status_code == 401
-        assert client.get("/api/jobs").status_code == 200
-        assert client.get("/openapi.json").status_code == 200
+        for read in ("/api/jobs", "/api/recordings", "/api/datasets", "/api/replay"):
+            assert client.get(read).status_code == 401, read  # reads too
+        for public in ("/api/health", "/api/config", "/openapi.json", "/", "/label.html"):
+            assert client.get(public).status_code == 200, public
         wrong, right = {"X-Cm4rasse-Token": "s3cre"}, {"X-Cm4rasse-Token": "s3cret"}
         assert client.post("/api/datasets/d/calibrate", headers=wrong).status_code == 401
         # The right token gets past the check to the route itself (no dataset "d": 404).
         r = client.post("/api/datasets/d/calibrate", headers=right)
         assert r.status_code == 404 and "d" in r.json()["detail"]
+        assert client.get("/api/jobs", headers=right).status_code == 200
+        assert client.get("/api/jobs?token=s3cret").status_code == 200
+
+
+def test_a_page_load_with_the_token_sets_a_session_cookie_of_this_run(tmp_path) -> None:
+    runner = JobRunner(tmp_path)
+    with TestClient(create_app(runner, token="s3cret"), headers=JSON) as client:
+        assert "set-cookie" not in client.get("/?token=wrong").headers
+        cookie = client.get("/?token=s3cret").headers["set-cookie"]
+        assert all(a in cookie for a in ("HttpOnly", "SameSite=Strict", "Path=/"))
+        assert "max-age" not in cookie.lower() and "expires" not in cookie.lower()
+        value = client.cookies["cm4rasse_token"]
+        assert "s3cret" not in value
+        assert client.get("/api/jobs").status_code == 200  # the cookie alone lets it in
+    with TestClient(create_app(runner, token="s3cret"), headers=JSON) as restarted:
+        restarted.cookies.set("cm4rasse_token", value)
+        assert restarted.get("/api/jobs").status_code == 401  # void once the run ends
+        again = restarted.get("/label.html?token=s3cret").headers["set-cookie"]
+        assert again.startswith("cm4rasse_token=") and value not in again
 
 
 def test_the_3d_views_are_relayed_behind_the_token(tmp_path) -> None:
@@ -382,9 +476,11 @@ def test_the_3d_views_are_relayed_behind_the_token(tmp_path) -> None:
     app = create_app(JobRunner(tmp_path), token="s3cret", viser_port=live.get_port())
     try:
         with TestClient(app) as client:
-            with pytest.raises(WebSocketDisconnect) as refused:
-                with client.websocket_connect("/viser/live", subprotocols=protocol):
-                    pass
+            # No token: accepted, then closed with 1008 (not an HTTP refusal).
+            with client.websocket_connect("/viser/live", subprotocols=protocol) as ws:
+                assert ws.accepted_subprotocol == protocol[0]
+                with pytest.raises(WebSocketDisconnect) as refused:
+                    ws.receive_bytes()
             assert refused.value.code == 1008
             assert client.get("/viser/live/").status_code == 401
             assert client.get("/viser/live/?token=wrong").status_code == 401
@@ -395,8 +491,8 @@ def test_the_3d_views_are_relayed_behind_the_token(tmp_path) -> None:
             with client.websocket_connect("/viser/live", subprotocols=protocol) as ws:
                 assert ws.accepted_subprotocol == protocol[0]  # the cookie let it in
                 assert len(ws.receive_bytes()) > 0  # viser's first message, relayed
-            elsewhere = {"origin": "http://127.0.0.1:9999"}  # a page of another port
-            with pytest.raises(WebSocketDisconnect) as refused:
+            elsewhere = {"origin": "http://127.0.0.1:9999"}  # a page of another origin
+            with pytest.raises(WebSocketDisconnect) as refused:  # refused before accepting
                 with client.websocket_connect("/viser/live", protocol, headers=elsewhere):
                     pass
             assert refused.value.code == 1008
@@ -411,8 +507,12 @@ def _recording(path, session: dict[str, str], n: int = 50) -> bytes:
     path.parent.mkdir(parents=True, exist_ok=True)
     with McapRecorder(path) as rec:
         for i in range(n):
-            rec.log("/scalars", "cm4rasse.Scalars", 0.1 * i, {"timestamp": timestamp(0.1 * i),
-                                                              "values": {"i": i}})  # fmt: skip
+            rec.log(
+                "/scalars",
+                "cm4rasse.Scalars",
+                0.1 * i,
+                {"timestamp": timestamp(0.1 * i), "values": {"i": i}},
+            )
         rec.metadata("session", session)
     return path.read_bytes()
 
@@ -427,8 +527,12 @@ def test_recordings_are_listed_with_their_state_not_refused(api, tmp_path) -> No
     rows = {r["path"]: r for r in client.get("/api/recordings").json()["recordings"]}
     assert set(rows) == {"recordings/eval/a.mcap", "elsewhere/deep/b.mcap", "cut.mcap", "junk.mcap"}
     a = rows["recordings/eval/a.mcap"]
-    assert (a["state"], a["task"], a["method"], a["outcome"]) == ("complete", "gear", "base",
-                                                                  "success")  # fmt: skip
+    assert (a["state"], a["task"], a["method"], a["outcome"]) == (
+        "complete",
+        "gear",
+        "base",
+        "success",
+    )
     assert a["duration"] == pytest.approx(4.9) and a["messages"] == 50
     assert rows["elsewhere/deep/b.mcap"]["kind"] == "live"
     assert rows["cut.mcap"]["state"] == "truncated" and rows["cut.mcap"]["messages"] > 0
@@ -480,7 +584,11 @@ def test_labels_are_saved_per_image_finished_or_not(labelling) -> None:
     assert [i["id"] for i in images] == chosen["eye_to_hand"] + chosen["eye_in_hand"]
     (listed,) = client.get("/api/datasets").json()["datasets"]
     assert (listed["name"], listed["samples"], listed["labelled"], listed["calibrated"]) == (
-        "d", 12, 0, False)  # fmt: skip
+        "d",
+        12,
+        0,
+        False,
+    )
     eth, eih = images[0]["id"], images[4]["id"]
     png = client.get(f"/api/datasets/d/images/{eth}")
     assert png.headers["content-type"] == "image/png" and png.content == (root / eth).read_bytes()
@@ -538,19 +646,34 @@ OUTSIDE = {"points": {"board_origin": {"uv": [700.0, 10.0]}}}
     ("method", "url", "body", "status", "says"),
     [
         ("put", "labels/{eth}", OUTSIDE, 422, "lies outside the 640×480 image"),
-        ("put", "labels/{eth}", {"points": {"board_origin": {"uv": [1, 2], "occluded": True}}},
-         422, "a point is"),
+        (
+            "put",
+            "labels/{eth}",
+            {"points": {"board_origin": {"uv": [1, 2], "occluded": True}}},
+            422,
+            "a point is",
+        ),
         ("put", "labels/{eth}", {"points": {"handle": {"uv": [1, 2]}}}, 422, "handle"),
         ("put", "labels/{eth}", {"points": {"feature_1": {"uv": [1, "x"]}}}, 422, "uv"),
         ("put", "labels/{eth}", {"roi": {"occluded": True}}, 422, "with 'points' alone"),
-        ("put", "labels/{eih}", {"roi": {"top_left": [90, 90], "bottom_right": [10, 10]}}, 422,
-         "above and left of bottom_right"),
+        (
+            "put",
+            "labels/{eih}",
+            {"roi": {"top_left": [90, 90], "bottom_right": [10, 10]}},
+            422,
+            "above and left of bottom_right",
+        ),
         ("put", "labels/{eih}", {"roi": {"top_left": [9, 9]}}, 422, "an ROI is"),
         ("put", "labels/{eih}", {}, 422, "with 'roi' alone"),
         ("put", "labels/eye_to_hand/999999.png", OUTSIDE, 404, "no image"),
         ("put", "labels/eye_to_hand%2F..%2Fdataset.json", OUTSIDE, 404, "no image"),
-        ("put", "corrections/{eth}", {"points": {"board_origin": {"uv": [5, 5]}}}, 422,
-         "marks every named point"),
+        (
+            "put",
+            "corrections/{eth}",
+            {"points": {"board_origin": {"uv": [5, 5]}}},
+            422,
+            "marks every named point",
+        ),
         ("get", "images/eye_to_hand%2F..%2Fdataset.json", None, 404, "no image"),
         ("get", "to-label?k=1", None, 422, "k"),
         ("post", "calibrate", None, 422, "0 labels cannot fix 3 unknowns"),
@@ -558,7 +681,7 @@ OUTSIDE = {"points": {"board_origin": {"uv": [700.0, 10.0]}}}
         ("get", "calibration", None, 422, "run cm4rasse calibrate first"),
         ("put", "rejected/nope.png", None, 404, "no image"),
     ],
-)  # fmt: skip
+)
 def test_bad_labelling_requests_are_refused_and_change_nothing(
     labelling, method, url, body, status, says
 ) -> None:
@@ -576,8 +699,11 @@ def test_unknown_or_unnamed_datasets_malformed_json_and_images_outside(labelling
     client, root, images = labelling
     assert client.get("/api/datasets/none/labels").status_code == 404
     assert client.get("/api/datasets/.hidden/labels").status_code == 422
-    r = client.put(f"/api/datasets/d/labels/{images[0]['id']}", content=b"{no json",
-                   headers={"Content-Type": "application/json"})  # fmt: skip
+    r = client.put(
+        f"/api/datasets/d/labels/{images[0]['id']}",
+        content=b"{no json",
+        headers={"Content-Type": "application/json"},
+    )
     assert r.status_code == 422 and not (root / "labels").exists()
     manifest = json.loads((root / "dataset.json").read_text())
     manifest["samples"][0]["images"]["eye_to_hand"] = "../../../../../../etc/hostname"

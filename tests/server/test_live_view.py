@@ -226,8 +226,10 @@ def test_training_curves_follow_the_newest_run(tmp_path) -> None:
     run = tmp_path / "peg_ours_s0"
     run.mkdir()
     rows = ["episode,reward,length,success,E_r,E_r_next,wall_s,timesteps"]
-    rows += [f"{i},{-10 + i},50,{i % 2},{0.002 + 0.0005 * (i // 5)},0.002,{i},{50 * i}"
-             for i in range(1, 13)]  # fmt: skip
+    rows += [
+        f"{i},{-10 + i},50,{i % 2},{0.002 + 0.0005 * (i // 5)},0.002,{i},{50 * i}"
+        for i in range(1, 13)
+    ]
     (run / "episodes.csv").write_text("\n".join(rows) + "\n")
     server = viser.ViserServer(port=free_port(), verbose=False)
     try:
@@ -286,8 +288,9 @@ def _state(pid: int) -> str | None:
 
 def test_the_simulation_stops_when_its_viewer_is_killed() -> None:
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    viewer = subprocess.Popen([sys.executable, "-c", VIEWER], stdout=subprocess.PIPE, text=True,
-                              env=env)  # fmt: skip
+    viewer = subprocess.Popen(
+        [sys.executable, "-c", VIEWER], stdout=subprocess.PIPE, text=True, env=env
+    )
     try:
         sim_pid = int(viewer.stdout.readline())
         assert _state(sim_pid) not in (None, "Z")
@@ -305,11 +308,18 @@ def test_serve_stops_cleanly_on_sigterm_and_finishes_its_recording(tmp_path) -> 
 
     port = free_port()
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    ports = ["--port", str(port), "--viser-port", str(free_port()),
-             "--replay-port", str(free_port())]  # fmt: skip
+    ports = [
+        "--port",
+        str(port),
+        "--viser-port",
+        str(free_port()),
+        "--replay-port",
+        str(free_port()),
+    ]
     argv = [sys.executable, "-m", "server.cli", "--home", str(tmp_path), "serve", *ports]
-    srv = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                           env=env)  # fmt: skip
+    srv = subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+    )
     try:
         deadline = time.monotonic() + 120
         while True:  # until the API answers and the live cell (its own process) records

@@ -111,8 +111,9 @@ def test_only_tip_against_wall_pairs_are_left_out(cell: Workcell) -> None:
     walls = [g for g in bore if m.geom_contype[g] == WALL]
 
     def meets(a: int, b: int) -> bool:
-        return bool(m.geom_contype[a] & m.geom_conaffinity[b]
-                    or m.geom_contype[b] & m.geom_conaffinity[a])  # fmt: skip
+        return bool(
+            m.geom_contype[a] & m.geom_conaffinity[b] or m.geom_contype[b] & m.geom_conaffinity[a]
+        )
 
     assert len(walls) == cell.cfg.scene.slave.fit.facets
     mouth = [g for g in bore if g not in walls and meets(rod[0], g)]

@@ -65,15 +65,28 @@ class WrenchZero:
         fx, fy, fz = mg * r[6], mg * r[7], mg * r[8]  # f_p = −Rᵀ m g, g along −z
         cx, cy, cz = self.payload.com.tolist()
         o, w = self.offset.tolist(), raw.tolist()
-        e = (fx + o[0] - w[0], fy + o[1] - w[1], fz + o[2] - w[2],
-             cy * fz - cz * fy + o[3] - w[3], cz * fx - cx * fz + o[4] - w[4],
-             cx * fy - cy * fx + o[5] - w[5])  # fmt: skip
+        e = (
+            fx + o[0] - w[0],
+            fy + o[1] - w[1],
+            fz + o[2] - w[2],
+            cy * fz - cz * fy + o[3] - w[3],
+            cz * fx - cx * fz + o[4] - w[4],
+            cx * fy - cy * fx + o[5] - w[5],
+        )
         f = [r[k] * e[0] + r[k + 1] * e[1] + r[k + 2] * e[2] for k in (0, 3, 6)]
         t = [r[k] * e[3] + r[k + 1] * e[4] + r[k + 2] * e[5] for k in (0, 3, 6)]
         (sx, sy, sz), (px, py, pz) = p_sensor.tolist(), p_point.tolist()
         dx, dy, dz = sx - px, sy - py, sz - pz
-        return np.array([f[0], f[1], f[2], t[0] + dy * f[2] - dz * f[1],
-                         t[1] + dz * f[0] - dx * f[2], t[2] + dx * f[1] - dy * f[0]])  # fmt: skip
+        return np.array(
+            [
+                f[0],
+                f[1],
+                f[2],
+                t[0] + dy * f[2] - dz * f[1],
+                t[1] + dz * f[0] - dx * f[2],
+                t[2] + dx * f[1] - dy * f[0],
+            ]
+        )
 
 
 def low_pass_gain(cutoff_hz: float, rate_hz: float) -> float:

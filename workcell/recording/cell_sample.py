@@ -38,8 +38,13 @@ def frame_transform(
 
 
 def _transform(stamp: dict[str, int], parent: str, child: str, p, wxyz) -> dict:
-    return {"timestamp": stamp, "parent_frame_id": parent, "child_frame_id": child,
-            "translation": _xyz(p), "rotation": _xyzw(wxyz)}  # fmt: skip
+    return {
+        "timestamp": stamp,
+        "parent_frame_id": parent,
+        "child_frame_id": child,
+        "translation": _xyz(p),
+        "rotation": _xyzw(wxyz),
+    }
 
 
 def pack(cell, sp) -> np.ndarray:
@@ -49,9 +54,22 @@ def pack(cell, sp) -> np.ndarray:
     d, sites = cell.data, cell.frame_sites
     B = np.full(6, np.nan) if sp.B is None else sp.B
     sizes = (d.qpos.size, d.qvel.size, d.act.size)
-    return np.concatenate((sizes, d.qpos, d.qvel, d.act, d.site_xpos[sites].ravel(),
-                           d.site_xmat[sites].ravel(), cell.wrench(), sp.X_d.p,
-                           sp.X_d.R.ravel(), sp.F_d, sp.K, B))  # fmt: skip
+    return np.concatenate(
+        (
+            sizes,
+            d.qpos,
+            d.qvel,
+            d.act,
+            d.site_xpos[sites].ravel(),
+            d.site_xmat[sites].ravel(),
+            cell.wrench(),
+            sp.X_d.p,
+            sp.X_d.R.ravel(),
+            sp.F_d,
+            sp.K,
+            B,
+        )
+    )
 
 
 def messages(t: float, v: np.ndarray) -> list[tuple[str, str, dict]]:
@@ -64,13 +82,27 @@ def messages(t: float, v: np.ndarray) -> list[tuple[str, str, dict]]:
     frames = zip(FRAMES, pos.reshape(3, 3), mats.reshape(3, 9), strict=True)
     transforms = [_transform(stamp, "world", name, p, matrix_to_quat(R)) for name, p, R in frames]
     return [
-        ("/state", "cm4rasse.JointState", {"timestamp": stamp, "qpos": qpos, "qvel": qvel,
-                                            "act": act}),
+        (
+            "/state",
+            "cm4rasse.JointState",
+            {"timestamp": stamp, "qpos": qpos, "qvel": qvel, "act": act},
+        ),
         ("/tf", "foxglove.FrameTransforms", {"transforms": transforms}),
-        ("/wrench", "cm4rasse.Wrench", {"timestamp": stamp, "frame_id": "tcp",
-                                        "force": _xyz(F[:3]), "torque": _xyz(F[3:])}),
-        ("/setpoint", "cm4rasse.Setpoint", {
-            "timestamp": stamp, "position": _xyz(p_d), "rotation": _xyzw(matrix_to_quat(R_d)),
-            "wrench": F_d.tolist(), "stiffness": K.tolist(),
-            "damping": None if np.isnan(B).all() else B.tolist()}),
-    ]  # fmt: skip
+        (
+            "/wrench",
+            "cm4rasse.Wrench",
+            {"timestamp": stamp, "frame_id": "tcp", "force": _xyz(F[:3]), "torque": _xyz(F[3:])},
+        ),
+        (
+            "/setpoint",
+            "cm4rasse.Setpoint",
+            {
+                "timestamp": stamp,
+                "position": _xyz(p_d),
+                "rotation": _xyzw(matrix_to_quat(R_d)),
+                "wrench": F_d.tolist(),
+                "stiffness": K.tolist(),
+                "damping": None if np.isnan(B).all() else B.tolist(),
+            },
+        ),
+    ]
