@@ -26,6 +26,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from policy.experiments.evaluation import EvalConfig, evaluate  # noqa: E402
+from policy.experiments.report_seeds import REPORT_SEED, parse_seed
 from policy.task.scene_file import SceneFile, load_scene  # noqa: E402
 
 #: sweep → (values, axis label). The rz range stays inside the task spec's ±30°: beyond it,
@@ -117,7 +118,7 @@ def main() -> None:
     ap.add_argument("--model", default=None, help="trained residual run (adds ours)")
     ap.add_argument("--attention-detector", default=None)
     ap.add_argument("--trials", type=int, default=30)
-    ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--seed", type=parse_seed, default=REPORT_SEED, help="report, dev or N")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="two values per sweep")
     ap.add_argument("--out", type=Path, default=Path("bench/results"))

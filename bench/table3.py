@@ -4,13 +4,17 @@ trials, the board pose from the global detector, next to the paper's figures.
     python bench/table3.py --task peg --detector HOME/models/D-global \
         --calibration HOME/datasets/D/calibration.json --attention-detector HOME/models/D-attention
         [--methods base,b1,b2,b4,b5,ours] [--policies cm4rasse-home/policies] [--run-seed 0]
-        [--trials 100] [--seed 11] [--scene semi_structured] [--localisation joint|eq34]
-        [--workers 2] [--out bench/results]
+        [--trials 100] [--seed report|dev|N] [--beside dev|N] [--scene semi_structured]
+        [--localisation joint|eq34] [--workers 2] [--out bench/results]
 
 The residual methods (b4, b5, ours) use the trained run ``POLICIES/TASK_METHOD_sRUNSEED``; ours
-crops with the attention detector. Each method's summary is written to ``table3_TASK.json`` as
-soon as it is done, and a method already there with the same settings is not run again, so an
-interrupted table continues where it stopped. ``table3_TASK.md`` holds the table.
+crops with the attention detector. Each method's summary is written to
+``table3_TASK_seedS.json`` as soon as it is done, and a method already there with the same
+settings is not run again, so an interrupted table continues where it stopped.
+``table3_TASK_seedS.md`` holds the table, with the success rates of seed ``--beside`` (the
+development seed by default) in a column of their own where that seed's file has them: a
+table's figures are measured on the release's report seed (the default) and the development
+figure stands beside them (:mod:`policy.experiments.report_seeds`).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from pathlib import Path
 
 from policy.experiments.evaluation import EvalConfig, evaluate
 from policy.experiments.report import table3
+from policy.experiments.report_seeds import DEVELOPMENT_SEED, REPORT_SEED, parse_seed
 from policy.experiments.reproduce import PAPER
 
 RESIDUAL = ("b4", "b5", "ours")
@@ -58,7 +63,8 @@ def main() -> None:
     ap.add_argument("--policies", type=Path, default=Path("cm4rasse-home/policies"))
     ap.add_argument("--run-seed", type=int, default=0, help="training seed of the residual runs")
     ap.add_argument("--trials", type=int, default=100)
-    ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--seed", type=parse_seed, default=REPORT_SEED, help="report, dev or N")
+    ap.add_argument("--beside", type=parse_seed, default=DEVELOPMENT_SEED, help="dev or N")
     ap.add_argument("--scene", default="semi_structured")
     ap.add_argument("--localisation", choices=["joint", "eq34"], default="joint")
     ap.add_argument("--workers", type=int, default=2)
@@ -66,7 +72,7 @@ def main() -> None:
     a = ap.parse_args()
     a.out.mkdir(parents=True, exist_ok=True)
     suffix = "" if a.localisation == "joint" else f"_{a.localisation}"
-    path = a.out / f"table3_{a.task}{suffix}.json"
+    path = a.out / f"table3_{a.task}{suffix}_seed{a.seed}.json"
     done = json.loads(path.read_text())["methods"] if path.is_file() else {}
     for method in a.methods.split(","):
         cfg = method_config(a, method)
@@ -89,8 +95,14 @@ def main() -> None:
             f"{summary['steps_mean']} failures {summary['failures']}",
             flush=True,
         )
-    rows = table3({m: r["summary"] for m, r in done.items()}, PAPER["table3"])
-    (a.out / f"table3_{a.task}{suffix}.md").write_text("\n".join(rows) + "\n")
+    beside = a.out / f"table3_{a.task}{suffix}_seed{a.beside}.json"
+    other = json.loads(beside.read_text())["methods"] if beside.is_file() else {}
+    rows = table3(
+        {m: r["summary"] for m, r in done.items()},
+        PAPER["table3"],
+        {m: r["summary"] for m, r in other.items()} if a.beside != a.seed else {},
+    )
+    path.with_suffix(".md").write_text("\n".join(rows) + "\n")
     print("\n".join(rows))
 
 

@@ -14,6 +14,7 @@ import signal
 import sys
 from pathlib import Path
 
+from policy.experiments.report_seeds import REPORT_SEED, parse_seed
 from policy.residual.methods import METHODS
 from recordings import RecordingError
 from workcell.errors import Cm4rasseError
@@ -34,6 +35,19 @@ def _snapshot(args: argparse.Namespace) -> int:
     else:
         print("\n".join(paths))
     return 0
+
+
+def _seed_list(text: str) -> list[int]:
+    """``0,1,2`` → [0, 1, 2]: distinct integer seeds ≥ 0."""
+    try:
+        seeds = [int(t) for t in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"seeds must be integers, like 0,1,2, not {text!r}"
+        ) from None
+    if min(seeds) < 0 or len(set(seeds)) < len(seeds):
+        raise argparse.ArgumentTypeError("seeds must be distinct and ≥ 0")
+    return seeds
 
 
 def _progress(mode: str):
@@ -267,9 +281,26 @@ def _reproduce(args: argparse.Namespace) -> int:
             print(f"stage {row['stage']}: {row['wall_s']:.0f} s", file=sys.stderr, flush=True)
 
     methods = tuple(args.methods.split(","))
-    path = reproduce(args.task, args.home, BUDGETS[args.budget], report, methods)
-    print(json.dumps({"report": str(path)}) if args.json else path)
+    paths = [
+        reproduce(args.task, args.home, BUDGETS[args.budget], report, methods, seed, args.seed)
+        for seed in args.seeds
+    ]
+    out = {"reports": [str(p) for p in paths]}
+    if len(paths) > 1:
+        out["spread"] = _reproduction_spread(args, paths)
+    print(json.dumps(out) if args.json else "\n".join(map(str, paths)))
     return 0
+
+
+def _reproduction_spread(args: argparse.Namespace, reports: list[Path]) -> str:
+    """The mean and range over the pipeline seeds' reports, written beside them."""
+    from policy.experiments.report import spread
+
+    results = [json.loads((p.parent / "results.json").read_text()) for p in reports]
+    seeds = "-".join(map(str, args.seeds))
+    path = args.home / "reports" / f"reproduce-{args.task}-{args.budget}-seeds{seeds}.json"
+    path.write_text(json.dumps(spread(results), indent=1) + "\n")
+    return str(path)
 
 
 def _recordings_info(args: argparse.Namespace) -> int:
@@ -481,7 +512,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scene", default=None, help="scene-variation file, or semi_structured|clean")
     s.add_argument("--error-mm", type=float, default=0.0, help="injected goal error (mm)")
     s.add_argument("--trials", type=int, default=100)
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument(
+        "--seed",
+        type=parse_seed,
+        default=0,
+        help="trial i draws from (seed, i); 'report': the release's report seed, for a "
+        "table's figures; 'dev': the development seed printed beside it; tune below 100000",
+    )
     s.add_argument("--spec", default=None, help="task spec file (default: the built-in one)")
     s.add_argument("--workers", type=int, default=1)
     s.add_argument("--progress", choices=["bar", "json"], default="bar")
@@ -627,6 +664,20 @@ def build_parser() -> argparse.ArgumentParser:
         default="base,b1,b2,ours",
         help="comma-separated methods to evaluate (of base, b1, b2, ours); the residual is "
         "trained whichever are named",
+    )
+    s.add_argument(
+        "--seeds",
+        type=_seed_list,
+        default=[0],
+        help="comma-separated pipeline seeds (collection, annotator, pre-training, training), "
+        "one run each, and their mean and range",
+    )
+    s.add_argument(
+        "--seed",
+        type=parse_seed,
+        default=REPORT_SEED,
+        help="the evaluation's trials: 'report' (the release's report seed, the default), "
+        "'dev' or an integer (development: below 100000)",
     )
     s.add_argument("--progress", choices=["bar", "json"], default="bar")
     s.add_argument("--json", action="store_true")

@@ -78,7 +78,7 @@ class Augment:
 
     ``exposure``: the whole image scaled by a log-uniform factor in this range, then clipped,
     as a dimmer or brighter cell scales (and saturates) what the camera sees. Without it the
-    small detector found no board at 0.3× light and misplaced a box at 2.5× (BENCHMARKS.md,
+    small detector found no board at 0.3× light and misplaced a box at 2.5× (bench/HISTORY.md,
     robustness sweeps), where ±25 % brightness was all it had seen."""
 
     shift: float = 12.0

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from policy.experiments.report_seeds import protocol
 from policy.residual.methods import METHODS as RESIDUAL_METHODS
 from policy.skills.baselines import OpenLoopInsertion, SpiralSearch
 from policy.skills.coarse_planner import PlannerConfig
@@ -421,6 +422,7 @@ def summarize(cfg: EvalConfig, trials: list[TrialResult]) -> dict:
         "peak_force_max": float(max(t.peak_force for t in trials)),
         "board_displacement_mm_mean": float(np.mean([t.board_displacement_mm for t in trials])),
         "failures": dict(Counter(t.outcome for t in trials if not t.success)),
+        "protocol": protocol(cfg.seed),
     }
 
 

@@ -62,23 +62,74 @@ def table2(rows: dict, paper: dict) -> list[str]:
     return out
 
 
-def table3(summaries: dict, paper: dict) -> list[str]:
+def table3(summaries: dict, paper: dict, beside: dict | None = None) -> list[str]:
+    """Table III's rows; ``beside``: each method's summary on another seed (the development
+    seed beside a report seed's figures), a column of its own when given."""
+    beside = beside or {}
+    other = _seed_of(beside)
+    extra = (f" seed {other} success |", "---|") if beside else ("", "")
     out = [
-        "| method | trials | success (95 % CI) | steps mean ± std | failures | paper success | "
-        "paper steps |",
-        "|---|---:|---|---|---|---:|---|",
+        "| method | trials | success (95 % CI) | steps mean ± std | failures |"
+        f"{extra[0]} paper success | paper steps |",
+        f"|---|---:|---|---|---|{extra[1]}---:|---|",
     ]
     for method, s in summaries.items():
-        lo, hi = s["success_ci95"]
         steps = (
             f"{s['steps_mean']:.1f} ± {s['steps_std']:.1f}" if s["steps_mean"] is not None else "—"
         )
         p = paper.get(method, ("—", "—"))
+        b = beside.get(method)
+        column = (f" {_rate(b)} |" if b else " — |") if beside else ""
         out.append(
-            f"| {method} | {s['trials']} | {s['success_rate']:.2f} ({lo:.2f}–{hi:.2f}) | "
-            f"{steps} | {s['failures'] or '—'} | {p[0]} | {p[1]} |"
+            f"| {method} | {s['trials']} | {_rate(s)} | {steps} | {s['failures'] or '—'} |"
+            f"{column} {p[0]} | {p[1]} |"
         )
     return out
+
+
+def _rate(s: dict) -> str:
+    lo, hi = s["success_ci95"]
+    return f"{s['success_rate']:.2f} ({lo:.2f}–{hi:.2f})"
+
+
+def _seed_of(summaries: dict) -> str:
+    seeds = {s.get("protocol", {}).get("seed", s["config"].get("seed")) for s in summaries.values()}
+    return ", ".join(map(str, sorted(seeds, key=str)))
+
+
+def protocol_sentence(summaries: dict) -> str:
+    """Which trials Table III ran on and whether its thresholds were the frozen ones
+    (:mod:`policy.experiments.report_seeds`), in words."""
+    runs = {json.dumps(s["protocol"], sort_keys=True) for s in summaries.values()}
+    if len(runs) != 1:
+        return "The methods ran under different seeds or thresholds: not one table."
+    p = json.loads(runs.pop())
+    frozen = "the frozen ones" if p["frozen"] else "**not** the frozen ones: no report figure"
+    return (
+        f"Trials of seed {p['seed']} ({p['seed_kind']} seed, release {p['release']}); "
+        f"thresholds {p['thresholds']}, {frozen}."
+    )
+
+
+def spread(results: list[dict]) -> dict:
+    """Mean and range over pipeline seeds of each method's success rate and steps and of the
+    time to a deployed policy, from the ``results.json`` of each seed's report."""
+
+    def stats(values: list[float]) -> dict:
+        return {"mean": sum(values) / len(values), "min": min(values), "max": max(values)}
+
+    methods = results[0]["results"]["evaluate"].keys()
+    out = {
+        m: {
+            k: stats([r["results"]["evaluate"][m][k] for r in results])
+            for k in ("success_rate", "steps_mean")
+            if all(r["results"]["evaluate"][m][k] is not None for r in results)
+        }
+        for m in methods
+    }
+    for k in ("deploy_s", "deploy_cpu_s"):
+        out[k] = stats([r[k] for r in results])
+    return {"seeds": len(results), **out}
 
 
 def deploy_sentence(reused: list[str], wall: float, cpu: float) -> str:
@@ -128,10 +179,18 @@ def fig7(curves: list[dict], path: Path) -> None:
 
 
 def write_report(
-    out: Path, task, budget, stages, curves: list[dict], paper: dict, reused: list[str]
+    out: Path,
+    task,
+    budget,
+    stages,
+    curves: list[dict],
+    paper: dict,
+    reused: list[str],
+    seed: int = 0,
 ) -> Path:
     """``out/report.md``, ``out/fig7.png`` and ``out/results.json``; ``paper`` holds the
-    paper's Tables I–III; ``reused``: what the workspace held before the run."""
+    paper's Tables I–III; ``reused``: what the workspace held before the run; ``seed``: its
+    pipeline seed."""
     out.mkdir(parents=True, exist_ok=True)
     fig7(curves, out / "fig7.png")
     r = stages.results
@@ -157,7 +216,7 @@ def write_report(
     deploy = sum(v for k, v in stages.wall.items() if k != "evaluate")
     deploy_cpu = sum(v for k, v in stages.cpu.items() if k != "evaluate")
     lines = [
-        f"# Reproduction report: {task}",
+        f"# Reproduction report: {task}, pipeline seed {seed}",
         "",
         f"Budget: `{json.dumps(asdict(budget))}`. Wall-clock per stage: {wall} "
         f"(total {sum(stages.wall.values()):.0f} s, {sum(stages.cpu.values()):.0f} s CPU). "
@@ -180,6 +239,8 @@ def write_report(
         "",
         "## Table III — semi-structured cell, pose from the global detector",
         "",
+        protocol_sentence(r["evaluate"]),
+        "",
         *table3(r["evaluate"], paper["table3"]),
         "",
     ]
@@ -187,6 +248,7 @@ def write_report(
     path.write_text("\n".join(lines))
     results = {
         "budget": asdict(budget),
+        "pipeline_seed": seed,
         "wall_s": stages.wall,
         "cpu_s": stages.cpu,
         "deploy_s": round(deploy, 1),

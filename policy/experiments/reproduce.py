@@ -40,6 +40,7 @@ from perception.workflow.detector_runs import (
 from perception.workflow.pretraining_set import SyntheticConfig
 from policy.experiments.embodied_collection import CollectionConfig, run_collection
 from policy.experiments.evaluation import EvalConfig, evaluate
+from policy.experiments.report_seeds import REPORT_SEED
 from policy.residual.agent import AgentConfig
 from policy.residual.training import TrainConfig, train
 from policy.task.scene_file import load_scene
@@ -141,19 +142,25 @@ class Stages:
 
 @dataclass(frozen=True)
 class Names:
-    """What a reproduction of ``task`` on budget ``budget`` calls its artefacts in the
-    workspace (``server.jobs`` lists the same paths; a test keeps them in step)."""
+    """What a reproduction of ``task`` on budget ``budget`` with pipeline seed ``seed`` calls
+    its artefacts in the workspace (``server.jobs`` lists the same paths; a test keeps them in
+    step). Seed 0 keeps the names of the runs before pipeline seeds existed."""
 
     task: str
     budget: str
+    seed: int = 0
+
+    @property
+    def _seed(self) -> str:
+        return f"-p{self.seed}" if self.seed else ""
 
     @property
     def dataset(self) -> str:
-        return f"repro-{self.budget}-{self.task}"
+        return f"repro-{self.budget}-{self.task}{self._seed}"
 
     def pretrained(self, view: str) -> str:
         """Shared by the tasks: the rendered set holds both tasks' boards."""
-        return f"repro-{self.budget}-pretrained-{view}"
+        return f"repro-{self.budget}-pretrained-{view}{self._seed}"
 
     def detector(self, view: str) -> str:
         return f"{self.dataset}-{view}"
@@ -164,13 +171,13 @@ class Names:
 
     @property
     def report(self) -> str:
-        return f"reproduce-{self.task}-{self.budget}"
+        return f"reproduce-{self.task}-{self.budget}{self._seed}"
 
 
 def already_there(home: Path, b: Budget, n: Names) -> list[str]:
     """The outputs of this run's stages that the workspace already holds, which the stages
     will reuse (so its times are not those of an empty workspace)."""
-    rendered = synthetic_name(_synthetic(b))
+    rendered = synthetic_name(_synthetic(b, n.seed))
     paths = {
         "dataset": home / "datasets" / n.dataset,
         "rendered set": home / "datasets" / rendered,
@@ -180,9 +187,10 @@ def already_there(home: Path, b: Budget, n: Names) -> list[str]:
     return [what for what, path in paths.items() if path.exists()]
 
 
-def _synthetic(b: Budget) -> SyntheticConfig:
-    """The rendered pre-training set of budget ``b`` (4 board variants at most)."""
-    return SyntheticConfig(samples=b.synthetic, boards=min(4, b.synthetic))
+def _synthetic(b: Budget, seed: int) -> SyntheticConfig:
+    """The rendered pre-training set of budget ``b`` (4 board variants at most) and pipeline
+    seed ``seed``."""
+    return SyntheticConfig(samples=b.synthetic, boards=min(4, b.synthetic), seed=seed)
 
 
 def _s_uncon(task: TaskKind) -> tuple:
@@ -197,7 +205,8 @@ def collect(home: Path, task: TaskKind, b: Budget, n: Names) -> dict:
     if (root / "dataset.json").exists():
         method = Dataset.load(root).collection.get("method", "unknown")
         return {"written": str(root), "reused": True, "method": method}
-    cfg = CollectionConfig(b.placements, b.offsets, seed=0, variation=load_scene(SCENE).variation)
+    variation = load_scene(SCENE).variation
+    cfg = CollectionConfig(b.placements, b.offsets, seed=n.seed, variation=variation)
     return {**run_collection(home, task, cfg, n.dataset), "method": "embodied"}
 
 
@@ -209,8 +218,8 @@ def pretrain_detectors(home: Path, task: TaskKind, b: Budget, n: Names) -> dict:
         view: pretrain(
             home,
             view,
-            _synthetic(b),
-            DetectorTraining(epochs=b.pre_epochs),
+            _synthetic(b, n.seed),
+            DetectorTraining(epochs=b.pre_epochs, seed=n.seed),
             s_uncon,
             bottlenecks,
             name=n.pretrained(view),
@@ -224,7 +233,7 @@ def detectors(home: Path, task: TaskKind, b: Budget, n: Names) -> dict:
     split (Table II)."""
     rows = {}
     for view in VIEWS:
-        training = DetectorTraining(epochs=b.fine_epochs)
+        training = DetectorTraining(epochs=b.fine_epochs, seed=n.seed)
         train_on_dataset(
             home,
             n.dataset,
@@ -263,23 +272,32 @@ def refine(home: Path, n: Names) -> dict:
 
 
 def residual(home: Path, task: TaskKind, b: Budget, n: Names) -> dict:
+    """Ours trained on the fine-tuned attention detector's crops, as it is deployed."""
     agent = AgentConfig(gradient_steps=b.gradient_steps, learning_starts=b.learning_starts)
     cfg = TrainConfig(
-        task=task, method="ours", episodes=b.episodes, max_steps=b.max_steps, agent=agent
+        task=task,
+        method="ours",
+        episodes=b.episodes,
+        seed=n.seed,
+        max_steps=b.max_steps,
+        agent=agent,
+        attention_detector=str(home / "models" / n.detector("attention")),
     )
     return train(cfg, home / "policies" / n.policy)
 
 
 def evaluate_methods(
-    home: Path, task: TaskKind, b: Budget, n: Names, methods: tuple[str, ...]
+    home: Path, task: TaskKind, b: Budget, n: Names, methods: tuple[str, ...], seed: int
 ) -> dict:
-    """Table III: ``methods`` on the same trials, the board pose from the global detector."""
+    """Table III: ``methods`` on the same trials of evaluation seed ``seed`` (the release's
+    report seed by default, :mod:`policy.experiments.report_seeds`), the board pose from the
+    global detector."""
     models = home / "models"
     common = dict(
         task=task,
         pose_source="detector",
         trials=b.trials,
-        seed=11,
+        seed=seed,
         scene=SCENE,
         detector=str(models / n.detector("global")),
         calibration=str(home / "datasets" / n.dataset / CALIBRATION),
@@ -312,30 +330,34 @@ def reproduce(
     budget: Budget,
     progress: Callable[[dict], None] | None = None,
     methods: tuple[str, ...] = METHODS,
+    seed: int = 0,
+    eval_seed: int = REPORT_SEED,
 ) -> Path:
-    """Run every stage in ``home``, evaluating ``methods`` (distinct ones of
-    :data:`METHODS`, in the order given); return the report's path."""
+    """Run every stage in ``home`` with pipeline seed ``seed`` (collection placements,
+    annotator noise, pre-training, fine-tuning, residual training), evaluating ``methods``
+    (distinct ones of :data:`METHODS`, in the order given) on the trials of ``eval_seed``;
+    return the report's path."""
     task, home, methods = TaskKind(task), Path(home), check_methods(tuple(methods))
-    n = Names(task.value, budget.name)
+    n = Names(task.value, budget.name, seed)
     reused = already_there(home, budget, n)
     stages = Stages(progress, total=10)
     stages.run("collect", lambda: collect(home, task, budget, n))
     root = home / "datasets" / n.dataset
-    stages.run("label", lambda: workflow.label_simulated(root, budget.k))
+    stages.run("label", lambda: workflow.label_simulated(root, budget.k, seed=seed))
     stages.run("calibrate", lambda: workflow.calibrate_dataset(root))
     stages.run("pretrain", lambda: pretrain_detectors(home, task, budget, n))
     pretrained = {v: n.pretrained(v) for v in VIEWS}
     stages.run("self-calibrate", lambda: refit(home, n.dataset, pretrained))
-    stages.run("autolabel", lambda: workflow.autolabel_dataset(root))
+    stages.run("autolabel", lambda: workflow.autolabel_dataset(root, seed=seed))
     stages.run("detectors", lambda: detectors(home, task, budget, n))
     stages.run("refine", lambda: refine(home, n))
     stages.run("residual", lambda: residual(home, task, budget, n))
-    stages.run("evaluate", lambda: evaluate_methods(home, task, budget, n, methods))
+    stages.run("evaluate", lambda: evaluate_methods(home, task, budget, n, methods, eval_seed))
     from policy.experiments.report import write_report  # matplotlib only when the report is written
 
     curves = _episodes(home / "policies" / n.policy / "episodes.csv")
     out = home / "reports" / n.report
-    return write_report(out, task, budget, stages, curves, PAPER, reused)
+    return write_report(out, task, budget, stages, curves, PAPER, reused, seed)
 
 
 def _episodes(path: Path) -> list[dict]:
