@@ -60,7 +60,8 @@ class EvaluateJob(_Strict):
 class CollectJob(_Strict):
     """``cm4rasse collect`` (eq. 9): writes ``HOME/datasets/DATASET`` (default
     ``TASK_embodied_MxN_sSEED``) and, unless ``no_record``, its session MCAP
-    ``HOME/recordings/collect_DATASET.mcap``."""
+    ``HOME/recordings/collect_DATASET.mcap``; ``overwrite``: replace a dataset of that name, or
+    discard what a killed collection left of it (refused otherwise)."""
 
     kind: Literal["collect"]
     task: Task
@@ -71,6 +72,7 @@ class CollectJob(_Strict):
     scene: Scene = "semi_structured"
     spec: Name | None = Field(None, description=SPEC)
     no_record: bool = False
+    overwrite: bool = False
 
 
 class ReproduceJob(_Strict):
@@ -245,6 +247,8 @@ class JobInfo(BaseModel):
     result: dict | None = None
     error: str | None = None
     outputs: list[str] = []  # what it writes, relative to the workspace
+    pid: int | None = None  # of the job's process, whose group runs the subcommand
+    process_start: int | None = None  # its start (clock ticks after boot): a reused PID is not it
 
 
 class JobList(BaseModel):

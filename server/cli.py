@@ -92,6 +92,7 @@ def _collect(args: argparse.Namespace) -> int:
         args.spec,
         not args.no_record,
         _progress(args.progress),
+        args.overwrite,
     )
     print(json.dumps(result) if args.json else json.dumps(result, indent=1))
     return 0
@@ -490,6 +491,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--spec", default=None, help="task spec file (default: the built-in one)")
     s.add_argument("--no-record", action="store_true", help="do not record the session to MCAP")
+    s.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the dataset of that name, or discard what a killed collection left of it",
+    )
     s.add_argument("--progress", choices=["bar", "json"], default="bar")
     s.add_argument("--json", action="store_true", help="one line of JSON")
     s.set_defaults(func=_collect)

@@ -1,12 +1,15 @@
-"""Long jobs as child processes of the same ``cm4rasse`` subcommands.
+"""Long jobs as processes of the same ``cm4rasse`` subcommands, which outlive the server.
 
-A job is ``python -m server.cli --home HOME <subcommand> … --progress json``: it prints JSON
-progress lines that a reader thread turns into the job's progress, its output goes to
-``HOME/jobs/<id>/log.txt``, its result to ``HOME/jobs/<id>/result.json`` (or, for
-subcommands that print it, the last JSON line that is not progress) and its state to
-``HOME/jobs/<id>/job.json`` after every change, so a job outlives the browser tab and a
-restarted server lists finished jobs with their results. Two jobs that would write the same
-file or folder (a task spec, a dataset, a model, a policy run) are refused, not raced.
+A job is ``python -m server.cli --home HOME <subcommand> … --progress json``, run by its own
+process (:mod:`server.job_process`) in a session of its own: its output, the JSON progress
+lines among it, goes to ``HOME/jobs/<id>/log.txt``, which a thread of the server tails and
+turns into the job's progress; its result to ``HOME/jobs/<id>/result.json`` (or, for
+subcommands that print it, the last JSON line that is not progress), its exit status to
+``exit.json``, and its state — with the PID and start time of its process — to ``job.json``
+after every change. So a job outlives the browser tab and the server: a restarted server lists
+finished jobs with their results, follows a job whose process still runs to its end, and marks
+one whose process is gone failed, with the reason. Two jobs that would write the same file or
+folder (a task spec, a dataset, a model, a policy run) are refused, not raced.
 """
 
 from __future__ import annotations
@@ -19,10 +22,12 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 
 from perception.calibration.calibration_file import CALIBRATION
 from server.api_models import JobInfo, JobRequest, JobState, View
+from server.job_process import LOG, LogTail, ProcessId, command, read_exit, start_time, write_atomic
 
 TERMINAL = {JobState.SUCCEEDED, JobState.FAILED, JobState.CANCELLED}
 
@@ -196,6 +201,9 @@ COMMANDS = {
 
 
 CLI = (sys.executable, "-m", "server.cli")
+ROOT = Path(__file__).resolve().parents[1]  # where ``python -m server.cli`` is found
+POLL = 0.25  # s between reads of a running job's log
+GONE = "the server restarted and the job's process is gone"
 
 
 def _overlap(a: Path, b: Path) -> bool:
@@ -213,30 +221,30 @@ class JobRunner:
         self.root.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
         self._jobs: dict[str, JobInfo] = {}
-        self._procs: dict[str, subprocess.Popen] = {}
         self._writes: dict[str, set[Path]] = {}
         self._done: dict[str, threading.Event] = {}
         self._load()
 
     def _load(self) -> None:
-        """Jobs of earlier server runs; one that was running when the server died is failed."""
+        """Jobs of earlier server runs; one still running is followed again (:meth:`_follow`
+        finds out whether its process is alive)."""
         for f in sorted(self.root.glob("*/job.json")):
             try:
                 job = JobInfo.model_validate_json(f.read_text())
             except ValueError:
                 continue  # a torn file from a crash: skip it rather than refuse to start
-            if job.state not in TERMINAL:
-                job.state, job.error = JobState.FAILED, "the server stopped while it ran"
-                f.write_text(job.model_dump_json(indent=2))
             self._jobs[job.id] = job
             self._done[job.id] = threading.Event()
-            self._done[job.id].set()
+            if job.state in TERMINAL:
+                self._done[job.id].set()
+                continue
+            self._writes[job.id] = {self.home / o for o in job.outputs}
+            gone = job.pid is None  # from a server that did not record it: it died with it
+            alive = (lambda: False) if gone else ProcessId(job.pid, job.process_start).alive
+            self._start_follower(job.id, alive, None)
 
     def _save(self, job: JobInfo) -> None:
-        path = self.root / job.id / "job.json"
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(job.model_dump_json(indent=2))
-        os.replace(tmp, path)  # atomic: a reader never sees half a file
+        write_atomic(self.root / job.id / "job.json", job.model_dump_json(indent=2))
 
     def _check_free(self, paths: set[Path]) -> None:
         for other, written in self._writes.items():
@@ -252,6 +260,8 @@ class JobRunner:
             self._check_free({Path(path)})
 
     def start(self, request: JobRequest) -> JobInfo:
+        """Start the job's process (``server.job_process``) in a session of its own, so that
+        it outlives this server; its PID and start time go into its ``job.json``."""
         job_id = time.strftime("%Y%m%d-%H%M%S-") + uuid.uuid4().hex[:6]
         job_dir = self.root / job_id
         command, writes = COMMANDS[request.kind](request, self.home, job_dir)
@@ -259,8 +269,8 @@ class JobRunner:
         with self._lock:
             self._check_free(writes)
             job_dir.mkdir(parents=True)
+            proc = launch(job_dir, argv)
             now = time.time()
-            outputs = sorted(str(p.relative_to(self.home)) for p in writes)
             job = JobInfo(
                 id=job_id,
                 kind=request.kind,
@@ -268,63 +278,72 @@ class JobRunner:
                 state=JobState.RUNNING,
                 created=now,
                 started=now,
-                outputs=outputs,
+                outputs=sorted(str(p.relative_to(self.home)) for p in writes),
+                pid=proc.pid,
+                process_start=start_time(proc.pid),  # there until reaped, however short
             )
-            log = open(job_dir / "log.txt", "w")  # noqa: SIM115 - handed to the child
-            proc = subprocess.Popen(
-                argv,
-                stdout=subprocess.PIPE,
-                stderr=log,
-                text=True,
-                start_new_session=True,
-                cwd=Path(__file__).resolve().parents[1],
-            )
-            self._jobs[job_id], self._procs[job_id], self._writes[job_id] = job, proc, writes
+            self._jobs[job_id], self._writes[job_id] = job, writes
             self._done[job_id] = threading.Event()
             self._save(job)
-        threading.Thread(target=self._follow, args=(job_id, log), daemon=True).start()
+        self._start_follower(job_id, lambda: proc.poll() is None, proc)
         return job
 
-    def _follow(self, job_id: str, log) -> None:
-        proc, job = self._procs[job_id], self._jobs[job_id]
+    def _start_follower(
+        self, job_id: str, alive: Callable[[], bool], proc: subprocess.Popen | None
+    ) -> None:
+        threading.Thread(target=self._follow, args=(job_id, alive, proc), daemon=True).start()
+
+    def _follow(
+        self, job_id: str, alive: Callable[[], bool], proc: subprocess.Popen | None
+    ) -> None:
+        """Tail the job's log (progress, the result line) until its process has ended; then
+        its end: the status it recorded, else the one this server saw (``proc``: its child)."""
+        job, tail = self._jobs[job_id], LogTail(self.root / job_id / LOG)
         last = None  # the last JSON object that is not progress: the subcommand's result
-        for line in proc.stdout:
-            log.write(line)
-            log.flush()
-            try:
-                msg = json.loads(line)
-            except ValueError:
-                continue
-            if isinstance(msg, dict) and "progress" in msg:
-                with self._lock:
-                    job.progress = float(msg["progress"])
-                    self._save(job)
-            elif isinstance(msg, dict):
-                last = msg
-        rc = proc.wait()
-        log.close()
+        running = True
+        while running:
+            running = alive()  # before reading: what it wrote before it ended is read below
+            for msg in tail.new():
+                if isinstance(msg.get("progress"), int | float):
+                    with self._lock:
+                        job.progress = float(msg["progress"])
+                        self._save(job)
+                elif "progress" not in msg:
+                    last = msg
+            if running:
+                time.sleep(POLL)
+        returncode = read_exit(self.root / job_id)
+        if returncode is None and proc is not None:
+            returncode = proc.returncode
+        self._finish(job, returncode, last)
+
+    def _finish(self, job: JobInfo, returncode: int | None, last: dict | None) -> None:
+        """The job's final state; ``returncode`` None: its process is gone and left no status
+        (it was killed while no server followed it)."""
         with self._lock:
-            job.returncode, job.finished = rc, time.time()
+            job.returncode, job.finished = returncode, time.time()
             if job.state is not JobState.CANCELLED:
-                job.state = JobState.SUCCEEDED if rc == 0 else JobState.FAILED
+                job.state = JobState.SUCCEEDED if returncode == 0 else JobState.FAILED
             if job.state is JobState.SUCCEEDED:
                 job.progress = 1.0
-                result = self.root / job_id / "result.json"
+                result = self.root / job.id / "result.json"
                 job.result = json.loads(result.read_text())["summary"] if result.exists() else last
+            elif job.state is JobState.FAILED and returncode is None:
+                job.error = f"{GONE} (exit status unknown)"
             elif job.state is JobState.FAILED:
-                job.error = self.log(job_id)[-2000:] or f"exit code {rc}"
+                job.error = self.log(job.id)[-2000:] or f"exit code {returncode}"
             self._save(job)
-        self._done[job_id].set()
+        self._done[job.id].set()
 
     def cancel(self, job_id: str) -> JobInfo:
         job = self.get(job_id)
         with self._lock:
-            proc = self._procs.get(job_id)
-            if job.state in TERMINAL or proc is None:
+            if job.state in TERMINAL or job.pid is None:
                 return job
             job.state = JobState.CANCELLED
             self._save(job)
-        os.killpg(proc.pid, signal.SIGTERM)  # the whole group: workers of --workers too
+        if ProcessId(job.pid, job.process_start).alive():  # not a PID given to another since
+            os.killpg(job.pid, signal.SIGTERM)  # the whole group: workers of --workers too
         return job
 
     def get(self, job_id: str) -> JobInfo:
@@ -338,7 +357,7 @@ class JobRunner:
 
     def log(self, job_id: str) -> str:
         self.get(job_id)
-        path = self.root / job_id / "log.txt"
+        path = self.root / job_id / LOG
         return path.read_text() if path.exists() else ""
 
     def files(self, job_id: str, limit: int = 500) -> list[str]:
@@ -368,5 +387,20 @@ class JobRunner:
         return self._jobs[job_id]
 
     def shutdown(self) -> None:
-        for job_id in list(self._procs):
+        """Cancel every running job (a server that stops cleanly stops its jobs)."""
+        for job_id in list(self._jobs):
             self.cancel(job_id)
+
+
+def launch(job_dir: Path, argv: list[str]) -> subprocess.Popen:
+    """The process of the job of ``job_dir`` that runs ``argv``, in a session of its own, its
+    output appended to the job's log."""
+    with (job_dir / LOG).open("ab") as log:
+        return subprocess.Popen(
+            command(job_dir, argv),
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=log,
+            start_new_session=True,
+            cwd=ROOT,
+        )

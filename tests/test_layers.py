@@ -44,7 +44,14 @@ LAYERS = {
         ("policy.experiments",),
     ],
     "server": [
-        ("server.auth", "server.api_models", "server.jobs", "server.guard", "server.strict_json"),
+        (
+            "server.auth",
+            "server.api_models",
+            "server.job_process",
+            "server.jobs",
+            "server.guard",
+            "server.strict_json",
+        ),
         ("server.viewer",),
         ("server.live", "server.replay", "server.labelling"),
         ("server.app", "server.viser_proxy"),

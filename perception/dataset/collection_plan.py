@@ -11,8 +11,9 @@ place the board itself.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import NamedTuple
 
@@ -21,6 +22,7 @@ from PIL import Image
 
 from perception.dataset.directory import CAMERAS, Dataset, Sample
 from perception.dataset.ground_truth import ImageTruth, eye_in_hand_truth, eye_to_hand_truth
+from perception.dataset.staged_dir import staged_dir
 from perception.errors import DatasetError
 from workcell.errors import ConfigError
 from workcell.maths.spatial import Pose, rpy_to_matrix
@@ -150,14 +152,20 @@ def _floats(v) -> tuple[float, ...]:
     return tuple(float(c) for c in v)
 
 
-def new_dataset_dir(root: Path) -> Path:
-    """An empty dataset directory with a folder per camera; refuses to touch an existing one."""
-    root = Path(root)
-    if (root / "dataset.json").exists():
-        raise DatasetError(f"{root}: a dataset exists already")
-    for c in CAMERAS:
-        (root / c).mkdir(parents=True, exist_ok=True)
-    return root
+@contextmanager
+def new_dataset_dir(root: Path, overwrite: bool = False) -> Iterator[Path]:
+    """An empty dataset directory with a folder per camera, under a temporary name that
+    becomes ``root`` when the body ends (:func:`perception.dataset.staged_dir.staged_dir`):
+    refuses an existing dataset, or what a killed run left of one, unless ``overwrite``."""
+    with staged_dir(root, overwrite, DatasetError) as staging:
+        for c in CAMERAS:
+            (staging / c).mkdir()
+        yield staging
+
+
+def published(dataset: Dataset, root: Path) -> Dataset:
+    """A dataset written into :func:`new_dataset_dir`'s staging folder, at ``root``."""
+    return replace(dataset, root=Path(root))
 
 
 def collection_metadata(
@@ -213,19 +221,22 @@ def write_staged_dataset(
     With ``variation``, every sample gets its own draw of the scene (colours, light,
     distractors; the cell needs the slots) and camera noise, seeded by ``seed``.
     """
-    root = new_dataset_dir(root)
     rng = np.random.default_rng(seed)
     draws = SceneDraws(Variator(cell), variation, rng) if variation else None
     samples = []
-    for i, placement in enumerate(plan.placements):
-        for j, offset in enumerate(plan.offsets[i]):
-            cell.reset(tuple(placement))
-            if draws:
-                draws.apply()
-            sid = sample_id(plan, i, j)
-            record = draws.record if draws else None
-            samples.append(
-                capture_sample(cell, root, sid, placement, offset, bottleneck_in_board, record)
-            )
-    collection = collection_metadata("staged", plan, seed, variation)
-    return save_dataset(root, cell, samples, collection)
+    with new_dataset_dir(root) as staging:
+        for i, placement in enumerate(plan.placements):
+            for j, offset in enumerate(plan.offsets[i]):
+                cell.reset(tuple(placement))
+                if draws:
+                    draws.apply()
+                sid = sample_id(plan, i, j)
+                record = draws.record if draws else None
+                samples.append(
+                    capture_sample(
+                        cell, staging, sid, placement, offset, bottleneck_in_board, record
+                    )
+                )
+        collection = collection_metadata("staged", plan, seed, variation)
+        dataset = save_dataset(staging, cell, samples, collection)
+    return published(dataset, root)

@@ -48,6 +48,7 @@ from perception.dataset.collection_plan import (
     new_sample,
     offset_pose,
     plan_collection,
+    published,
     sample_id,
     save_dataset,
     snap,
@@ -272,69 +273,90 @@ def collect(
     cfg: CollectionConfig,
     record: Path | None = None,
     progress: Callable[[int, int], None] | None = None,
+    overwrite: bool = False,
 ) -> Dataset:
     """Run the collection (eq. 9) and write the dataset to ``root``; the session's MCAP to
     ``record`` if given. Raises :class:`CollectionError` if a node aborts or times out, after
     writing the samples already taken (the dataset's ``collection.outcome`` says why it
-    stopped), so that one failed motion does not cost the placements before it."""
+    stopped), so that one failed motion does not cost the placements before it.
+
+    The dataset is written under a temporary name and becomes ``root`` when the collection
+    ends (``new_dataset_dir``: a dataset there, or what a killed collection left of one, is
+    refused unless ``overwrite``); the recording's session outcome is ``success`` only for a
+    collection that ran to its end, and a killed one has none."""
     plan = plan_collection(spec.s_uncon.bounds, cfg.points, cfg.poses, cfg.offsets, cfg.seed)
-    root = new_dataset_dir(root)
-    total = cfg.points * cfg.poses
-    with collection_cell(spec.task, cfg) as cell, _recording(record, cell, cfg) as rec:
-        cell.reset(cfg.start)
-        rng = np.random.default_rng(cfg.seed)
-        draws = SceneDraws(Variator(cell), cfg.variation, rng) if cfg.variation else None
-        ctx = CollectionContext(
-            cell,
-            spec,
-            cfg.motion,
-            root,
-            spec.board_pose(*cfg.start),
-            cfg.holder,
-            _seat(cell, cfg.holder),
-            draws,
-            rec,
-        )
-        outcome = "success"
+    with new_dataset_dir(root, overwrite) as staging:
+        with collection_cell(spec.task, cfg) as cell, _recording(record, cell, cfg) as rec:
+            cell.reset(cfg.start)
+            ctx = _context(staging, spec, cfg, cell, rec)
+            outcome = "interrupted"  # what the recording says if anything else stops it
+            try:
+                stopped = _placements(ctx, plan, progress)
+                outcome = str(stopped) if stopped else "success"
+            finally:
+                if rec is not None:
+                    rec.metadata("session", _session(root, spec, cfg, outcome))
+            if stopped and not ctx.samples:
+                raise stopped
+            dataset = _save(ctx, plan, cfg, outcome)
+    if stopped:
+        raise CollectionError(
+            f"{stopped}; the {len(ctx.samples)} samples taken before it are written to {root}"
+        ) from None
+    return published(dataset, root)
 
-        def save(outcome: str) -> Dataset:
-            extra = {
-                "start": list(cfg.start),
-                "holder": asdict(cfg.holder),
-                "sim_time": cell.time,
-                "outcome": outcome,
-            }
-            meta = collection_metadata("embodied", plan, cfg.seed, cfg.variation, **extra)
-            return save_dataset(root, cell, ctx.samples, meta)
 
-        try:
-            for i in range(cfg.points):
-                _run_placement(ctx, plan, i)
-                if progress:
-                    progress(len(ctx.samples), total)
-        except CollectionError as e:
-            outcome = str(e)
-            if not ctx.samples:
-                raise
-            save(outcome)
-            raise CollectionError(
-                f"{e}; the {len(ctx.samples)} samples taken before it are " f"written to {root}"
-            ) from None
-        finally:
-            if rec is not None:
-                rec.metadata(
-                    "session",
-                    {
-                        "kind": "collect",
-                        "task": str(spec.task),
-                        "dataset": str(root),
-                        "points": str(cfg.points),
-                        "poses": str(cfg.poses),
-                        "seed": str(cfg.seed),
-                        "outcome": outcome,
-                    },
-                )
-        return save(outcome)
+def _context(
+    root: Path, spec: TaskSpec, cfg: CollectionConfig, cell: Workcell, rec: Recorder | None
+) -> CollectionContext:
+    """The nodes' shared state at the start, the samples to go to ``root``."""
+    rng = np.random.default_rng(cfg.seed)
+    draws = SceneDraws(Variator(cell), cfg.variation, rng) if cfg.variation else None
+    believed = spec.board_pose(*cfg.start)
+    seat = _seat(cell, cfg.holder)
+    return CollectionContext(cell, spec, cfg.motion, root, believed, cfg.holder, seat, draws, rec)
+
+
+def _placements(
+    ctx: CollectionContext, plan: CollectionPlan, progress: Callable[[int, int], None] | None
+) -> CollectionError | None:
+    """Every placement of the plan in turn; the error that stopped them, if one did."""
+    total = plan.offsets.shape[0] * plan.offsets.shape[1]
+    try:
+        for i in range(len(plan.placements)):
+            _run_placement(ctx, plan, i)
+            if progress:
+                progress(len(ctx.samples), total)
+    except CollectionError as e:
+        return e
+    return None
+
+
+def _session(root: Path, spec: TaskSpec, cfg: CollectionConfig, outcome: str) -> dict:
+    """The recording's ``session`` metadata."""
+    return {
+        "kind": "collect",
+        "task": str(spec.task),
+        "dataset": str(root),
+        "points": str(cfg.points),
+        "poses": str(cfg.poses),
+        "seed": str(cfg.seed),
+        "outcome": outcome,
+    }
+
+
+def _save(
+    ctx: CollectionContext, plan: CollectionPlan, cfg: CollectionConfig, outcome: str
+) -> Dataset:
+    """The manifest of the samples taken, with how and why the collection ended."""
+    extra = {
+        "start": list(cfg.start),
+        "holder": asdict(cfg.holder),
+        "sim_time": ctx.cell.time,
+        "outcome": outcome,
+    }
+    meta = collection_metadata("embodied", plan, cfg.seed, cfg.variation, **extra)
+    return save_dataset(ctx.root, ctx.cell, ctx.samples, meta)
 
 
 def _run_placement(ctx: CollectionContext, plan: CollectionPlan, i: int) -> None:
@@ -390,17 +412,19 @@ def run_collection(
     spec_path: str | None = None,
     record: bool = True,
     progress: Callable[[int, int], None] | None = None,
+    overwrite: bool = False,
 ) -> dict:
-    """``cm4rasse collect``: collect into ``HOME/datasets/NAME``, record the session to
-    ``HOME/recordings/collect_NAME.mcap``; the figures (sim and wall seconds per sample, and
-    the placement error against the simulator's truth)."""
+    """``cm4rasse collect``: collect into ``HOME/datasets/NAME`` (``overwrite``: replacing
+    what is there), record the session to ``HOME/recordings/collect_NAME.mcap``; the figures
+    (sim and wall seconds per sample, and the placement error against the simulator's
+    truth)."""
     spec = TaskSpec.load(Path(spec_path)) if spec_path else load_builtin(task)
     if spec.task != task:
         raise ConfigError(f"{spec_path}: a {spec.task} spec, but --task is {task}")
     name = name or f"{task}_embodied_{cfg.points}x{cfg.poses}_s{cfg.seed}"
     mcap = home / "recordings" / f"collect_{name}.mcap" if record else None
     t0 = time.perf_counter()
-    dataset = collect(home / "datasets" / name, spec, cfg, mcap, progress)
+    dataset = collect(home / "datasets" / name, spec, cfg, mcap, progress, overwrite)
     wall, n = time.perf_counter() - t0, len(dataset.samples)
     return {
         "written": str(dataset.root),
