@@ -7,7 +7,7 @@ detector (``--detector``, ``--calibration``), on the same trials (same seed). Wr
 95 % Wilson interval, one panel per sweep).
 
     python bench/robustness.py --task peg --detector HOME/models/D-global \
-        --calibration HOME/datasets/D/calibration.json [--methods base,b1,b2]
+        --calibration HOME/datasets/D/calibration.json [--methods base,b1,spiral]
         [--model RUN --attention-detector M]   # adds ours
         [--trials 30] [--workers 2] [--quick] [--out bench/results]
 """
@@ -112,7 +112,7 @@ def plot(result: dict, path: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="peg")
-    ap.add_argument("--methods", default="base,b1,b2")
+    ap.add_argument("--methods", default="base,b1,spiral")
     ap.add_argument("--detector", required=True)
     ap.add_argument("--calibration", required=True)
     ap.add_argument("--model", default=None, help="trained residual run (adds ours)")

@@ -3,11 +3,14 @@ trials, the board pose from the global detector, next to the paper's figures.
 
     python bench/table3.py --task peg --detector HOME/models/D-global \
         --calibration HOME/datasets/D/calibration.json --attention-detector HOME/models/D-attention
-        [--methods base,b1,b2,b4,b5,ours] [--policies cm4rasse-home/policies] [--run-seed 0]
+        [--methods base,b1,spiral,b2,b4,b5,ours] [--classifier DIR]
+        [--policies cm4rasse-home/policies] [--run-seed 0]
         [--trials 100] [--seed report|dev|N] [--beside dev|N] [--scene semi_structured]
         [--localisation joint|eq34] [--workers 2] [--out bench/results]
 
-The residual methods (b4, b5, ours) use the trained run ``POLICIES/TASK_METHOD_sRUNSEED``; ours
+b2 starts from the taught pose and corrects it with ``--classifier`` (``cm4rasse
+train-offset-classifier``); spiral is the detector's pose and b2's search without it. The
+residual methods (b4, b5, ours) use the trained run ``POLICIES/TASK_METHOD_sRUNSEED``; ours
 crops with the attention detector. Each method's summary is written to
 ``table3_TASK_seedS.json`` as soon as it is done, and a method already there with the same
 settings is not run again, so an interrupted table continues where it stopped.
@@ -34,21 +37,24 @@ RESIDUAL = ("b4", "b5", "ours")
 
 
 def method_config(a: argparse.Namespace, method: str) -> EvalConfig:
+    """One method's trials: the detector's pose, but b2's taught pose and classifier."""
+    pose = {"pose_source": "detector", "detector": a.detector, "calibration": a.calibration}
     extra = {}
     if method in RESIDUAL:
         extra["model"] = str(a.policies / f"{a.task}_{method}_s{a.run_seed}")
     if method == "ours":
         extra["attention_detector"] = a.attention_detector
+    if method == "b2":
+        pose = {"pose_source": "taught"}
+        extra["model"] = a.classifier
     return EvalConfig(
         task=a.task,
         method=method,
-        pose_source="detector",
         trials=a.trials,
         seed=a.seed,
         scene=a.scene,
-        detector=a.detector,
-        calibration=a.calibration,
         localisation=a.localisation,
+        **pose,
         **extra,
     )
 
@@ -56,7 +62,8 @@ def method_config(a: argparse.Namespace, method: str) -> EvalConfig:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="peg")
-    ap.add_argument("--methods", default="base,b1,b2,b4,b5,ours")
+    ap.add_argument("--methods", default="base,b1,spiral,b2,b4,b5,ours")
+    ap.add_argument("--classifier", default=None, help="b2's offset classifier (its model dir)")
     ap.add_argument("--detector", required=True)
     ap.add_argument("--calibration", required=True)
     ap.add_argument("--attention-detector", default=None, help="needed for ours")

@@ -18,6 +18,7 @@ class _Strict(BaseModel):
 Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$", examples=["d"])]
 #: The residual methods of ``policy.residual.methods.METHODS`` (a test keeps the two in step).
 ResidualMethod = Literal["ours", "b3", "b4", "b5"]
+MODEL_FREE_METHODS = ("base", "b1", "spiral")
 View = Literal["global", "attention"]
 Threads = Annotated[int, Field(ge=1, le=8, description="torch threads")]
 #: A scene-variation setting: built-in (``policy/task/scenes``) or a file ``HOME/scenes/NAME.json``.
@@ -32,10 +33,16 @@ class EvaluateJob(_Strict):
 
     kind: Literal["evaluate"]
     task: Task
-    method: Literal["base", "b1", "b2"] | ResidualMethod = "base"
-    model: Name | None = Field(None, description="a trained residual under HOME/policies")
+    method: Literal["base", "b1", "spiral", "b2", "ours", "b3", "b4", "b5"] = "base"
+    model: Name | None = Field(
+        None,
+        description="a trained residual under HOME/policies (ours, b3, b4, b5), or b2's offset "
+        "classifier under HOME/models",
+    )
     cell: Literal["semi_structured", "classroom"] = "semi_structured"
-    pose_source: Literal["oracle", "detector"] = "oracle"
+    pose_source: Literal["oracle", "detector", "taught"] = Field(
+        "oracle", description="the simulator's pose, the global detector's, or the taught (b2)"
+    )
     detector: Name | None = Field(None, description="global detector under HOME/models")
     calibration: Name | None = Field(None, description="dataset whose calibration.json is used")
     attention_detector: Name | None = Field(None, description="under HOME/models, for the crop")
@@ -49,11 +56,18 @@ class EvaluateJob(_Strict):
     record_images: bool = Field(False, description="also record both cameras")
 
     @model_validator(mode="after")
-    def _detector_pose(self) -> EvaluateJob:
+    def _consistent(self) -> EvaluateJob:
+        """The combinations the command refuses, refused here (422) instead of a job that
+        fails when it starts."""
         if (self.pose_source == "detector") != (None not in (self.detector, self.calibration)):
             raise ValueError(
-                "pose_source 'detector' needs detector and calibration, " "'oracle' neither"
+                "pose_source 'detector' needs detector and calibration, 'oracle' and 'taught' "
+                "neither"
             )
+        if (self.method in MODEL_FREE_METHODS) != (self.model is None):
+            raise ValueError(f"method {self.method} needs a model; base, b1 and spiral take none")
+        if (self.method == "b2") != (self.pose_source == "taught"):
+            raise ValueError("b2 starts from the taught pose (pose_source 'taught'), alone")
         return self
 
 
@@ -79,14 +93,15 @@ class ReproduceJob(_Strict):
     """``cm4rasse reproduce``: the whole pipeline for TASK in the workspace (its
     ``repro-BUDGET-TASK`` dataset, detectors, residual run and report); budget ``quick``:
     plumbing, not quality; ``hour``: a deployed policy within an hour; ``full``: the paper's
-    scale; ``methods``: the distinct ones of base, b1, b2, ours that Table III evaluates."""
+    scale; ``methods``: the distinct ones of base, b1, spiral, b2, ours that Table III
+    evaluates."""
 
     kind: Literal["reproduce"]
     task: Task
     budget: Literal["quick", "hour", "full"] = "full"
     methods: str = Field(
-        "base,b1,b2,ours",
-        pattern=r"^(base|b1|b2|ours)(,(base|b1|b2|ours))*$",
+        "base,b1,spiral,b2,ours",
+        pattern=r"^(base|b1|spiral|b2|ours)(,(base|b1|spiral|b2|ours))*$",
         description="comma-separated methods to evaluate",
     )
 
@@ -121,6 +136,11 @@ class TrainPolicyJob(_Strict):
     gradient_steps: int = Field(200, ge=0, le=10_000)
     learning_starts: int = Field(600, ge=0, le=1_000_000)
     threads: Threads = 1
+    attention_detector: Name | None = Field(
+        None,
+        description="crop with this detector under HOME/models, as deployed; default: the "
+        "task's newest fine-tuned attention detector; 'oracle': the simulator's box",
+    )
 
 
 class LabelSimulatedJob(_Strict):

@@ -17,7 +17,7 @@ from pathlib import Path
 from policy.experiments.report_seeds import REPORT_SEED, parse_seed
 from policy.residual.methods import METHODS
 from recordings import RecordingError
-from workcell.errors import Cm4rasseError
+from workcell.errors import Cm4rasseError, ConfigError
 from workcell.task_geometry import TaskKind
 
 
@@ -121,7 +121,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         record_dir=str(args.record) if args.record else None,
         record_images=args.record_images,
         cell=args.cell,
-        model=str(args.model) if args.model else None,
+        model=_model(args, args.model) if args.method == "b2" else args.model,
         detector=_model(args, args.detector),
         calibration=str(args.calibration) if args.calibration else None,
         attention_detector=_model(args, args.attention_detector),
@@ -142,6 +142,44 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_offset_classifier(args: argparse.Namespace) -> int:
+    """Baseline 2's eye-in-hand offset classifier on a dataset's own images."""
+    import torch
+
+    from perception.offset_classifier import OffsetClassifierConfig, train_offset_classifier
+
+    torch.set_num_threads(args.threads)
+    cfg = OffsetClassifierConfig(epochs=args.epochs, seed=args.seed)
+    out = args.home / "models" / (args.name or f"{args.dataset}-offsets")
+    meta = train_offset_classifier(args.home / "datasets" / args.dataset, out, cfg)
+    print(json.dumps({"out": str(out), **meta}) if args.json else json.dumps(meta, indent=1))
+    return 0
+
+
+def _training_attention(args: argparse.Namespace) -> str | None:
+    """The detector whose crops the residual trains on: for a method that reads the attention
+    crop, the one named, or (``auto``) the task's newest fine-tuned attention detector;
+    ``oracle``, and every method that reads no crop, train on the simulator's box (none)."""
+    from policy.residual.methods import method
+    from policy.residual.observation import ImageInput
+
+    name = args.attention_detector
+    if name == "oracle" or method(args.method).image is not ImageInput.ATTENTION:
+        return None
+    if name != "auto":
+        return _model(args, name)
+    from perception.workflow.detector_runs import task_detector
+
+    found = task_detector(args.home, "attention", args.task)
+    if found is None:
+        raise ConfigError(
+            f"no attention detector for the {args.task} in {args.home / 'models'}: train one "
+            "(cm4rasse train-detector --view attention) or name one with --attention-detector; "
+            "--attention-detector oracle trains on the simulator's box instead (an ablation)"
+        )
+    return str(found)
+
+
 def _train_policy(args: argparse.Namespace) -> int:
     from policy.residual.agent import AgentConfig
     from policy.residual.training import TrainConfig, set_threads, train
@@ -157,7 +195,7 @@ def _train_policy(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         axes=tuple(a.strip() for a in args.axes.split(",")),
         agent=agent,
-        attention_detector=_model(args, args.attention_detector),
+        attention_detector=_training_attention(args),
         pipelined=not args.sequential,
     )
     out = args.out or args.home / "policies" / f"{cfg.task}_{cfg.method}_s{cfg.seed}"
@@ -286,7 +324,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         reproduce(args.task, args.home, BUDGETS[args.budget], report, methods, seed, args.seed)
         for seed in args.seeds
     ]
-    out = {"reports": [str(p) for p in paths]}
+    out = {"report": str(paths[0])} if len(paths) == 1 else {"reports": list(map(str, paths))}
     if len(paths) > 1:
         out["spread"] = _reproduction_spread(args, paths)
     print(json.dumps(out) if args.json else "\n".join(map(str, paths)))
@@ -500,12 +538,34 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="one line of JSON")
     s.set_defaults(func=_collect)
 
+    s = sub.add_parser(
+        "train-offset-classifier",
+        help="baseline 2's eye-in-hand offset classifier, on a dataset's images and offsets",
+    )
+    s.add_argument("--dataset", required=True, help="name under HOME/datasets")
+    s.add_argument("--name", default=None, help="model name (default: DATASET-offsets)")
+    s.add_argument("--epochs", type=int, default=60)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--threads", type=int, default=1, help="torch threads")
+    s.add_argument("--json", action="store_true", help="one line of JSON")
+    s.set_defaults(func=_train_offset_classifier)
+
     s = sub.add_parser("evaluate", help="deployment trials in the semi-structured cell")
     s.add_argument("--task", choices=tasks, required=True)
-    s.add_argument("--method", choices=["base", "b1", "b2", *METHODS], default="base")
-    s.add_argument("--model", type=Path, default=None, help="run directory of a trained residual")
+    s.add_argument("--method", choices=["base", "b1", "spiral", "b2", *METHODS], default="base")
+    s.add_argument(
+        "--model",
+        default=None,
+        help="run directory of a trained residual, or b2's offset classifier (a name in "
+        "HOME/models)",
+    )
     s.add_argument("--cell", choices=["semi_structured", "classroom"], default="semi_structured")
-    s.add_argument("--pose-source", choices=["oracle", "detector"], default="oracle")
+    s.add_argument(
+        "--pose-source",
+        choices=["oracle", "detector", "taught"],
+        default="oracle",
+        help="the board pose: the simulator's, the global detector's, or the taught one (b2)",
+    )
     s.add_argument("--detector", default=None, help="global detector (name in HOME/models)")
     s.add_argument("--calibration", type=Path, default=None, help="the cell's calibration.json")
     s.add_argument("--attention-detector", default=None, help="attention detector for the crop")
@@ -550,9 +610,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument(
         "--attention-detector",
-        default=None,
+        default="auto",
         metavar="MODEL",
-        help="crop with this attention detector, as deployed (default: the " "simulator's box)",
+        help="crop with this attention detector, as deployed; auto (default): the task's newest "
+        "fine-tuned one; oracle: the simulator's box (an ablation)",
     )
     s.add_argument(
         "--sequential",
@@ -667,9 +728,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument(
         "--methods",
-        default="base,b1,b2,ours",
-        help="comma-separated methods to evaluate (of base, b1, b2, ours); the residual is "
-        "trained whichever are named",
+        default="base,b1,spiral,b2,ours",
+        help="comma-separated methods to evaluate (of base, b1, spiral, b2, ours); the "
+        "residual and b2's classifier are trained whichever are named",
     )
     s.add_argument(
         "--seeds",

@@ -80,14 +80,14 @@ def _spec(home: Path, name: str | None) -> str:
 
 
 def _evaluate(request, home: Path, job_dir: Path) -> Command:
-    """Names become workspace paths: the residual's run, the detectors, the calibration of a
-    dataset, the scene file."""
+    """Names become workspace paths: the residual's run (b2: its classifier), the detectors, the
+    calibration of a dataset, the scene file."""
     writes = {job_dir / "result.json"}
     named = {"model", "detector", "calibration", "attention_detector", "scene", "spec"}
     argv = ["evaluate", *_flags(request, {"record", *named}), "--progress", "json"]
     argv += ["--json", str(job_dir / "result.json")]
     paths = {
-        "model": home / "policies" / str(request.model),
+        "model": home / ("models" if request.method == "b2" else "policies") / str(request.model),
         "detector": home / "models" / str(request.detector),
         "calibration": home / "datasets" / str(request.calibration) / CALIBRATION,
         "attention_detector": home / "models" / str(request.attention_detector),
@@ -125,12 +125,13 @@ def _reproduce(request, home: Path, _job_dir: Path) -> Command:
     """Everything ``policy.experiments.reproduce`` writes (its ``Names``, a test keeps them in
     step): its
     dataset and the collection's recording, both views' pre-trained and fine-tuned detectors
-    (the pre-trained ones shared by the tasks), the rendered set, the residual run and the
-    report."""
+    (the pre-trained ones shared by the tasks), baseline 2's classifier, the rendered set, the
+    residual run and the report."""
     prefix = f"repro-{request.budget}"
     dataset = f"{prefix}-{request.task}"
     views = View.__args__
     models = [f"{prefix}-pretrained-{v}" for v in views] + [f"{dataset}-{v}" for v in views]
+    models.append(f"{dataset}-offsets")  # baseline 2's classifier
     writes = {home / "models" / m for m in models} | {
         home / "datasets" / dataset,
         home / "recordings" / f"collect_{dataset}.mcap",

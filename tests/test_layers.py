@@ -34,7 +34,7 @@ LAYERS = {
         ("perception.calibration",),
         ("perception.labelling",),
         ("perception.detector",),
-        ("perception.localisation",),
+        ("perception.localisation", "perception.offset_classifier"),
         ("perception.workflow",),
     ],
     "policy": [

@@ -40,6 +40,26 @@ def model_path(home: Path, model: str | Path) -> Path:
     return p if p.exists() else Path(home) / "models" / str(model)
 
 
+def task_detector(home: Path, view: str, task: str) -> Path | None:
+    """The newest finished ``view`` detector under ``HOME/models`` fine-tuned on a dataset of
+    ``task`` (its ``run.json`` names the dataset, the dataset's manifest the task); None if
+    there is none. Runs and manifests that cannot be read are passed over."""
+    found = []
+    for run in Path(home, "models").glob("*/run.json"):
+        model = run.parent / "model.pt"
+        try:
+            record = json.loads(run.read_text())
+            dataset = record["data"]["dataset"]
+            same = record["detector"]["view"] == view
+            manifest = json.loads(Path(home, "datasets", dataset, MANIFEST).read_text())
+            same = same and manifest["task"] == task
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if same and model.is_file():
+            found.append((model.stat().st_mtime, run.parent))
+    return max(found)[1] if found else None
+
+
 def _crop(view: str, dataset: Dataset, s_uncon, cal: Calibration | None) -> tuple[int, ...]:
     camera, _ = DETECTORS[view]
     w, h = dataset.image_sizes[camera]

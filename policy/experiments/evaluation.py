@@ -25,7 +25,7 @@ import numpy as np
 
 from policy.experiments.report_seeds import protocol
 from policy.residual.methods import METHODS as RESIDUAL_METHODS
-from policy.skills.baselines import OpenLoopInsertion, SpiralSearch
+from policy.skills.baselines import CorrectedInsertion, OpenLoopInsertion, SpiralSearch, TaughtPose
 from policy.skills.coarse_planner import PlannerConfig
 from policy.skills.deployment import (
     ContactRich,
@@ -55,9 +55,12 @@ from workcell.task_geometry import TaskKind
 from workcell.variation import Variator, camera_noise
 from workcell.workcell import Workcell, WorkcellConfig
 
-MODEL_FREE = ("base", "b1", "b2")  # the base policy alone, open-loop, spiral search
-METHODS = (*MODEL_FREE, *RESIDUAL_METHODS)
-POSE_SOURCES = ("oracle", "detector")
+#: The base policy alone, open-loop (b1), the detector's pose + spiral search (not the paper's).
+MODEL_FREE = ("base", "b1", "spiral")
+#: Baseline 2: the taught pose, the eye-in-hand offset classifier (its ``model``), the spiral.
+CLASSIFIED = ("b2",)
+METHODS = (*MODEL_FREE, *CLASSIFIED, *RESIDUAL_METHODS)
+POSE_SOURCES = ("oracle", "detector", "taught")
 LOCALISATIONS = ("joint", "eq34")
 CELLS = ("semi_structured", "classroom")
 SEATED_TOLERANCE = 0.0005  # m: ground truth, along and across the fit's axis
@@ -80,7 +83,8 @@ class EvalConfig:
     record_images: bool = False
     record_every: int = 4  # controller ticks per recorded state sample (4: 30 Hz)
     cell: str = "semi_structured"
-    model: str | None = None  # run directory of the trained residual (methods other than base)
+    #: the trained residual's run directory, or b2's offset classifier (not the model-free)
+    model: str | None = None
     detector: str | None = None  # global detector model (pose source "detector")
     calibration: str | None = None  # calibration.json of the cell (pose source "detector")
     attention_detector: str | None = None  # attention detector for the residual's crop
@@ -97,11 +101,13 @@ class EvalConfig:
             raise ConfigError(f"cell must be one of {', '.join(CELLS)}, got {self.cell!r}")
         if (self.method in MODEL_FREE) != (self.model is None):
             raise ConfigError(
-                f"methods {', '.join(RESIDUAL_METHODS)} need --model DIR; "
+                f"methods {', '.join((*CLASSIFIED, *RESIDUAL_METHODS))} need --model DIR; "
                 f"{', '.join(MODEL_FREE)} take none"
             )
         if self.pose_source not in POSE_SOURCES:
             raise ConfigError(f"pose source must be one of {', '.join(POSE_SOURCES)}")
+        if (self.method in CLASSIFIED) != (self.pose_source == "taught"):
+            raise ConfigError("b2 starts from the taught pose (--pose-source taught), alone")
         if self.localisation not in LOCALISATIONS:
             raise ConfigError(f"localisation must be one of {', '.join(LOCALISATIONS)}")
         self.scene_file()  # a bad scene file fails here, before any worker starts
@@ -304,15 +310,20 @@ def _cell(cfg: EvalConfig) -> Workcell:
 
 
 def contact_rich_node(method: str, limits: SafetyLimits, residual: Residual) -> ContactRich:
-    """n4 of a method: open-loop for baseline 1, no base motion for baseline 3."""
+    """n4 of a method: open-loop for baseline 1, corrected by the eye-in-hand classifier (the
+    residual's) for baseline 2, no base motion for baseline 3."""
     if method == "b1":
         return OpenLoopInsertion(limits.cr_steps)
+    if method in CLASSIFIED:
+        return CorrectedInsertion(limits.cr_steps, residual.classifier)
     return ContactRich(limits.cr_steps, base=getattr(residual, "base", True))
 
 
 def _residual(cfg: EvalConfig) -> Residual:
-    if cfg.method == "b2":
+    if cfg.method == "spiral":
         return SpiralSearch()
+    if cfg.method in CLASSIFIED:
+        return SpiralSearch(name="b2", classifier=_classifier(cfg))
     if cfg.model is None:
         return NoResidual()
     from policy.residual.agent import SacResidual  # torch + SB3 only when a model is used
@@ -331,10 +342,25 @@ def _residual(cfg: EvalConfig) -> Residual:
     return residual
 
 
+def _classifier(cfg: EvalConfig):
+    """b2's offset classifier, checked to be the task's."""
+    from perception.offset_classifier import OffsetClassifier  # torch only when it is used
+
+    classifier = OffsetClassifier.load(Path(cfg.model))
+    if classifier.meta.get("task") != str(cfg.task):
+        raise ConfigError(
+            f"{cfg.model} was trained for {classifier.meta.get('task')}, not {cfg.task}"
+        )
+    return classifier
+
+
 def _pose_source(cfg: EvalConfig) -> PoseSource:
-    """The oracle, or the global detector with the cell's calibration (eq. 2–4)."""
+    """The oracle, the taught pose (b2), or the global detector with the cell's calibration
+    (eq. 2–4)."""
     if cfg.pose_source == "oracle":
         return OraclePose()
+    if cfg.pose_source == "taught":
+        return TaughtPose()
     from perception.calibration.calibration_file import Calibration
     from perception.detector.model import Detector
     from perception.localisation import DetectorPose

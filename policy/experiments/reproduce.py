@@ -7,7 +7,9 @@ camera the calibration asks for) → calibrate (eq. 10–12, Table I) → pre-tr
 on the rendered set → self-calibrate (the calibration refitted on the pre-trained detectors'
 boxes over every image, where they agree with the clicks) → auto-label and export →
 detectors (fine-tune on the auto-labels, COCO evaluation: Table II) → refine (the calibration
-refitted on the fine-tuned detectors' boxes) → residual (SAC with the curriculum: Fig. 7) →
+refitted on the fine-tuned detectors' boxes) → offset classifier (baseline 2's, on the
+dataset's eye-in-hand images) → residual (SAC with the curriculum on the attention detector's
+crops: Fig. 7) →
 evaluate the chosen methods with the detector's pose in the semi-structured cell (Table III).
 The report (Markdown + PNG) sets each figure next to the paper's. ``QUICK`` is the same code
 path on a tiny budget (plumbing, not quality); ``HOUR`` is sized to deploy a policy within an
@@ -30,6 +32,7 @@ from perception.calibration.calibration_file import CALIBRATION
 from perception.dataset.directory import Dataset
 from perception.detector.train import TrainConfig as DetectorTraining
 from perception.errors import CalibrationError, DetectorError
+from perception.offset_classifier import OffsetClassifierConfig, train_offset_classifier
 from perception.workflow import labelling_steps as workflow
 from perception.workflow.detector_runs import (
     evaluate_on_dataset,
@@ -84,8 +87,9 @@ QUICK = Budget(6, 3, 4, 24, 1, 1, 2, 12, 3, 8, 1, workers=1, name="quick")
 HOUR = Budget(12, 3, 8, 240, 10, 30, 150, 120, 200, 600, 100, name="hour")
 FULL = Budget(24, 16, 8, 2000, 20, 60, 300, 120, 200, 600, 100, name="full")
 BUDGETS = {b.name: b for b in (QUICK, HOUR, FULL)}
-#: The methods reproduce can evaluate: those that need no residual other than its own.
-METHODS = ("base", "b1", "b2", "ours")
+#: The methods reproduce can evaluate: those that need no model but the run's own (b2's
+#: classifier and ours' residual are trained by the run).
+METHODS = ("base", "b1", "spiral", "b2", "ours")
 
 #: The paper's figures, for the report (Tables I–III of the paper; Table I in its units).
 PAPER = {
@@ -168,6 +172,11 @@ class Names:
     @property
     def policy(self) -> str:
         return f"{self.dataset}-ours"
+
+    @property
+    def classifier(self) -> str:
+        """Baseline 2's eye-in-hand offset classifier, on the run's dataset."""
+        return f"{self.dataset}-offsets"
 
     @property
     def report(self) -> str:
@@ -271,6 +280,14 @@ def refine(home: Path, n: Names) -> dict:
     return {**result, "global": evaluate_on_dataset(home, n.dataset, n.detector("global"))}
 
 
+def offset_classifier(home: Path, n: Names) -> dict:
+    """Baseline 2's classifier on the run's own eye-in-hand images and commanded offsets."""
+    cfg = OffsetClassifierConfig(seed=n.seed)
+    return train_offset_classifier(
+        home / "datasets" / n.dataset, home / "models" / n.classifier, cfg
+    )
+
+
 def residual(home: Path, task: TaskKind, b: Budget, n: Names) -> dict:
     """Ours trained on the fine-tuned attention detector's crops, as it is deployed."""
     agent = AgentConfig(gradient_steps=b.gradient_steps, learning_starts=b.learning_starts)
@@ -291,7 +308,7 @@ def evaluate_methods(
 ) -> dict:
     """Table III: ``methods`` on the same trials of evaluation seed ``seed`` (the release's
     report seed by default, :mod:`policy.experiments.report_seeds`), the board pose from the
-    global detector."""
+    global detector (b2: the taught pose and its classifier)."""
     models = home / "models"
     common = dict(
         task=task,
@@ -302,15 +319,22 @@ def evaluate_methods(
         detector=str(models / n.detector("global")),
         calibration=str(home / "datasets" / n.dataset / CALIBRATION),
     )
+    own = {
+        "ours": {
+            "model": str(home / "policies" / n.policy),
+            "attention_detector": str(models / n.detector("attention")),
+        },
+        "b2": {
+            "model": str(models / n.classifier),
+            "pose_source": "taught",
+            "detector": None,
+            "calibration": None,
+        },
+    }
     out = {}
     for method in methods:
-        extra = {}
-        if method == "ours":
-            extra = {
-                "model": str(home / "policies" / n.policy),
-                "attention_detector": str(models / n.detector("attention")),
-            }
-        out[method] = evaluate(EvalConfig(method=method, **common, **extra), b.workers)["summary"]
+        cfg = EvalConfig(method=method, **{**common, **own.get(method, {})})
+        out[method] = evaluate(cfg, b.workers)["summary"]
     return out
 
 
@@ -340,7 +364,7 @@ def reproduce(
     task, home, methods = TaskKind(task), Path(home), check_methods(tuple(methods))
     n = Names(task.value, budget.name, seed)
     reused = already_there(home, budget, n)
-    stages = Stages(progress, total=10)
+    stages = Stages(progress, total=11)
     stages.run("collect", lambda: collect(home, task, budget, n))
     root = home / "datasets" / n.dataset
     stages.run("label", lambda: workflow.label_simulated(root, budget.k, seed=seed))
@@ -351,6 +375,7 @@ def reproduce(
     stages.run("autolabel", lambda: workflow.autolabel_dataset(root, seed=seed))
     stages.run("detectors", lambda: detectors(home, task, budget, n))
     stages.run("refine", lambda: refine(home, n))
+    stages.run("offset-classifier", lambda: offset_classifier(home, n))
     stages.run("residual", lambda: residual(home, task, budget, n))
     stages.run("evaluate", lambda: evaluate_methods(home, task, budget, n, methods, eval_seed))
     from policy.experiments.report import write_report  # matplotlib only when the report is written

@@ -140,6 +140,21 @@ def planning_error_range(spec: TaskSpec, pose_uncertainty: float) -> np.ndarray:
     return E_r
 
 
+def plan_from(ctx: TrialContext, X_O: Pose) -> CoarsePlan:
+    """Eq. 6–7's coarse operation from the tool's pose now to the bottleneck and goal of a
+    board at ``X_O`` (plus any injected goal error)."""
+    shifted = Pose(X_O.p + ctx.goal_offset, X_O.R)
+    return plan_coarse_operation(
+        ctx.cell.tcp_pose(),
+        ctx.spec.in_base("bottleneck", shifted),
+        ctx.spec.in_base("goal", shifted),
+        planning_error_range(ctx.spec, ctx.pose_uncertainty),
+        ctx.spec.F_max,
+        ctx.spec.fz_seat,
+        ctx.planner,
+    )
+
+
 class Plan:
     """n2: bottleneck and goal in B from the estimate (plus any injected goal error); c2: done."""
 
@@ -149,17 +164,7 @@ class Plan:
         ctx.plan = None
 
     def step(self, ctx: TrialContext) -> None:
-        X_O = ctx.X_O
-        shifted = Pose(X_O.p + ctx.goal_offset, X_O.R)
-        ctx.plan = plan_coarse_operation(
-            ctx.cell.tcp_pose(),
-            ctx.spec.in_base("bottleneck", shifted),
-            ctx.spec.in_base("goal", shifted),
-            planning_error_range(ctx.spec, ctx.pose_uncertainty),
-            ctx.spec.F_max,
-            ctx.spec.fz_seat,
-            ctx.planner,
-        )
+        ctx.plan = plan_from(ctx, ctx.X_O)
 
     def condition(self, ctx: TrialContext) -> Check:
         return Check(

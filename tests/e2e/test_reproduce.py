@@ -20,6 +20,7 @@ STAGES = [
     "autolabel",
     "detectors",
     "refine",
+    "offset-classifier",
     "residual",
     "evaluate",
 ]
@@ -44,7 +45,9 @@ def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, cap
     assert results["deploy_s"] == pytest.approx(sum(list(results["wall_s"].values())[:-1]), abs=0.2)
     assert "From an empty workspace, to a deployed policy (every stage before evaluate)" in text
     assert results["reused"] == []
-    assert set(results["results"]["evaluate"]) == {"base", "b1", "b2", "ours"}
+    assert set(results["results"]["evaluate"]) == {"base", "b1", "spiral", "b2", "ours"}
+    assert (tmp_path / "models" / "repro-quick-peg-offsets" / "classifier.pt").is_file()
+    assert "thresholds" in text and "report seed" in text  # Table III's protocol sentence
     assert (out / "fig7.png").stat().st_size > 1000
     assert (tmp_path / "policies" / "repro-quick-peg-ours" / "model.zip").is_file()
     assert (tmp_path / "models" / "repro-quick-peg-global" / "model.pt").is_file()
@@ -68,12 +71,14 @@ def test_reproduce_refuses_an_unknown_method_before_any_stage(tmp_path) -> None:
     from workcell.errors import ConfigError
 
     for methods in [("ours", "b4"), ("ours", "ours"), ()]:
-        with pytest.raises(ConfigError, match="methods must be distinct ones of base, b1, b2"):
+        with pytest.raises(
+            ConfigError, match="methods must be distinct ones of base, b1, spiral, b2"
+        ):
             reproduce("peg", tmp_path, QUICK, methods=methods)
     assert not any(tmp_path.iterdir())
 
 
-ALL = ("base", "b1", "b2", "ours")
+ALL = ("base", "b1", "spiral", "b2", "ours")
 
 
 @pytest.mark.parametrize(
@@ -91,13 +96,14 @@ def test_the_cli_hands_reproduce_its_budget_and_methods(
 
     seen = {}
 
-    def reproduce(task, home, budget, progress, methods):
-        seen.update(b=budget, m=methods)
+    def reproduce(task, home, budget, progress, methods, seed, eval_seed):
+        seen.update(b=budget, m=methods, s=seed, e=eval_seed)
         return home
 
     monkeypatch.setattr(policy.experiments.reproduce, "reproduce", reproduce)
     assert main(["--home", str(tmp_path), "reproduce", "--task", "gear", *flags]) == 0
-    assert seen == {"b": policy.experiments.reproduce.BUDGETS[budget], "m": methods}
+    b = policy.experiments.reproduce.BUDGETS[budget]
+    assert seen == {"b": b, "m": methods, "s": 0, "e": policy.experiments.reproduce.REPORT_SEED}
 
 
 def test_the_cli_refuses_quick_with_another_budget(tmp_path, capsys) -> None:

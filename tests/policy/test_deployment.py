@@ -190,9 +190,9 @@ def test_baseline_1_open_loop_seats_on_a_right_pose_and_jams_on_a_wrong_one() ->
     assert not wrong.success and wrong.outcome in {"timeout", "excessive_force"}, wrong
 
 
-def test_baseline_2_spiral_finds_holes_the_base_policy_misses() -> None:
+def test_the_spiral_search_finds_holes_the_base_policy_misses() -> None:
     """2 mm off (past the 1.26 mm lead-in), the base policy's compliant push stays on the face;
     the spiral search finds the hole in most directions (5 of 6 trials of seed 3 here)."""
     assert not any(r["seated"] for r in _classroom("base", 2.0, [0, 2])), "base seated"
-    found = _classroom("b2", 2.0, list(range(6)))
+    found = _classroom("spiral", 2.0, list(range(6)))
     assert sum(r["seated"] for r in found) >= 3, found

@@ -108,6 +108,8 @@ def test_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path) -> None:
         "6",
         "--out",
         str(tmp_path),
+        "--attention-detector",
+        "oracle",
     ]
     cmd = [sys.executable, "-m", "server.cli", "train-policy", *args, "--progress", "json"]
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
@@ -165,3 +167,13 @@ def test_a_run_directory_with_another_config_is_refused(tmp_path: Path) -> None:
 def test_missing_model_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="holds no trained policy"):
         SacResidual(tmp_path)
+
+
+def test_ours_trains_on_a_detectors_crops_or_says_there_is_none(tmp_path: Path, capsys) -> None:
+    from server.cli import main
+
+    argv = ["--home", str(tmp_path), "train-policy", "--task", "peg", "--episodes", "1"]
+    assert main(argv) != 0
+    err = capsys.readouterr().err
+    assert "no attention detector for the peg" in err and "--attention-detector oracle" in err
+    assert not (tmp_path / "policies").exists()

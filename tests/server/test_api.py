@@ -150,6 +150,7 @@ def test_the_reproduce_job_reserves_what_reproduce_names(budget, tmp_path) -> No
         tmp_path / "reports" / n.report,
         tmp_path / "recordings" / f"collect_{n.dataset}.mcap",
         *(tmp_path / "models" / m for v in VIEWS for m in (n.pretrained(v), n.detector(v))),
+        tmp_path / "models" / n.classifier,
     }
     assert named <= writes and len(writes - named) == 1  # and the rendered set
 
@@ -165,7 +166,10 @@ def test_every_job_kind_is_a_command_line_the_cli_takes(kind, tmp_path) -> None:
     for field, value in request.model_dump(exclude={"kind", *named}).items():
         assert getattr(args, field) == value, field
     if kind == "evaluate":  # names in the workspace become its paths
-        assert (args.model, args.record) == (tmp_path / "policies/run", tmp_path / "recordings/j")
+        assert (args.model, args.record) == (
+            str(tmp_path / "policies/run"),
+            tmp_path / "recordings/j",
+        )
         models = str(tmp_path / "models/d-global"), str(tmp_path / "models/d-attention")
         assert (args.detector, args.attention_detector) == models
         assert args.calibration == tmp_path / "datasets/d/calibration.json"
@@ -316,6 +320,9 @@ def test_jobs_that_write_the_same_output_are_refused(idle, first, second, refuse
             "calibration",
         ),
         ({"kind": "evaluate", "task": "peg", "detector": "m", "calibration": "d"}, "'oracle'"),
+        ({"kind": "evaluate", "task": "peg", "method": "ours"}, "ours needs a model"),
+        ({"kind": "evaluate", "task": "peg", "model": "m"}, "base, b1 and spiral take none"),
+        ({"kind": "evaluate", "task": "peg", "method": "b2", "model": "c"}, "taught pose"),
         ({"kind": "evaluate", "task": "peg", "pose_source": "camera"}, "pose_source"),
         ({"kind": "evaluate", "task": "peg", "detector": "../m"}, "detector"),
         ({"kind": "evaluate", "task": "peg", "attention_detector": "/abs"}, "attention_detector"),

@@ -30,7 +30,13 @@ COLLECT = {"kind": "collect", "task": "peg", "points": 4, "poses": 1, "dataset":
 COLLECT["scene"] = "clean"
 #: A training run of tiny episodes (~1.5 s each) that lasts well past a restart of the server.
 EPISODES = 20
-TRAIN = {"kind": "train_policy", "task": "peg", "episodes": EPISODES, "name": "survivor"}
+TRAIN = {
+    "kind": "train_policy",
+    "task": "peg",
+    "episodes": EPISODES,
+    "name": "survivor",
+    "attention_detector": "oracle",
+}
 TRAIN |= {"max_steps": 10, "gradient_steps": 5, "learning_starts": 10, "checkpoint_every": 10}
 
 

@@ -324,7 +324,7 @@ def test_serve_stops_cleanly_on_sigterm_and_finishes_its_recording(tmp_path) -> 
         deadline = time.monotonic() + 120
         while True:  # until the API answers and the live cell (its own process) records
             try:
-                urllib.request.urlopen(f"http://127.0.0.1:{port}/api/jobs", timeout=5)
+                urllib.request.urlopen(f"http://127.0.0.1:{port}/api/health", timeout=5)
                 if list((tmp_path / "recordings").glob("live-*.mcap")):
                     break
             except OSError:
