@@ -2,10 +2,10 @@
 
 Used by every other package and uses none of them. Public API: :class:`Recorder`,
 :class:`McapRecorder`, :class:`MemoryRecorder`, :func:`iter_messages`, :func:`info`,
-:data:`SCHEMAS`, :func:`timestamp`.
+:func:`follow` (with its :class:`Reading`), :data:`SCHEMAS`, :func:`timestamp`.
 """
 
-from recordings.reader import Entry, Info, RecordingError, info, iter_messages
+from recordings.reader import Entry, Info, Reading, RecordingError, follow, info, iter_messages
 from recordings.recorder import McapRecorder, MemoryRecorder, Recorder
 from recordings.schemas import SCHEMAS, timestamp
 
@@ -15,8 +15,10 @@ __all__ = [
     "Info",
     "McapRecorder",
     "MemoryRecorder",
+    "Reading",
     "Recorder",
     "RecordingError",
+    "follow",
     "info",
     "iter_messages",
     "timestamp",

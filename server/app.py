@@ -40,7 +40,7 @@ from server.labelling.labelling_api import labelling_routes
 from server.replay.recording_list import (
     BadRecordingPath,
     NoSuchRecording,
-    list_recordings,
+    RecordingIndex,
     recording_path,
 )
 from server.replay.replay_host import ReplayError, ReplayHost
@@ -120,6 +120,7 @@ def create_app(
         responses=GUARD_RESPONSES,
     )
     app.router.route_class = StrictJSONRoute
+    app.state.recordings = RecordingIndex(runner.home)
     app.add_middleware(BodyLimit, limit=MAX_BODY)
     app.add_middleware(Guard, token=token, hosts=hosts)
 
@@ -203,7 +204,7 @@ def create_app(
     @app.get("/api/recordings", response_model=RecordingList)
     def recordings() -> RecordingList:
         """Every MCAP file in the workspace with task, method, duration, outcome and state."""
-        return RecordingList(recordings=list_recordings(runner.home))
+        return RecordingList(recordings=app.state.recordings.rows())
 
     @app.post(
         "/api/replay",

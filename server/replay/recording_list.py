@@ -5,13 +5,23 @@ Recordings live anywhere under the workspace (``HOME/recordings`` by default, bu
 ``evaluate --record DIR`` may write elsewhere in it), so the whole tree is searched. Reading
 a finished file costs its summary only; an unfinished one is read through and listed as
 ``truncated`` or ``open``, and a file that is no MCAP at all as ``unreadable``, never an error.
+A :class:`RecordingIndex` keeps each file's row while the file stays as it was, and reads an
+unfinished file that grew only from where it stopped last time: the live session's recording,
+always open, costs each listing what was appended since the one before. It keeps each folder's
+entries while the folder stays as it was, so that the thousands of images of a dataset cost a
+listing one stat of their folder.
 """
 
 from __future__ import annotations
 
+import os
+import threading
+import time
+from dataclasses import dataclass
 from pathlib import Path
+from stat import S_ISREG
 
-from recordings import RecordingError, info
+from recordings import Info, Reading, RecordingError, follow
 from server.api_models import RecordingSummary
 from server.guard import MAX_PART, too_long
 
@@ -45,33 +55,126 @@ def recording_path(home: Path, path: str) -> Path:
     return target
 
 
-def summarise(home: Path, path: Path) -> RecordingSummary:
-    """One file's row: what its metadata and summary say, or why it cannot be read."""
-    stat = path.stat()
+def _row(home: Path, path: Path, stat: os.stat_result, found: Info | str) -> RecordingSummary:
+    """One file's row: what its metadata and summary say, or (``found`` a message) why it
+    cannot be read."""
     row = RecordingSummary(
         path=path.relative_to(Path(home).resolve()).as_posix(),
         size_bytes=stat.st_size,
         modified=stat.st_mtime,
         state="unreadable",
     )
-    try:
-        i = info(path)
-    except RecordingError as e:
-        row.error = str(e)
+    if isinstance(found, str):
+        row.error = found
         return row
-    session = i.metadata.get("session", {})
-    row.state, row.duration, row.messages = i.state, i.duration, sum(i.counts.values())
+    session = found.metadata.get("session", {})
+    row.state, row.duration, row.messages = found.state, found.duration, sum(found.counts.values())
     row.kind, row.task = session.get("kind"), session.get("task")
     row.method, row.outcome = session.get("method"), session.get("outcome")
     return row
 
 
-def list_recordings(home: Path) -> list[RecordingSummary]:
-    """Every recording under ``home`` (links leading out of it skipped), newest first."""
-    rows = []
-    for candidate in Path(home).rglob(f"*{SUFFIX}"):
+@dataclass(frozen=True)
+class _Folder:
+    """A folder's subfolders and ``*.mcap`` entries (each with whether it is a link) as of
+    its mtime; ``settled``: that mtime was older than :data:`SETTLE_NS` when it was read."""
+
+    mtime_ns: int
+    settled: bool
+    folders: tuple[str, ...]
+    recordings: tuple[tuple[str, bool], ...]
+
+
+#: A folder changed this recently when it was read may have changed again since within the
+#: same tick of the file system's (coarse) clock, its mtime unchanged: it is read again.
+SETTLE_NS = 2_000_000_000
+
+
+class _Folders:
+    """The folders under a root, each read again only when its mtime changes: finding the
+    recordings costs a stat per folder, not a look at every file (a dataset's images)."""
+
+    def __init__(self) -> None:
+        self._known: dict[str, _Folder] = {}
+
+    def recordings(self, root: str) -> list[tuple[str, bool]]:
+        """Every ``*.mcap`` entry under ``root`` (no link to a folder followed), with
+        whether it is a link."""
+        found, known, stack = [], {}, [root]
+        while stack:
+            path = stack.pop()
+            try:
+                folder = known[path] = self._read(path)
+            except OSError:
+                continue  # gone, or not readable
+            stack.extend(os.path.join(path, name) for name in folder.folders)
+            found.extend((os.path.join(path, name), link) for name, link in folder.recordings)
+        self._known = known  # the folders gone since are forgotten
+        return found
+
+    def _read(self, path: str) -> _Folder:
+        mtime = os.stat(path).st_mtime_ns
+        kept = self._known.get(path)
+        if kept is not None and kept.settled and kept.mtime_ns == mtime:
+            return kept
+        folders, recordings = [], []
+        with os.scandir(path) as entries:
+            for entry in entries:
+                if entry.is_dir(follow_symlinks=False):
+                    folders.append(entry.name)
+                elif entry.name.endswith(SUFFIX):
+                    recordings.append((entry.name, entry.is_symlink()))
+        settled = time.time_ns() - mtime > SETTLE_NS
+        return _Folder(mtime, settled, tuple(folders), tuple(recordings))
+
+
+@dataclass(frozen=True)
+class _Listed:
+    """A file's row as of ``key`` (size, mtime, device, inode), and the reading it came from
+    (None: the file is unreadable)."""
+
+    key: tuple[int, int, int, int]
+    row: RecordingSummary
+    reading: Reading | None
+
+
+class RecordingIndex:
+    """The listing of ``home``'s recordings, kept between calls: a file's row while its size,
+    mtime and inode stay; an unfinished file's reading, followed on from where it stopped
+    (:func:`recordings.follow`); each folder's entries while its mtime stays. One per server;
+    thread-safe (the routes run in a pool)."""
+
+    def __init__(self, home: Path) -> None:
+        self.home = Path(home)
+        self._lock = threading.Lock()
+        self._listed: dict[Path, _Listed] = {}
+        self._folders = _Folders()
+
+    def rows(self) -> list[RecordingSummary]:
+        """Every recording under ``home`` (links leading out of it skipped), newest first."""
+        root = self.home.resolve()
+        with self._lock:
+            listed = {}
+            for name, link in self._folders.recordings(str(root)):
+                try:  # a link is resolved and checked; any other file is inside ``root``
+                    path = recording_path(root, name) if link else Path(name)
+                    listed[path] = self._listed_now(path)
+                except (BadRecordingPath, NoSuchRecording, OSError):
+                    continue  # a link out of the workspace, a directory named *.mcap, a file gone
+            self._listed = listed  # the files gone since are forgotten
+        return sorted((e.row for e in listed.values()), key=lambda r: r.modified, reverse=True)
+
+    def _listed_now(self, path: Path) -> _Listed:
+        """``path``'s entry: the one kept if the file is as it was, else read (on) now."""
+        stat = path.stat()
+        if not S_ISREG(stat.st_mode):
+            raise IsADirectoryError(f"{path} is not a file")  # a directory named *.mcap
+        key = (stat.st_size, stat.st_mtime_ns, stat.st_dev, stat.st_ino)
+        kept = self._listed.get(path)
+        if kept is not None and kept.key == key:
+            return kept
         try:
-            rows.append(summarise(home, recording_path(home, str(candidate.absolute()))))
-        except (BadRecordingPath, NoSuchRecording, OSError):
-            continue  # a link out of the workspace, a directory named *.mcap, a vanished file
-    return sorted(rows, key=lambda r: r.modified, reverse=True)
+            reading = follow(path, None if kept is None else kept.reading)
+        except RecordingError as e:
+            return _Listed(key, _row(self.home, path, stat, str(e)), None)
+        return _Listed(key, _row(self.home, path, stat, reading.info), reading)

@@ -34,7 +34,7 @@ from recordings import (
     iter_messages,
     timestamp,
 )
-from recordings.reader import _scan
+from recordings.reader import Reading, _read_on
 from recordings.recorder import SEND_INTERVAL
 from workcell.recording.telemetry import CellTelemetry
 from workcell.scene import BoardMode, SceneConfig
@@ -281,10 +281,10 @@ def _scalars_file(path) -> None:
 def test_info_from_the_summary_equals_reading_the_file_through(tmp_path) -> None:
     path = tmp_path / "a.mcap"
     _scalars_file(path)
-    through = Info(str(path), False, False)
-    for _ in _scan(path, through):
-        pass
-    assert info(path) == through
+    through = Reading(Info(str(path), False, False))
+    with open(path, "rb") as stream:
+        _read_on(through, stream)
+    assert info(path) == through.info
     assert info(path).metadata["session"]["outcome"] == "success"
 
 
