@@ -1,7 +1,9 @@
 """Schemathesis over the app's OpenAPI spec (issues 7 and 23): no request, however odd, gets a
-5xx, and every answer conforms to the schema (documented status code, content type, body). The
-app has a token (sent with every request, as the page's cookie would be); the strategies also
-put non-finite numbers (NaN, Infinity) into bodies and 300-character parts into paths.
+5xx, and every answer conforms to the schema (documented status code, content type, body); the
+relay's websockets answer every handshake as they must. The corpus is ``bench/fuzz.py``'s
+(which runs it thousands of requests long), here small: the app with a token (sent with every
+request, as the page's cookie would be) and without one; non-finite numbers (NaN, Infinity) in
+bodies and 300-character parts in paths.
 
 The app is the real one over a real :class:`JobRunner` in a temporary workspace whose children
 are the real CLI; a job the fuzzer manages to start is cancelled at once (its process group
@@ -11,16 +13,18 @@ real work and conflicts never pile up.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import shutil
+import sys
 import tempfile
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import pytest
 import schemathesis
 from fastapi.testclient import TestClient
-from hypothesis import HealthCheck, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings
 from schemathesis.specs.openapi.checks import (
     content_type_conformance,
     response_headers_conformance,
@@ -28,9 +32,20 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
-from server.app import create_app
+from server.app import create_app, serving
 from server.jobs import JobRunner
 
+
+def _bench(name: str):
+    """The script ``bench/NAME.py`` as a module: the corpus is the benchmark's."""
+    path = Path(__file__).resolve().parents[2] / "bench" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", path)
+    module = sys.modules[spec.name] = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+fuzz = _bench("fuzz")
 CHECKS = [
     schemathesis.checks.not_a_server_error,
     status_code_conformance,
@@ -38,78 +53,57 @@ CHECKS = [
     response_headers_conformance,
     response_schema_conformance,
 ]
-
-
-#: The workspace, removed when the interpreter exits (schemathesis needs the app, hence the
-#: runner, when it collects the operations).
-HOME = tempfile.TemporaryDirectory(prefix="cm4rasse-fuzz-")
-RUNNER = JobRunner(HOME.name)
-TOKEN = "fuzz-token"
-APP = create_app(RUNNER, token=TOKEN)
+#: The workspaces, removed when the interpreter exits (schemathesis needs the apps, hence the
+#: runners, when it collects the operations).
+HOMES = {mode: tempfile.TemporaryDirectory(prefix=f"cm4rasse-fuzz-{mode}-") for mode in "tn"}
+RUNNERS = {mode: JobRunner(home.name) for mode, home in HOMES.items()}
+TOKEN = fuzz.TOKEN
+APP = create_app(RUNNERS["t"], token=TOKEN)
 #: What the page sends: its token (as the session cookie) and, changing state, JSON.
-HEADERS = {"X-Cm4rasse-Token": TOKEN, "Content-Type": "application/json"}
-schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
-NON_FINITE = st.sampled_from([float("nan"), float("inf"), float("-inf")])
-
-
-def _numbers(value, at=()) -> list[tuple]:
-    """Where ``value`` (a JSON body) holds numbers: a key path for each."""
-    if isinstance(value, int | float) and not isinstance(value, bool):
-        return [at]
-    if isinstance(value, dict | list):
-        items = value.items() if isinstance(value, dict) else enumerate(value)
-        return [p for k, v in items for p in _numbers(v, (*at, k))]
-    return []
-
-
-def _replaced(value, at: tuple, new):
-    if not at:
-        return new
-    copy = dict(value) if isinstance(value, dict) else list(value)
-    copy[at[0]] = _replaced(value[at[0]], at[1:], new)
-    return copy
-
-
-@schema.hook
-def flatmap_body(context, body):
-    """The body, or (as raw JSON text, which allows them) one of its numbers made non-finite."""
-    spots = _numbers(body)
-    if not spots:
-        return st.just(body)
-    text = st.builds(
-        lambda at, x: json.dumps(_replaced(body, at, x)).encode(),
-        st.sampled_from(spots),
-        NON_FINITE,
-    )
-    return st.one_of(st.just(body), text)
-
-
-@schema.hook
-def flatmap_path_parameters(context, path_parameters):
-    """The parameters, or one of them 300 characters long (past any file name's limit)."""
-    if not path_parameters:
-        return st.just(path_parameters)
-    long = st.sampled_from(sorted(path_parameters)).map(lambda k: path_parameters | {k: "x" * 300})
-    return st.one_of(st.just(path_parameters), long)
+HEADERS = fuzz.page_headers(TOKEN)
+schema = fuzz.fuzzed_schema(APP)
+open_schema = fuzz.fuzzed_schema(create_app(RUNNERS["n"]))
+open_schema.config.phases.coverage.enabled = False  # the token app's run covers the edges
+EXAMPLES = settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck))
 
 
 @pytest.fixture(scope="module")
-def runner(_staged_dataset):
-    """The runner, its workspace holding the small staged dataset ``d`` (the name the spec's
-    examples use), so that labelling requests reach a real dataset too."""
-    shutil.copytree(_staged_dataset, Path(HOME.name) / "datasets" / "d")
-    yield RUNNER
-    RUNNER.shutdown()
+def runners(_staged_dataset):
+    """The runners, each workspace holding the small staged dataset ``d`` (the name the
+    spec's examples use), so that labelling requests reach a real dataset too."""
+    for home in HOMES.values():
+        shutil.copytree(_staged_dataset, Path(home.name) / "datasets" / "d")
+    yield RUNNERS
+    for runner in RUNNERS.values():
+        runner.shutdown()
 
 
 @schema.parametrize()
-@settings(max_examples=50, deadline=None, suppress_health_check=list(HealthCheck))
-def test_no_request_gets_a_server_error(case, runner) -> None:
+@EXAMPLES
+def test_no_request_gets_a_server_error(case, runners) -> None:
     response = case.call_and_validate(headers=HEADERS, checks=CHECKS)
-    if case.method == "POST" and case.path == "/api/jobs" and response.status_code == 201:
-        job_id = response.json()["id"]
-        runner.cancel(job_id)
-        assert runner.wait(job_id, timeout=30).state == "cancelled"
+    fuzz.cancel_started(runners["t"], case, response)
+
+
+@open_schema.parametrize()
+@EXAMPLES
+def test_no_request_gets_a_server_error_without_a_token(case, runners) -> None:
+    response = case.call_and_validate(headers=fuzz.page_headers(None), checks=CHECKS)
+    fuzz.cancel_started(runners["n"], case, response)
+
+
+@pytest.mark.parametrize("token", [TOKEN, None], ids=["token", "no-token"])
+def test_the_relay_answers_every_handshake_as_it_must(tmp_path, token) -> None:
+    """Host, Origin, token and path drawn: relayed to the view only when all is right."""
+    with fuzz.echo_view() as view, serving(create_app(JobRunner(tmp_path), token, view)) as url:
+        port = urlsplit(url).port
+
+        @settings(max_examples=60, deadline=None, database=None)
+        @given(fuzz.HANDSHAKES)
+        def answered(h) -> None:
+            assert fuzz.relay_outcome(port, h) == fuzz.expected(h, token), h
+
+        answered()
 
 
 @pytest.mark.parametrize(
@@ -128,9 +122,25 @@ def test_no_request_gets_a_server_error(case, runner) -> None:
         ("GET", "/api/jobs/{job_id}/log", "/api/jobs/nope/log", None, 404),  # JSON, not text
     ],
 )
-def test_refusals_are_the_documented_ones(runner, method, path, url, body, status) -> None:
+def test_refusals_are_the_documented_ones(runners, method, path, url, body, status) -> None:
     """What the fuzzer found undocumented: each answer now conforms to the spec."""
     with TestClient(APP, headers=HEADERS) as client:
         response = client.request(method, url, content=body)
     assert response.status_code == status, response.text
     schema[path][method].validate_response(response)
+
+
+def test_calibrations_at_once_get_no_server_error(tmp_path, staged_dataset) -> None:
+    from perception.workflow.labelling_steps import label_simulated
+
+    root = staged_dataset(tmp_path)
+    label_simulated(root, 4)
+    runner = JobRunner(tmp_path, program=("true",))
+    try:
+        with serving(create_app(runner, token=TOKEN)) as url:
+            statuses = fuzz.calibrate_at_once(url, HEADERS, 8)
+    finally:
+        runner.shutdown()
+    assert statuses == [200] * 8
+    assert json.loads((root / "calibration.json").read_text())["schema"].startswith("cm4rasse.")
+    assert not list(root.glob(".calibration.json.*"))  # no temporary file left behind

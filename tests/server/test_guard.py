@@ -11,6 +11,7 @@ import pytest
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
+from perception.workflow.labelling_steps import label_simulated
 from server.app import create_app, serving
 from server.cli import _dashboard_url, _token, build_parser, main
 from server.guard import allowed_hosts, host_and_port
@@ -55,18 +56,26 @@ def test_a_page_of_another_origin_changes_nothing(client) -> None:
     )
 
 
-def test_a_cross_site_form_post_is_refused_with_415(client, staged_dataset) -> None:
+def test_a_cross_site_form_post_is_refused_and_changes_nothing(client, staged_dataset) -> None:
+    """403 from a page of another origin, 415 from a client that names none; the calibration
+    stays as it was."""
     c, runner = client
     root = staged_dataset(runner.home)
+    label_simulated(root, 4)
+    assert c.post("/api/datasets/d/calibrate").status_code == 200
+    before = (root / "calibration.json").read_bytes()
     form = {"Content-Type": "application/x-www-form-urlencoded"}
     for kind in (form, {"Content-Type": "text/plain"}, {"Content-Type": "multipart/form-data"}):
         assert c.post("/api/datasets/d/calibrate", content=b"a=b", headers=kind).status_code == 415
+        cross_site = kind | {"Origin": "http://evil.example"}
+        r = c.post("/api/datasets/d/calibrate", content=b"a=b", headers=cross_site)
+        assert r.status_code == 403
     r = c.post("/api/jobs", content=json.dumps(TEACH), headers={"Content-Type": "text/plain"})
     assert r.status_code == 415 and runner.list() == []
     assert (
         c.delete("/api/datasets/d/labels/eye_to_hand/000000.png", headers=form).status_code == 415
     )
-    assert not (root / "calibration.json").exists()
+    assert (root / "calibration.json").read_bytes() == before
     r = c.post("/api/jobs", json=TEACH, headers={"Content-Type": "application/json; charset=utf-8"})
     assert r.status_code == 201
 
