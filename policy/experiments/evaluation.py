@@ -399,10 +399,17 @@ def _run(slots: dict, i: int) -> TrialResult:
 
 
 def _init_worker(cfg: EvalConfig) -> None:
-    _WORKER.update(_slots(cfg))
+    """A worker's cell and models; an error is kept for the first trial to raise, since a
+    pool whose initializer raises starts new workers for ever instead of failing."""
+    try:
+        _WORKER.update(_slots(cfg))
+    except Exception as e:  # noqa: BLE001 — any failure, re-raised in the parent by _work
+        _WORKER["error"] = e
 
 
 def _work(i: int) -> TrialResult:
+    if "error" in _WORKER:
+        raise _WORKER["error"]
     return _run(_WORKER, i)
 
 

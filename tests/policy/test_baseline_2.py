@@ -69,3 +69,17 @@ def test_b2_is_the_taught_pose_with_a_classifier():
     spec = load_builtin(TaskKind.PEG)
     x, y, _, _, _, rz = TaughtPose().estimate(None, spec).to_xyzrpy()
     assert (x, y, rz) == pytest.approx((0.5, 0.0, 0.0))  # S_uncon's centre, as taught
+
+
+@pytest.mark.slow
+def test_a_model_that_does_not_load_stops_a_pool_of_workers_with_its_error(tmp_path):
+    """A worker that cannot build its trials raises in the parent: a pool whose initializer
+    raised would start new workers for ever."""
+    from perception.errors import DetectorError
+    from policy.experiments.evaluation import run_trials
+
+    cfg = EvalConfig(
+        task="peg", method="b2", pose_source="taught", model=str(tmp_path / "none"), trials=4
+    )
+    with pytest.raises(DetectorError, match="no such offset classifier"):
+        list(run_trials(cfg, workers=2))
