@@ -55,11 +55,11 @@ def recording_path(home: Path, path: str) -> Path:
     return target
 
 
-def _row(home: Path, path: Path, stat: os.stat_result, found: Info | str) -> RecordingSummary:
-    """One file's row: what its metadata and summary say, or (``found`` a message) why it
-    cannot be read."""
+def _row(root: Path, path: Path, stat: os.stat_result, found: Info | str) -> RecordingSummary:
+    """One file's row (``path`` inside the resolved workspace ``root``): what its metadata and
+    summary say, or (``found`` a message) why it cannot be read."""
     row = RecordingSummary(
-        path=path.relative_to(Path(home).resolve()).as_posix(),
+        path=path.relative_to(root).as_posix(),
         size_bytes=stat.st_size,
         modified=stat.st_mtime,
         state="unreadable",
@@ -147,7 +147,7 @@ class RecordingIndex:
     def __init__(self, home: Path) -> None:
         self.home = Path(home)
         self._lock = threading.Lock()
-        self._listed: dict[Path, _Listed] = {}
+        self._listed: dict[str, _Listed] = {}  # by path (str: hundreds of files a call)
         self._folders = _Folders()
 
     def rows(self) -> list[RecordingSummary]:
@@ -157,16 +157,16 @@ class RecordingIndex:
             listed = {}
             for name, link in self._folders.recordings(str(root)):
                 try:  # a link is resolved and checked; any other file is inside ``root``
-                    path = recording_path(root, name) if link else Path(name)
-                    listed[path] = self._listed_now(path)
+                    path = str(recording_path(root, name)) if link else name
+                    listed[path] = self._listed_now(root, path)
                 except (BadRecordingPath, NoSuchRecording, OSError):
                     continue  # a link out of the workspace, a directory named *.mcap, a file gone
             self._listed = listed  # the files gone since are forgotten
         return sorted((e.row for e in listed.values()), key=lambda r: r.modified, reverse=True)
 
-    def _listed_now(self, path: Path) -> _Listed:
+    def _listed_now(self, root: Path, path: str) -> _Listed:
         """``path``'s entry: the one kept if the file is as it was, else read (on) now."""
-        stat = path.stat()
+        stat = os.stat(path)
         if not S_ISREG(stat.st_mode):
             raise IsADirectoryError(f"{path} is not a file")  # a directory named *.mcap
         key = (stat.st_size, stat.st_mtime_ns, stat.st_dev, stat.st_ino)
@@ -174,7 +174,7 @@ class RecordingIndex:
         if kept is not None and kept.key == key:
             return kept
         try:
-            reading = follow(path, None if kept is None else kept.reading)
+            reading = follow(Path(path), None if kept is None else kept.reading)
         except RecordingError as e:
-            return _Listed(key, _row(self.home, path, stat, str(e)), None)
-        return _Listed(key, _row(self.home, path, stat, reading.info), reading)
+            return _Listed(key, _row(root, Path(path), stat, str(e)), None)
+        return _Listed(key, _row(root, Path(path), stat, reading.info), reading)
