@@ -1,14 +1,20 @@
 """Scripted probing motions for measuring the cell (tests and bench/): straight smoothstep moves,
-force-controlled pushes, depth readings. Not a planner: the coarse-operation planner of eq. 6-7
-lives in policy/."""
+force-controlled pushes, depth readings, and the clearance probe of the fit's free play. Not a
+planner: the coarse-operation planner of eq. 6-7 lives in policy/."""
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass, replace
+
+import mujoco
 import numpy as np
 
 from workcell.controller import Setpoint
+from workcell.errors import ConfigError
 from workcell.maths.spatial import Pose, rotvec_to_matrix
-from workcell.task_geometry import TaskKind
+from workcell.scene import ROBOT, BoardMode, SceneConfig, build_spec, fit_bore
+from workcell.task_geometry import AxisPolygon, TaskKind
 from workcell.workcell import Workcell
 
 #: Height of the held object above the fit's entry at the bottleneck pose (taught and nominal).
@@ -113,3 +119,113 @@ def free_motion_peak_force(w: Workcell, turn=(0.0, 0.0, 0.0)) -> tuple[float, fl
         w.step(Setpoint(Pose(X0.p + (goal - X0.p) * s, R), K=K_STIFF))
         peak = max(peak, float(np.linalg.norm(w.wrench()[:3])))
     return peak, w.tcp_pose().distance(Pose(goal, R_goal))[1]
+
+
+#: The clearance probe's push (N): the stiff contact yields < 0.3 µm under it. A push of 1 N
+#: moves the 30 g part 30 µm in one 1/600 s step and rings against the wall; so does a strong
+#: joint damping, which the implicit integrator leaves out of the contact solve.
+PROBE_FORCE = 0.05
+#: How long (s) each push lasts: the part meets the wall within 10 ms and rests well before.
+PROBE_SECONDS = 0.25
+PROBE_JOINT = "clearance_probe"
+
+
+@dataclass(frozen=True)
+class PlayProfile:
+    """Free travel (m) of the centred part along ``angles`` (rad, in the frame of the bore; an
+    even number, evenly spaced over a turn) and the deepest contact penetration (m) at rest
+    after a push (0 where the profile is analytic)."""
+
+    angles: np.ndarray
+    travel: np.ndarray
+    penetration: float = 0.0
+
+    @property
+    def play(self) -> np.ndarray:
+        """Diametral free play along the first half of ``angles``: travel(θ) + travel(θ + π)."""
+        half = len(self.travel) // 2
+        return self.travel[:half] + self.travel[half:]
+
+    def to_json(self) -> dict:
+        """The profile in mm and degrees, with its largest and smallest play."""
+        return {
+            "angles_deg": np.degrees(self.angles).round(3).tolist(),
+            "travel_mm": (1e3 * self.travel).round(6).tolist(),
+            "play_mm": (1e3 * self.play).round(6).tolist(),
+            "max_play_mm": round(1e3 * float(self.play.max()), 6),
+            "min_play_mm": round(1e3 * float(self.play.min()), 6),
+            "penetration_um": round(1e6 * self.penetration, 4),
+        }
+
+
+def probe_angles(directions: int) -> np.ndarray:
+    """``directions`` push angles (rad) evenly spaced over a turn, from 0 (the bore's x)."""
+    if directions < 16 or directions % 2:
+        raise ConfigError(f"directions = {directions}: the probe needs an even number ≥ 16")
+    return 2.0 * math.pi * np.arange(directions) / directions
+
+
+def fit_axis_polygon(cfg: SceneConfig) -> AxisPolygon:
+    """Where the peg's or the gear's axis can be in the fit that ``cfg``'s scene builds."""
+    return AxisPolygon.of(fit_bore(cfg).walls, cfg.slave.fit.peg_radius)
+
+
+def analytic_play(cfg: SceneConfig, directions: int = 16) -> PlayProfile:
+    """The probe's profile computed from the bore's primitives (:class:`AxisPolygon`)."""
+    polygon, angles = fit_axis_polygon(cfg), probe_angles(directions)
+    return PlayProfile(angles, np.array([polygon.travel(a) for a in angles]))
+
+
+def _probe_model(cfg: SceneConfig, depth: float) -> mujoco.MjModel:
+    """``cfg``'s scene with the board fixtured, gravity and the robot's collisions off, and the
+    object on one slide joint (``PROBE_JOINT``), centred on the fit's axis and ``depth`` into
+    it, turned as the board is (so that the joint's local axis is in the bore's frame)."""
+    spec = build_spec(replace(cfg, board_mode=BoardMode.FIXTURED))
+    spec.delete(spec.joint("object_free"))
+    spec.body("object").add_joint(name=PROBE_JOINT, type=mujoco.mjtJoint.mjJNT_SLIDE)
+    spec.option.gravity = [0.0, 0.0, 0.0]
+    for g in spec.geoms:
+        if g.contype == ROBOT:
+            g.contype = g.conaffinity = 0
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    entry, body = data.site("entry"), model.body("object")
+    body.pos = entry.xpos - entry.xmat.reshape(3, 3)[:, 2] * depth
+    mujoco.mju_mat2Quat(body.quat, entry.xmat)
+    return model
+
+
+def _push(
+    model: mujoco.MjModel, data: mujoco.MjData, angle: float, force: float
+) -> tuple[float, float]:
+    """From the centre, push the part with ``force`` along ``angle`` for ``PROBE_SECONDS``: its
+    travel (m) and the deepest penetration (m) of its contacts at rest."""
+    joint = model.joint(PROBE_JOINT)
+    model.jnt_axis[joint.id] = (math.cos(angle), math.sin(angle), 0.0)
+    mujoco.mj_resetData(model, data)
+    data.qfrc_applied[joint.dofadr[0]] = force
+    mujoco.mj_step(model, data, nstep=round(PROBE_SECONDS / model.opt.timestep))
+    part = model.body("object").id
+    depths = [
+        -c.dist
+        for c in data.contact[: data.ncon]
+        if part in (model.geom_bodyid[c.geom1], model.geom_bodyid[c.geom2])
+    ]
+    if not depths:
+        raise ConfigError(f"the part met no wall along {math.degrees(angle):.1f}°")
+    return float(data.qpos[joint.qposadr[0]]), max(depths)
+
+
+def probe_play(
+    cfg: SceneConfig, directions: int = 16, force: float = PROBE_FORCE, depth: float | None = None
+) -> PlayProfile:
+    """The clearance probe in the MuJoCo scene of ``cfg``: the part (peg or gear), held
+    axis-aligned on one slide joint ``depth`` (default: half the fit's depth) into its fit,
+    centred, is pushed with ``force`` along each of ``directions`` angles in turn; where it
+    comes to rest against the wall is its free travel along that angle."""
+    depth = cfg.slave.fit.depth / 2.0 if depth is None else depth
+    model, angles = _probe_model(cfg, depth), probe_angles(directions)
+    data = mujoco.MjData(model)
+    pushes = np.array([_push(model, data, a, force) for a in angles])
+    return PlayProfile(angles, pushes[:, 0], float(pushes[:, 1].max()))

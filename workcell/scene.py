@@ -26,7 +26,9 @@ from workcell.maths.spatial import matrix_to_quat, rpy_to_matrix
 from workcell.meshes import merged_boxes
 from workcell.task_geometry import (
     BoardGeometry,
+    Bore,
     Box,
+    FitGeometry,
     HolderGeometry,
     SlaveGeometry,
     TaskKind,
@@ -76,6 +78,9 @@ TIP, WALL = 64, 128
 #: Sides of the ring that stops the shaft under a gear's disk, beyond the hub: it meets the
 #: shaft only when the gear is more than the hub's radius off the axis, so it need not be fine.
 DISK_FACETS = 12
+#: The board's hole: the thickness (m) of the floor under it, and the half side of the square
+#: opening in the plate that the bore's ring of boxes fills.
+HOLE_FLOOR, HOLE_OPENING = 0.005, 0.012
 #: Height (m) between drawn faces that would otherwise be flush (no z-fighting in the cameras).
 VISUAL_GAP = 5e-5
 _AFFINITY = {
@@ -213,6 +218,8 @@ class SceneConfig:
     table_textures: int = 0
     #: The slave object's parking holder for embodied data collection; None: no holder.
     holder: HolderGeometry | None = None
+    #: The fit of the hole or bore on the peg or shaft (both tasks' built-in fit by default).
+    fit: FitGeometry = field(default_factory=FitGeometry)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", TaskKind(self.task))
@@ -223,7 +230,7 @@ class SceneConfig:
 
     @property
     def slave(self) -> SlaveGeometry:
-        return SlaveGeometry(kind=self.task)
+        return SlaveGeometry(kind=self.task, fit=self.fit)
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -549,6 +556,19 @@ def _shaft(spec: mujoco.MjSpec, body, name: str, foot, radius, length, tip, phys
     _surface(g, SHAFT, phys, phys.metal_friction, TIP)
 
 
+def fit_bore(cfg: SceneConfig) -> Bore:
+    """The fit's bore as the scene builds it, about its own axis (z): the board's hole, in the
+    board frame with its entry at the plate's top face (the scene shifts it to the insertion
+    point), or the gear's bore, in the object frame with its entry at the gear's bottom face."""
+    fit = cfg.slave.fit
+    if cfg.task is TaskKind.GEAR:
+        return bore(fit, cfg.slave.gear_hub_radius, 0.0, cfg.slave.length, entry_up=False)
+    geo = cfg.board
+    r_outer = HOLE_OPENING * math.sqrt(2) + 0.0005
+    z_top = geo.plate_top - geo.z_con
+    return bore(fit, r_outer, z_top, geo.plate_top - HOLE_FLOOR, entry_up=True)
+
+
 def _hole_plate(
     spec: mujoco.MjSpec, body, cfg: SceneConfig, z_bottom: float
 ) -> tuple[float, float]:
@@ -556,7 +576,7 @@ def _hole_plate(
     the bore's box ring filling the opening. Returns the entry and seat heights."""
     geo, phys, fit = cfg.board, cfg.physics, cfg.slave.fit
     (px, py), (hx, hy, _), (ix, iy) = geo.plate_centre_xy, geo.plate_half, geo.insertion_xy
-    floor, a = 0.005, 0.012  # floor thickness; half size of the square opening
+    floor, a = HOLE_FLOOR, HOLE_OPENING
     z_top = z_bottom + geo.plate_top
     if geo.plate_top - floor < fit.depth:
         raise ConfigError("the plate is thinner than the insertion depth")
@@ -566,8 +586,7 @@ def _hole_plate(
     _plate_box(body, cfg, (px, (py - hy + iy - a) / 2, zc), (hx, (iy - a - py + hy) / 2, hz))
     _plate_box(body, cfg, ((px - hx + ix - a) / 2, iy, zc), ((ix - a - px + hx) / 2, a, hz))
     _plate_box(body, cfg, ((px + hx + ix + a) / 2, iy, zc), ((px + hx - ix - a) / 2, a, hz))
-    ring = bore(fit, a * math.sqrt(2) + 0.0005, z_top, geo.plate_top - floor, entry_up=True)
-    hole = ring.shifted((ix, iy))
+    hole = fit_bore(cfg).shifted((ix, iy))
     grey = [0.45, 0.46, 0.48, 1]
     _add_box_set(
         spec,
@@ -717,7 +736,7 @@ def _slave(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
         # What the shaft meets: the bore's walls out to the hub's radius and the disk beyond
         # it, so that no part of the gear lets the shaft through. Walls only 2 mm thick let a
         # gear 10 mm off the axis drop down over the shaft and "seat" beside it.
-        hole = bore(fit, r_hub, 0.0, H, entry_up=False)
+        hole = fit_bore(cfg)
         stops = hole.mouth + ring_boxes(r_hub, R, 0.0, h_disk, DISK_FACETS)
         _add_box_set(
             spec,

@@ -2,9 +2,13 @@
 
 MuJoCo collides a mesh as its convex hull, so a round hole cannot be one mesh. A bore is built
 here as a ring of boxes: ``n`` boxes whose inner faces lie at distance ``r`` from the axis form a
-regular n-gon with inscribed radius ``r`` (the intersection of their half-spaces), so the
-clearance to a cylinder of radius ``ρ`` is ``r − ρ`` at the flats and ``r/cos(π/n) − ρ`` at the
-corners. Boxes are made wide enough to overlap, so there is no gap behind the inner face either.
+regular n-gon with inscribed radius ``r`` (the intersection of their half-spaces). A centred
+cylinder of radius ``ρ`` is ``r − ρ`` from each flat and ``r/cos(π/n) − ρ`` from each corner, but
+it touches the two flats beside a corner before it gets there: its axis moves within a regular
+n-gon of apothem ``r − ρ``, so its diametral free play is ``2(r − ρ)`` across the flats and
+``2(r − ρ)/cos(π/n)`` across the corners (``FitGeometry.largest_play``, :class:`AxisPolygon`;
+measured in the scene by ``workcell.probes.probe_play``). Boxes are made wide enough to
+overlap, so there is no gap behind the inner face either.
 A chamfer is a second ring of boxes tilted by 45°.
 
 Everything here is pure geometry (dataclasses and lists of primitives); ``scene.py`` turns the
@@ -20,6 +24,7 @@ from enum import StrEnum
 import numpy as np
 
 from workcell.errors import ConfigError
+from workcell.maths.spatial import quat_to_matrix
 
 
 class TaskKind(StrEnum):
@@ -61,7 +66,8 @@ class FitGeometry:
 
     @property
     def gap(self) -> float:
-        """Diametral clearance (hole diameter minus peg diameter)."""
+        """Declared diametral clearance: hole diameter (across the bore's flats) minus peg
+        diameter."""
         return self.hole_diameter - self.peg_diameter
 
     @property
@@ -79,9 +85,10 @@ class FitGeometry:
         return self.peg_diameter / 2.0
 
     @property
-    def corner_clearance(self) -> float:
-        """Radial clearance at the corners of the facetted bore (worst case)."""
-        return self.hole_radius / math.cos(math.pi / self.facets) - self.peg_radius
+    def largest_play(self) -> float:
+        """Largest diametral free play of the round part in the facetted bore, across two
+        opposite corners of the n-gon its axis moves in: ``gap / cos(π/n)`` (module docstring)."""
+        return self.gap / math.cos(math.pi / self.facets)
 
 
 def _quat_z(angle: float) -> np.ndarray:
@@ -206,6 +213,54 @@ def bore(
         mouth=ring_boxes(r + c, r_outer, lo_top, hi_top, n)
         + chamfer_boxes(r, c, z_chamfer_end, n, opens_up=entry_up),
     )
+
+
+@dataclass(frozen=True)
+class AxisPolygon:
+    """Where the axis of a round part can be in a bore: ``normals @ c ≤ offsets``.
+
+    A bore's upright wall boxes overlap, so the free space around its axis is the intersection
+    of their inner faces' half-planes ``n_i·x ≤ h_i``; a round part of radius ``ρ`` fits with
+    its axis at ``c`` iff ``n_i·c ≤ h_i − ρ`` for every wall (its configuration space), and these
+    are the polygon's half-planes. ``normals`` (k × 2) point outward; ``offsets`` (k).
+    """
+
+    normals: np.ndarray
+    offsets: np.ndarray
+
+    @staticmethod
+    def of(walls: list[Box], radius: float) -> AxisPolygon:
+        """The polygon of a part of ``radius`` in the ring ``walls`` (each wall's local x is its
+        outward radial axis, as :func:`ring_boxes` builds them; ``h_i = n_i·pos − half_x``)."""
+        axes = np.array([quat_to_matrix(np.array(b.quat))[:, 0] for b in walls])
+        if np.abs(axes[:, 2]).max() > 1e-9:
+            raise ConfigError("a bore's wall boxes must be upright")
+        normals = axes[:, :2] / np.linalg.norm(axes[:, :2], axis=1, keepdims=True)
+        faces = np.array([n @ b.pos[:2] - b.half[0] for n, b in zip(normals, walls, strict=True)])
+        return AxisPolygon(normals, faces - radius)
+
+    def travel(self, angle: float) -> float:
+        """Free travel (m) of the centred axis along ``angle`` (rad) to its first wall:
+        ``min over n_i·u > 0 of offset_i / (n_i·u)``."""
+        reach = self.normals @ np.array([math.cos(angle), math.sin(angle)])
+        ahead = reach > 1e-12
+        return float(np.min(self.offsets[ahead] / reach[ahead]))
+
+    def play(self, angle: float) -> float:
+        """Diametral free play along ``angle``: ``travel(θ) + travel(θ + π)``."""
+        return self.travel(angle) + self.travel(angle + math.pi)
+
+    def largest_play(self) -> float:
+        """The largest :meth:`play` over all directions, exactly. Each wall's travel is
+        ``offset / cos(θ − φ_i)``, convex in θ, so the play is convex between the polygon's
+        vertex directions (of either sign) and is largest at a vertex: where the walls of
+        neighbouring normal angles meet."""
+        order = np.argsort(np.arctan2(self.normals[:, 1], self.normals[:, 0]))
+        n, h = self.normals[order], self.offsets[order]
+        vertices = [
+            np.linalg.solve(np.stack([n[i], n[i - 1]]), [h[i], h[i - 1]]) for i in range(len(n))
+        ]
+        return max(self.play(math.atan2(v[1], v[0])) for v in vertices)
 
 
 def frustum_vertices(

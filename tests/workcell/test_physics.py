@@ -76,7 +76,8 @@ def test_aligned_object_enters_full_depth(cell: Workcell) -> None:
 
 def test_walls_hold_a_seated_object_within_the_clearance(cell: Workcell) -> None:
     """Seated, then pushed sideways with 10 N along x and along the diagonal: the object's axis
-    stays within the facetted bore's corner clearance (plus the soft contact's penetration).
+    stays within half the fit's largest free play (its axis's travel to a corner of the
+    facetted bore) plus the soft contact's penetration under 10 N.
     For the peg the walls do this (without them it moves 0.13 mm); a seated gear is also held
     by its mouth's chamfer ring and its friction on the plate, so for the gear the pair test
     below is what guards the walls."""
@@ -93,7 +94,7 @@ def test_walls_hold_a_seated_object_within_the_clearance(cell: Workcell) -> None
         cell.step(sideways, ticks=120)
         _, seat = cell.fit_frames()
         lateral = cell.object_pose().p[:2] - seat.p[:2]
-        assert np.linalg.norm(lateral) < fit.corner_clearance + 0.02e-3
+        assert np.linalg.norm(lateral) < fit.largest_play / 2 + 0.02e-3
         assert np.linalg.norm(cell.wrench()[:2]) == pytest.approx(10.0, rel=0.1)
 
 
