@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Annotated
 
 from fastapi import Body, FastAPI, HTTPException
-from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse
+from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, Response
 from fastapi.staticfiles import StaticFiles
 
 from server.api_models import (
@@ -202,9 +202,9 @@ def create_app(
             raise HTTPException(404, str(e)) from None
 
     @app.get("/api/recordings", response_model=RecordingList)
-    def recordings() -> RecordingList:
+    def recordings() -> Response:
         """Every MCAP file in the workspace with task, method, duration, outcome and state."""
-        return RecordingList(recordings=app.state.recordings.rows())
+        return Response(app.state.recordings.json(), media_type="application/json")
 
     @app.post(
         "/api/replay",

@@ -432,6 +432,7 @@ def _serve(args: argparse.Namespace) -> int:
 
     from server.app import create_app
     from server.guard import allowed_hosts
+    from server.job_process import Budget
     from server.jobs import JobRunner
     from server.live.live_view import LiveView
     from server.replay.replay_host import ReplayHost
@@ -439,6 +440,7 @@ def _serve(args: argparse.Namespace) -> int:
     try:
         token, made = _token(args)
         allowed_hosts(args.allow_host)
+        budget = Budget.sharing(args.job_nice, args.job_cores)
     except ValueError as e:  # TokenRefused too
         print(f"cm4rasse serve: {e}", file=sys.stderr)
         return 2
@@ -448,7 +450,7 @@ def _serve(args: argparse.Namespace) -> int:
         print(f"cm4rasse serve: {e}", file=sys.stderr)
         return 2
     record = None if args.no_record else args.home / "recordings"
-    runner = JobRunner(args.home)
+    runner = JobRunner(args.home, budget=budget)
     tasks_dir = args.home / "tasks"
     # The 3D views listen on loopback only: other machines reach them through the app's
     # token-checked relay (server.viser_proxy), as viser has no authentication of its own.
@@ -804,6 +806,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--task", choices=list(map(str, TaskKind)), default=str(TaskKind.PEG))
     s.add_argument("--speed", type=float, default=1.0, help="simulation speed (× real time)")
     s.add_argument("--no-record", action="store_true", help="do not record the session to MCAP")
+    s.add_argument(
+        "--job-nice",
+        type=int,
+        default=10,
+        help="niceness added to the dashboard's jobs, so that the live view keeps its rate",
+    )
+    s.add_argument(
+        "--job-cores",
+        type=int,
+        default=None,
+        metavar="N",
+        help="CPUs the dashboard's jobs are held to (default: all but one)",
+    )
     s.add_argument(
         "--detector",
         default=None,

@@ -9,7 +9,9 @@ subcommands that print it, the last JSON line that is not progress), its exit st
 after every change. So a job outlives the browser tab and the server: a restarted server lists
 finished jobs with their results, follows a job whose process still runs to its end, and marks
 one whose process is gone failed, with the reason. Two jobs that would write the same file or
-folder (a task spec, a dataset, a model, a policy run) are refused, not raced.
+folder (a task spec, a dataset, a model, a policy run) are refused, not raced. Jobs run within
+the runner's :class:`~server.job_process.Budget` (by default niced by 10 and kept off one core),
+so that the live view keeps its rate beside them.
 """
 
 from __future__ import annotations
@@ -27,7 +29,16 @@ from pathlib import Path
 
 from perception.calibration.calibration_file import CALIBRATION
 from server.api_models import JobInfo, JobRequest, JobState, View
-from server.job_process import LOG, LogTail, ProcessId, command, read_exit, start_time, write_atomic
+from server.job_process import (
+    LOG,
+    Budget,
+    LogTail,
+    ProcessId,
+    command,
+    read_exit,
+    start_time,
+    write_atomic,
+)
 
 TERMINAL = {JobState.SUCCEEDED, JobState.FAILED, JobState.CANCELLED}
 
@@ -214,10 +225,14 @@ def _overlap(a: Path, b: Path) -> bool:
 class JobRunner:
     """Starts, tracks, cancels and lists jobs under ``HOME/jobs``."""
 
-    def __init__(self, home: Path, program: tuple[str, ...] = CLI) -> None:
-        """``program``: what runs the subcommands (tests put a stand-in there)."""
+    def __init__(
+        self, home: Path, program: tuple[str, ...] = CLI, budget: Budget | None = None
+    ) -> None:
+        """``program``: what runs the subcommands (tests put a stand-in there); ``budget``: what
+        of the machine each job may take (default: nice +10, all cores but one)."""
         self.home = Path(home)
         self.program = program
+        self.budget = Budget.sharing(10, None) if budget is None else budget
         self.root = self.home / "jobs"
         self.root.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
@@ -270,7 +285,7 @@ class JobRunner:
         with self._lock:
             self._check_free(writes)
             job_dir.mkdir(parents=True)
-            proc = launch(job_dir, argv)
+            proc = launch(job_dir, argv, self.budget)
             now = time.time()
             job = JobInfo(
                 id=job_id,
@@ -393,12 +408,12 @@ class JobRunner:
             self.cancel(job_id)
 
 
-def launch(job_dir: Path, argv: list[str]) -> subprocess.Popen:
-    """The process of the job of ``job_dir`` that runs ``argv``, in a session of its own, its
-    output appended to the job's log."""
+def launch(job_dir: Path, argv: list[str], budget: Budget) -> subprocess.Popen:
+    """The process of the job of ``job_dir`` that runs ``argv`` within ``budget``, in a session
+    of its own, its output appended to the job's log."""
     with (job_dir / LOG).open("ab") as log:
         return subprocess.Popen(
-            command(job_dir, argv),
+            command(job_dir, argv, budget),
             stdin=subprocess.DEVNULL,
             stdout=log,
             stderr=log,

@@ -9,7 +9,10 @@ A :class:`RecordingIndex` keeps each file's row while the file stays as it was, 
 unfinished file that grew only from where it stopped last time: the live session's recording,
 always open, costs each listing what was appended since the one before. It keeps each folder's
 entries while the folder stays as it was, so that the thousands of images of a dataset cost a
-listing one stat of their folder.
+listing one stat of their folder, and each row's JSON while its file stays, so that a listing of
+hundreds of files costs a stat of each and a join of bytes (:meth:`RecordingIndex.json`): the
+server's threads share one interpreter lock with the live view's, and a listing that held it for
+the whole of a re-validation of every row waited that many turns behind them.
 """
 
 from __future__ import annotations
@@ -76,8 +79,9 @@ def _row(root: Path, path: Path, stat: os.stat_result, found: Info | str) -> Rec
 
 @dataclass(frozen=True)
 class _Folder:
-    """A folder's subfolders and ``*.mcap`` entries (each with whether it is a link) as of
-    its mtime; ``settled``: that mtime was older than :data:`SETTLE_NS` when it was read."""
+    """A folder's subfolders and ``*.mcap`` entries (full paths, each entry with whether it
+    is a link) as of its mtime; ``settled``: that mtime was older than :data:`SETTLE_NS` when
+    it was read."""
 
     mtime_ns: int
     settled: bool
@@ -107,8 +111,8 @@ class _Folders:
                 folder = known[path] = self._read(path)
             except OSError:
                 continue  # gone, or not readable
-            stack.extend(os.path.join(path, name) for name in folder.folders)
-            found.extend((os.path.join(path, name), link) for name, link in folder.recordings)
+            stack.extend(folder.folders)
+            found.extend(folder.recordings)
         self._known = known  # the folders gone since are forgotten
         return found
 
@@ -121,21 +125,29 @@ class _Folders:
         with os.scandir(path) as entries:
             for entry in entries:
                 if entry.is_dir(follow_symlinks=False):
-                    folders.append(entry.name)
+                    folders.append(entry.path)
                 elif entry.name.endswith(SUFFIX):
-                    recordings.append((entry.name, entry.is_symlink()))
+                    recordings.append((entry.path, entry.is_symlink()))
         settled = time.time_ns() - mtime > SETTLE_NS
         return _Folder(mtime, settled, tuple(folders), tuple(recordings))
 
 
 @dataclass(frozen=True)
 class _Listed:
-    """A file's row as of ``key`` (size, mtime, device, inode), and the reading it came from
-    (None: the file is unreadable)."""
+    """A file's row as of ``key`` (size, mtime, device, inode), its JSON, and the reading it
+    came from (None: the file is unreadable)."""
 
     key: tuple[int, int, int, int]
     row: RecordingSummary
     reading: Reading | None
+    encoded: bytes
+
+    @classmethod
+    def of(
+        cls, key: tuple[int, int, int, int], row: RecordingSummary, reading: Reading | None
+    ) -> _Listed:
+        """The entry, its row encoded once."""
+        return cls(key, row, reading, row.model_dump_json().encode())
 
 
 class RecordingIndex:
@@ -152,6 +164,15 @@ class RecordingIndex:
 
     def rows(self) -> list[RecordingSummary]:
         """Every recording under ``home`` (links leading out of it skipped), newest first."""
+        return [e.row for e in self._entries()]
+
+    def json(self) -> bytes:
+        """:meth:`rows` as the JSON of a :class:`~server.api_models.RecordingList`, from each
+        row's JSON kept while its file stays as it was."""
+        return b'{"recordings":[' + b",".join(e.encoded for e in self._entries()) + b"]}"
+
+    def _entries(self) -> list[_Listed]:
+        """Every recording's entry, newest first."""
         root = self.home.resolve()
         with self._lock:
             listed = {}
@@ -162,7 +183,7 @@ class RecordingIndex:
                 except (BadRecordingPath, NoSuchRecording, OSError):
                     continue  # a link out of the workspace, a directory named *.mcap, a file gone
             self._listed = listed  # the files gone since are forgotten
-        return sorted((e.row for e in listed.values()), key=lambda r: r.modified, reverse=True)
+        return sorted(listed.values(), key=lambda e: e.row.modified, reverse=True)
 
     def _listed_now(self, root: Path, path: str) -> _Listed:
         """``path``'s entry: the one kept if the file is as it was, else read (on) now."""
@@ -176,5 +197,5 @@ class RecordingIndex:
         try:
             reading = follow(Path(path), None if kept is None else kept.reading)
         except RecordingError as e:
-            return _Listed(key, _row(root, Path(path), stat, str(e)), None)
-        return _Listed(key, _row(root, Path(path), stat, reading.info), reading)
+            return _Listed.of(key, _row(root, Path(path), stat, str(e)), None)
+        return _Listed.of(key, _row(root, Path(path), stat, reading.info), reading)

@@ -3,7 +3,9 @@ a training run through the API, the server SIGKILLed while both run. Both jobs l
 collection is then killed too (as a crash of the machine would). The restarted server lists the
 training as running, follows it to its end, and the collection as failed with the reason; the
 killed collection's partial dataset is refused by a rerun of its name and discarded by
-``overwrite``; its recording claims no success."""
+``overwrite``; its recording claims no success. The live session's recording loses nothing: the
+live cell's process sees its server gone, stops and finishes the file, which holds all that was
+durable at the kill and more."""
 
 from __future__ import annotations
 
@@ -19,7 +21,7 @@ from pathlib import Path
 import pytest
 from conftest import free_port
 
-from recordings import info
+from recordings import info, iter_messages
 from server.job_process import ProcessId
 from server.jobs import GONE
 
@@ -106,8 +108,10 @@ def test_jobs_outlive_a_server_killed_while_they_run(tmp_path) -> None:
             started.append(job := first.post("/api/jobs", body))
             until(lambda j=job: first.job(j["id"])["progress"] > 0, f"{job['kind']} stalls", 180)
         collect, train = started
+        (live,) = [r for r in first.get("/api/recordings")["recordings"] if r["kind"] == "live"]
         first.proc.kill()  # SIGKILL: no shutdown, no cancel
         first.proc.wait()
+        _check_the_live_recording_is_finished(tmp_path / live["path"], live["duration"])
         assert alive(collect) and alive(train), "a job died with its server"
         os.killpg(collect["pid"], signal.SIGKILL)  # the collection dies too, mid-way
         until(lambda: not alive(collect), "the collection outlives SIGKILL", 30)
@@ -122,6 +126,16 @@ def test_jobs_outlive_a_server_killed_while_they_run(tmp_path) -> None:
         for job in started:
             if alive(job):
                 os.killpg(job["pid"], signal.SIGKILL)
+
+
+def _check_the_live_recording_is_finished(path: Path, durable: float) -> None:
+    """The live cell's process, orphaned, finishes its recording: complete, its messages
+    reaching past ``durable`` (s of session, what the listing read just before the kill)."""
+    until(lambda: info(path).complete, "the live recording is left unfinished", 60)
+    times = [e.time for e in iter_messages(path)]
+    span = max(times) - min(times)
+    assert span >= durable, f"the recording spans {span:.2f} s, {durable:.2f} s were durable"
+    print(f"\nlive recording: {durable:.2f} s durable at the kill, finished at {span:.2f} s")
 
 
 def _check_the_restarted_server(dash: Dashboard, home: Path, collect: dict, train: dict) -> None:

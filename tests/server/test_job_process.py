@@ -15,7 +15,17 @@ from pathlib import Path
 import pytest
 
 from server.api_models import JobInfo, JobState
-from server.job_process import EXIT, LOG, LogTail, ProcessId, command, read_exit, start_time
+from server.job_process import (
+    AS_IT_IS,
+    EXIT,
+    LOG,
+    Budget,
+    LogTail,
+    ProcessId,
+    command,
+    read_exit,
+    start_time,
+)
 from server.jobs import GONE, JobConflict, JobRunner, launch
 
 #: A stand-in subcommand: a progress line, then, once the file its argument names exists, a
@@ -69,10 +79,35 @@ def test_the_job_process_records_its_exit_status_and_passes_sigterm_on(tmp_path)
     assert done.returncode == 3 and read_exit(tmp_path) == 3
     waiting = [sys.executable, "-c", "import time; print('up', flush=True); time.sleep(60)"]
     proc = subprocess.Popen(command(tmp_path, waiting), stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline() == f"job budget: nice {os.nice(0):+d}, CPUs all\n"
     assert proc.stdout.readline() == "up\n"
     proc.send_signal(signal.SIGTERM)  # to the job's process only: it passes it on
     assert proc.wait(timeout=30) == 128 + signal.SIGTERM
     assert read_exit(tmp_path) == -signal.SIGTERM
+
+
+SHOW_BUDGET = "import os; print(os.nice(0), sorted(os.sched_getaffinity(0)), flush=True)"
+
+
+def test_a_job_and_every_process_it_starts_run_within_its_budget(tmp_path) -> None:
+    """Niced and held to the budget's CPUs, what the job starts inherits both; the budget
+    that :class:`JobRunner` takes by default leaves a core to the live view."""
+    mine = sorted(os.sched_getaffinity(0))
+    budget = Budget(nice=7, cpus=(mine[-1],))
+    grandchild = f"import subprocess, sys; subprocess.run([sys.executable, '-c', {SHOW_BUDGET!r}])"
+    argv = command(tmp_path, [sys.executable, "-c", grandchild], budget)
+    out = subprocess.run(argv, capture_output=True, text=True, check=True).stdout.splitlines()
+    base = os.nice(0)
+    assert out == [f"job budget: nice {base + 7:+d}, CPUs {mine[-1]}", f"{base + 7} [{mine[-1]}]"]
+    shared = Budget.sharing(10, None)
+    assert shared.nice == 10
+    assert shared.cpus == (tuple(mine[1:]) if len(mine) > 1 else ())
+    assert Budget.sharing(3, len(mine)).cpus == ()  # every core: affinity left as it is
+    with pytest.raises(ValueError, match="cores"):
+        Budget.sharing(10, len(mine) + 1)
+    with pytest.raises(ValueError, match="only be raised"):
+        Budget.sharing(-5, None)
+    assert Budget.parse(*budget.argv()) == budget
 
 
 def _left_by_a_dead_server(home: Path, job_id: str, argv: list[str]) -> JobInfo:
@@ -80,7 +115,7 @@ def _left_by_a_dead_server(home: Path, job_id: str, argv: list[str]) -> JobInfo:
     (or ran) on, its ``job.json`` says running."""
     job_dir = home / "jobs" / job_id
     job_dir.mkdir(parents=True)
-    proc = launch(job_dir, argv)
+    proc = launch(job_dir, argv, AS_IT_IS)
     job = JobInfo(
         id=job_id,
         kind="teach",
