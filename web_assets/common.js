@@ -1,4 +1,5 @@
-// What the dashboard's pages share: the REST helper and HTML escaping. A page opened once with
+// What the dashboard's pages share (an ES module each page imports): the REST helper and HTML
+// escaping. A page opened once with
 // ?token=… has had the server set its session cookie (HttpOnly: no script reads it), which every
 // later request of the tab carries; the token then leaves the address bar and the history.
 if (new URLSearchParams(location.search).has("token")) {
@@ -8,14 +9,14 @@ if (new URLSearchParams(location.search).has("token")) {
 }
 
 /** A FastAPI error's detail as one line: a string, or pydantic's list of field errors. */
-function describeError(detail) {
+export function describeError(detail) {
   if (typeof detail === "string") return detail;
   if (Array.isArray(detail)) return detail.map(d => `${(d.loc ?? []).slice(1).join(".")}: ${d.msg}`).join("; ");
   return JSON.stringify(detail);
 }
 
 /** Call the API; JSON in and out, an Error with the server's message on a 4xx/5xx. */
-async function api(path, { method = "GET", body } = {}) {
+export async function api(path, { method = "GET", body } = {}) {
   // A request that changes state is JSON, with a body or without (the server refuses others).
   const headers = method === "GET" ? {} : { "Content-Type": "application/json" };
   const r = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
@@ -27,9 +28,9 @@ async function api(path, { method = "GET", body } = {}) {
 
 /** A 3D view relayed by the dashboard (``/viser/…``): the session cookie lets it and its
  *  websocket in, so the URL carries no token. */
-function viewUrl(path, params = {}) {
+export function viewUrl(path, params = {}) {
   const q = new URLSearchParams(params).toString();
   return q ? `${path}?${q}` : path;
 }
 
-const esc = s => String(s ?? "—").replace(/[&<>"']/g, c => `&#${c.charCodeAt(0)};`);
+export const esc = s => String(s ?? "—").replace(/[&<>"']/g, c => `&#${c.charCodeAt(0)};`);

@@ -2,7 +2,7 @@
 // (click the named points of an eye-to-hand image, drag the ROI box of an eye-in-hand one);
 // every change is saved at once through the API, which checks it and writes the label file.
 // Then calibrate, see the fit's STD, and review the auto-labels: reject or correct them.
-"use strict";
+import { api, esc } from "./common.js";
 
 const POINTS = [
   { name: "board_origin", title: "board origin", colour: "#ffd21f", hint: "the centre of the handle's top face" },

@@ -1,7 +1,7 @@
 // The dashboard's datasets and runs: start any job with its options (the form is built from
 // the API's own schema of each job kind, so it offers what the server accepts), follow its
 // progress, and open a run: its request, result, curve, plots, files, recordings and log.
-"use strict";
+import { api, esc } from "./common.js";
 
 const $ = id => document.getElementById(id);
 const runs = { kinds: {}, open: null, jobs: [] };
