@@ -1,12 +1,14 @@
-"""The cost of one SAC gradient update of the residual (issue 5's 45-minute budget: 200 of them
-follow every episode), ours against Stable-Baselines3's own critic, side by side.
+"""The cost of one SAC gradient update of the residual (issue 5's 45-minute budget, issue 25's
+15 minutes: 200 of them follow every episode), ours against what it replaced, side by side.
 
 Each method's observation (``ours``: the 64 × 64 attention crop, ``b4``: no image, ``b5``: the
-raw image downsized), its SAC as ``make_sac`` builds it (fused Adam in both arms), a replay
-buffer of random transitions, batch 64. ``sb3 critic`` swaps the forward of the critic and
-its target back to SB3's, which builds the graph of the critic's feature extractor for the
-actor's loss and for the target (under ``no_grad``) too; nothing else differs. Rounds
-alternate the two, since this machine is noisy; the median of the rounds is reported.
+raw image downsized), its SAC as ``make_sac`` builds it (fused Adam in every arm), a replay
+buffer of random transitions, batch 64. The arms differ in one thing each from ``ours``:
+``NCHW convolutions`` turns the image branch's weights back to the contiguous (NCHW) layout
+that oneDNN ran before they became channels-last; ``SB3 critic`` swaps the forward of the
+critic and its target back to SB3's, which builds the graph of the critic's feature extractor
+for the actor's loss and for the target (under ``no_grad``) too. Rounds alternate the arms,
+since this machine is noisy; the median of the rounds is reported.
 
     python bench/sac_update.py [--methods ours,b4] [--updates 30] [--rounds 5] [--threads 1]
                                [--json OUT]
@@ -62,6 +64,43 @@ def ms_per_update(model, updates: int) -> float:
     return 1e3 * (time.perf_counter() - t) / updates
 
 
+def nchw(model) -> None:
+    """The model's convolution weights back in the contiguous layout (before any update, so
+    that the optimizer's state is made in it too)."""
+    model.policy.to(memory_format=torch.contiguous_format)
+
+
+#: arm → (what is done to its model once, the critic's forward)
+ARMS = {
+    "ours": (None, TdFeatureCritic.forward),
+    "NCHW convolutions": (nchw, TdFeatureCritic.forward),
+    "SB3 critic": (None, ContinuousCritic.forward),
+}
+
+
+def measure(name: str, updates: int, rounds: int) -> dict:
+    """One method's arms, each on a model of its own, rounds alternating."""
+    models = {}
+    for arm, (prepare, forward) in ARMS.items():
+        models[arm] = model = sac_for(name)
+        if prepare is not None:
+            prepare(model)
+        TdFeatureCritic.forward = forward
+        model.train(gradient_steps=5, batch_size=model.batch_size)  # warm-up
+    times: dict[str, list[float]] = {arm: [] for arm in ARMS}
+    for _ in range(rounds):
+        for arm, (_, forward) in ARMS.items():
+            TdFeatureCritic.forward = forward
+            times[arm].append(ms_per_update(models[arm], updates))
+    TdFeatureCritic.forward = ARMS["ours"][1]
+    med = {arm: float(np.median(v)) for arm, v in times.items()}
+    return {
+        "ms_per_update": med,
+        "rounds": times,
+        "saving": {arm: 1 - med["ours"] / med[arm] for arm in ARMS if arm != "ours"},
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--methods", default="ours,b4")
@@ -71,33 +110,17 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
-    forwards = {"ours": TdFeatureCritic.forward, "sb3 critic": ContinuousCritic.forward}
     result = {
         "machine": platform.processor() or platform.machine(),
+        "torch": torch.__version__,
         "threads": a.threads,
         "updates": a.updates,
         "methods": {},
     }
     for name in a.methods.split(","):
-        model = sac_for(name)
-        model.train(gradient_steps=5, batch_size=model.batch_size)  # warm-up
-        rounds: dict[str, list[float]] = {k: [] for k in forwards}
-        for _ in range(a.rounds):
-            for label, forward in forwards.items():
-                TdFeatureCritic.forward = forward
-                rounds[label].append(ms_per_update(model, a.updates))
-        TdFeatureCritic.forward = forwards["ours"]
-        med = {k: float(np.median(v)) for k, v in rounds.items()}
-        result["methods"][name] = {
-            "ms_per_update": med,
-            "rounds": rounds,
-            "saving": 1 - med["ours"] / med["sb3 critic"],
-        }
-        print(
-            f"{name}: ours {med['ours']:.1f} ms, sb3 critic {med['sb3 critic']:.1f} ms per "
-            f"update (rounds {[round(x, 1) for x in rounds['ours']]} / "
-            f"{[round(x, 1) for x in rounds['sb3 critic']]})"
-        )
+        result["methods"][name] = found = measure(name, a.updates, a.rounds)
+        line = ", ".join(f"{arm} {ms:.1f}" for arm, ms in found["ms_per_update"].items())
+        print(f"{name}: ms per update: {line}")
     if a.json:
         with open(a.json, "w") as f:
             json.dump(result, f, indent=2)

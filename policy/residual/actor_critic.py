@@ -47,6 +47,9 @@ class ResidualFeatures(BaseFeaturesExtractor):
 
 
 def _cnn(shape: tuple[int, ...]) -> nn.Sequential:
+    """The image branch: two convolutions and a linear layer to 64 features. The convolution
+    weights are channels-last, so that oneDNN computes the same sums in NHWC, which on this
+    CPU takes about half of NCHW's time (``bench/sac_update.py``); the input may stay NCHW."""
     c, h, w = shape
     layers = nn.Sequential(  # small on purpose: 200 updates per episode on one CPU core
         nn.Conv2d(c, 16, 8, stride=4, padding=2),
@@ -57,7 +60,8 @@ def _cnn(shape: tuple[int, ...]) -> nn.Sequential:
     )
     with torch.no_grad():
         n = layers(torch.zeros(1, c, h, w)).shape[1]
-    return nn.Sequential(layers, nn.Linear(n, 64), nn.ReLU())
+    cnn = nn.Sequential(layers, nn.Linear(n, 64), nn.ReLU())
+    return cnn.to(memory_format=torch.channels_last)
 
 
 class TdFeatureCritic(ContinuousCritic):

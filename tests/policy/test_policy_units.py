@@ -352,6 +352,52 @@ def test_actor_loss_builds_no_graph_through_the_critics_features_and_learns_the_
     assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(ours, sb3, strict=True))
 
 
+def test_channels_last_convolutions_learn_what_nchw_ones_learn(tmp_path) -> None:
+    """The image branch's weights are channels-last (oneDNN's faster layout on this CPU): SAC
+    updates move every parameter as with the NCHW layout, to rounding; the layout survives the
+    updates and a save and load."""
+    import torch
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.logger import Logger
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from policy.residual.agent import AgentConfig, make_sac
+
+    Still = _random_env()
+    space = Still.observation_space
+
+    def convolutions(model) -> list[torch.Tensor]:
+        return [p for p in model.policy.parameters() if p.dim() == 4]
+
+    def trained(layout: torch.memory_format):
+        model = make_sac(DummyVecEnv([Still]), AgentConfig(), seed=0)
+        model.policy.to(memory_format=layout)
+        model.set_logger(Logger(None, []))
+        space.seed(0)
+        for _ in range(32):
+            o = {k: v[None] for k, v in space.sample().items()}
+            o["image"] = o["image"].transpose(0, 3, 1, 2)  # SB3 stores images channel-first
+            model.replay_buffer.add(o, o, np.full((1, 3), 0.1), np.ones(1), np.zeros(1), [{}])
+        np.random.seed(0)
+        torch.manual_seed(0)
+        model.train(gradient_steps=3, batch_size=8)
+        return model
+
+    ours = trained(torch.channels_last)
+    nchw = trained(torch.contiguous_format)
+    weights = convolutions(ours)
+    assert len(weights) == 6  # two convolutions in each of the actor's, critic's, target's CNN
+    assert all(w.is_contiguous(memory_format=torch.channels_last) for w in weights)
+    assert not any(w.is_contiguous(memory_format=torch.channels_last) for w in convolutions(nchw))
+    pairs = zip(ours.policy.parameters(), nchw.policy.parameters(), strict=True)
+    assert all(torch.allclose(a, b, atol=1e-5) for a, b in pairs)
+    ours.save(tmp_path / "m.zip")
+    nchw.save(tmp_path / "old.zip")  # as a model saved before the change
+    for saved in ("m.zip", "old.zip"):
+        loaded = SAC.load(tmp_path / saved, device="cpu")
+        assert all(w.is_contiguous(memory_format=torch.channels_last) for w in convolutions(loaded))
+
+
 def test_pipelined_updates_run_in_a_learner_process_beside_the_next_episode(
     tmp_path, monkeypatch
 ) -> None:
