@@ -87,7 +87,11 @@ class FileWriter:
         import orjson
 
         self._dumps = functools.partial(orjson.dumps, option=orjson.OPT_SERIALIZE_NUMPY)
-        self.file = open(path, "wb")  # noqa: SIM115 - closed in finish()
+        # A new file, never the old one rewritten: a recording of the same name is unlinked
+        # first, so that its folder's mtime says so to a listing that trusts finished files.
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(path)
+        self.file = open(path, "xb")  # noqa: SIM115 - closed in finish()
         compression = CompressionType.ZSTD if compress else CompressionType.NONE
         self.writer = Writer(self.file, compression=compression)
         self.writer.start(profile=PROFILE, library="cm4rasse")

@@ -9,10 +9,14 @@ A :class:`RecordingIndex` keeps each file's row while the file stays as it was, 
 unfinished file that grew only from where it stopped last time: the live session's recording,
 always open, costs each listing what was appended since the one before. It keeps each folder's
 entries while the folder stays as it was, so that the thousands of images of a dataset cost a
-listing one stat of their folder, and each row's JSON while its file stays, so that a listing of
-hundreds of files costs a stat of each and a join of bytes (:meth:`RecordingIndex.json`): the
-server's threads share one interpreter lock with the live view's, and a listing that held it for
-the whole of a re-validation of every row waited that many turns behind them.
+listing one stat of their folder, and each row's JSON while its file stays
+(:meth:`RecordingIndex.json` joins bytes). A finished file (complete, untouched for
+:data:`SETTLE_NS`) in a folder that did not change is looked at again only once every
+:data:`RECHECK_EVERY` listings: the files of a folder come and go with its mtime, and
+cm4rasse's writer replaces a recording rather than rewriting it in place, so a listing of
+hundreds of finished files costs a stat per folder and per file still being written. On a
+loaded server (its threads share one interpreter lock with the live view's) the listing's time
+is a multiple of its CPU time.
 """
 
 from __future__ import annotations
@@ -101,9 +105,9 @@ class _Folders:
     def __init__(self) -> None:
         self._known: dict[str, _Folder] = {}
 
-    def recordings(self, root: str) -> list[tuple[str, bool]]:
-        """Every ``*.mcap`` entry under ``root`` (no link to a folder followed), with
-        whether it is a link."""
+    def recordings(self, root: str) -> list[tuple[str, bool, bool]]:
+        """Every ``*.mcap`` entry under ``root`` (no link to a folder followed), with whether
+        it is a link and whether its folder was read (again) now."""
         found, known, stack = [], {}, [root]
         while stack:
             path = stack.pop()
@@ -112,7 +116,8 @@ class _Folders:
             except OSError:
                 continue  # gone, or not readable
             stack.extend(folder.folders)
-            found.extend(folder.recordings)
+            fresh = folder is not self._known.get(path)
+            found.extend((name, link, fresh) for name, link in folder.recordings)
         self._known = known  # the folders gone since are forgotten
         return found
 
@@ -141,18 +146,27 @@ class _Listed:
     row: RecordingSummary
     reading: Reading | None
     encoded: bytes
+    finished: bool  # complete, and its mtime older than SETTLE_NS when it was read
 
     @classmethod
     def of(
         cls, key: tuple[int, int, int, int], row: RecordingSummary, reading: Reading | None
     ) -> _Listed:
         """The entry, its row encoded once."""
-        return cls(key, row, reading, row.model_dump_json().encode())
+        settled = time.time_ns() - key[1] > SETTLE_NS
+        finished = settled and row.state == "complete"
+        return cls(key, row, reading, row.model_dump_json().encode(), finished)
+
+
+#: A finished file in an unchanged folder is looked at again once in this many listings (in
+#: case another program rewrote it in place): at the page's 5 s, within 80 s.
+RECHECK_EVERY = 16
 
 
 class RecordingIndex:
     """The listing of ``home``'s recordings, kept between calls: a file's row while its size,
-    mtime and inode stay; an unfinished file's reading, followed on from where it stopped
+    mtime and inode stay (a finished file's while its folder's mtime stays, checked again in
+    turns); an unfinished file's reading, followed on from where it stopped
     (:func:`recordings.follow`); each folder's entries while its mtime stays. One per server;
     thread-safe (the routes run in a pool)."""
 
@@ -161,6 +175,7 @@ class RecordingIndex:
         self._lock = threading.Lock()
         self._listed: dict[str, _Listed] = {}  # by path (str: hundreds of files a call)
         self._folders = _Folders()
+        self._turn = 0  # which finished files this listing looks at again
 
     def rows(self) -> list[RecordingSummary]:
         """Every recording under ``home`` (links leading out of it skipped), newest first."""
@@ -176,7 +191,12 @@ class RecordingIndex:
         root = self.home.resolve()
         with self._lock:
             listed = {}
-            for name, link in self._folders.recordings(str(root)):
+            self._turn = (self._turn + 1) % RECHECK_EVERY
+            for name, link, fresh in self._folders.recordings(str(root)):
+                kept = None if link or fresh else self._listed.get(name)
+                if kept is not None and kept.finished and hash(name) % RECHECK_EVERY != self._turn:
+                    listed[name] = kept  # a finished file in a folder as it was
+                    continue
                 try:  # a link is resolved and checked; any other file is inside ``root``
                     path = str(recording_path(root, name)) if link else name
                     listed[path] = self._listed_now(root, path)

@@ -261,3 +261,51 @@ def test_the_listing_sees_files_come_and_go_in_the_folders_it_knows(tmp_path) ->
     (recordings / "a.mcap").unlink()
     shutil.rmtree(tmp_path / "new")
     assert listed() == {"recordings/c.mcap"}
+
+
+def _settled(path: Path, age_s: float = 60.0) -> None:
+    """``path``'s mtime moved ``age_s`` into the past, as a file finished a while ago."""
+    past = os.stat(path).st_mtime - age_s
+    os.utime(path, (past, past))
+
+
+def test_finished_files_in_unchanged_folders_cost_no_stat_but_in_turns(
+    tmp_path, monkeypatch
+) -> None:
+    """100 finished recordings: after the first listing each costs no stat of its own but
+    one in every ``RECHECK_EVERY`` listings; a file added, rewritten by cm4rasse's writer (a
+    new file) or rewritten in place by another program is listed as it is: at once, at once,
+    within ``RECHECK_EVERY`` listings."""
+    from recordings import McapRecorder
+    from server.replay import recording_list
+
+    done = b"".join(_pieces())
+    folder = tmp_path / "recordings" / "eval"
+    folder.mkdir(parents=True)
+    for i in range(100):
+        (folder / f"t{i:03d}.mcap").write_bytes(done)
+        _settled(folder / f"t{i:03d}.mcap")
+    _settled(folder)
+    index = RecordingIndex(tmp_path)
+    assert len(index.rows()) == 100
+    stats = []
+    real_stat = os.stat
+    monkeypatch.setattr(
+        recording_list.os, "stat", lambda p, *a, **k: stats.append(p) or real_stat(p, *a, **k)
+    )
+    for _ in range(recording_list.RECHECK_EVERY):
+        stats.clear()
+        assert len(index.rows()) == 100
+        files = [p for p in stats if str(p).endswith(".mcap")]
+        assert len(files) <= 30  # ~100/16, not 100
+    monkeypatch.setattr(recording_list.os, "stat", real_stat)
+    with McapRecorder(folder / "t000.mcap") as rec:  # cm4rasse's writer: a new file
+        rec.metadata("session", {"kind": "evaluate", "outcome": "success"})
+    rows = {r.path: r for r in index.rows()}
+    assert rows["recordings/eval/t000.mcap"].outcome == "success"  # seen at once
+    with (folder / "t001.mcap").open("r+b") as f:  # another program, in place
+        f.truncate(len(done) // 2)
+    _settled(folder)  # its folder as it was
+    seen = [index.rows() for _ in range(recording_list.RECHECK_EVERY)]
+    states = [{r.path: r.state for r in rows}["recordings/eval/t001.mcap"] for rows in seen]
+    assert states[-1] in ("truncated", "open"), states  # looked at again in its turn
