@@ -59,8 +59,12 @@ def train(
     seed: int,
     episodes: int,
     attention_detector: str | None = None,
+    out: Path | None = None,
+    extra: tuple[str, ...] = (),
 ) -> int:
-    out = run_dir(home, task, method, seed)
+    """One ``cm4rasse train-policy`` run into ``out`` (default :func:`run_dir`), with the
+    ``extra`` flags; its exit status."""
+    out = out or run_dir(home, task, method, seed)
     cmd = [
         sys.executable,
         "-m",
@@ -80,6 +84,7 @@ def train(
         str(out),
         "--progress",
         "json",
+        *extra,
     ]
     if attention_detector and method_spec(method).image is ImageInput.ATTENTION:
         cmd += ["--attention-detector", attention_detector]
@@ -87,7 +92,7 @@ def train(
     with (out / "train.log").open("a") as log:
         env = {"LP_NUM_THREADS": "1", **os.environ}  # one core per run, renderer included
         rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
-    print(f"{task} {method} seed {seed}: exit {rc}", flush=True)
+    print(f"{out.name}: exit {rc}", flush=True)
     return rc
 
 

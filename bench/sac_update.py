@@ -4,8 +4,10 @@
 Each method's observation (``ours``: the 64 × 64 attention crop, ``b4``: no image, ``b5``: the
 raw image downsized), its SAC as ``make_sac`` builds it (fused Adam in every arm), a replay
 buffer of random transitions, batch 64. The arms differ in one thing each from ``ours``:
-``NCHW convolutions`` turns the image branch's weights back to the contiguous (NCHW) layout
-that oneDNN ran before they became channels-last; ``SB3 critic`` swaps the forward of the
+``shared encoder`` is DrQ's arrangement (``AgentConfig.shared_encoder``: one extractor, run
+three times per update instead of five); ``NCHW convolutions`` turns the image branch's
+weights back to the contiguous (NCHW) layout that oneDNN ran before they became channels-last;
+``SB3 critic`` swaps the forward of the
 critic and its target back to SB3's, which builds the graph of the critic's feature extractor
 for the actor's loss and for the target (under ``no_grad``) too. Rounds alternate the arms,
 since this machine is noisy; the median of the rounds is reported.
@@ -36,7 +38,7 @@ from policy.residual.observation import ObservationConfig, Observer
 BATCH_FILL = 1000  # transitions in the replay buffer
 
 
-def sac_for(method_name: str):
+def sac_for(method_name: str, agent: AgentConfig):
     space = Observer(ObservationConfig(image=method(method_name).image)).space()
 
     class Random(gym.Env):
@@ -48,7 +50,7 @@ def sac_for(method_name: str):
         def step(self, action):
             return space.sample(), 0.0, False, False, {}
 
-    model = make_sac(DummyVecEnv([Random]), AgentConfig(), seed=0)
+    model = make_sac(DummyVecEnv([Random]), agent, seed=0)
     model.set_logger(Logger(None, []))
     for _ in range(BATCH_FILL):
         o = {k: v[None] for k, v in space.sample().items()}
@@ -70,29 +72,30 @@ def nchw(model) -> None:
     model.policy.to(memory_format=torch.contiguous_format)
 
 
-#: arm → (what is done to its model once, the critic's forward)
+#: arm → (its agent, what is done to its model once, the critic's forward)
 ARMS = {
-    "ours": (None, TdFeatureCritic.forward),
-    "NCHW convolutions": (nchw, TdFeatureCritic.forward),
-    "SB3 critic": (None, ContinuousCritic.forward),
+    "ours": (AgentConfig(), None, TdFeatureCritic.forward),
+    "shared encoder": (AgentConfig(shared_encoder=True), None, TdFeatureCritic.forward),
+    "NCHW convolutions": (AgentConfig(), nchw, TdFeatureCritic.forward),
+    "SB3 critic": (AgentConfig(), None, ContinuousCritic.forward),
 }
 
 
 def measure(name: str, updates: int, rounds: int) -> dict:
     """One method's arms, each on a model of its own, rounds alternating."""
     models = {}
-    for arm, (prepare, forward) in ARMS.items():
-        models[arm] = model = sac_for(name)
+    for arm, (agent, prepare, forward) in ARMS.items():
+        models[arm] = model = sac_for(name, agent)
         if prepare is not None:
             prepare(model)
         TdFeatureCritic.forward = forward
         model.train(gradient_steps=5, batch_size=model.batch_size)  # warm-up
     times: dict[str, list[float]] = {arm: [] for arm in ARMS}
     for _ in range(rounds):
-        for arm, (_, forward) in ARMS.items():
+        for arm, (_, _, forward) in ARMS.items():
             TdFeatureCritic.forward = forward
             times[arm].append(ms_per_update(models[arm], updates))
-    TdFeatureCritic.forward = ARMS["ours"][1]
+    TdFeatureCritic.forward = ARMS["ours"][2]
     med = {arm: float(np.median(v)) for arm, v in times.items()}
     return {
         "ms_per_update": med,

@@ -135,6 +135,7 @@ class TrainPolicyJob(_Strict):
     max_steps: int = Field(120, ge=1, le=1000)
     gradient_steps: int = Field(200, ge=0, le=10_000)
     learning_starts: int = Field(600, ge=0, le=1_000_000)
+    shared_encoder: bool = Field(False, description="DrQ's one extractor, trained by the TD loss")
     threads: Threads = 1
     attention_detector: Name | None = Field(
         None,

@@ -185,7 +185,11 @@ def _train_policy(args: argparse.Namespace) -> int:
     from policy.residual.training import TrainConfig, set_threads, train
 
     set_threads(args.threads)
-    agent = AgentConfig(gradient_steps=args.gradient_steps, learning_starts=args.learning_starts)
+    agent = AgentConfig(
+        gradient_steps=args.gradient_steps,
+        learning_starts=args.learning_starts,
+        shared_encoder=args.shared_encoder,
+    )
     cfg = TrainConfig(
         task=args.task,
         method=args.method,
@@ -622,6 +626,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="run each episode's updates before the next episode, as SB3 orders "
         "them (default: beside it, on a second core)",
+    )
+    s.add_argument(
+        "--shared-encoder",
+        action="store_true",
+        help="one feature extractor trained by the TD loss, read detached by the actor "
+        "(DrQ's arrangement; default: the actor and the critics each their own)",
     )
     s.add_argument("--progress", choices=["bar", "json"], default="bar")
     s.set_defaults(func=_train_policy)

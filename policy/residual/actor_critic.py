@@ -1,7 +1,8 @@
 """The residual policy's network (paper §V-B-3): a CNN over the image (the attention crop, or the
 raw eye-in-hand image for baseline 5), an LSTM over the wrench history, an MLP over the relative
 pose ``R_p``, merged by an MLP into the features on which SAC's actor and its critics build
-(each its own copy of this extractor, trained by its own loss).
+(each its own copy of this extractor, trained by its own loss; or, shared, one copy trained by
+the TD loss).
 
 Its own module so that the agent (:mod:`policy.residual.agent`) and the learner process
 (:mod:`policy.residual.sac_updates`) both import it, and neither the other.
@@ -84,7 +85,25 @@ class TdFeatureCritic(ContinuousCritic):
 
 
 class ResidualPolicy(MultiInputPolicy):
-    """SB3's multi-input SAC policy with :class:`TdFeatureCritic` critics."""
+    """SB3's multi-input SAC policy with :class:`TdFeatureCritic` critics.
+
+    With ``share_features_extractor``, DrQ's arrangement (Kostrikov et al., 2020) instead of
+    SB3's: one extractor, which the critic's optimizer trains through the TD loss and the actor
+    reads detached (its optimizer holds the actor's heads alone); SB3 would train a shared
+    extractor through the actor's loss only. The update that goes with it is
+    :meth:`policy.residual.sac_updates.ResidualSAC.train_shared`."""
+
+    def _build(self, lr_schedule) -> None:
+        super()._build(lr_schedule)
+        if not self.share_features_extractor:
+            return
+        heads = [p for n, p in self.actor.named_parameters() if not n.startswith("features_")]
+        self.actor.optimizer = self.optimizer_class(
+            heads, lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+        self.critic.optimizer = self.optimizer_class(
+            self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
 
     def make_critic(self, features_extractor=None) -> TdFeatureCritic:
         kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)

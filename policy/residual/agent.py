@@ -24,7 +24,7 @@ from policy.residual.actor_critic import ResidualFeatures, ResidualPolicy
 from policy.residual.env import WRENCH_AXES, full_action
 from policy.residual.methods import METHODS
 from policy.residual.observation import AttentionSource, ObservationConfig, Observer
-from policy.residual.sac_updates import PipelinedSAC, ShiftedReplayBuffer
+from policy.residual.sac_updates import PipelinedSAC, ResidualSAC, ShiftedReplayBuffer
 from workcell.errors import ConfigError
 
 
@@ -45,6 +45,10 @@ class AgentConfig:
     # anything and pushed the peg off a 0.5 mm goal error in 19 of 20 episodes (b4, seed 0).
     ent_coef: str = "auto"
     image_shift: int = 4  # px: random-shift augmentation of sampled images (DrQ)
+    #: One feature extractor, trained by the TD loss and read detached by the actor (DrQ's
+    #: arrangement, ``ResidualSAC.train_shared``); False: the actor and the critics each their
+    #: own, trained by its own loss.
+    shared_encoder: bool = False
 
     def __post_init__(self) -> None:
         if self.batch_size < 1 or self.gradient_steps < 1 or self.buffer_size < self.batch_size:
@@ -60,10 +64,10 @@ def make_sac(
     tensorboard_log: str | None = None,
     pipelined: bool = False,
 ) -> SAC:
-    """SB3 SAC with the residual features, trained once per episode; ``pipelined``: each
-    round of updates beside the next episode
+    """SB3 SAC with the residual features (:class:`~policy.residual.sac_updates.ResidualSAC`),
+    trained once per episode; ``pipelined``: each round of updates beside the next episode
     (:class:`~policy.residual.sac_updates.PipelinedSAC`)."""
-    return (PipelinedSAC if pipelined else SAC)(
+    return (PipelinedSAC if pipelined else ResidualSAC)(
         ResidualPolicy,
         env,
         learning_rate=cfg.learning_rate,
@@ -78,10 +82,10 @@ def make_sac(
             "features_extractor_class": ResidualFeatures,
             "features_extractor_kwargs": {"features_dim": cfg.features_dim},
             "net_arch": list(cfg.net_arch),
-            # Actor and critics each have their own extractor. Shared, SB3 trains it through
-            # the actor's loss only (the critic's forward runs with gradients off), so the
-            # TD error never shapes the image or wrench features.
-            "share_features_extractor": False,
+            # Actor and critics each have their own extractor, or one that the TD loss trains
+            # (ResidualPolicy's optimizers for it; SB3's own would train it through the
+            # actor's loss only, and the TD error would never shape the features).
+            "share_features_extractor": cfg.shared_encoder,
             "optimizer_kwargs": {"fused": True},  # one kernel per step, not one per tensor
         },
         replay_buffer_class=ShiftedReplayBuffer,

@@ -1,5 +1,6 @@
-"""How the residual's SAC gradient updates run: DrQ's image shift on every sampled batch, and the
-200 updates after an episode beside the next episode instead of before it.
+"""How the residual's SAC gradient updates run: DrQ's image shift on every sampled batch, DrQ's
+shared encoder if asked for (:class:`ResidualSAC`), and the 200 updates after an episode beside
+the next episode instead of before it.
 
 Both exist for issue 5's wall-clock budget (300 episodes on this 2-core machine): a round of
 200 updates costs more than the episode it follows, so the two are run at once, one on each
@@ -22,6 +23,9 @@ from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.save_util import save_to_pkl
 from stable_baselines3.common.type_aliases import DictReplayBufferSamples
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
+from torch.nn import functional as F
 
 from policy.residual.actor_critic import ResidualPolicy
 
@@ -155,7 +159,7 @@ def _learner(conn, model_zip: bytes, image_shift: int, path: str, layout: list, 
     """The learner process: rounds of SAC updates on the shared buffer, on request."""
     torch.set_num_threads(1)
 
-    model = SAC.load(
+    model = ResidualSAC.load(
         io.BytesIO(model_zip), device="cpu", custom_objects={"policy_class": ResidualPolicy}
     )
     model.set_random_seed(seed)
@@ -198,7 +202,93 @@ def _learner_state(model: SAC) -> bytes:
     return out.getvalue()
 
 
-class PipelinedSAC(SAC):
+def _act(actor, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """SB3's ``Actor.action_log_prob`` from features already extracted: a squashed Gaussian
+    sample and its log-probability, per row."""
+    latent = actor.latent_pi(features)
+    log_std = torch.clamp(actor.log_std(latent), LOG_STD_MIN, LOG_STD_MAX)
+    return actor.action_dist.log_prob_from_params(actor.mu(latent), log_std)
+
+
+def _q(critic, features: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """Every Q head of ``critic`` on ``(features, actions)``, one column each."""
+    x = torch.cat([features, actions], dim=1)
+    return torch.cat([q(x) for q in critic.q_networks], dim=1)
+
+
+class ResidualSAC(SAC):
+    """SB3's SAC, whose updates with a shared encoder are DrQ's (:meth:`train_shared`)."""
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        if self.policy.share_features_extractor:
+            self.train_shared(gradient_steps, batch_size)
+        else:
+            super().train(gradient_steps, batch_size)
+
+    def train_shared(self, gradient_steps: int, batch_size: int) -> None:
+        """SB3's SAC update (the same losses, α's tuning, order of steps and target update),
+        with the encoder φ run three times per update instead of five, and backpropagated
+        once instead of twice: φ(s) with gradients, for the TD loss that alone trains it; φ(s')
+        and the target's φ̄(s') without; the actor reads φ(s) detached, as it was before the
+        critic's step (where DrQ runs φ(s) again after it)."""
+        if self.use_sde:
+            raise NotImplementedError("the shared-encoder update has no state-dependent noise")
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers.append(self.ent_coef_optimizer)
+        self._update_learning_rate(optimizers)
+        logged: dict[str, list[float]] = {"ent_coef": [], "actor_loss": [], "critic_loss": []}
+        for step in range(gradient_steps):
+            batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            discounts = batch.discounts if batch.discounts is not None else self.gamma
+            encoder, target = self.critic.features_extractor, self.critic_target.features_extractor
+            h = self.critic.extract_features(batch.observations, encoder)
+            with torch.no_grad():
+                h_next = self.critic.extract_features(batch.next_observations, encoder)
+                h_next_target = self.critic_target.extract_features(batch.next_observations, target)
+            actions_pi, log_prob = _act(self.actor, h.detach())
+            ent_coef = self._step_ent_coef(log_prob.reshape(-1, 1), logged)
+            with torch.no_grad():
+                next_actions, next_log_prob = _act(self.actor, h_next)
+                next_q = _q(self.critic_target, h_next_target, next_actions).min(1, keepdim=True)
+                soft = next_q.values - ent_coef * next_log_prob.reshape(-1, 1)
+                target_q = batch.rewards + (1 - batch.dones) * discounts * soft
+            current = _q(self.critic, h, batch.actions)
+            critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current.split(1, dim=1))
+            self._step(self.critic.optimizer, critic_loss, logged["critic_loss"])
+            q_pi = _q(self.critic, h.detach(), actions_pi).min(1, keepdim=True).values
+            actor_loss = (ent_coef * log_prob.reshape(-1, 1) - q_pi).mean()
+            self._step(self.actor.optimizer, actor_loss, logged["actor_loss"])
+            if step % self.target_update_interval == 0:
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for key, values in logged.items():
+            if values:
+                self.logger.record(f"train/{key}", np.mean(values))
+
+    def _step_ent_coef(self, log_prob: torch.Tensor, logged: dict[str, list[float]]):
+        """α for this update, and SB3's step of its tuning (``ent_coef="auto"``)."""
+        if self.ent_coef_optimizer is None or self.log_ent_coef is None:
+            ent_coef = self.ent_coef_tensor
+        else:
+            ent_coef = torch.exp(self.log_ent_coef.detach())
+            loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+            self._step(self.ent_coef_optimizer, loss, logged.setdefault("ent_coef_loss", []))
+        logged["ent_coef"].append(ent_coef.item())
+        return ent_coef
+
+    @staticmethod
+    def _step(optimizer, loss: torch.Tensor, losses: list[float]) -> None:
+        losses.append(loss.item())
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+
+
+class PipelinedSAC(ResidualSAC):
     """SAC whose round of gradient updates after an episode runs in a learner process of its
     own while the next episode is played here.
 

@@ -35,7 +35,13 @@ from policy.residual.curriculum import CurriculumConfig, ErrorCurriculum
 from policy.residual.env import FORCE_AXES, EnvConfig, InsertionEnv
 from policy.residual.methods import method
 from policy.residual.observation import AttentionSource, ImageInput, ObservationConfig
-from policy.residual.sac_updates import PipelinedSAC, expand, save_filled, with_image_shift
+from policy.residual.sac_updates import (
+    PipelinedSAC,
+    ResidualSAC,
+    expand,
+    save_filled,
+    with_image_shift,
+)
 from policy.skills.event_log import log_line, log_scalars, model_versions
 from recordings import McapRecorder, Recorder
 from workcell.errors import ConfigError
@@ -322,7 +328,7 @@ def train(
         run.truncate_csv(0)
     else:
         folder = run.root / state["folder"]
-        model = (PipelinedSAC if cfg.pipelined else SAC).load(
+        model = (PipelinedSAC if cfg.pipelined else ResidualSAC).load(
             folder / MODEL_FILE,
             env=env,
             device="cpu",
@@ -374,11 +380,13 @@ def train(
 RESUMABLE_CHANGES = {"episodes": None, "checkpoint_every": None, "pipelined": None}
 #: Settings added since runs were first saved, at the value older runs had: they resume.
 ADDED_SETTINGS = {"attention_detector": None}
+ADDED_AGENT_SETTINGS = {"shared_encoder": False}
 
 
 def _check_same_config(path: Path, cfg: TrainConfig) -> None:
     if path.is_file():
         old = {**ADDED_SETTINGS, **json.loads(path.read_text())}
+        old["agent"] = {**ADDED_AGENT_SETTINGS, **old.get("agent", {})}
         if {**old, **RESUMABLE_CHANGES} != {**cfg.to_json(), **RESUMABLE_CHANGES}:
             raise ConfigError(
                 f"{path.parent} holds a run with another config; pass --fresh or another --out"

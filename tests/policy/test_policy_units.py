@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -398,8 +399,63 @@ def test_channels_last_convolutions_learn_what_nchw_ones_learn(tmp_path) -> None
         assert all(w.is_contiguous(memory_format=torch.channels_last) for w in convolutions(loaded))
 
 
+def test_a_shared_encoder_is_trained_by_the_td_loss_alone_and_run_three_times_an_update(
+    tmp_path,
+) -> None:
+    """DrQ's arrangement: one extractor for the actor and the critics, stepped by the
+    critic's optimizer only (the actor's loss reaches the actor's heads, not it), run on
+    s with gradients and on s' twice (itself and the target's) per update; saved and loaded,
+    it stays shared."""
+    import torch
+    from stable_baselines3.common.logger import Logger
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from policy.residual.agent import AgentConfig, make_sac
+    from policy.residual.sac_updates import ResidualSAC
+
+    Still = _random_env()
+    space = Still.observation_space
+    model = make_sac(DummyVecEnv([Still]), AgentConfig(shared_encoder=True), seed=0)
+    model.set_logger(Logger(None, []))
+    policy = model.policy
+    encoder = policy.critic.features_extractor
+    assert policy.actor.features_extractor is encoder
+    assert policy.critic_target.features_extractor is not encoder
+    stepped = {id(p) for g in policy.actor.optimizer.param_groups for p in g["params"]}
+    assert not stepped & {id(p) for p in encoder.parameters()}
+    critic_params = {id(p) for g in policy.critic.optimizer.param_groups for p in g["params"]}
+    assert {id(p) for p in encoder.parameters()} <= critic_params
+    for _ in range(32):
+        o = {k: v[None] for k, v in space.sample().items()}
+        o["image"] = o["image"].transpose(0, 3, 1, 2)  # SB3 stores images channel-first
+        model.replay_buffer.add(o, o, np.full((1, 3), 0.1), np.ones(1), np.zeros(1), [{}])
+    runs = {"encoder": 0, "target": 0}
+    encoder.cnn.register_forward_hook(lambda *_: runs.__setitem__("encoder", runs["encoder"] + 1))
+    target_cnn = policy.critic_target.features_extractor.cnn
+    target_cnn.register_forward_hook(lambda *_: runs.__setitem__("target", runs["target"] + 1))
+    before = [p.detach().clone() for p in encoder.parameters()]
+    heads = [p.detach().clone() for p in policy.actor.mu.parameters()]
+    for group in policy.critic.optimizer.param_groups:  # the critic's step moves nothing now
+        group["lr"] = 0.0
+    model._update_learning_rate = lambda optimizers: None  # keep the rates set here
+    model.train(gradient_steps=2, batch_size=8)
+    assert runs == {"encoder": 4, "target": 2}  # φ(s), φ(s') and φ̄(s') per update
+    assert all(torch.equal(a, b) for a, b in zip(before, encoder.parameters(), strict=True))
+    assert not all(
+        torch.equal(a, b) for a, b in zip(heads, policy.actor.mu.parameters(), strict=True)
+    )
+    for group in policy.critic.optimizer.param_groups:
+        group["lr"] = 3e-4
+    model.train(gradient_steps=2, batch_size=8)
+    assert not all(torch.equal(a, b) for a, b in zip(before, encoder.parameters(), strict=True))
+    model.save(tmp_path / "m.zip")
+    loaded = ResidualSAC.load(tmp_path / "m.zip", device="cpu").policy
+    assert loaded.actor.features_extractor is loaded.critic.features_extractor
+
+
+@pytest.mark.parametrize("shared_encoder", [False, True])
 def test_pipelined_updates_run_in_a_learner_process_beside_the_next_episode(
-    tmp_path, monkeypatch
+    tmp_path, monkeypatch, shared_encoder
 ) -> None:
     """A round of updates runs in the learner process while the next episode plays here: that
     episode is acted by the actor as it was, its transitions wait until the round's networks
@@ -414,6 +470,7 @@ def test_pipelined_updates_run_in_a_learner_process_beside_the_next_episode(
     from policy.residual.agent import AgentConfig, make_sac
 
     agent = AgentConfig(learning_starts=4, gradient_steps=3, batch_size=4, buffer_size=100)
+    agent = replace(agent, shared_encoder=shared_encoder)
     model = make_sac(DummyVecEnv([_random_env(steps=5)]), agent, seed=0, pipelined=True)
     model.set_logger(Logger(None, []))  # as training sets its own
     monkeypatch.setenv("TMPDIR", str(tmp_path))  # the learner's, a new process
