@@ -1,8 +1,9 @@
 """What a connected viewer really receives from the live view, while a training job runs beside
-it (issue 7): pose stream rate, image panel update rate, and the simulation's real-time factor.
+it (issue 7): pose stream rate, image panel update rate, and the simulation's real-time factor;
+with the job started within serve's default budget and with none, in turn (issue 25).
 
     python bench/stream_rate.py [--seconds 30] [--no-training] [--direct] [--note TEXT]
-                                [--out bench/results]
+                                [--budgets default,none] [--out bench/results]
 
 The live view is started in this process (its simulation in its own process, as ``serve``
 does); a websocket client speaking viser's wire protocol (zstd-compressed msgpack) connects and
@@ -20,6 +21,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
+import shutil
 import socket
 import tempfile
 import threading
@@ -30,12 +33,14 @@ from pathlib import Path
 import numpy as np
 
 from server.app import create_app, serving
+from server.job_process import AS_IT_IS, Budget
 from server.jobs import JobRunner
 from server.live.live_view import LiveView
 from server.viewer.viser_wire import receive
 from workcell.task_geometry import TaskKind
 
 WRIST = "/cell/wrist_3_link"
+EPISODES = 1000  # the training job's: more than it plays before it is stopped
 
 
 def free_port() -> int:
@@ -83,7 +88,7 @@ def rate(ts: list[float]) -> dict:
 def start_training(app: str) -> str:
     """A residual training started as a user starts one: a job through the dashboard's API
     (the runner's child process of ``cm4rasse train-policy``). Its id."""
-    body = json.dumps({"kind": "train_policy", "task": "peg", "episodes": 1000}).encode()
+    body = json.dumps({"kind": "train_policy", "task": "peg", "episodes": EPISODES}).encode()
     request = urllib.request.Request(f"{app}/api/jobs", body, {"Content-Type": "application/json"})
     with urllib.request.urlopen(request, timeout=30) as r:
         return json.load(r)["id"]
@@ -96,9 +101,33 @@ def main() -> None:
     p.add_argument("--direct", action="store_true", help="viser's own port, not the relay")
     p.add_argument("--note", default="", help="other load on the machine, for the record")
     p.add_argument("--out", type=Path, default=Path("bench/results"))
+    p.add_argument(
+        "--budgets",
+        default="default,none",
+        help="the training job's budgets to compare, in turn: default (serve's: nice +10, all "
+        "CPUs but one), none (the server's own niceness and CPUs)",
+    )
     a = p.parse_args()
+    budgets = {"default": Budget.sharing(10, None), "none": AS_IT_IS}
+    arms = {name: measure(a, budgets[name]) for name in a.budgets.split(",")}
+    result = {
+        "seconds": a.seconds,
+        "training_alongside": False if a.no_training else "a train_policy job of the dashboard",
+        "path": "viser's port" if a.direct else "the dashboard's relay (/viser/live)",
+        "note": a.note,
+        "cpus": len(os.sched_getaffinity(0)),
+        "target_real_time_factor": 1.0,
+        "budgets": arms,
+    }
+    a.out.mkdir(parents=True, exist_ok=True)
+    (a.out / "stream_rate.json").write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps(result, indent=2))
+
+
+def measure(a: argparse.Namespace, budget: Budget) -> dict:
+    """The rates a viewer receives with the training job (if any) started within ``budget``."""
     home = Path(tempfile.mkdtemp(prefix="cm4rasse-stream-"))
-    port, runner = free_port(), JobRunner(home)
+    port, runner = free_port(), JobRunner(home, budget=budget)
     with (
         LiveView(port=port, task=TaskKind.PEG, record_dir=home / "recordings") as view,
         serving(create_app(runner, viser_port=view.server.get_port())) as app,
@@ -123,22 +152,16 @@ def main() -> None:
         rtf = (view.last.t - sim0) / (time.monotonic() - wall0)
         stop.set()
         busy.join()
-    if job is not None:
-        runner.cancel(job)
+        episodes = round(runner.get(job).progress * EPISODES) if job else None
     runner.shutdown()
-    result = {
-        "seconds": a.seconds,
-        "training_alongside": "a train_policy job of the dashboard" if job else False,
-        "path": "viser's port" if a.direct else "the dashboard's relay (/viser/live)",
-        "note": a.note,
+    shutil.rmtree(home, ignore_errors=True)
+    return {
+        "job_budget": {"nice": budget.nice, "cpus": list(budget.cpus) or "all"},
         "pose_stream": rate(times["pose"]),
         "image_panel": rate(times["image"]),
         "real_time_factor": rtf,
-        "target_real_time_factor": 1.0,
+        "training_episodes_done": episodes,
     }
-    a.out.mkdir(parents=True, exist_ok=True)
-    (a.out / "stream_rate.json").write_text(json.dumps(result, indent=2) + "\n")
-    print(json.dumps(result, indent=2))
 
 
 if __name__ == "__main__":

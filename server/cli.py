@@ -53,9 +53,11 @@ def _seed_list(text: str) -> list[int]:
 def _progress(mode: str):
     """Progress of a long job: a bar on stderr, or JSON lines on stdout for the job runner."""
 
-    def report(done: int, total: int) -> None:
+    def report(done: int, total: int, trial: dict | None = None) -> None:
+        """``trial``: what the item just done found (an evaluation's trial), in its line."""
         if mode == "json":
-            print(json.dumps({"progress": done / total, "done": done, "total": total}), flush=True)
+            line = {"progress": done / total, "done": done, "total": total}
+            print(json.dumps(line if trial is None else {**line, "trial": trial}), flush=True)
         else:
             bar = "#" * round(30 * done / total)
             print(

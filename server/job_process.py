@@ -145,6 +145,8 @@ class Budget:
             os.nice(self.nice)
         if self.cpus and hasattr(os, "sched_setaffinity"):
             os.sched_setaffinity(0, self.cpus)
+            for threads in ("LP_NUM_THREADS", "OMP_NUM_THREADS"):  # the renderer's, BLAS's
+                os.environ.setdefault(threads, str(len(self.cpus)))  # not one per CPU online
         cpus = ",".join(map(str, self.cpus)) or "all"
         print(f"job budget: nice {os.nice(0):+d}, CPUs {cpus}", flush=True)
 

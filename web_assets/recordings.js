@@ -26,7 +26,7 @@ function embedReplay(s) {
   document.getElementById("replay").hidden = false;
   showReplay(s);
 }
-async function openReplay(path) {
+export async function openReplay(path) {
   const message = document.getElementById("recordings-message");
   message.textContent = `loading ${path} …`;
   try {

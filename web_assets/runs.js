@@ -2,6 +2,7 @@
 // the API's own schema of each job kind, so it offers what the server accepts), follow its
 // progress, and open a run: its request, result, curve, plots, files, recordings and log.
 import { api, esc } from "./common.js";
+import { openReplay } from "./recordings.js";
 
 const $ = id => document.getElementById(id);
 const runs = { kinds: {}, open: null, jobs: [] };
@@ -93,11 +94,14 @@ function what(job) {
     .map(([k, v]) => `${k}=${v}`).join(" ");
 }
 
+/** The last non-empty line of a message (a traceback's own error line). */
+const lastLine = text => text.trim().split("\n").filter(Boolean).pop() ?? "";
+
 const num = v => (Number.isInteger(v) ? String(v) : Math.abs(v) >= 0.01 || v === 0 ? v.toFixed(3) : v.toExponential(2));
 
 function brief(job) {
   const r = job.result;
-  if (!r) return job.error ? `<span title="${esc(job.error)}">error</span>` : "";
+  if (!r) return job.error ? `<span class="error">${esc(lastLine(job.error))}</span>` : "";
   if (job.kind === "evaluate") return `success ${r.success_rate.toFixed(3)}, ${r.trials} trials`;
   if (job.kind === "calibrate") return `STD cTr ${num(r.std.manual.cTr_px)} px, J ${num(r.std.manual.J_px)} px`;
   const scalars = Object.entries(r).filter(([, v]) => typeof v === "number");
@@ -136,7 +140,7 @@ function flatten(obj, prefix = "") {
     ? flatten(v, `${prefix}${k}.`) : [[`${prefix}${k}`, v]]));
 }
 
-const cell = v => (typeof v === "number" ? num(v) : esc(Array.isArray(v) ? JSON.stringify(v) : v));
+const cell = v => (typeof v === "number" ? num(v) : Array.isArray(v) ? esc(v.map(x => (typeof x === "number" ? num(x) : x)).join(" – ")) : esc(v));
 const rows = pairs => pairs.map(([k, v]) => `<tr><td class="path">${esc(k)}</td><td>${cell(v)}</td></tr>`).join("");
 
 /** The job's progress lines (JSON with a progress key) from its log. */
@@ -163,6 +167,27 @@ function drawCurve(lines) {
   $("curve-title").textContent = `${metric} over ${ys.length} ${lines[0].episode !== undefined ? "episodes" : "steps"} (${num(lo)} … ${num(hi)})`;
 }
 
+/** An evaluation's trials as they finish (each progress line carries one): the running
+ *  success rate and one row per trial, with its recording when the job records; a cancelled
+ *  or failed run keeps the trials it finished. */
+function renderTrials(job, lines) {
+  const trials = lines.map(l => l.trial).filter(Boolean);
+  $("run-trials-box").hidden = !trials.length;
+  if (!trials.length) return;
+  const ok = trials.filter(t => t.success).length;
+  const of = job.state === "running" ? `so far (of ${job.request.trials})` : job.state === "succeeded" ? "" : `before it was ${job.state}`;
+  $("run-trials-title").textContent = `Trials: ${ok} of ${trials.length} succeeded (${(ok / trials.length).toFixed(3)}) ${of}`;
+  const r = job.request, folder = r.record ? `recordings/${job.id}/` : null;
+  const file = t => `${folder}${r.task}_${r.method}_s${r.seed}_t${String(t.index).padStart(4, "0")}.mcap`;
+  $("run-trials").innerHTML = trials.map(t => `<tr class="${t.success ? "ok" : "failed"}"><td>${t.index}</td>
+    <td>${esc(t.outcome)}</td><td>${t.steps}</td><td>${t.peak_force.toFixed(1)} N</td><td>${esc(t.reason || "")}</td>
+    <td>${folder ? `<button class=replay data-path="${esc(file(t))}">Replay</button>` : ""}</td></tr>`).join("");
+}
+
+$("run-trials").onclick = e => {
+  if (e.target.classList.contains("replay")) openReplay(e.target.dataset.path);
+};
+
 const fileUrl = (id, path) => `/api/jobs/${id}/files/${path.split("/").map(encodeURIComponent).join("/")}`;
 
 async function renderRun(job) {
@@ -174,9 +199,14 @@ async function renderRun(job) {
   $("run-state").textContent = `${job.state} · ${Math.round(100 * job.progress)} %`
     + (job.finished ? ` · ${(job.finished - job.started).toFixed(1)} s` : "");
   $("run-request").innerHTML = rows(Object.entries(job.request));
-  $("run-result").innerHTML = job.result ? rows(flatten(job.result)) : `<tr><td>${job.error ? esc(job.error.slice(-300)) : "not yet"}</td></tr>`;
+  const result = job.result && Object.fromEntries(Object.entries(job.result).filter(([k]) => k !== "config")); // the request, again
+  $("run-result").innerHTML = result ? rows(flatten(result)) : `<tr><td>${job.error ? "failed: see below" : "not yet"}</td></tr>`;
+  $("run-error").hidden = !job.error;
+  $("run-error").textContent = job.error ? `${job.state}: ${job.error.slice(-600)}` : "";
   const [log, { files }] = await Promise.all([fetch(`/api/jobs/${job.id}/log`).then(r => r.text()), api(`/api/jobs/${job.id}/files`)]);
-  drawCurve(progressLines(log));
+  const lines = progressLines(log);
+  drawCurve(lines);
+  renderTrials(job, lines);
   $("run-plots").innerHTML = files.filter(f => f.endsWith(".png")).map(f => `<figure><img class="plot" src="${fileUrl(job.id, f)}" alt="${esc(f)}"><figcaption class="path">${esc(f)}</figcaption></figure>`).join("");
   $("run-files").innerHTML = files.map(f => `<tr data-path="${esc(f)}"><td class="path"><a href="${fileUrl(job.id, f)}">${esc(f)}</a></td>
     <td>${f.endsWith(".mcap") ? "<button class=replay>Replay</button>" : ""}</td></tr>`).join("") || "<tr><td>none yet</td></tr>";

@@ -460,14 +460,15 @@ def summarize(cfg: EvalConfig, trials: list[TrialResult]) -> dict:
 
 
 def evaluate(
-    cfg: EvalConfig, workers: int = 1, progress: Callable[[int, int], None] | None = None
+    cfg: EvalConfig, workers: int = 1, progress: Callable[[int, int, dict], None] | None = None
 ) -> dict:
-    """Run the trials and return ``{"summary": …, "trials": […]}``."""
+    """Run the trials and return ``{"summary": …, "trials": […]}``; ``progress`` is told of
+    each trial as it ends (trials done, trials in all, the trial's result)."""
     results = []
     for r in run_trials(cfg, workers):
         results.append(r)
         if progress:
-            progress(len(results), cfg.trials)
+            progress(len(results), cfg.trials, asdict(r))
     return {"summary": summarize(cfg, results), "trials": [asdict(r) for r in results]}
 
 

@@ -380,7 +380,14 @@ def test_runs_start_with_their_options_and_open_with_curve_result_and_recording(
     job_id = row.get_attribute("data-id")
     page.locator(f"#run[data-id='{job_id}'][data-state='succeeded']").wait_for()
     recording = page.locator("#run-files tr", has_text=f"recordings/{job_id}/")
-    recording.get_by_role("button", name="Replay").click()
-    page.locator("#replay-state", has_text=f"recordings/{job_id}/").wait_for(timeout=60000)
+    assert recording.get_by_role("button", name="Replay").count() == 1
+    title = page.locator("#run-trials-title").inner_text()
+    assert title.startswith("Trials: ") and " of 1 succeeded" in title
+    (trial,) = page.locator("#run-trials tr").all()  # the trial's row, its recording beside it
+    assert trial.locator("td").first.inner_text() == "0" and " N" in trial.inner_text()
+    trial.get_by_role("button", name="Replay").click()
+    page.locator("#replay-state", has_text=f"recordings/{job_id}/peg_base_s0_t0000").wait_for(
+        timeout=60000
+    )
     assert "success_rate" in page.locator("#run-result").inner_text()
     page.screenshot(path=shots(tmp_path) / "runs_evaluate_replay.png", full_page=True)

@@ -86,7 +86,10 @@ def test_the_job_process_records_its_exit_status_and_passes_sigterm_on(tmp_path)
     assert read_exit(tmp_path) == -signal.SIGTERM
 
 
-SHOW_BUDGET = "import os; print(os.nice(0), sorted(os.sched_getaffinity(0)), flush=True)"
+SHOW_BUDGET = (
+    "import os; print(os.nice(0), sorted(os.sched_getaffinity(0)), "
+    "os.environ.get('LP_NUM_THREADS'), flush=True)"
+)
 
 
 def test_a_job_and_every_process_it_starts_run_within_its_budget(tmp_path) -> None:
@@ -97,8 +100,10 @@ def test_a_job_and_every_process_it_starts_run_within_its_budget(tmp_path) -> No
     grandchild = f"import subprocess, sys; subprocess.run([sys.executable, '-c', {SHOW_BUDGET!r}])"
     argv = command(tmp_path, [sys.executable, "-c", grandchild], budget)
     out = subprocess.run(argv, capture_output=True, text=True, check=True).stdout.splitlines()
-    base = os.nice(0)
-    assert out == [f"job budget: nice {base + 7:+d}, CPUs {mine[-1]}", f"{base + 7} [{mine[-1]}]"]
+    niced = min(os.nice(0) + 7, 19)  # niceness stops at 19
+    threads = os.environ.get("LP_NUM_THREADS", "1")  # the renderer's threads: one per CPU given
+    shown = f"{niced} [{mine[-1]}] {threads}"
+    assert out == [f"job budget: nice {niced:+d}, CPUs {mine[-1]}", shown]
     shared = Budget.sharing(10, None)
     assert shared.nice == 10
     assert shared.cpus == (tuple(mine[1:]) if len(mine) > 1 else ())
