@@ -41,6 +41,8 @@ from server.replay.recording_list import (
     BadRecordingPath,
     NoSuchRecording,
     RecordingIndex,
+    RecordingInUse,
+    delete_recording,
     recording_path,
 )
 from server.replay.replay_host import ReplayError, ReplayHost
@@ -205,6 +207,22 @@ def create_app(
     def recordings() -> Response:
         """Every MCAP file in the workspace with task, method, duration, outcome and state."""
         return Response(app.state.recordings.json(), media_type="application/json")
+
+    @app.delete(
+        "/api/recordings/{path:path}",
+        status_code=204,
+        responses={**missing, 409: {"model": ErrorMessage}, **INVALID},
+    )
+    def delete_recording_file(path: str) -> None:
+        """Delete one recording (the page asks first); refused (409) while it is written."""
+        try:
+            delete_recording(runner.home, path, runner.check_free)
+        except NoSuchRecording as e:
+            raise HTTPException(404, str(e)) from None
+        except BadRecordingPath as e:
+            raise HTTPException(422, str(e)) from None
+        except (JobConflict, RecordingInUse) as e:
+            raise HTTPException(409, str(e)) from None
 
     @app.post(
         "/api/replay",

@@ -24,11 +24,12 @@ from __future__ import annotations
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from stat import S_ISREG
 
-from recordings import Info, Reading, RecordingError, follow
+from recordings import Info, Reading, RecordingError, follow, info
 from server.api_models import RecordingSummary
 from server.guard import MAX_PART, too_long
 
@@ -60,6 +61,27 @@ def recording_path(home: Path, path: str) -> Path:
     if not found:
         raise NoSuchRecording(f"no recording {path!r} in the workspace")
     return target
+
+
+class RecordingInUse(RuntimeError):
+    """The recording is still being written (by a running job, or the live session)."""
+
+
+#: An unfinished recording changed this recently is taken to be still written: not deleted.
+WRITING_NS = 10_000_000_000
+
+
+def delete_recording(home: Path, path: str, check_free: Callable[[Path], None]) -> None:
+    """Delete the recording ``path`` names (a link: the link, not what it leads to), unless a
+    running job writes it (``check_free`` raises) or it is unfinished and changed within
+    :data:`WRITING_NS` (:class:`RecordingInUse`)."""
+    target = recording_path(home, path)
+    entry = Path(os.path.normpath(Path(home).resolve() / path))
+    check_free(target)
+    age_ns = time.time_ns() - os.stat(target).st_mtime_ns
+    if age_ns < WRITING_NS and not info(target).complete:
+        raise RecordingInUse(f"{path!r} is still being written ({age_ns / 1e9:.1f} s ago)")
+    (entry if entry.is_symlink() else target).unlink()
 
 
 def _row(root: Path, path: Path, stat: os.stat_result, found: Info | str) -> RecordingSummary:

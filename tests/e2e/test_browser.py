@@ -391,3 +391,44 @@ def test_runs_start_with_their_options_and_open_with_curve_result_and_recording(
     )
     assert "success_rate" in page.locator("#run-result").inner_text()
     page.screenshot(path=shots(tmp_path) / "runs_evaluate_replay.png", full_page=True)
+
+
+def test_recordings_sort_filter_and_delete_after_asking(dashboard, page, home) -> None:
+    from recordings import McapRecorder, timestamp
+
+    folder = home / "recordings" / "tablecheck"
+    for name, n in (("small", 5), ("large", 500)):
+        with McapRecorder(folder / f"{name}.mcap") as rec:
+            for i in range(n):
+                values = {"i": i, "pad": list(range(50))}
+                rec.log(
+                    "/scalars",
+                    "cm4rasse.Scalars",
+                    0.01 * i,
+                    {"timestamp": timestamp(0.01 * i), "values": values},
+                )
+            rec.metadata("session", {"kind": "evaluate", "task": "gear", "method": name})
+    page.goto(dashboard[0])
+    page.locator("#recordings-filter").fill("tablecheck gear")
+    rows = page.locator("#recordings tr")
+    rows.filter(has_text="tablecheck/large.mcap").wait_for(timeout=30000)
+    assert rows.count() == 2 and " MB" in rows.first.inner_text()
+    page.locator("#recordings-head th[data-sort=size_bytes]").click()  # largest first
+    assert "large.mcap" in rows.first.inner_text()
+    page.locator("#recordings-head th[data-sort=size_bytes]").click()  # then smallest
+    assert "small.mcap" in rows.first.inner_text()
+    page.locator("#recordings-filter").fill("tablecheck nothing-like-it")
+    page.locator("#recordings", has_text="no recording matches the filter").wait_for()
+    page.locator("#recordings-filter").fill("tablecheck")
+    small = rows.filter(has_text="tablecheck/small.mcap")
+    page.once("dialog", lambda dialog: dialog.dismiss())
+    small.get_by_role("button", name="Delete").click()
+    assert (folder / "small.mcap").is_file()  # not asked for: kept
+    page.once("dialog", lambda dialog: dialog.accept())
+    small.get_by_role("button", name="Delete").click()
+    page.locator(
+        "#recordings-message", has_text="deleted recordings/tablecheck/small.mcap"
+    ).wait_for()
+    assert not (folder / "small.mcap").exists() and (folder / "large.mcap").is_file()
+    small.wait_for(state="detached")  # the table listed again
+    assert rows.count() == 1

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -545,6 +546,35 @@ def test_recordings_are_listed_with_their_state_not_refused(api, tmp_path) -> No
     assert rows["cut.mcap"]["state"] == "truncated" and rows["cut.mcap"]["messages"] > 0
     junk = rows["junk.mcap"]
     assert junk["state"] == "unreadable" and "not an MCAP" in junk["error"]
+
+
+def _listed(client) -> set[str]:
+    return {r["path"] for r in client.get("/api/recordings").json()["recordings"]}
+
+
+def test_a_recording_is_deleted_unless_it_is_still_written(idle, tmp_path) -> None:
+    """A finished file goes (204); a link, as a link; an unfinished one changed just now, or
+    one a running job writes, stays (409); paths that name no recording are refused."""
+    client, rec = idle, tmp_path / "recordings"
+    data = _recording(rec / "old" / "done.mcap", {"kind": "evaluate"})
+    (rec / "old" / "cut.mcap").write_bytes(data[: len(data) // 2])
+    (tmp_path / "link.mcap").symlink_to(rec / "old" / "done.mcap")
+    assert client.delete("/api/recordings/link.mcap").status_code == 204
+    assert (rec / "old" / "done.mcap").is_file() and not (tmp_path / "link.mcap").exists()
+    r = client.delete("/api/recordings/recordings/old/cut.mcap")  # as the live session's is
+    assert r.status_code == 409 and "still being written" in r.json()["detail"]
+    past = time.time() - 60
+    os.utime(rec / "old" / "cut.mcap", (past, past))  # a crash's leftover, a minute on
+    assert client.delete("/api/recordings/recordings/old/cut.mcap").status_code == 204
+    assert client.delete("/api/recordings/recordings/old/done.mcap").status_code == 204
+    assert _listed(client) == set()
+    job = client.post("/api/jobs", json={"kind": "evaluate", "task": "peg", "record": True})
+    written = rec / job.json()["id"] / "t.mcap"
+    _recording(written, {"kind": "evaluate"})
+    r = client.delete(f"/api/recordings/recordings/{job.json()['id']}/t.mcap")
+    assert r.status_code == 409 and "already writing" in r.json()["detail"] and written.is_file()
+    for path, status in (("..%2Fx.mcap", 422), ("recordings/none.mcap", 404), ("a.json", 422)):
+        assert client.delete(f"/api/recordings/{path}").status_code == status, path
 
 
 @pytest.mark.parametrize(
