@@ -58,7 +58,7 @@ def residual_baseline(home: Path, task: str, budget: str, seed: int, method: str
         evaluate += ["--pose-source", "detector", "--detector", n.detector("global")]
         evaluate += ["--calibration", str(home / "datasets" / n.dataset / "calibration.json")]
         evaluate += ["--scene", "semi_structured", "--trials", str(b.trials), "--seed", "report"]
-        evaluate += ["--workers", str(b.workers), "--json", str(out)]
+        evaluate += ["--workers", str(b.workers), "--out", str(out)]
         if method == "b3":
             evaluate += ["--attention-detector", n.detector("attention")]
         cli(home, *evaluate)

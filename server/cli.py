@@ -130,10 +130,17 @@ def _evaluate(args: argparse.Namespace) -> int:
         scene=args.scene,
         localisation=args.localisation,
     )
+    out = args.out
+    if args.json not in (None, True):  # --json OUT, as before 0.4
+        print("cm4rasse evaluate: --json OUT is now --out OUT", file=sys.stderr)
+        out = Path(args.json)
     result = evaluate(cfg, workers=args.workers, progress=_progress(args.progress))
-    if args.json:
-        write_json(Path(args.json), result)
+    if out is not None:
+        write_json(out, result)
     s = result["summary"]
+    if args.json is True:
+        print(json.dumps(s))
+        return 0
     steps = f"{s['steps_mean']:.1f} ± {s['steps_std']:.1f}" if s["steps_mean"] is not None else "—"
     print(
         f"{cfg.task} {cfg.method} error {cfg.error_mm} mm: success {s['success_rate']:.3f} "
@@ -596,7 +603,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--spec", default=None, help="task spec file (default: the built-in one)")
     s.add_argument("--workers", type=int, default=1)
     s.add_argument("--progress", choices=["bar", "json"], default="bar")
-    s.add_argument("--json", default=None, metavar="OUT", help="write per-trial and summary JSON")
+    s.add_argument("--out", type=Path, default=None, help="write the per-trial and summary JSON")
+    s.add_argument(
+        "--json",
+        nargs="?",
+        const=True,
+        default=None,
+        metavar="OUT",
+        help="print the summary as one JSON document (--json OUT: the old spelling of --out)",
+    )
     s.add_argument("--record", type=Path, default=None, metavar="DIR", help="MCAP per trial")
     s.add_argument("--record-images", action="store_true", help="also record both cameras")
     s.set_defaults(func=_evaluate)

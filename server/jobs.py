@@ -96,7 +96,7 @@ def _evaluate(request, home: Path, job_dir: Path) -> Command:
     writes = {job_dir / "result.json"}
     named = {"model", "detector", "calibration", "attention_detector", "scene", "spec"}
     argv = ["evaluate", *_flags(request, {"record", *named}), "--progress", "json"]
-    argv += ["--json", str(job_dir / "result.json")]
+    argv += ["--out", str(job_dir / "result.json")]
     paths = {
         "model": home / ("models" if request.method == "b2" else "policies") / str(request.model),
         "detector": home / "models" / str(request.detector),

@@ -130,11 +130,18 @@ def test_a_diverged_simulation_ends_the_trial_instead_of_going_on_from_a_reset(s
 
 def test_evaluate_command_writes_trials_and_summary(tmp_path, capsys) -> None:
     out = tmp_path / "eval.json"
-    argv = ["evaluate", "--task", "peg", "--trials", "2", "--seed", "3", "--json", str(out)]
+    argv = ["evaluate", "--task", "peg", "--trials", "2", "--seed", "3", "--out", str(out)]
     assert main(argv) == 0
     d = json.loads(out.read_text())
     assert d["summary"]["trials"] == 2 and len(d["trials"]) == 2
     assert set(d["trials"][0]) >= {"success", "steps", "sim_time", "peak_force", "outcome"}
+    capsys.readouterr()
+    one = ["evaluate", "--task", "peg", "--trials", "1", "--seed", "3"]
+    assert main([*one, "--json"]) == 0  # one JSON document on stdout
+    assert json.loads(capsys.readouterr().out)["trials"] == 1
+    assert main([*one, "--json", str(tmp_path / "old.json")]) == 0  # the old spelling of --out
+    assert "--json OUT is now --out OUT" in capsys.readouterr().err
+    assert json.loads((tmp_path / "old.json").read_text())["summary"]["trials"] == 1
     with pytest.raises(SystemExit) as bad:  # argparse names the choices
         main(["evaluate", "--task", "peg", "--method", "magic"])
     assert bad.value.code == 2
