@@ -317,6 +317,7 @@ class RecordingList(BaseModel):
 
 class ReplayRequest(_Strict):
     path: str = Field(min_length=1, max_length=1000, description="relative to the workspace")
+    t: float | None = Field(None, ge=0.0, description="s from the start to show (default: 0)")
 
 
 class ReplayState(BaseModel):

@@ -233,7 +233,8 @@ def create_app(
         """Replay a recording in the replay 3D view (replacing the one open); where it is served."""
         try:
             path = recording_path(runner.home, request.path)
-            return replays.open(path, request.path)
+            opened = replays.open(path, request.path)
+            return opened if request.t is None else replays.seek(request.t)
         except NoSuchRecording as e:
             raise HTTPException(404, str(e)) from None
         except (BadRecordingPath, ReplayError) as e:

@@ -3,9 +3,8 @@
 // state polled four times a second while it is shown).
 import { api, esc, viewUrl } from "./common.js";
 
-document.getElementById("viser").href = viewUrl("/viser/live/");
-
 const $ = id => document.getElementById(id);
+$("viser").href = viewUrl("/viser/live/");
 /** What the table shows: every recording listed, sorted by one column, filtered by words
  *  that each must appear in one of its fields. */
 const table = { rows: [], sort: "modified", descending: true, words: [] };
@@ -63,24 +62,34 @@ $("recordings-filter").oninput = e => {
   renderRecordings();
 };
 
+/** The page's address names the replay and its moment (``?replay=PATH&t=T``): a link to it
+ *  opens the same recording at the same time. */
+function linkReplay(s) {
+  const url = new URL(location.href);
+  url.searchParams.set("replay", s.path);
+  url.searchParams.set("t", s.t.toFixed(2));
+  if (url.href !== location.href) history.replaceState(history.state, "", url);
+}
 function showReplay(s) {
-  const el = document.getElementById("replay-state");
+  const el = $("replay-state");
   Object.assign(el.dataset, { t: s.t, duration: s.duration, playing: s.playing, speed: s.speed });
   el.textContent = `${s.path} · t ${s.t.toFixed(2)} / ${s.duration.toFixed(2)} s · ` +
     `${s.playing ? "playing" : "paused"} ×${s.speed} · node ${s.node}`;
+  if (!s.playing) linkReplay(s);
 }
 function embedReplay(s) {
-  document.getElementById("replay-view").src = viewUrl("/viser/replay/", { file: s.path });
-  document.getElementById("replay").hidden = false;
+  $("replay-view").src = viewUrl("/viser/replay/", { file: s.path });
+  $("replay").hidden = false;
   showReplay(s);
 }
-export async function openReplay(path) {
-  const message = document.getElementById("recordings-message");
+/** Replay ``path`` from ``t`` s (default: its start) in the replay view. */
+export async function openReplay(path, t = null) {
+  const message = $("recordings-message");
   message.textContent = `loading ${path} …`;
   try {
-    embedReplay(await api("/api/replay", { method: "POST", body: { path } }));
+    embedReplay(await api("/api/replay", { method: "POST", body: t === null ? { path } : { path, t } }));
     message.textContent = "";
-    document.getElementById("replay").scrollIntoView();
+    $("replay").scrollIntoView();
   } catch (err) { message.textContent = err.message; }
 }
 $("recordings").onclick = e => {
@@ -88,10 +97,12 @@ $("recordings").onclick = e => {
   if (e.target.classList.contains("replay")) openReplay(path);
   if (e.target.classList.contains("delete")) deleteRecording(path);
 };
-document.getElementById("refresh-recordings").onclick = refreshRecordings;
+$("refresh-recordings").onclick = refreshRecordings;
 refreshRecordings(); setInterval(refreshRecordings, 5000);
-fetch("/api/replay").then(r => r.ok ? r.json().then(embedReplay) : null);  // one already open
+const linked = new URLSearchParams(location.search);
+if (linked.has("replay")) openReplay(linked.get("replay"), Number(linked.get("t") ?? 0) || 0);
+else fetch("/api/replay").then(r => r.ok ? r.json().then(embedReplay) : null);  // one already open
 setInterval(async () => {
-  if (document.getElementById("replay").hidden) return;
+  if ($("replay").hidden) return;
   try { showReplay(await api("/api/replay")); } catch (err) { /* replaced or stopped */ }
 }, 250);

@@ -73,6 +73,18 @@ class ReplayHost:
             finally:
                 err.close()
 
+    def seek(self, t: float, timeout: float = 30.0) -> ReplayState:
+        """Show the time ``t`` s from the start of the open replay; its state once there (the
+        last sample at or before ``t``, within a tenth of a second of it)."""
+        with self._cond:
+            proc, state = self._proc, self._current()
+            if proc is None or state is None:
+                raise ReplayError("no replay is open")
+            goal = min(max(t, 0.0), state.duration)
+            proc.stdin.write(json.dumps({"seek": goal}) + "\n")
+            proc.stdin.flush()
+        return self.wait(lambda s: goal - 0.1 <= s.t <= goal + 1e-6, timeout)
+
     def _follow(self, proc: subprocess.Popen) -> None:
         """Read the child's JSON lines into the newest state until it exits."""
         for line in proc.stdout:

@@ -193,6 +193,12 @@ class ReplayView:
             )
             self._report()
 
+    def scrub_to(self, t: float) -> None:
+        """Show the time ``t`` s from the recording's start (clamped to it), as a move of the
+        timeline does: the drawing thread seeks there."""
+        self._target = self.times[0] + min(max(t, 0.0), self.duration)
+        self._wake.set()
+
     def _plot_to(self, t: float) -> None:
         """Feed the plot the samples it lacks: those since the last time shown, or after a
         jump back (where the plot starts over), those of the window before ``t``."""
@@ -276,9 +282,22 @@ class ReplayView:
         self.stop()
 
 
+def follow_commands(view: ReplayView, lines) -> None:
+    """The dashboard's commands to the replay, one JSON object per line until the input
+    closes: ``{"seek": t}`` shows the time ``t`` s from the start; anything else is said on
+    stderr and ignored."""
+    for line in lines:
+        try:
+            command = json.loads(line)
+            view.scrub_to(float(command["seek"]))
+        except (ValueError, KeyError, TypeError) as e:
+            print(f"cm4rasse replay: ignored {line.strip()!r} ({e})", file=sys.stderr, flush=True)
+
+
 def replay(path: Path, host: str, port: int, progress: str = "bar") -> None:
     """Serve a replay until Ctrl-C; with ``progress="json"`` print a ``ready`` line, then the
-    state after every change, and stop when stdin closes (the dashboard that started it)."""
+    state after every change, follow the commands on stdin (:func:`follow_commands`) and stop
+    when it closes (the dashboard that started it)."""
     out = threading.Lock()
 
     def emit(kind: str, value: dict) -> None:
@@ -290,7 +309,7 @@ def replay(path: Path, host: str, port: int, progress: str = "bar") -> None:
     with ReplayView(path, host, port, on_state) as view:
         if progress == "json":
             emit("ready", {"port": view.server.get_port(), "duration": view.duration})
-            sys.stdin.read()
+            follow_commands(view, sys.stdin)
             return
         print(f"replaying {path} ({view.duration:.1f} s) on http://{host}:{view.server.get_port()}")
         try:

@@ -206,6 +206,15 @@ def test_replay_a_recorded_trial_from_the_page_and_scrub_to_the_middle(
     page.locator("#replay").scroll_into_view_if_needed()
     page.screenshot(path=shots(tmp_path) / "dashboard_replay.png", full_page=True)
 
+    # The address names the recording and the moment; that link opens both again.
+    link = page.url
+    assert f"replay={path.relative_to(home).as_posix().replace('/', '%2F')}" in link, link
+    assert f"t={middle['t']:.2f}" in link, link
+    quarter = round(duration / 4, 2)
+    page.goto(link.replace(f"t={middle['t']:.2f}", f"t={quarter}"))
+    _wait_for_replay(page, "Math.abs(+d.t - arg) < 0.1", arg=quarter, timeout=60000)
+    assert abs(_replay_state(url)["t"] - quarter) < 0.1
+
 
 # ---------------------------------------------------------------------- labelling
 def _get(url: str) -> dict:

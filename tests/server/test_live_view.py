@@ -130,7 +130,7 @@ def test_a_viewer_gets_the_meshes_once_then_poses_frusta_and_trial_overlays(tmp_
 def test_replay_scrubs_to_the_recorded_state(tmp_path) -> None:
     from recordings import iter_messages
     from server.cli import main
-    from server.replay.replay_view import ReplayView
+    from server.replay.replay_view import ReplayView, follow_commands
 
     assert main(["evaluate", "--task", "peg", "--trials", "1", "--record", str(tmp_path)]) == 0
     (path,) = tmp_path.glob("*.mcap")
@@ -150,6 +150,20 @@ def test_replay_scrubs_to_the_recorded_state(tmp_path) -> None:
         assert (
             "n4_contact_rich" in view._status.content or "n3_contact_free" in view._status.content
         )
+        # The dashboard's commands on stdin: a seek (clamped to the recording), junk ignored.
+        states = []
+        view._on_state = states.append
+
+        def reaches(t: float) -> None:
+            deadline = time.monotonic() + 30
+            while not (states and abs(states[-1]["t"] - t) < 0.1):
+                assert time.monotonic() < deadline, states[-3:]
+                time.sleep(0.01)  # polling the drawing thread's reports with a deadline
+
+        follow_commands(view, [f'{{"seek": {view.duration / 4}}}\n', "junk\n"])
+        reaches(view.duration / 4)
+        follow_commands(view, ['{"seek": 1e9}\n'])
+        reaches(view.duration)
     with socket.socket() as s:
         s.bind(("127.0.0.1", port))
 
