@@ -76,7 +76,10 @@ def delete_recording(home: Path, path: str, check_free: Callable[[Path], None]) 
     running job writes it (``check_free`` raises) or it is unfinished and changed within
     :data:`WRITING_NS` (:class:`RecordingInUse`)."""
     target = recording_path(home, path)
-    entry = Path(os.path.normpath(Path(home).resolve() / path))
+    root = Path(home).resolve()
+    entry = Path(os.path.normpath(root / path))
+    if not entry.is_relative_to(root):  # a link outside that leads in: not ours to delete
+        raise BadRecordingPath(f"{path!r} is outside the workspace")
     check_free(target)
     age_ns = time.time_ns() - os.stat(target).st_mtime_ns
     if age_ns < WRITING_NS and not info(target).complete:

@@ -559,6 +559,11 @@ def test_a_recording_is_deleted_unless_it_is_still_written(idle, tmp_path) -> No
     data = _recording(rec / "old" / "done.mcap", {"kind": "evaluate"})
     (rec / "old" / "cut.mcap").write_bytes(data[: len(data) // 2])
     (tmp_path / "link.mcap").symlink_to(rec / "old" / "done.mcap")
+    outside = tmp_path.parent / f"{tmp_path.name}-outside.mcap"  # a link from outside, leading in
+    outside.symlink_to(rec / "old" / "done.mcap")
+    r = client.delete(f"/api/recordings/..%2F{outside.name}")
+    assert r.status_code == 422 and outside.is_symlink()
+    outside.unlink()
     assert client.delete("/api/recordings/link.mcap").status_code == 204
     assert (rec / "old" / "done.mcap").is_file() and not (tmp_path / "link.mcap").exists()
     r = client.delete("/api/recordings/recordings/old/cut.mcap")  # as the live session's is
