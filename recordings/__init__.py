@@ -2,10 +2,20 @@
 
 Used by every other package and uses none of them. Public API: :class:`Recorder`,
 :class:`McapRecorder`, :class:`MemoryRecorder`, :func:`iter_messages`, :func:`info`,
-:func:`follow` (with its :class:`Reading`), :data:`SCHEMAS`, :func:`timestamp`.
+:func:`follow` (with its :class:`Reading`), :func:`being_written`, :data:`SCHEMAS`,
+:func:`timestamp`.
 """
 
-from recordings.reader import Entry, Info, Reading, RecordingError, follow, info, iter_messages
+from recordings.reader import (
+    Entry,
+    Info,
+    Reading,
+    RecordingError,
+    being_written,
+    follow,
+    info,
+    iter_messages,
+)
 from recordings.recorder import McapRecorder, MemoryRecorder, Recorder
 from recordings.schemas import SCHEMAS, timestamp
 
@@ -18,6 +28,7 @@ __all__ = [
     "Reading",
     "Recorder",
     "RecordingError",
+    "being_written",
     "follow",
     "info",
     "iter_messages",

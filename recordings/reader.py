@@ -17,6 +17,7 @@ there: what listing a growing recording costs is what was appended since, a few 
 
 from __future__ import annotations
 
+import fcntl
 import io
 import json
 import os
@@ -377,6 +378,18 @@ def follow(path: Path, reading: Reading | None = None) -> Reading:
             reading = Reading(Info(str(path), False, False), scan_chunks=True)
             _read_on(reading, stream)
     return reading
+
+
+def being_written(path: Path) -> bool:
+    """Whether a writer holds ``path`` open (cm4rasse's writer process locks each file it
+    writes until it closes it, or dies)."""
+    with open(path, "rb") as f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+    return False
 
 
 def info(path: Path) -> Info:

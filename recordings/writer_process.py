@@ -22,6 +22,7 @@ close.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import functools
 import importlib
 import json
@@ -92,6 +93,9 @@ class FileWriter:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(path)
         self.file = open(path, "xb")  # noqa: SIM115 - closed in finish()
+        # Held while the file is written, gone with the file's close or the process's death:
+        # another process (the dashboard's delete) can tell a recording in progress.
+        fcntl.flock(self.file.fileno(), fcntl.LOCK_EX)
         compression = CompressionType.ZSTD if compress else CompressionType.NONE
         self.writer = Writer(self.file, compression=compression)
         self.writer.start(profile=PROFILE, library="cm4rasse")

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from stat import S_ISREG
 
-from recordings import Info, Reading, RecordingError, follow, info
+from recordings import Info, Reading, RecordingError, being_written, follow
 from server.api_models import RecordingSummary
 from server.guard import MAX_PART, too_long
 
@@ -67,23 +67,18 @@ class RecordingInUse(RuntimeError):
     """The recording is still being written (by a running job, or the live session)."""
 
 
-#: An unfinished recording changed this recently is taken to be still written: not deleted.
-WRITING_NS = 10_000_000_000
-
-
 def delete_recording(home: Path, path: str, check_free: Callable[[Path], None]) -> None:
     """Delete the recording ``path`` names (a link: the link, not what it leads to), unless a
-    running job writes it (``check_free`` raises) or it is unfinished and changed within
-    :data:`WRITING_NS` (:class:`RecordingInUse`)."""
+    running job writes it (``check_free`` raises) or a writer holds it open
+    (:class:`RecordingInUse`: the live session's, say)."""
     target = recording_path(home, path)
     root = Path(home).resolve()
     entry = Path(os.path.normpath(root / path))
     if not entry.is_relative_to(root):  # a link outside that leads in: not ours to delete
         raise BadRecordingPath(f"{path!r} is outside the workspace")
     check_free(target)
-    age_ns = time.time_ns() - os.stat(target).st_mtime_ns
-    if age_ns < WRITING_NS and not info(target).complete:
-        raise RecordingInUse(f"{path!r} is still being written ({age_ns / 1e9:.1f} s ago)")
+    if being_written(target):
+        raise RecordingInUse(f"{path!r} is still being written")
     (entry if entry.is_symlink() else target).unlink()
 
 

@@ -30,6 +30,7 @@ from recordings import (
     McapRecorder,
     MemoryRecorder,
     RecordingError,
+    being_written,
     info,
     iter_messages,
     timestamp,
@@ -171,6 +172,7 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path, whom) -> None:
         assert info(path).complete and lost <= SEND_INTERVAL + 0.3  # plus start-up skew
     else:
         assert not info(path).complete and lost <= 1.0 + 0.3
+    assert not being_written(path)  # its writer's lock went with it: the file may be deleted
 
 
 def test_a_packed_cell_sample_unpacks_to_what_the_cell_reads() -> None:

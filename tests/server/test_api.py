@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -15,7 +14,7 @@ from pydantic import TypeAdapter
 
 from perception.dataset.label_set import LabelSet
 from policy.residual.methods import METHODS
-from recordings import McapRecorder, timestamp
+from recordings import McapRecorder, being_written, timestamp
 from server.api_models import JobRequest, ResidualMethod
 from server.app import create_app
 from server.cli import build_parser
@@ -553,8 +552,9 @@ def _listed(client) -> set[str]:
 
 
 def test_a_recording_is_deleted_unless_it_is_still_written(idle, tmp_path) -> None:
-    """A finished file goes (204); a link, as a link; an unfinished one changed just now, or
-    one a running job writes, stays (409); paths that name no recording are refused."""
+    """A finished file goes (204), and a crash's unfinished one; a link, as a link; one a
+    writer holds open, or a running job writes, stays (409); paths that name no recording, or
+    a link from outside the workspace, are refused."""
     client, rec = idle, tmp_path / "recordings"
     data = _recording(rec / "old" / "done.mcap", {"kind": "evaluate"})
     (rec / "old" / "cut.mcap").write_bytes(data[: len(data) // 2])
@@ -566,11 +566,16 @@ def test_a_recording_is_deleted_unless_it_is_still_written(idle, tmp_path) -> No
     outside.unlink()
     assert client.delete("/api/recordings/link.mcap").status_code == 204
     assert (rec / "old" / "done.mcap").is_file() and not (tmp_path / "link.mcap").exists()
-    r = client.delete("/api/recordings/recordings/old/cut.mcap")  # as the live session's is
-    assert r.status_code == 409 and "still being written" in r.json()["detail"]
-    past = time.time() - 60
-    os.utime(rec / "old" / "cut.mcap", (past, past))  # a crash's leftover, a minute on
-    assert client.delete("/api/recordings/recordings/old/cut.mcap").status_code == 204
+    with McapRecorder(rec / "live.mcap") as live:  # open, as the live session's is
+        live.log("/scalars", "cm4rasse.Scalars", 0.0, {"timestamp": timestamp(0.0), "values": {}})
+        deadline = time.monotonic() + 30
+        while not being_written(rec / "live.mcap"):  # once its writer process has it
+            assert time.monotonic() < deadline, "the writer process never opened the file"
+            time.sleep(0.01)  # polling the file's lock with a deadline
+        r = client.delete("/api/recordings/recordings/live.mcap")
+        assert r.status_code == 409 and "still being written" in r.json()["detail"]
+    assert client.delete("/api/recordings/recordings/live.mcap").status_code == 204  # closed
+    assert client.delete("/api/recordings/recordings/old/cut.mcap").status_code == 204  # a crash's
     assert client.delete("/api/recordings/recordings/old/done.mcap").status_code == 204
     assert _listed(client) == set()
     job = client.post("/api/jobs", json={"kind": "evaluate", "task": "peg", "record": True})
