@@ -9,6 +9,7 @@ $("viser").href = viewUrl("/viser/live/");
  *  that each must appear in one of its fields. */
 const table = { rows: [], sort: "modified", descending: true, words: [] };
 const FIELDS = ["path", "kind", "task", "method", "outcome", "state"];
+const size = b => (b >= 1e6 ? `${(b / 1e6).toFixed(1)} MB` : `${Math.max(1, Math.round(b / 1e3))} kB`);
 const recordingUrl = path => `/api/recordings/${path.split("/").map(encodeURIComponent).join("/")}`;
 
 async function refreshRecordings() {
@@ -29,7 +30,7 @@ function renderRecordings() {
   const html = rows.map(r => `<tr data-path="${esc(r.path)}">
     <td class="path">${esc(r.path)}</td><td>${esc(r.kind)}</td><td>${esc(r.task)}</td>
     <td>${esc(r.method)}</td><td>${r.duration.toFixed(1)} s</td><td>${esc(r.outcome)}</td>
-    <td>${(r.size_bytes / 1e6).toFixed(1)} MB</td>
+    <td>${size(r.size_bytes)}</td>
     <td class="state" title="${esc(r.error ?? `${r.messages} messages`)}">${r.state}</td>
     <td>${r.state === "unreadable" ? "" : "<button class=replay>Replay</button>"}
       <button class=delete>Delete</button></td></tr>`).join("")

@@ -421,7 +421,7 @@ def test_recordings_sort_filter_and_delete_after_asking(dashboard, page, home) -
     page.locator("#recordings-filter").fill("tablecheck gear")
     rows = page.locator("#recordings tr")
     rows.filter(has_text="tablecheck/large.mcap").wait_for(timeout=30000)
-    assert rows.count() == 2 and " MB" in rows.first.inner_text()
+    assert rows.count() == 2 and " kB" in rows.first.inner_text()  # small files: in kB
     page.locator("#recordings-head th[data-sort=size_bytes]").click()  # largest first
     assert "large.mcap" in rows.first.inner_text()
     page.locator("#recordings-head th[data-sort=size_bytes]").click()  # then smallest
