@@ -197,6 +197,7 @@ class Jobs:
         status, body = self.dashboard.call(f"/api/jobs/{job_id}")
         job = json.loads(body) if status == 200 else {"state": f"HTTP {status}"}
         error = (job.get("error") or "").strip().splitlines()[-1:]  # its last line says why
+        error = [e.replace(str(self.dashboard.home), "HOME") for e in error]  # no scratch paths
         return {k: job.get(k) for k in ("id", "kind", "state", "progress")} | {"error": error}
 
     def keep_running(self) -> None:
