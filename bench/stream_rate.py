@@ -88,7 +88,9 @@ def rate(ts: list[float]) -> dict:
 def start_training(app: str) -> str:
     """A residual training started as a user starts one: a job through the dashboard's API
     (the runner's child process of ``cm4rasse train-policy``). Its id."""
-    body = json.dumps({"kind": "train_policy", "task": "peg", "episodes": EPISODES}).encode()
+    request = {"kind": "train_policy", "task": "peg", "episodes": EPISODES}
+    request["attention_detector"] = "oracle"  # the load of a training; the workspace has none
+    body = json.dumps(request).encode()
     request = urllib.request.Request(f"{app}/api/jobs", body, {"Content-Type": "application/json"})
     with urllib.request.urlopen(request, timeout=30) as r:
         return json.load(r)["id"]
