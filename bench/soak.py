@@ -29,7 +29,6 @@ import json
 import os
 import secrets
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -40,27 +39,13 @@ import urllib.request
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-CHROMIUM = "/usr/bin/chromium"
-FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
+from harness import free_port, launch_chromium
+
 VIEW_MS = 120_000  # the viser page's first GUI, software WebGL on a loaded machine
 JOBS = (
     {"kind": "evaluate", "task": "peg", "trials": 1000, "record": True},
     {"kind": "collect", "task": "peg", "points": 400, "poses": 5, "dataset": "soak"},
 )
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
@@ -222,7 +207,7 @@ def run(args: argparse.Namespace, home: Path) -> dict:
     try:
         dashboard.wait_until_live()
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+            browser = launch_chromium(p)
             page = open_pages(browser, dashboard, soak)
             jobs = Jobs(dashboard)
             t0 = end = time.monotonic()

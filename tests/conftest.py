@@ -1,7 +1,7 @@
+import importlib.util
 import os
 import queue
 import shutil
-import socket
 import time
 from pathlib import Path
 
@@ -102,8 +102,15 @@ def next_frame(frames: queue.Queue, predicate, timeout: float = 60.0):
     raise AssertionError("no frame satisfied the condition")
 
 
-def free_port() -> int:
-    """A loopback TCP port nothing listens on now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def _harness():
+    """``bench/harness.py`` (a script's module, not a package's): the free port and the
+    Chromium launch that the benchmarks use too."""
+    path = Path(__file__).resolve().parents[1] / "bench" / "harness.py"
+    spec = importlib.util.spec_from_file_location("bench_harness", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+harness = _harness()
+free_port = harness.free_port

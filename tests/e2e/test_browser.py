@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import viser
-from conftest import free_port
+from conftest import free_port, harness
 
 from recordings import iter_messages
 from server.app import create_app, serving
@@ -23,19 +23,9 @@ from server.live.live_view import LiveView
 
 pytestmark = pytest.mark.slow
 
-CHROMIUM = "/usr/bin/chromium"
 #: the viser page in headless Chromium (software WebGL) shows its first GUI a few seconds
 #: after "Connected", close to 10 s with both cores busy (CI failed at 10 s): wait up to 30 s.
 VIEW_MS = 30000
-FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +35,7 @@ def home(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def dashboard(home):
-    if not Path(CHROMIUM).exists():
+    if not Path(harness.CHROMIUM).exists():
         pytest.fail("Debian's chromium is missing: `make test` installs it (apt-get)")
     runner = JobRunner(home)
     with LiveView(port=free_port(), record_dir=None) as view:
@@ -59,7 +49,7 @@ def page():
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+        browser = harness.launch_chromium(p)
         yield browser.new_page(viewport={"width": 1280, "height": 800})
         browser.close()
 
