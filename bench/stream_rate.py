@@ -23,7 +23,6 @@ import asyncio
 import json
 import os
 import shutil
-import socket
 import tempfile
 import threading
 import time
@@ -31,9 +30,10 @@ import urllib.request
 from pathlib import Path
 
 import numpy as np
+from harness import free_port
 
 from server.app import create_app, serving
-from server.job_process import AS_IT_IS, Budget
+from server.job_process import AS_IT_IS, JOB_NICE, Budget
 from server.jobs import JobRunner
 from server.live.live_view import LiveView
 from server.viewer.viser_wire import receive
@@ -41,12 +41,6 @@ from workcell.task_geometry import TaskKind
 
 WRIST = "/cell/wrist_3_link"
 EPISODES = 1000  # the training job's: more than it plays before it is stopped
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def watch(url: str, seconds: float, image_uuid: str) -> dict[str, list[float]]:
@@ -110,7 +104,7 @@ def main() -> None:
         "CPUs but one), none (the server's own niceness and CPUs)",
     )
     a = p.parse_args()
-    budgets = {"default": Budget.sharing(10, None), "none": AS_IT_IS}
+    budgets = {"default": Budget.sharing(JOB_NICE, None), "none": AS_IT_IS}
     arms = {name: measure(a, budgets[name]) for name in a.budgets.split(",")}
     result = {
         "seconds": a.seconds,

@@ -17,6 +17,7 @@ from pathlib import Path
 from policy.experiments.report_seeds import REPORT_SEED, parse_seed
 from policy.residual.methods import METHODS
 from recordings import RecordingError
+from server.job_process import JOB_NICE
 from workcell.errors import Cm4rasseError, ConfigError
 from workcell.task_geometry import TaskKind
 
@@ -836,7 +837,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--job-nice",
         type=int,
-        default=10,
+        default=JOB_NICE,
         help="niceness added to the dashboard's jobs, so that the live view keeps its rate",
     )
     s.add_argument(

@@ -152,6 +152,7 @@ class Budget:
 
 
 AS_IT_IS = Budget()  # the niceness and CPUs of the process that starts the job
+JOB_NICE = 10  # what the dashboard's jobs add to their niceness unless told otherwise
 
 
 def supervise(job_dir: Path, argv: list[str], budget: Budget = AS_IT_IS) -> int:

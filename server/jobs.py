@@ -30,6 +30,7 @@ from pathlib import Path
 from perception.calibration.calibration_file import CALIBRATION
 from server.api_models import JobInfo, JobRequest, JobState, View
 from server.job_process import (
+    JOB_NICE,
     LOG,
     Budget,
     LogTail,
@@ -232,7 +233,7 @@ class JobRunner:
         of the machine each job may take (default: nice +10, all cores but one)."""
         self.home = Path(home)
         self.program = program
-        self.budget = Budget.sharing(10, None) if budget is None else budget
+        self.budget = Budget.sharing(JOB_NICE, None) if budget is None else budget
         self.root = self.home / "jobs"
         self.root.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
