@@ -338,11 +338,7 @@ def test_actor_loss_builds_no_graph_through_the_critics_features_and_learns_the_
         model.set_logger(Logger(None, []))
         for critic in (model.critic, model.critic_target):
             critic.forward = types.MethodType(critic_forward, critic)
-        space.seed(0)
-        for _ in range(32):
-            o = {k: v[None] for k, v in space.sample().items()}
-            o["image"] = o["image"].transpose(0, 3, 1, 2)  # SB3 stores images channel-first
-            model.replay_buffer.add(o, o, np.full((1, 3), 0.1), np.ones(1), np.zeros(1), [{}])
+        _fill(model.replay_buffer, space)
         np.random.seed(0)
         torch.manual_seed(0)
         model.train(gradient_steps=3, batch_size=8)
@@ -374,11 +370,7 @@ def test_channels_last_convolutions_learn_what_nchw_ones_learn(tmp_path) -> None
         model = make_sac(DummyVecEnv([Still]), AgentConfig(), seed=0)
         model.policy.to(memory_format=layout)
         model.set_logger(Logger(None, []))
-        space.seed(0)
-        for _ in range(32):
-            o = {k: v[None] for k, v in space.sample().items()}
-            o["image"] = o["image"].transpose(0, 3, 1, 2)  # SB3 stores images channel-first
-            model.replay_buffer.add(o, o, np.full((1, 3), 0.1), np.ones(1), np.zeros(1), [{}])
+        _fill(model.replay_buffer, space)
         np.random.seed(0)
         torch.manual_seed(0)
         model.train(gradient_steps=3, batch_size=8)
@@ -425,10 +417,7 @@ def test_a_shared_encoder_is_trained_by_the_td_loss_alone_and_run_three_times_an
     assert not stepped & {id(p) for p in encoder.parameters()}
     critic_params = {id(p) for g in policy.critic.optimizer.param_groups for p in g["params"]}
     assert {id(p) for p in encoder.parameters()} <= critic_params
-    for _ in range(32):
-        o = {k: v[None] for k, v in space.sample().items()}
-        o["image"] = o["image"].transpose(0, 3, 1, 2)  # SB3 stores images channel-first
-        model.replay_buffer.add(o, o, np.full((1, 3), 0.1), np.ones(1), np.zeros(1), [{}])
+    _fill(model.replay_buffer, space)
     runs = {"encoder": 0, "target": 0}
     encoder.cnn.register_forward_hook(lambda *_: runs.__setitem__("encoder", runs["encoder"] + 1))
     target_cnn = policy.critic_target.features_extractor.cnn
@@ -494,6 +483,15 @@ def test_pipelined_updates_run_in_a_learner_process_beside_the_next_episode(
     assert model.replay_buffer.pos == 15 and model._n_updates == 9
     assert torch.isfinite(model.log_ent_coef).all()
     assert not list(tmp_path.iterdir())  # e.g. SB3's logger makes /tmp/SB3-… unless told not to
+
+
+def _fill(buffer, space, n: int = 32) -> None:
+    """``n`` transitions of seeded random observations of ``space`` into a replay buffer."""
+    space.seed(0)
+    for _ in range(n):
+        o = {k: v[None] for k, v in space.sample().items()}
+        o["image"] = o["image"].transpose(0, 3, 1, 2)  # SB3 stores images channel-first
+        buffer.add(o, o, np.full((1, 3), 0.1), np.ones(1), np.zeros(1), [{}])
 
 
 def _random_env(steps: int | None = None) -> type:
