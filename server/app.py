@@ -233,7 +233,8 @@ def create_app(
         """Replay a recording in the replay 3D view (replacing the one open); where it is served."""
         try:
             path = recording_path(runner.home, request.path)
-            opened = replays.open(path, request.path)
+            shown = path.relative_to(Path(runner.home).resolve()).as_posix()  # as listed
+            opened = replays.open(path, shown)
             return opened if request.t is None else replays.seek(request.t)
         except NoSuchRecording as e:
             raise HTTPException(404, str(e)) from None

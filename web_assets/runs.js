@@ -177,11 +177,9 @@ function renderTrials(job, lines) {
   const ok = trials.filter(t => t.success).length;
   const of = job.state === "running" ? `so far (of ${job.request.trials})` : job.state === "succeeded" ? "" : `before it was ${job.state}`;
   $("run-trials-title").textContent = `Trials: ${ok} of ${trials.length} succeeded (${(ok / trials.length).toFixed(3)}) ${of}`;
-  const r = job.request, folder = r.record ? `recordings/${job.id}/` : null;
-  const file = t => `${folder}${r.task}_${r.method}_s${r.seed}_t${String(t.index).padStart(4, "0")}.mcap`;
   $("run-trials").innerHTML = trials.map(t => `<tr class="${t.success ? "ok" : "failed"}"><td>${t.index}</td>
     <td>${esc(t.outcome)}</td><td>${t.steps}</td><td>${t.peak_force.toFixed(1)} N</td><td>${esc(t.reason || "")}</td>
-    <td>${folder ? `<button class=replay data-path="${esc(file(t))}">Replay</button>` : ""}</td></tr>`).join("");
+    <td>${t.recording ? `<button class=replay data-path="${esc(t.recording)}">Replay</button>` : ""}</td></tr>`).join("");
 }
 
 $("run-trials").onclick = e => {

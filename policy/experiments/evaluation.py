@@ -125,6 +125,12 @@ class EvalConfig:
     def scene_file(self) -> SceneFile | None:
         return None if self.scene is None else _scene(self.scene)
 
+    def recording(self, i: int) -> Path | None:
+        """Trial ``i``'s MCAP file, if the run records."""
+        if not self.record_dir:
+            return None
+        return Path(self.record_dir) / f"{self.task}_{self.method}_s{self.seed}_t{i:04d}.mcap"
+
 
 @dataclass(frozen=True)
 class TrialResult:
@@ -210,9 +216,7 @@ def run_trial(
         pose_uncertainty=told,
     )
     if cfg.record_dir:
-        with McapRecorder(
-            Path(cfg.record_dir) / f"{cfg.task}_{cfg.method}_s{cfg.seed}_t{i:04d}.mcap"
-        ) as rec:
+        with McapRecorder(cfg.recording(i)) as rec:
             telemetry = CellTelemetry(rec, every=cfg.record_every, images=cfg.record_images)
             cell.observers.append(telemetry)
             ctx.residual = RecordedResidual(residual, rec)
@@ -463,12 +467,14 @@ def evaluate(
     cfg: EvalConfig, workers: int = 1, progress: Callable[[int, int, dict], None] | None = None
 ) -> dict:
     """Run the trials and return ``{"summary": …, "trials": […]}``; ``progress`` is told of
-    each trial as it ends (trials done, trials in all, the trial's result)."""
+    each trial as it ends (trials done, trials in all, the trial's result and recording)."""
     results = []
     for r in run_trials(cfg, workers):
         results.append(r)
         if progress:
-            progress(len(results), cfg.trials, asdict(r))
+            recording = cfg.recording(r.index)
+            trial = asdict(r) | {"recording": None if recording is None else str(recording)}
+            progress(len(results), cfg.trials, trial)
     return {"summary": summarize(cfg, results), "trials": [asdict(r) for r in results]}
 
 
