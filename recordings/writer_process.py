@@ -93,8 +93,8 @@ class FileWriter:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(path)
         self.file = open(path, "xb")  # noqa: SIM115 - closed in finish()
-        # Held while the file is written, gone with the file's close or the process's death:
-        # another process (the dashboard's delete) can tell a recording in progress.
+        # Held while the file is written, gone once it is complete or its writer dies: another
+        # process (the dashboard's delete) can tell a recording in progress.
         fcntl.flock(self.file.fileno(), fcntl.LOCK_EX)
         compression = CompressionType.ZSTD if compress else CompressionType.NONE
         self.writer = Writer(self.file, compression=compression)
@@ -147,9 +147,11 @@ class FileWriter:
         self.due = now + self.interval
 
     def complete(self) -> None:
-        """Summary and footer: from now on every reader sees a finished file."""
+        """Summary and footer: from now on every reader sees a finished file, and no longer
+        one being written (the lock goes before the answer; the fsync comes after it)."""
         self.writer.finish()
         self.file.flush()
+        fcntl.flock(self.file.fileno(), fcntl.LOCK_UN)
 
     def close(self) -> None:
         """Make it durable and close it."""
