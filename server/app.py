@@ -249,6 +249,11 @@ def create_app(
             raise HTTPException(404, "no replay is open")
         return state
 
+    @app.delete("/api/replay", status_code=204)
+    def close_replay() -> None:
+        """Close the open replay (its process stops; the page stops drawing its scene)."""
+        replays.close()
+
     app.include_router(labelling_routes(runner))
     app.include_router(viser_routes({"live": lambda: viser_port, "replay": replay_port}))
     if WEB_ASSETS.is_dir():

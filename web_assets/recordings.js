@@ -76,7 +76,7 @@ function showReplay(s) {
   Object.assign(el.dataset, { t: s.t, duration: s.duration, playing: s.playing, speed: s.speed });
   el.textContent = `${s.path} · t ${s.t.toFixed(2)} / ${s.duration.toFixed(2)} s · ` +
     `${s.playing ? "playing" : "paused"} ×${s.speed} · node ${s.node}`;
-  if (!s.playing) linkReplay(s);
+  if (!s.playing && !$("replay").hidden) linkReplay(s);
 }
 function embedReplay(s) {
   $("replay-view").src = viewUrl("/viser/replay/", { file: s.path });
@@ -93,6 +93,14 @@ export async function openReplay(path, t = null) {
     $("replay").scrollIntoView();
   } catch (err) { message.textContent = err.message; }
 }
+$("close-replay").onclick = async () => {
+  $("replay").hidden = true;
+  $("replay-view").src = "about:blank";  // its WebGL scene stops drawing on this page's cores
+  try { await api("/api/replay", { method: "DELETE" }); } catch (err) { $("recordings-message").textContent = err.message; }
+  const url = new URL(location.href);
+  url.searchParams.delete("replay"); url.searchParams.delete("t");
+  history.replaceState(history.state, "", url);
+};
 $("recordings").onclick = e => {
   const path = e.target.closest("tr")?.dataset.path;
   if (e.target.classList.contains("replay")) openReplay(path);

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -390,6 +391,11 @@ def test_runs_start_with_their_options_and_open_with_curve_result_and_recording(
     )
     assert "success_rate" in page.locator("#run-result").inner_text()
     page.screenshot(path=shots(tmp_path) / "runs_evaluate_replay.png", full_page=True)
+    page.locator("#close-replay").click(timeout=CLICK_MS)  # its scene stops drawing
+    page.locator("#replay").wait_for(state="hidden")
+    with pytest.raises(urllib.error.HTTPError, match="404"):
+        _replay_state(dashboard[0])
+    assert "replay=" not in page.url
 
 
 def test_recordings_sort_filter_and_delete_after_asking(dashboard, page, home) -> None:
@@ -407,6 +413,11 @@ def test_recordings_sort_filter_and_delete_after_asking(dashboard, page, home) -
                     {"timestamp": timestamp(0.01 * i), "values": values},
                 )
             rec.metadata("session", {"kind": "evaluate", "task": "gear", "method": name})
+    # No replay left open by another test: its software-WebGL scene would slow every click.
+    request = urllib.request.Request(
+        f"{dashboard[0]}/api/replay", method="DELETE", headers={"Content-Type": "application/json"}
+    )
+    urllib.request.urlopen(request, timeout=30).close()
     page.goto(dashboard[0])
     page.locator("#recordings-filter").fill("tablecheck gear")
     rows = page.locator("#recordings tr")

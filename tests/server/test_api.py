@@ -605,6 +605,7 @@ def test_replay_refuses_what_it_cannot_replay(api, tmp_path, path, status, says)
     r = client.post("/api/replay", json={"path": path})
     assert r.status_code == status and says in r.json()["detail"], r.text
     assert client.get("/api/replay").status_code == 404  # nothing opened
+    assert client.delete("/api/replay").status_code == 204  # closing none is no error
     assert client.post("/api/replay", json={"path": "x.mcap", "extra": 1}).status_code == 422
 
 
