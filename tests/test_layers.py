@@ -60,6 +60,7 @@ LAYERS = {
     "workcell": [
         ("workcell.errors", "workcell.maths"),
         ("workcell.task_geometry", "workcell.cameras", "workcell.meshes"),
+        ("workcell.parts",),
         ("workcell.controller", "workcell.kinematics", "workcell.scene", "workcell.robot"),
         ("workcell.workcell", "workcell.variation", "workcell.probes", "workcell.snapshot"),
         ("workcell.recording",),

@@ -11,7 +11,11 @@ import zipfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ("policy/task/tasks/peg.json", "policy/experiments/frozen_thresholds.json")
+DATA = (
+    "policy/task/tasks/peg.json",
+    "policy/experiments/frozen_thresholds.json",
+    "workcell/parts/gear.json",
+)
 
 
 def _tracked() -> list[str]:

@@ -273,21 +273,53 @@ def frustum_vertices(
     return np.concatenate([top, bottom])
 
 
+#: A blind hole's floor (m) under the bore, and the least half side (m) of the square opening
+#: in the plate that the bore's ring of boxes fills.
+HOLE_FLOOR, HOLE_OPENING = 0.005, 0.012
+
+
+def hole_opening(fit: FitGeometry) -> float:
+    """Half side of the plate's square opening for ``fit``'s hole: ``HOLE_OPENING``, or wider
+    for a hole whose chamfer would come within 4 mm of it."""
+    return max(HOLE_OPENING, fit.hole_radius + fit.chamfer + 0.004)
+
+
+@dataclass(frozen=True)
+class Feature:
+    """A visual feature on the board's top face (eq. 4 finds rz from two): a ``disc`` of
+    radius ``half`` or a ``square`` of half side ``half``, 6 mm tall, centred at ``xy`` in O."""
+
+    shape: str
+    half: float
+    xy: tuple[float, float]
+    rgba: tuple[float, float, float, float]
+
+    def __post_init__(self) -> None:
+        if self.shape not in ("disc", "square") or not 0.0 < self.half <= 0.05:
+            raise ConfigError("a feature is a disc or a square of half size in (0, 50] mm")
+
+
+#: The two features of the built-in boards: a red disc and a blue square, 70 mm either side.
+DEFAULT_FEATURES = (
+    Feature("disc", 0.012, (-0.07, 0.03), (0.85, 0.15, 0.12, 1.0)),
+    Feature("square", 0.011, (0.07, 0.03), (0.12, 0.3, 0.85, 1.0)),
+)
+
+
 @dataclass(frozen=True)
 class BoardGeometry:
     """The task board, in the board frame O (origin at the handle's grasp point, x along the board).
 
     The plate lies on the table; the handle is a bar grasped across its thickness (y); two
-    distinct feature structures at ``±feature_offset`` along x give rz by eq. 4; the insertion
-    structure (hole or shaft) sits at ``insertion_xy``.
+    distinct ``features`` give rz by eq. 4; the insertion structure (hole or shaft) sits at
+    ``insertion_xy``.
     """
 
     plate_half: tuple[float, float, float] = (0.09, 0.065, 0.0125)
     plate_centre_xy: tuple[float, float] = (0.0, 0.03)
     handle_half: tuple[float, float, float] = (0.02, 0.006, 0.015)
     grasp_height: float = 0.02  # grasp point above the plate top (handle is 30 mm tall)
-    feature_offset: float = 0.07
-    feature_y: float = 0.03
+    features: tuple[Feature, Feature] = DEFAULT_FEATURES
     insertion_xy: tuple[float, float] = (0.0, 0.05)
     mass: float = 2.0
     friction: float = 0.5
@@ -321,6 +353,15 @@ class SlaveGeometry:
     gear_disk_height: float = 0.008
     gear_teeth: int = 20
     mass: float = 0.03
+    #: Where the fingers hold it: the leading face's distance (m) beyond the TCP (None: 46 mm
+    #: for the peg, 14 mm below its top; 22 mm for the gear, 4 mm below the hub's top).
+    grasp: float | None = None
+
+    @property
+    def grasp_depth(self) -> float:
+        if self.grasp is not None:
+            return self.grasp
+        return 0.046 if self.kind is TaskKind.PEG else 0.022
 
     @property
     def length(self) -> float:

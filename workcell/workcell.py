@@ -21,7 +21,6 @@ from workcell.errors import ConfigError
 from workcell.kinematics import site_jacobian, site_pose, solve_ik
 from workcell.maths.spatial import Pose, rpy_to_matrix
 from workcell.maths.wrench import Payload, WrenchWatch, WrenchZero, low_pass_gain
-from workcell.task_geometry import TaskKind
 
 TickObserver = Callable[["Workcell", Setpoint], None]
 
@@ -42,10 +41,6 @@ class GraspConfig:
     ``depth`` beyond the TCP (pinch point) along the approach axis."""
 
     depth: float
-
-    @staticmethod
-    def for_task(task: TaskKind) -> GraspConfig:
-        return GraspConfig(depth=0.046 if task is TaskKind.PEG else 0.022)
 
     @property
     def object_in_tcp(self) -> Pose:
@@ -77,7 +72,7 @@ class WorkcellConfig:
 
     @property
     def grasp_config(self) -> GraspConfig:
-        return self.grasp or GraspConfig.for_task(self.scene.task)
+        return self.grasp or GraspConfig(depth=self.scene.slave.grasp_depth)
 
     @property
     def substeps(self) -> int:

@@ -26,6 +26,7 @@ from perception.errors import DatasetError
 from workcell.cameras import CameraModel
 from workcell.errors import ConfigError
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND
+from workcell.task_geometry import BoardGeometry
 
 GLOBAL_CLASSES = ("board", "feature_1", "feature_2")
 ATTENTION_CLASSES = ("roi",)
@@ -57,12 +58,21 @@ class Footprint:
 
 @dataclass(frozen=True)
 class Footprints:
-    """The footprints of the global classes: the handle (``BoardGeometry.handle_half``) and the
-    feature structures of ``workcell/scene.py`` (a disc, a square)."""
+    """The footprints of the global classes on a board: its handle and its two features."""
 
-    board: Footprint = Footprint((0.02, 0.006))
-    feature_1: Footprint = Footprint((0.012, 0.012), round=True)
-    feature_2: Footprint = Footprint((0.011, 0.011))
+    board: Footprint
+    feature_1: Footprint
+    feature_2: Footprint
+
+    @staticmethod
+    def of(board: BoardGeometry | None = None) -> Footprints:
+        """The footprints of ``board`` (default: the built-in boards')."""
+        b = board or BoardGeometry()
+        f1, f2 = ((f.half, f.half) for f in b.features)
+        round_1, round_2 = (f.shape == "disc" for f in b.features)
+        return Footprints(
+            Footprint(b.handle_half[:2]), Footprint(f1, round=round_1), Footprint(f2, round=round_2)
+        )
 
 
 @dataclass(frozen=True)
@@ -161,14 +171,14 @@ def true_boxes(truth: ImageTruth, footprints: Footprints | None = None) -> list[
     seen = [n for n in GLOBAL_CLASSES if CENTRE_POINT[n] not in truth.hidden]
     centres = {n: pixels[CENTRE_POINT[n]] for n in seen}
     linear = {n: _plane_jacobian(cam, truth.points[CENTRE_POINT[n]]) for n in seen}
-    return _global_boxes(centres, linear, truth.board[5], footprints or Footprints(), size)
+    return _global_boxes(centres, linear, truth.board[5], footprints or Footprints.of(), size)
 
 
 def autolabel(
     dataset: Dataset, cal: Calibration, footprints: Footprints | None = None
 ) -> dict[str, dict[str, list[Box]]]:
     """Boxes for every image: ``{camera: {image id: [Box, ...]}}``."""
-    footprints = footprints or Footprints()
+    footprints = footprints or Footprints.of()
     eth, eih = dataset.image_sizes[EYE_TO_HAND], dataset.image_sizes[EYE_IN_HAND]
     out: dict[str, dict[str, list[Box]]] = {EYE_TO_HAND: {}, EYE_IN_HAND: {}}
     for s in dataset.samples:

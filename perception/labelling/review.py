@@ -92,7 +92,7 @@ def apply_review(
     out = {camera: dict(by_image) for camera, by_image in boxes.items()}
     for image_id, label in review.corrected.items():
         camera, sample = index[image_id]
-        out[camera][image_id] = _corrected_boxes(cal, sample, label, footprints or Footprints())
+        out[camera][image_id] = _corrected_boxes(cal, sample, label, footprints or Footprints.of())
     for image_id in review.rejected:
         out[index[image_id][0]].pop(image_id, None)
     return out

@@ -13,7 +13,7 @@ pre-training and fine-tuning read one format.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from functools import partial
 from pathlib import Path
 
@@ -27,7 +27,7 @@ from perception.labelling.export import export_all
 from workcell.errors import ConfigError
 from workcell.maths.spatial import Pose
 from workcell.scene import BoardMode, SceneConfig
-from workcell.task_geometry import BoardGeometry, TaskKind
+from workcell.task_geometry import DEFAULT_FEATURES, BoardGeometry, TaskKind
 from workcell.variation import SceneVariation, Variator, camera_noise
 from workcell.workcell import Workcell, WorkcellConfig
 
@@ -67,10 +67,11 @@ def board_variant(i: int, rng: np.random.Generator) -> tuple[TaskKind, BoardGeom
     if i < 2:
         return task, BoardGeometry()
     hx, hy = rng.uniform(0.085, 0.1), rng.uniform(0.06, 0.07)
+    offset, y = rng.uniform(0.05, hx - 0.015), rng.uniform(0.0, 0.04)
+    disc, square = DEFAULT_FEATURES
     geometry = BoardGeometry(
         plate_half=(hx, hy, 0.0125),
-        feature_offset=rng.uniform(0.05, hx - 0.015),
-        feature_y=rng.uniform(0.0, 0.04),
+        features=(replace(disc, xy=(-offset, y)), replace(square, xy=(offset, y))),
         insertion_xy=(rng.uniform(-0.015, 0.015), rng.uniform(0.045, 0.06)),
     )
     return task, geometry

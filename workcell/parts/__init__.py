@@ -1,0 +1,25 @@
+"""Parts as data: the part-and-board file format and the shipped parts (``*.json``)."""
+
+from workcell.parts.part_file import (
+    FORMAT,
+    Part,
+    PartError,
+    builtin_part,
+    builtin_part_path,
+    load_part,
+    parse_part,
+    part_hash,
+    part_json,
+)
+
+__all__ = [
+    "FORMAT",
+    "Part",
+    "PartError",
+    "builtin_part",
+    "builtin_part_path",
+    "load_part",
+    "parse_part",
+    "part_hash",
+    "part_json",
+]
