@@ -72,12 +72,37 @@ def _progress(mode: str):
 
 
 def _teach(args: argparse.Namespace) -> int:
-    from policy.task.teaching import teach_builtin
+    """The scripted demonstration of a built-in task (``--builtin --task``) or of a part file
+    (``--part``); the spec (and a new part's file beside it) under ``HOME/tasks``."""
+    from policy.task.teaching import teach_scripted
+    from workcell.parts import builtin_part, load_part
 
-    spec = teach_builtin(TaskKind(args.task))
-    out = Path(args.out) if args.out else args.home / "tasks" / f"{args.task}.json"
+    if args.builtin == (args.part is not None) or args.builtin != (args.task is not None):
+        raise ConfigError("teach takes --builtin --task TASK, or --part FILE")
+    part = builtin_part(TaskKind(args.task)) if args.builtin else load_part(args.part)
+    spec = teach_scripted(part)
+    out = Path(args.out) if args.out else args.home / "tasks" / f"{part.name}.json"
     spec.save(out)
-    print(json.dumps({"written": str(out)}) if args.json else out)
+    print(json.dumps({"written": str(out), "part": spec.part_ref}) if args.json else out)
+    return 0
+
+
+def _part_check(args: argparse.Namespace) -> int:
+    """Read and validate a part file; what it builds, or the one line that says why not."""
+    from workcell.parts import load_part
+
+    part = load_part(args.file)
+    fit = part.fit
+    summary = {
+        "name": part.name,
+        "bore_on": "board" if part.kind is TaskKind.PEG else "part",
+        "clearance_mm": round(fit.gap * 1e3, 6),
+        "largest_play_mm": round(fit.largest_play * 1e3, 6),
+        "depth_mm": round(fit.depth * 1e3, 6),
+        "lead_in_mm": round(fit.lead_in * 1e3, 6),
+        "sha256": part.digest,
+    }
+    print(json.dumps(summary) if args.json else "\n".join(f"{k}: {v}" for k, v in summary.items()))
     return 0
 
 
@@ -521,12 +546,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_snapshot)
 
     tasks = list(map(str, TaskKind))
-    s = sub.add_parser("teach", help="teach a built-in task by demonstration, write its spec")
-    s.add_argument("--builtin", action="store_true", required=True, help="scripted demonstration")
-    s.add_argument("--task", choices=tasks, required=True)
-    s.add_argument("--out", default=None, help="spec file (default: HOME/tasks/TASK.json)")
+    s = sub.add_parser("teach", help="teach a task by a scripted demonstration, write its spec")
+    s.add_argument("--builtin", action="store_true", help="a built-in task (with --task)")
+    s.add_argument("--task", choices=tasks, default=None)
+    s.add_argument("--part", type=Path, default=None, help="a part file (cm4rasse.part/1)")
+    s.add_argument("--out", default=None, help="spec file (default: HOME/tasks/NAME.json)")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_teach)
+
+    s = sub.add_parser("part", help="part files (cm4rasse.part/1)")
+    psub = s.add_subparsers(dest="part_command", required=True)
+    c = psub.add_parser("check", help="validate a part file; its fit, or why it cannot be built")
+    c.add_argument("file", type=Path)
+    c.add_argument("--json", action="store_true", help="one JSON document")
+    c.set_defaults(func=_part_check)
 
     s = sub.add_parser("collect", help="embodied data collection: the robot places the board")
     s.add_argument("--task", choices=tasks, required=True)

@@ -6,13 +6,14 @@ Layout of a dataset directory (``HOME/datasets/NAME``)::
     eye_to_hand/000000.png  one image per sample, taken with the arm at home
     eye_in_hand/000000.png  one image per sample, taken at the bottleneck plus the offset
     labels/manual.json      the few manual labels (perception.dataset.label_set)
+    part.json               the part file it was collected with (``workcell.parts``)
 
 A sample pairs ``(I_eth, [x, y, rz])`` — the placement the robot commanded, which is what it
 believes, not where the board came to lie — with ``(I_eih, [Δx, Δy, Δz])``, the offset ``R_P``
 from the bottleneck pose expressed in the board frame (so that eq. 12's Jacobian does not depend
 on where the board lies). ``collection`` records how the data were made (method, m points, n
-poses, seed, scene variation settings). ``truth`` is the simulator's ground truth per camera;
-a dataset from a real cell has none.
+poses, seed, scene variation settings, and the part's name and ``part_sha256``). ``truth`` is
+the simulator's ground truth per camera; a dataset from a real cell has none.
 """
 
 from __future__ import annotations
@@ -24,12 +25,15 @@ from pathlib import Path
 from perception.dataset.ground_truth import ImageTruth
 from perception.errors import DatasetError
 from perception.json_files import expect_numbers, expect_object, read_json, write_json_atomic
+from workcell.parts import Part, PartError, builtin_part, load_part, part_json
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND
+from workcell.task_geometry import TaskKind
 
 SCHEMA = "cm4rasse.dataset/1"
 CAMERAS = (EYE_TO_HAND, EYE_IN_HAND)
 MANIFEST = "dataset.json"
 MANUAL_LABELS = "labels/manual.json"
+PART_FILE = "part.json"
 
 
 @dataclass(frozen=True)
@@ -94,6 +98,30 @@ class Dataset:
                 "samples": [s.to_json() for s in self.samples],
             },
         )
+
+    def part(self) -> Part:
+        """The part the data were collected with: the dataset's ``part.json``, or for a
+        dataset from before part files, the built-in part of its task."""
+        path = self.root / PART_FILE
+        if not path.is_file():
+            return builtin_part(TaskKind(self.task))
+        try:
+            return load_part(path)
+        except PartError as e:
+            raise DatasetError(str(e)) from None
+
+    def check_part(self, part: Part) -> None:
+        """Refuse to mix these data with ``part`` if it is not the part they show."""
+        mine = self.part()
+        if mine.digest != part.digest:
+            raise DatasetError(
+                f"{self.root}: collected with part {mine.name} (sha256 {mine.digest[:12]}…), "
+                f"not with {part.name} as it is now ({part.digest[:12]}…): collect it again"
+            )
+
+    @staticmethod
+    def save_part(root: Path, part: Part) -> None:
+        write_json_atomic(Path(root) / PART_FILE, part_json(part))
 
     @staticmethod
     def load(root: Path) -> Dataset:

@@ -177,8 +177,9 @@ def true_boxes(truth: ImageTruth, footprints: Footprints | None = None) -> list[
 def autolabel(
     dataset: Dataset, cal: Calibration, footprints: Footprints | None = None
 ) -> dict[str, dict[str, list[Box]]]:
-    """Boxes for every image: ``{camera: {image id: [Box, ...]}}``."""
-    footprints = footprints or Footprints.of()
+    """Boxes for every image: ``{camera: {image id: [Box, ...]}}`` (the footprints of the
+    board the dataset was collected with, unless given)."""
+    footprints = footprints or Footprints.of(dataset.part().board)
     eth, eih = dataset.image_sizes[EYE_TO_HAND], dataset.image_sizes[EYE_IN_HAND]
     out: dict[str, dict[str, list[Box]]] = {EYE_TO_HAND: {}, EYE_IN_HAND: {}}
     for s in dataset.samples:

@@ -70,6 +70,7 @@ from policy.task.task_spec import TaskSpec, load_builtin
 from recordings import McapRecorder, Recorder
 from workcell.errors import Cm4rasseError, ConfigError
 from workcell.maths.spatial import Pose
+from workcell.parts import Part
 from workcell.recording.cell_sample import frame_transform
 from workcell.recording.telemetry import CellTelemetry, jpeg_image
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND, TABLE_TEXTURES, BoardMode, SceneConfig
@@ -236,12 +237,13 @@ def placement_graph(ctx: CollectionContext, plan: CollectionPlan, i: int) -> Ski
     return SkillGraph(nodes, monitors=[physics_monitor, force_monitor, held_monitor])
 
 
-def collection_cell(task, cfg: CollectionConfig) -> Workcell:
-    """The semi-structured cell with the holder, and the variation's slots if it has one."""
+def collection_cell(part: Part, cfg: CollectionConfig) -> Workcell:
+    """The semi-structured cell of ``part`` with the holder, and the variation's slots if it
+    has one."""
     v = cfg.variation
     slots = {"distractors": v.distractors, "table_textures": len(TABLE_TEXTURES)} if v else {}
     scene = SceneConfig(
-        task=task, board_mode=BoardMode.FREE, board_xyrz=cfg.start, holder=cfg.holder, **slots
+        part=part, board_mode=BoardMode.FREE, board_xyrz=cfg.start, holder=cfg.holder, **slots
     )
     return Workcell(WorkcellConfig(scene=scene))
 
@@ -286,7 +288,7 @@ def collect(
     collection that ran to its end, and a killed one has none."""
     plan = plan_collection(spec.s_uncon.bounds, cfg.points, cfg.poses, cfg.offsets, cfg.seed)
     with new_dataset_dir(root, overwrite) as staging:
-        with collection_cell(spec.task, cfg) as cell, _recording(record, cell, cfg) as rec:
+        with collection_cell(spec.part, cfg) as cell, _recording(record, cell, cfg) as rec:
             cell.reset(cfg.start)
             ctx = _context(staging, spec, cfg, cell, rec)
             outcome = "interrupted"  # what the recording says if anything else stops it
@@ -354,7 +356,10 @@ def _save(
         "holder": asdict(cfg.holder),
         "sim_time": ctx.cell.time,
         "outcome": outcome,
+        "part": ctx.spec.part.name,
+        "part_sha256": ctx.spec.part.digest,
     }
+    Dataset.save_part(ctx.root, ctx.spec.part)
     meta = collection_metadata("embodied", plan, cfg.seed, cfg.variation, **extra)
     return save_dataset(ctx.root, ctx.cell, ctx.samples, meta)
 

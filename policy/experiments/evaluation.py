@@ -310,7 +310,8 @@ def _cell(cfg: EvalConfig) -> Workcell:
             "table_textures": len(TABLE_TEXTURES),
         }
     )
-    return Workcell(WorkcellConfig(scene=SceneConfig(task=cfg.task, board_mode=mode, **slots)))
+    scene = SceneConfig(part=cfg.spec().part, board_mode=mode, **slots)
+    return Workcell(WorkcellConfig(scene=scene))
 
 
 def contact_rich_node(method: str, limits: SafetyLimits, residual: Residual) -> ContactRich:

@@ -209,10 +209,13 @@ def _s_uncon(task: TaskKind) -> tuple:
 
 def collect(home: Path, task: TaskKind, b: Budget, n: Names) -> dict:
     """Eq. 9's dataset by the robot's own pick-and-place, varied as the semi-structured cell
-    is; its figures (seconds per sample, placement error). A dataset already there is kept."""
+    is; its figures (seconds per sample, placement error). A dataset already there is kept
+    if it shows the task's part as it is now (else refused: no data of two parts mixed)."""
     root = home / "datasets" / n.dataset
     if (root / "dataset.json").exists():
-        method = Dataset.load(root).collection.get("method", "unknown")
+        dataset = Dataset.load(root)
+        dataset.check_part(load_builtin(task).part)
+        method = dataset.collection.get("method", "unknown")
         return {"written": str(root), "reused": True, "method": method}
     variation = load_scene(SCENE).variation
     cfg = CollectionConfig(b.placements, b.offsets, seed=n.seed, variation=variation)

@@ -1,17 +1,21 @@
 """Task specification: the taught Object-Embodiment-Centric geometry of one insertion task.
 
-A spec file (JSON, schema ``cm4rasse.task/1``) holds the key poses — home in the robot base frame
+A spec file (JSON, schema ``cm4rasse.task/2``) holds the key poses — home in the robot base frame
 B (outside the workspace), grasp, bottleneck and goal in the task-board frame O — the
-constrained part of the board pose (z, rx, ry), the unconstrained ranges ``S_uncon``, and the
-limits the planner and the skill graph use (``F_max``, ``E_th``, ``E_r``, ``F_z^max``). Loading
-validates every field and names the one that is wrong.
+constrained part of the board pose (z, rx, ry), the unconstrained ranges ``S_uncon``, the
+limits the planner and the skill graph use (``F_max``, ``E_th``, ``E_r``, ``F_z^max``), and the
+part it was taught with: ``"part"`` names a built-in part (``peg``, ``gear``) or a part file
+beside the spec (``NAME.part.json``, :mod:`workcell.parts`), and ``"part_sha256"`` is that
+part's hash, so that a part changed after teaching is refused rather than silently used.
+Loading validates every field and names the one that is wrong. A ``cm4rasse.task/1`` file (a
+``fit`` block instead of a part) is read as its built-in part when the fit is that part's.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -19,9 +23,13 @@ import numpy as np
 
 from workcell.errors import ConfigError
 from workcell.maths.spatial import Pose
+from workcell.parts import Part, PartError, builtin_part, load_part, part_json
 from workcell.task_geometry import FitGeometry, TaskKind
 
-SCHEMA = "cm4rasse.task/1"
+SCHEMA = "cm4rasse.task/2"
+OLD_SCHEMA = "cm4rasse.task/1"
+#: A part file beside its spec: ``NAME.part.json``.
+PART_SUFFIX = ".part.json"
 KEY_POSES = ("home", "grasp", "bottleneck", "goal")
 
 
@@ -86,9 +94,16 @@ class TaskSpec:
     E_th: tuple[float, float]  # (m, rad): reached-pose tolerance of c3 and c4
     E_r: np.ndarray  # error range of the base policy's goal (m, rad)
     fz_seat: float  # F_z^max of c4 (N)
-    fit: FitGeometry = field(default_factory=FitGeometry)
+    part: Part | None = None  # None: the built-in part of ``task``
+    #: Where the spec names its part: a built-in's name, or a file name beside the spec.
+    part_ref: str = ""
 
     def __post_init__(self) -> None:
+        part = self.part or builtin_part(TaskKind(self.task))
+        if part.kind is not TaskKind(self.task):
+            raise SpecError(f"task {self.task} does not hold the bore where part {part.name} does")
+        object.__setattr__(self, "part", part)
+        object.__setattr__(self, "part_ref", self.part_ref or _ref(part))
         missing = [k for k in KEY_POSES if k not in self.key_poses]
         if missing:
             raise SpecError(f"key_poses lacks {', '.join(missing)}")
@@ -101,6 +116,10 @@ class TaskSpec:
             raise SpecError("fz_seat must be positive and below F_max[z]")
         if min(self.E_th) <= 0:
             raise SpecError("E_th must be positive")
+
+    @property
+    def fit(self) -> FitGeometry:
+        return self.part.fit
 
     def board_pose(self, x: float, y: float, rz: float) -> Pose:
         """Eq. 4: ``X_O = [x, y, z_con, rx_con, ry_con, rz]``."""
@@ -131,18 +150,24 @@ class TaskSpec:
             "E_th": {"position": self.E_th[0], "rotation": self.E_th[1]},
             "E_r": self.E_r.tolist(),
             "fz_seat": self.fz_seat,
-            "fit": asdict(self.fit),
+            "part": self.part_ref,
+            "part_sha256": self.part.digest,
         }
 
     def save(self, path: Path) -> None:
+        """Write the spec to ``path``, and its part file beside it unless the part is built in."""
         path.parent.mkdir(parents=True, exist_ok=True)
+        if self.part_ref.endswith(PART_SUFFIX):
+            text = json.dumps(part_json(self.part), indent=2) + "\n"
+            (path.parent / self.part_ref).write_text(text)
         path.write_text(json.dumps(self.to_json(), indent=2) + "\n")
 
     @staticmethod
-    def from_json(d: dict, source: str = "spec") -> TaskSpec:
+    def from_json(d: dict, source: str = "spec", folder: Path | None = None) -> TaskSpec:
+        """The spec of ``d``; a part file it names is read from ``folder`` (the spec's)."""
         try:
-            return _parse(d)
-        except SpecError as e:
+            return _parse(d, folder)
+        except (SpecError, PartError) as e:
             raise SpecError(f"{source}: {e}") from None
         except (KeyError, TypeError, ValueError) as e:
             raise SpecError(f"{source}: malformed field ({type(e).__name__}: {e})") from None
@@ -155,7 +180,7 @@ class TaskSpec:
             raise SpecError(f"{path}: no such task spec") from None
         except json.JSONDecodeError as e:
             raise SpecError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
-        return TaskSpec.from_json(d, str(path))
+        return TaskSpec.from_json(d, str(path), Path(path).parent)
 
 
 def _rounded(v: np.ndarray) -> list[float]:
@@ -177,14 +202,52 @@ def _pose(d: dict, name: str) -> Pose:
     return Pose.from_xyzrpy(v)
 
 
-def _parse(d: dict) -> TaskSpec:
+def _ref(part: Part) -> str:
+    """How a spec names ``part``: a built-in one by its name, another by its file's."""
+    builtin = part.name in {str(t) for t in TaskKind} and part == builtin_part(TaskKind(part.name))
+    return part.name if builtin else part.name + PART_SUFFIX
+
+
+def _part(d: dict, task: TaskKind, folder: Path | None) -> tuple[Part, str]:
+    """The part a spec names, and how it names it; a /1 spec's fit must be its built-in's."""
+    if d["schema"] == OLD_SCHEMA:
+        part = builtin_part(task)
+        if FitGeometry(**d["fit"]) != part.fit:
+            raise SpecError(
+                f"a {OLD_SCHEMA} fit other than the built-in {task}'s builds nothing:"
+                ' write the part as a part file and name it in "part"'
+            )
+        return part, part.name
+    ref = d["part"]
+    if not isinstance(ref, str) or "/" in ref or "\\" in ref:
+        raise SpecError(
+            f"part must be a built-in part's name or a file name beside the spec, got {ref!r}"
+        )
+    if ref.endswith(PART_SUFFIX):
+        if folder is None:
+            raise SpecError(f"part {ref!r} is a file, but this spec was not read from a folder")
+        part = load_part(folder / ref)
+    elif ref in {str(t) for t in TaskKind}:
+        part = builtin_part(TaskKind(ref))
+    else:
+        raise SpecError(f"part must be peg, gear or a file NAME{PART_SUFFIX}, got {ref!r}")
+    if d.get("part_sha256") != part.digest:
+        raise SpecError(
+            f"part {ref} changed since this task was taught (its sha256 is "
+            f"{part.digest[:12]}…, the spec's {str(d.get('part_sha256'))[:12]}…): teach it again"
+        )
+    return part, ref
+
+
+def _parse(d: dict, folder: Path | None = None) -> TaskSpec:
     if not isinstance(d, dict):
         raise SpecError("top level must be a JSON object")
-    if d.get("schema") != SCHEMA:
+    if d.get("schema") not in (SCHEMA, OLD_SCHEMA):
         raise SpecError(f"schema must be '{SCHEMA}', got {d.get('schema')!r}")
     task = d["task"]
     if task not in {str(t) for t in TaskKind}:
         raise SpecError(f"task must be one of {', '.join(map(str, TaskKind))}, got {task!r}")
+    part, ref = _part(d, TaskKind(task), folder)
     s = d["s_uncon"]
     return TaskSpec(
         name=str(d["name"]),
@@ -198,7 +261,8 @@ def _parse(d: dict) -> TaskSpec:
         E_th=(float(d["E_th"]["position"]), float(d["E_th"]["rotation"])),
         E_r=np.asarray(d["E_r"], dtype=float),
         fz_seat=float(d["fz_seat"]),
-        fit=FitGeometry(**d["fit"]),
+        part=part,
+        part_ref=ref,
     )
 
 

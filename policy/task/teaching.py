@@ -3,7 +3,8 @@
 A user jogs the robot (the dashboard's gizmo or buttons) to each key pose and records it; the
 pose is read from the robot (forward kinematics), not from the command, and converted into the
 board frame O with the board's known pose in the fixture (Object-Embodiment-Centric geometry).
-``teach_builtin`` is the same procedure scripted: it is how the shipped specs were made.
+``teach_scripted`` is the same procedure scripted for any part file: it is how the shipped specs
+were made (``cm4rasse teach --builtin``), and how ``cm4rasse teach --part FILE`` teaches a new one.
 """
 
 from __future__ import annotations
@@ -13,9 +14,9 @@ import numpy as np
 from policy.task.task_spec import KEY_POSES, Range, SpecError, TaskSpec, Unconstrained
 from workcell.controller import Setpoint
 from workcell.maths.spatial import Pose, rpy_to_matrix
+from workcell.parts import Part
 from workcell.probes import BOTTLENECK_CLEARANCE, go_above_entry, push_down
 from workcell.scene import BoardMode, SceneConfig
-from workcell.task_geometry import TaskKind
 from workcell.workcell import Workcell, WorkcellConfig
 
 #: Paper's limits: F_max 10 N and 0.1 N·m; E_r starts at 2 mm (curriculum); E_th 1 mm / 1°.
@@ -67,7 +68,7 @@ class Teacher:
             s_uncon=Unconstrained(
                 Range(cx - h, cx + h), Range(cy - h, cy + h), Range(-np.pi / 6, np.pi / 6)
             ),
-            fit=scene.slave.fit,
+            part=scene.part,
             **lim,
         )
 
@@ -78,10 +79,10 @@ def _settle_seated(cell: Workcell) -> None:
     push_down(cell, 2.0, K_lateral=300.0, seconds=1.0)
 
 
-def teach_builtin(task: TaskKind, board_xyrz=(0.5, 0.0, 0.0)) -> TaskSpec:
-    """Demonstrate the built-in task on a fixtured board: home, bottleneck, goal, grasp."""
+def teach_scripted(part: Part, board_xyrz=(0.5, 0.0, 0.0)) -> TaskSpec:
+    """Demonstrate ``part``'s task on a fixtured board: home, bottleneck, goal, grasp."""
     cfg = WorkcellConfig(
-        scene=SceneConfig(task=task, board_mode=BoardMode.FIXTURED, board_xyrz=board_xyrz)
+        scene=SceneConfig(part=part, board_mode=BoardMode.FIXTURED, board_xyrz=board_xyrz)
     )
     with Workcell(cfg) as cell:
         teacher = Teacher(cell)
@@ -96,4 +97,4 @@ def teach_builtin(task: TaskKind, board_xyrz=(0.5, 0.0, 0.0)) -> TaskSpec:
         cell.set_object_pose(Pose(np.array([0.1, 0.35, 0.01]), np.eye(3)))
         cell.teleport_tcp(cell.board_pose() @ Pose(np.zeros(3), HANDLE_GRASP))
         teacher.record("grasp")
-        return teacher.spec(str(task))
+        return teacher.spec(part.name)

@@ -20,10 +20,11 @@ from policy.skills.coarse_planner import PlannerConfig
 from policy.skills.deployment import NoResidual, OraclePose, SafetyLimits, TrialContext, deploy
 from policy.skills.skill_graph import Outcome
 from policy.task.task_spec import load_builtin
-from policy.task.teaching import teach_builtin
+from policy.task.teaching import teach_scripted
 from server.cli import main
 from workcell.errors import ConfigError
 from workcell.maths.spatial import Pose
+from workcell.parts import builtin_part
 from workcell.task_geometry import TaskKind
 
 pytestmark = pytest.mark.slow
@@ -38,7 +39,7 @@ def setup(request):
 
 def test_teaching_by_demonstration_reproduces_the_shipped_spec(setup) -> None:
     _, shipped, cfg = setup
-    taught = teach_builtin(cfg.task)
+    taught = teach_scripted(builtin_part(cfg.task))
     for name, pose in shipped.key_poses.items():
         dp, dr = taught.key_poses[name].distance(pose)
         assert dp < 1e-4 and np.degrees(dr) < 0.1, name
