@@ -167,7 +167,7 @@ def probe_angles(directions: int) -> np.ndarray:
 
 def fit_axis_polygon(cfg: SceneConfig) -> AxisPolygon:
     """Where the peg's or the gear's axis can be in the fit that ``cfg``'s scene builds."""
-    return AxisPolygon.of(fit_bore(cfg).walls, cfg.slave.fit.peg_radius)
+    return AxisPolygon.of(fit_bore(cfg).walls, cfg.slave.fit.support)
 
 
 def analytic_play(cfg: SceneConfig, directions: int = 16) -> PlayProfile:

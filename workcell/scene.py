@@ -607,6 +607,9 @@ def _hole_plate(
         sink=VISUAL_GAP,
         walls=hole.walls,
     )
+    if fit.profile.shape == "rectangle":
+        _slot_visuals(body, fit, (ix, iy), z_bottom + floor, z_top)
+        return z_top, z_bottom + floor
     _disc(body, "hole_floor", fit.hole_radius + 0.0005, (ix, iy, z_bottom + floor), DARK)
     marker_r = fit.hole_radius + fit.chamfer + 0.003
     _disc(body, "hole_marker", marker_r, (ix, iy, z_top + VISUAL_GAP), MARKER)
@@ -618,6 +621,24 @@ def _hole_plate(
         [0.02, 0.02, 0.02, 1],
     )
     return z_top, z_bottom + floor
+
+
+def _slot_visuals(body, fit: FitGeometry, xy, z_floor: float, z_top: float) -> None:
+    """A rectangular slot's floor, marker and mouth, drawn as the hole's discs are."""
+    hx, hy = fit.hole_radius, fit.profile.height / 2 + fit.gap / 2
+    for name, grow, z, rgba in (
+        ("hole_floor", 0.0005, z_floor, DARK),
+        ("hole_marker", fit.chamfer + 0.003, z_top + VISUAL_GAP, MARKER),
+        ("hole_mouth", fit.chamfer, z_top + 2 * VISUAL_GAP, [0.02, 0.02, 0.02, 1]),
+    ):
+        _add_visual(
+            body,
+            name=name,
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[hx + grow, hy + grow, 0.0001],
+            pos=[*xy, z + 0.0001],
+            rgba=rgba,
+        )
 
 
 def _shaft_plate(
@@ -681,7 +702,9 @@ def _slave(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
     body.explicitinertial = True
     body.mass = geo.mass
     metal = [0.78, 0.66, 0.25, 1]
-    if geo.kind is TaskKind.PEG:
+    if geo.kind is TaskKind.PEG and fit.profile.shape != "circle":
+        _prism_part(spec, body, geo, phys, metal)
+    elif geo.kind is TaskKind.PEG:
         L, c = geo.peg_length, fit.tip_chamfer
         body.ipos = [0, 0, L / 2]
         r = fit.peg_radius
@@ -751,6 +774,41 @@ def _slave(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
             walls=hole.walls,
         )
     body.add_site(name="object_tip", pos=[0, 0, 0], group=4)
+
+
+def _prism_part(spec: mujoco.MjSpec, body, geo: SlaveGeometry, phys, rgba) -> None:
+    """A part of a non-round profile: its profile extruded (a box for a rectangle, else a
+    convex prism mesh) over a chamfered tip, the profile shrunk by the tip chamfer at the
+    leading face (a convex mesh: MuJoCo's hull collision is exact for both)."""
+    fit, L = geo.fit, geo.peg_length
+    c = fit.tip_chamfer
+    outline, inset = fit.outline(), fit.outline(inset=c)
+    hx, hy = np.abs(outline).max(axis=0)
+    body.ipos = [0, 0, L / 2]
+    body.inertia = _inertia_box(geo.mass, (hx, hy, L / 2))
+    if fit.profile.shape == "rectangle":
+        g = body.add_geom(
+            name="peg",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[hx, hy, (L - c) / 2],
+            pos=[0, 0, c + (L - c) / 2],
+            rgba=rgba,
+        )
+    else:
+        shaft = np.concatenate([np.c_[outline, np.full(len(outline), z)] for z in (c, L)])
+        spec.add_mesh(name="peg_body", uservert=shaft.ravel())
+        g = body.add_geom(
+            name="peg", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="peg_body", rgba=rgba
+        )
+    _surface(g, OBJECT, phys, phys.metal_friction)
+    tip = np.concatenate(
+        [np.c_[outline, np.full(len(outline), c)], np.c_[inset, np.zeros(len(inset))]]
+    )
+    spec.add_mesh(name="peg_tip", uservert=tip.ravel())
+    g = body.add_geom(
+        name="peg_tip", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="peg_tip", rgba=rgba
+    )
+    _surface(g, OBJECT, phys, phys.metal_friction, TIP)
 
 
 def _holder(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:

@@ -18,6 +18,7 @@ primitives into MjSpec geoms.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -43,6 +44,21 @@ class Box:
     half: tuple[float, float, float]
 
 
+PROFILES = ("circle", "rectangle", "d")
+
+
+@dataclass(frozen=True)
+class Profile:
+    """The inserted side's cross-section about its axis, in its own frame (x, y): a ``circle``
+    of the fit's ``peg_diameter``; a ``rectangle``, ``peg_diameter`` along x by ``height`` along
+    y; or a ``d``, a circle of ``peg_diameter`` cut by a flat at ``x = flat``. The bore is the
+    profile grown by half the fit's clearance on every side."""
+
+    shape: str = "circle"
+    height: float = 0.0
+    flat: float = 0.0
+
+
 @dataclass(frozen=True)
 class FitGeometry:
     """The clearance fit shared by both tasks (Factory-class: 8.1 mm hole, 7.986 mm peg)."""
@@ -53,8 +69,16 @@ class FitGeometry:
     tip_chamfer: float = 0.0004
     depth: float = 0.020
     facets: int = 24
+    profile: Profile = field(default_factory=Profile)
 
     def __post_init__(self) -> None:
+        shape, r = self.profile.shape, self.peg_radius
+        if shape not in PROFILES:
+            raise ConfigError(f"profile must be one of {', '.join(PROFILES)}, got {shape!r}")
+        if shape == "rectangle" and not 0.0 < self.profile.height:
+            raise ConfigError("a rectangular profile needs a positive height")
+        if shape == "d" and not 0.2 * r <= self.profile.flat < r - self.tip_chamfer:
+            raise ConfigError("a D profile's flat must lie between 0.2 r and r minus the chamfer")
         if self.peg_diameter >= self.hole_diameter:
             raise ConfigError("peg_diameter must be smaller than hole_diameter")
         if not 0.0 < self.chamfer <= 0.001 or not 0.0 < self.tip_chamfer <= 0.001:
@@ -86,9 +110,75 @@ class FitGeometry:
 
     @property
     def largest_play(self) -> float:
-        """Largest diametral free play of the round part in the facetted bore, across two
-        opposite corners of the n-gon its axis moves in: ``gap / cos(π/n)`` (module docstring)."""
-        return self.gap / math.cos(math.pi / self.facets)
+        """Largest diametral free play of the part in its bore at its own orientation: for the
+        round part, across two opposite corners of the n-gon its axis moves in, ``gap / cos(π/n)``
+        (module docstring); otherwise the exact maximum over directions (:class:`AxisPolygon`),
+        e.g. ``√2 gap`` across a rectangle's corners."""
+        if self.profile.shape == "circle":
+            return self.gap / math.cos(math.pi / self.facets)
+        return self.axis_polygon().largest_play()
+
+    @property
+    def grasped_width(self) -> float:
+        """The part's width across the fingers (its y extent)."""
+        shape = self.profile.shape
+        return self.profile.height if shape == "rectangle" else self.peg_diameter
+
+    @property
+    def hole_extent(self) -> float:
+        """The bore's largest half extent along x or y (its radius, if round)."""
+        if self.profile.shape == "rectangle":
+            return max(self.hole_radius, (self.profile.height + self.gap) / 2.0)
+        return self.hole_radius
+
+    @property
+    def circumscribed_radius(self) -> float:
+        """The radius of the smallest circle about the axis that holds the part's profile."""
+        if self.profile.shape == "rectangle":
+            return math.hypot(self.peg_diameter, self.profile.height) / 2.0
+        return self.peg_radius
+
+    def hole_flats(self) -> list[tuple[float, float]]:
+        """The bore as flats ``(angle, distance)``: the half-planes ``n(angle)·p ≤ distance``
+        whose intersection is the free space, the profile grown by half the clearance. A round
+        bore is the regular ``facets``-gon of inscribed radius ``hole_radius``; a D's adds its
+        flat; a rectangle's has four."""
+        half_gap = self.gap / 2.0
+        if self.profile.shape == "rectangle":
+            w, h = self.hole_radius, self.profile.height / 2.0 + half_gap
+            return [(0.0, w), (math.pi / 2, h), (math.pi, w), (1.5 * math.pi, h)]
+        ring = [(2.0 * math.pi * k / self.facets, self.hole_radius) for k in range(self.facets)]
+        return ring + ([(0.0, self.profile.flat + half_gap)] if self.profile.shape == "d" else [])
+
+    def support(self, n: np.ndarray) -> float:
+        """The part's support along the unit vector ``n`` (its profile's farthest extent)."""
+        if self.profile.shape == "circle":
+            return self.peg_radius
+        return float(np.max(self.outline() @ np.asarray(n)[:2]))
+
+    def outline(self, inset: float = 0.0, k: int = 96) -> np.ndarray:
+        """The part's profile as a convex polygon (m × 2), shrunk by ``inset`` on every side
+        (its chamfered tip); a circle's ``k`` points lie on it (96: within 3 µm of the circle
+        for a 10 mm D)."""
+        r, shape = self.peg_radius - inset, self.profile.shape
+        if shape == "rectangle":
+            hx, hy = r, self.profile.height / 2.0 - inset
+            return np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
+        a = 2.0 * math.pi * np.arange(k) / k
+        circle = np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+        if shape == "circle":
+            return circle
+        f = self.profile.flat - inset
+        y = math.sqrt(r * r - f * f)
+        return np.concatenate([circle[circle[:, 0] < f], [[f, y], [f, -y]]])
+
+    def axis_polygon(self) -> AxisPolygon:
+        """Where the part's axis can be in the bore (translation, at the bore's orientation)."""
+        normals = np.array([[math.cos(a), math.sin(a)] for a, _ in self.hole_flats()])
+        offsets = np.array(
+            [d - self.support(n) for (_, d), n in zip(self.hole_flats(), normals, strict=True)]
+        )
+        return AxisPolygon(normals, offsets)
 
 
 def _quat_z(angle: float) -> np.ndarray:
@@ -121,15 +211,27 @@ def ring_boxes(
     the structure (axis = z). Each box is as wide as the n-gon's side at ``r_outer``, so the
     boxes overlap and leave no gap at any radius.
     """
-    if not 0.0 < r_inner < r_outer or not z_low < z_high:
-        raise ConfigError("ring needs 0 < r_inner < r_outer and z_low < z_high")
-    half_radial = (r_outer - r_inner) / 2.0
-    half_tangential = r_outer * math.tan(math.pi / facets)
+    flats = [(2.0 * math.pi * k / facets, r_inner) for k in range(facets)]
+    return flat_boxes(flats, r_outer, z_low, z_high, r_outer * math.tan(math.pi / facets))
+
+
+def flat_boxes(
+    flats: list[tuple[float, float]],
+    r_outer: float,
+    z_low: float,
+    z_high: float,
+    half_tangential: float,
+) -> list[Box]:
+    """One box per flat ``(angle, distance)``: its inner face on the line ``n(angle)·p =
+    distance``, reaching out to ``r_outer`` and ``half_tangential`` either side along the flat.
+    Each box lies beyond its own flat, so none enters the free space (their intersection)."""
+    if not z_low < z_high or any(not 0.0 < d < r_outer for _, d in flats):
+        raise ConfigError("a ring needs 0 < r_inner < r_outer and z_low < z_high")
     half_height = (z_high - z_low) / 2.0
-    r_mid = r_inner + half_radial
     boxes = []
-    for k in range(facets):
-        a = 2.0 * math.pi * k / facets
+    for a, d in flats:
+        half_radial = (r_outer - d) / 2.0
+        r_mid = d + half_radial
         pos = (r_mid * math.cos(a), r_mid * math.sin(a), z_low + half_height)
         boxes.append(
             Box(_tuple(pos), _tuple(_quat_z(a)), (half_radial, half_tangential, half_height))
@@ -146,22 +248,35 @@ def chamfer_boxes(
     the wide end is below (the entrance of a bore at the bottom of a gear). The boxes lie outside
     the cone, never inside ``r_inner`` and never beyond the face they chamfer.
     """
+    flats = [(2.0 * math.pi * k / facets, r_inner) for k in range(facets)]
+    half_tangential = (r_inner + 2.0 * chamfer) * math.tan(math.pi / facets)
+    return flat_chamfer_boxes(flats, chamfer, z_edge, opens_up, half_tangential)
+
+
+def flat_chamfer_boxes(
+    flats: list[tuple[float, float]],
+    chamfer: float,
+    z_edge: float,
+    opens_up: bool,
+    half_tangential: float,
+) -> list[Box]:
+    """A 45° chamfer on each flat ``(angle, distance)``: the face from the flat's line at
+    ``z_edge`` to ``chamfer`` beyond it, ``half_tangential`` long either side; each box lies
+    beyond its own tilted face (:func:`chamfer_boxes`)."""
     if chamfer <= 0.0:
         raise ConfigError("chamfer must be positive")
     face_half = chamfer * math.sqrt(2.0) / 2.0
     thick_half = chamfer / 2.0
     s = 1.0 if opens_up else -1.0
-    # In the (r, z) plane the face runs from (r_inner, z_edge) to (r_inner + c, z_edge + s c);
-    # the material is on the side of the outward normal (1, -s)/√2.
-    face_mid = np.array([r_inner + chamfer / 2.0, z_edge + s * chamfer / 2.0])
+    # In the (r, z) plane the face runs from (d, z_edge) to (d + c, z_edge + s c); the
+    # material is on the side of the outward normal (1, -s)/√2.
     normal = np.array([1.0, -s]) / math.sqrt(2.0)
-    centre_rz = face_mid + normal * thick_half
     tilt = s * math.pi / 4.0  # about the tangential (local y) axis: local x → normal
     q_tilt = np.array([math.cos(tilt / 2), 0.0, math.sin(tilt / 2), 0.0])
-    half_tangential = (r_inner + 2.0 * chamfer) * math.tan(math.pi / facets)
     boxes = []
-    for k in range(facets):
-        a = 2.0 * math.pi * k / facets
+    for a, d in flats:
+        face_mid = np.array([d + chamfer / 2.0, z_edge + s * chamfer / 2.0])
+        centre_rz = face_mid + normal * thick_half
         pos = (centre_rz[0] * math.cos(a), centre_rz[0] * math.sin(a), centre_rz[1])
         quat = _quat_mul(_quat_z(a), q_tilt)
         boxes.append(Box(_tuple(pos), _tuple(quat), (thick_half, half_tangential, face_half)))
@@ -208,6 +323,14 @@ def bore(
     z_far = z_entry - s * length
     lo_wall, hi_wall = sorted((z_chamfer_end, z_far))
     lo_top, hi_top = sorted((z_entry, z_chamfer_end))
+    if fit.profile.shape != "circle":
+        flats = fit.hole_flats()
+        wide = [(a, d + c) for a, d in flats]
+        return Bore(
+            walls=flat_boxes(flats, r_outer, lo_wall, hi_wall, r_outer),
+            mouth=flat_boxes(wide, r_outer, lo_top, hi_top, r_outer)
+            + flat_chamfer_boxes(flats, c, z_chamfer_end, entry_up, r_outer),
+        )
     return Bore(
         walls=ring_boxes(r, r_outer, lo_wall, hi_wall, n),
         mouth=ring_boxes(r + c, r_outer, lo_top, hi_top, n)
@@ -229,15 +352,18 @@ class AxisPolygon:
     offsets: np.ndarray
 
     @staticmethod
-    def of(walls: list[Box], radius: float) -> AxisPolygon:
-        """The polygon of a part of ``radius`` in the ring ``walls`` (each wall's local x is its
-        outward radial axis, as :func:`ring_boxes` builds them; ``h_i = n_i·pos − half_x``)."""
+    def of(walls: list[Box], support: float | Callable[[np.ndarray], float]) -> AxisPolygon:
+        """The polygon of a part in the ring ``walls`` (each wall's local x is its outward
+        radial axis, as :func:`flat_boxes` builds them; ``h_i = n_i·pos − half_x``);
+        ``support``: the part's radius, or its extent along a wall's normal
+        (:meth:`FitGeometry.support`)."""
+        extent = support if callable(support) else (lambda _n: support)
         axes = np.array([quat_to_matrix(np.array(b.quat))[:, 0] for b in walls])
         if np.abs(axes[:, 2]).max() > 1e-9:
             raise ConfigError("a bore's wall boxes must be upright")
         normals = axes[:, :2] / np.linalg.norm(axes[:, :2], axis=1, keepdims=True)
         faces = np.array([n @ b.pos[:2] - b.half[0] for n, b in zip(normals, walls, strict=True)])
-        return AxisPolygon(normals, faces - radius)
+        return AxisPolygon(normals, faces - np.array([extent(n) for n in normals]))
 
     def travel(self, angle: float) -> float:
         """Free travel (m) of the centred axis along ``angle`` (rad) to its first wall:
@@ -250,17 +376,26 @@ class AxisPolygon:
         """Diametral free play along ``angle``: ``travel(θ) + travel(θ + π)``."""
         return self.travel(angle) + self.travel(angle + math.pi)
 
+    def vertices(self) -> np.ndarray:
+        """The polygon's corners: where two walls' lines cross within every other wall (a wall
+        that never bounds the polygon, as the ring's flats behind a D's flat, makes none)."""
+        n, h = self.normals, self.offsets
+        corners = []
+        for i in range(len(n)):
+            for j in range(i):
+                pair = np.stack([n[i], n[j]])
+                if abs(np.linalg.det(pair)) < 1e-9:
+                    continue  # parallel walls
+                v = np.linalg.solve(pair, [h[i], h[j]])
+                if np.all(n @ v <= h + 1e-12):
+                    corners.append(v)
+        return np.array(corners)
+
     def largest_play(self) -> float:
         """The largest :meth:`play` over all directions, exactly. Each wall's travel is
         ``offset / cos(θ − φ_i)``, convex in θ, so the play is convex between the polygon's
-        vertex directions (of either sign) and is largest at a vertex: where the walls of
-        neighbouring normal angles meet."""
-        order = np.argsort(np.arctan2(self.normals[:, 1], self.normals[:, 0]))
-        n, h = self.normals[order], self.offsets[order]
-        vertices = [
-            np.linalg.solve(np.stack([n[i], n[i - 1]]), [h[i], h[i - 1]]) for i in range(len(n))
-        ]
-        return max(self.play(math.atan2(v[1], v[0])) for v in vertices)
+        vertex directions (of either sign) and is largest at a vertex."""
+        return max(self.play(math.atan2(v[1], v[0])) for v in self.vertices())
 
 
 def frustum_vertices(
@@ -281,7 +416,7 @@ HOLE_FLOOR, HOLE_OPENING = 0.005, 0.012
 def hole_opening(fit: FitGeometry) -> float:
     """Half side of the plate's square opening for ``fit``'s hole: ``HOLE_OPENING``, or wider
     for a hole whose chamfer would come within 4 mm of it."""
-    return max(HOLE_OPENING, fit.hole_radius + fit.chamfer + 0.004)
+    return max(HOLE_OPENING, fit.hole_extent + fit.chamfer + 0.004)
 
 
 @dataclass(frozen=True)
@@ -394,10 +529,12 @@ class HolderGeometry:
             raise ConfigError("holder: depth in [10, 25] mm, height in [10, 200] mm")
 
     def sleeve(self, fit: FitGeometry) -> FitGeometry:
-        """The peg's sleeve as a (loose) fit: built as the board's hole is (:func:`bore`)."""
+        """The peg's sleeve as a (loose) round fit around the part's profile: built as the
+        board's hole is (:func:`bore`)."""
+        diameter = 2.0 * fit.circumscribed_radius
         return FitGeometry(
-            hole_diameter=fit.peg_diameter + self.clearance,
-            peg_diameter=fit.peg_diameter,
+            hole_diameter=diameter + self.clearance,
+            peg_diameter=diameter,
             tip_chamfer=fit.tip_chamfer,
         )
 

@@ -11,7 +11,9 @@ import math
 import numpy as np
 import pytest
 
+from workcell.maths.spatial import Pose, rpy_to_matrix
 from workcell.parts import (
+    BUILTIN_PARTS,
     PartError,
     builtin_part,
     builtin_part_path,
@@ -76,7 +78,7 @@ def test_builtin_parts_are_the_geometry_the_figures_were_measured_with(kind: Tas
     assert SceneConfig(task=kind).part == part  # the scene's default is the shipped file
 
 
-@pytest.mark.parametrize("make", [lambda: _builtin("peg"), lambda: _builtin("gear"), _pin, _hub])
+@pytest.mark.parametrize("make", [*(lambda n=n: _builtin(n) for n in BUILTIN_PARTS), _pin, _hub])
 def test_a_part_file_reads_back_to_the_same_geometry_and_hash(make) -> None:
     part = parse_part(make())
     assert parse_part(part_json(part)) == part
@@ -162,25 +164,39 @@ def test_a_new_part_builds_its_scene_from_the_file(make) -> None:
 
 
 # ------------------------------------------------------------------ physics of a new part
-@pytest.fixture(scope="module", params=[_pin, _hub], ids=["pin16", "hub12"])
+NEW_PARTS = {
+    "key": lambda: _builtin("key"),  # shipped: a 10 × 6 mm rectangular key in a slot
+    "dshaft": lambda: _builtin("dshaft"),  # shipped: a 10 mm D shaft, flat 3.5 mm off the axis
+    "pin16": _pin,
+    "hub12": _hub,
+}
+
+
+@pytest.fixture(scope="module", params=list(NEW_PARTS))
 def new_cell(request):
-    scene = SceneConfig(part=parse_part(request.param()), board_mode=BoardMode.FIXTURED)
+    part = parse_part(NEW_PARTS[request.param]())
+    scene = SceneConfig(part=part, board_mode=BoardMode.FIXTURED)
     with Workcell(WorkcellConfig(scene=scene)) as w:
         yield w
 
 
 @pytest.mark.slow
 def test_a_new_part_plays_its_declared_clearance_only(new_cell) -> None:
-    """The probe (16 directions) reads ≤ the 0.1 mm gap + 10 % in every direction, within
-    3 µm of what the primitives predict, and the walls take 10 N with < 0.01 mm penetration.
-    (The built-ins agree to 1 µm; the 16 mm pin's contacts, each on a larger cylinder, sink
-    2.6 µm and read up to 2.2 µm wider: measured, 24 to 48 facets, in this test's session.)"""
+    """The probe (16 directions) reads ≤ the 0.1 mm gap + 10 % in every direction (a
+    rectangle: along its sides; across its corners any rectangular fit plays √2 × the gap),
+    within 3 µm of what the primitives predict, and the walls take 10 N with < 0.01 mm
+    penetration. (The built-ins agree to 1 µm; the 16 mm pin's contacts, each on a larger
+    cylinder, sink 2.6 µm and read up to 2.2 µm wider: measured, 24 to 48 facets.)"""
     cfg = new_cell.cfg.scene
-    probe = probe_play(cfg, 16)
-    assert probe.play.max() <= 1.1 * cfg.fit.gap
-    np.testing.assert_allclose(probe.play, analytic_play(cfg, 16).play, atol=3e-6)
+    probe, analytic = probe_play(cfg, 16), analytic_play(cfg, 16)
+    np.testing.assert_allclose(probe.play, analytic.play, atol=3e-6)
+    sides = probe.play[::4] if cfg.fit.profile.shape == "rectangle" else probe.play
+    assert sides.max() <= 1.1 * cfg.fit.gap
+    assert probe.play.max() <= cfg.fit.largest_play + 3e-6
     assert probe.penetration < 1e-5
-    assert cfg.fit.largest_play == pytest.approx(cfg.fit.gap / math.cos(math.pi / cfg.fit.facets))
+    if cfg.fit.profile.shape == "circle":
+        largest = cfg.fit.gap / math.cos(math.pi / cfg.fit.facets)
+        assert cfg.fit.largest_play == pytest.approx(largest)
 
 
 @pytest.mark.slow
@@ -204,3 +220,23 @@ def test_a_new_part_beyond_its_lead_in_rests_on_the_face(new_cell) -> None:
     assert new_cell.wrench()[2] == pytest.approx(10.0, abs=0.5)
     assert depth_below_entry(new_cell) < 0.0002
     assert object_board_penetration(new_cell) < 1e-5
+
+
+@pytest.mark.slow
+def test_a_part_that_is_not_round_jams_when_turned(new_cell) -> None:
+    """Aligned in x and y but turned about its axis, compliant laterally, pushed with 10 N: the
+    key turned 2°, the D turned 3° go no further than their chamfers (1.1–1.2 mm) and carry
+    the push, in 5 of 5 runs with the start moved by up to 30 µm when this test was written.
+    (Turned 2°, the D's flat corner levers it round in the hand: 3 of those 5 went in.) A
+    round part is not asked."""
+    shape = new_cell.cfg.scene.fit.profile.shape
+    if shape == "circle":
+        pytest.skip("a round part fits at any turn")
+    new_cell.reset()
+    entry, _ = new_cell.fit_frames()
+    turn = math.radians(2.0 if shape == "rectangle" else 3.0)
+    turned = entry @ Pose(np.zeros(3), rpy_to_matrix(0.0, 0.0, turn))
+    go_above_entry(new_cell, 0.003, frame=turned)
+    push_down(new_cell, 10.0, K_lateral=300.0, seconds=3.0, K_rot=60.0)
+    assert depth_below_entry(new_cell) < 0.002
+    assert new_cell.wrench()[2] == pytest.approx(10.0, abs=0.5)

@@ -1,6 +1,7 @@
 """Parts as data: the part-and-board file format and the shipped parts (``*.json``)."""
 
 from workcell.parts.part_file import (
+    BUILTIN_PARTS,
     FORMAT,
     Part,
     PartError,
@@ -13,6 +14,7 @@ from workcell.parts.part_file import (
 )
 
 __all__ = [
+    "BUILTIN_PARTS",
     "FORMAT",
     "Part",
     "PartError",

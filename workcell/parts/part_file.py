@@ -37,17 +37,17 @@ from pathlib import Path
 from workcell.errors import ConfigError
 from workcell.task_geometry import (
     HOLE_FLOOR,
+    PROFILES,
     BoardGeometry,
     Feature,
     FitGeometry,
+    Profile,
     SlaveGeometry,
     TaskKind,
     hole_opening,
 )
 
 FORMAT = "cm4rasse.part/1"
-#: The profiles the scene builder makes collision geometry for.
-PROFILES = ("circle",)
 #: The 2F-85's full stroke (m): a grasped part must be narrower.
 GRIPPER_STROKE = 0.085
 
@@ -152,10 +152,23 @@ def _mm(values: tuple[float, ...], scale: float = 1.0) -> tuple[float, ...]:
     return tuple(_m(x * scale) for x in values)
 
 
+def _profile(profile: _Fields) -> tuple[float, Profile]:
+    """The profile's x size (mm) and its shape: a circle's or a D's diameter, or a rectangle's
+    width, with a rectangle's height or a D's flat (its distance from the axis)."""
+    shape = profile.choice("shape", PROFILES)
+    if shape == "rectangle":
+        width = profile.number("width_mm", 2.0, 60.0)
+        return width, Profile(shape, height=_m(profile.number("height_mm", 2.0, 60.0)))
+    diameter = profile.number("diameter_mm", 2.0, 60.0)
+    if shape == "circle":
+        return diameter, Profile()
+    flat = profile.number("flat_mm", 0.1 * diameter, 0.45 * diameter)
+    return diameter, Profile(shape, flat=_m(flat))
+
+
 def _fit(d: _Fields) -> FitGeometry:
     profile, fit = d.sub("profile"), d.sub("fit")
-    profile.choice("shape", PROFILES)
-    diameter_mm = profile.number("diameter_mm", 2.0, 60.0)
+    diameter_mm, shape = _profile(profile)
     clearance_mm = fit.number("clearance_mm", -10.0, 2.0)
     diameter = _m(diameter_mm)
     if clearance_mm <= 0.0:
@@ -163,7 +176,10 @@ def _fit(d: _Fields) -> FitGeometry:
     tip = _m(fit.number("tip_chamfer_mm", 0.05, 1.0))
     if tip >= diameter / 4:
         raise PartError("fit.tip_chamfer_mm must be under a quarter of the profile's diameter")
+    if shape.shape == "rectangle" and tip >= shape.height / 4:
+        raise PartError("fit.tip_chamfer_mm must be under a quarter of the profile's height")
     return FitGeometry(
+        profile=shape,
         hole_diameter=_m(diameter_mm + clearance_mm),
         peg_diameter=diameter,
         chamfer=_m(fit.number("chamfer_mm", 0.05, 1.0)),
@@ -239,8 +255,12 @@ def check_layout(kind: TaskKind, fit: FitGeometry, slave: SlaveGeometry, board: 
     width within the gripper's stroke, the insertion structure (and, seated, the part's
     outline) on the plate and clear of the handle, the features on the plate, and a plate
     thick enough for a blind hole of the fit's depth."""
-    outline = fit.peg_radius + fit.chamfer if kind is TaskKind.PEG else slave.gear_disk_radius
-    grasped = fit.peg_diameter if kind is TaskKind.PEG else 2 * slave.gear_hub_radius
+    if kind is TaskKind.GEAR and fit.profile.shape != "circle":
+        raise PartError("profile.shape: a part with a bore (bore_on part) is round so far")
+    outline = (
+        fit.circumscribed_radius + fit.chamfer if kind is TaskKind.PEG else slave.gear_disk_radius
+    )
+    grasped = fit.grasped_width if kind is TaskKind.PEG else 2 * slave.gear_hub_radius
     if grasped > GRIPPER_STROKE - 0.005:
         raise PartError(
             f"profile: a part {grasped * 1e3:g} mm wide does not fit the gripper's "
@@ -292,10 +312,16 @@ def builtin_part_path(name: str) -> Path:
     return Path(str(resources.files("workcell.parts") / f"{name}.json"))
 
 
+#: The shipped part files: the paper's two tasks, and two that need the part's orientation.
+BUILTIN_PARTS = ("peg", "gear", "key", "dshaft")
+
+
 @functools.cache
-def builtin_part(kind: TaskKind) -> Part:
-    """The shipped part file of a built-in task."""
-    return load_part(builtin_part_path(str(TaskKind(kind))))
+def builtin_part(name: str) -> Part:
+    """The shipped part file ``name`` (a built-in task's, e.g. ``TaskKind.PEG``)."""
+    if str(name) not in BUILTIN_PARTS:
+        raise PartError(f"no built-in part {name!r}: one of {', '.join(BUILTIN_PARTS)}")
+    return load_part(builtin_part_path(str(name)))
 
 
 def part_json(part: Part) -> dict:
@@ -320,7 +346,7 @@ def part_json(part: Part) -> dict:
         "format": FORMAT,
         "name": part.name,
         "bore_on": "board" if part.kind is TaskKind.PEG else "part",
-        "profile": {"shape": "circle", "diameter_mm": mm(fit.peg_diameter)},
+        "profile": _profile_json(fit, mm),
         "fit": {
             "clearance_mm": mm(fit.gap),
             "chamfer_mm": mm(fit.chamfer),
@@ -348,3 +374,15 @@ def part_json(part: Part) -> dict:
             ],
         },
     }
+
+
+def _profile_json(fit: FitGeometry, mm) -> dict:
+    shape = fit.profile.shape
+    if shape == "rectangle":
+        return {
+            "shape": shape,
+            "width_mm": mm(fit.peg_diameter),
+            "height_mm": mm(fit.profile.height),
+        }
+    d = {"shape": shape, "diameter_mm": mm(fit.peg_diameter)}
+    return d if shape == "circle" else {**d, "flat_mm": mm(fit.profile.flat)}
