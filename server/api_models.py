@@ -8,6 +8,15 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 Task = Literal["peg", "gear"]
+#: A task a run can name: a built-in one, or one taught under ``HOME/tasks`` (``GET /api/tasks``).
+TaskName = Annotated[
+    str,
+    Field(
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$",
+        description="peg, gear, or a task taught under HOME/tasks",
+        examples=["peg"],
+    ),
+]
 
 
 class _Strict(BaseModel):
@@ -32,7 +41,7 @@ class EvaluateJob(_Strict):
     """``cm4rasse evaluate`` as a job; ``record``: an MCAP per trial in ``HOME/recordings/JOB``."""
 
     kind: Literal["evaluate"]
-    task: Task
+    task: TaskName
     method: Literal["base", "b1", "spiral", "b2", "ours", "b3", "b4", "b5"] = "base"
     model: Name | None = Field(
         None,
@@ -78,7 +87,7 @@ class CollectJob(_Strict):
     discard what a killed collection left of it (refused otherwise)."""
 
     kind: Literal["collect"]
-    task: Task
+    task: TaskName
     points: int = Field(ge=1, le=1000, description="board placements (m)")
     poses: int = Field(ge=1, le=100, description="bottleneck offsets per placement (n)")
     dataset: Name | None = None
@@ -245,6 +254,20 @@ JobRequest = Annotated[
     | EvalDetectorJob,
     Field(discriminator="kind"),
 ]
+
+
+class TaskSummary(BaseModel):
+    """A task a run can name (``policy.task.task_spec.taught_tasks``)."""
+
+    name: str
+    builtin: bool
+    kind: Literal["peg", "gear"] | None = None  # which side holds the bore: board or part
+    part: str | None = None
+    error: str | None = None  # why a taught spec does not load
+
+
+class TaskList(BaseModel):
+    tasks: list[TaskSummary]
 
 
 class JobState(StrEnum):

@@ -22,6 +22,7 @@ from fastapi import Body, FastAPI, HTTPException
 from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, Response
 from fastapi.staticfiles import StaticFiles
 
+from policy.task.task_spec import taught_tasks
 from server.api_models import (
     INVALID,
     UNREADABLE_BODY,
@@ -33,9 +34,10 @@ from server.api_models import (
     RecordingList,
     ReplayRequest,
     ReplayState,
+    TaskList,
 )
 from server.guard import Guard, allowed_hosts
-from server.jobs import JobConflict, JobRunner, NotAJobFile, UnknownJob
+from server.jobs import InvalidJob, JobConflict, JobRunner, NotAJobFile, UnknownJob
 from server.labelling.labelling_api import labelling_routes
 from server.replay.recording_list import (
     BadRecordingPath,
@@ -151,6 +153,11 @@ def create_app(
             "token_required": token is not None,
         }
 
+    @app.get("/api/tasks", response_model=TaskList)
+    def list_tasks() -> TaskList:
+        """The tasks a run can name: built-in, and taught under ``HOME/tasks``."""
+        return TaskList(tasks=taught_tasks(runner.home))
+
     @app.get("/api/jobs", response_model=JobList)
     def list_jobs() -> JobList:
         return JobList(jobs=runner.list())
@@ -159,13 +166,15 @@ def create_app(
         "/api/jobs",
         response_model=JobInfo,
         status_code=201,
-        responses={409: {"model": ErrorMessage}, **UNREADABLE_BODY},
+        responses={409: {"model": ErrorMessage}, **INVALID, **UNREADABLE_BODY},
     )
     def start_job(request: Annotated[JobRequest, Body()]) -> JobInfo:
         try:
             return runner.start(request)
         except JobConflict as e:
             raise HTTPException(409, str(e)) from None
+        except InvalidJob as e:
+            raise HTTPException(422, str(e)) from None
 
     @app.get("/api/jobs/{job_id}", response_model=JobInfo, responses={404: {"model": ErrorMessage}})
     def get_job(job_id: str) -> JobInfo:

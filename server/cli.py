@@ -112,12 +112,13 @@ def _collect(args: argparse.Namespace) -> int:
 
     variation = load_scene(args.scene).variation
     cfg = CollectionConfig(args.points, args.poses, args.seed, variation=variation)
+    task, spec = _task(args)
     result = run_collection(
         args.home,
-        TaskKind(args.task),
+        task,
         cfg,
-        args.dataset,
-        args.spec,
+        args.dataset or f"{args.task}_embodied_{args.points}x{args.poses}_s{args.seed}",
+        spec,
         not args.no_record,
         _progress(args.progress),
         args.overwrite,
@@ -135,17 +136,26 @@ def _model(args: argparse.Namespace, name: str | None) -> str | None:
     return str(model_path(args.home, name))
 
 
+def _task(args: argparse.Namespace) -> tuple[TaskKind, str | None]:
+    """``--task``'s kind and the spec it implies: ``--spec`` if given, else a taught task's."""
+    from policy.task.task_spec import find_task
+
+    kind, path = find_task(args.home, args.task)
+    return kind, args.spec or (str(path) if path else None)
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from policy.experiments.evaluation import EvalConfig, evaluate, write_json
 
+    task, spec = _task(args)
     cfg = EvalConfig(
-        task=args.task,
+        task=task,
         method=args.method,
         pose_source=args.pose_source,
         error_mm=args.error_mm,
         trials=args.trials,
         seed=args.seed,
-        spec_path=args.spec,
+        spec_path=spec,
         record_dir=str(args.record) if args.record else None,
         record_images=args.record_images,
         cell=args.cell,
@@ -561,8 +571,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--json", action="store_true", help="one JSON document")
     c.set_defaults(func=_part_check)
 
+    taught = "peg, gear, or a task taught under HOME/tasks (cm4rasse teach --part)"
     s = sub.add_parser("collect", help="embodied data collection: the robot places the board")
-    s.add_argument("--task", choices=tasks, required=True)
+    s.add_argument("--task", required=True, metavar="TASK", help=taught)
     s.add_argument("--points", type=int, required=True, help="board placements (m)")
     s.add_argument("--poses", type=int, required=True, help="bottleneck offsets per placement (n)")
     s.add_argument(
@@ -600,7 +611,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_train_offset_classifier)
 
     s = sub.add_parser("evaluate", help="deployment trials in the semi-structured cell")
-    s.add_argument("--task", choices=tasks, required=True)
+    s.add_argument("--task", required=True, metavar="TASK", help=taught)
     s.add_argument("--method", choices=["base", "b1", "spiral", "b2", *METHODS], default="base")
     s.add_argument(
         "--model",

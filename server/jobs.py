@@ -28,6 +28,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from perception.calibration.calibration_file import CALIBRATION
+from policy.task.task_spec import SpecError, find_task
 from server.api_models import JobInfo, JobRequest, JobState, View
 from server.job_process import (
     JOB_NICE,
@@ -46,6 +47,18 @@ TERMINAL = {JobState.SUCCEEDED, JobState.FAILED, JobState.CANCELLED}
 
 class JobConflict(Exception):
     """Another running job writes the same output."""
+
+
+class InvalidJob(ValueError):
+    """A request that names something the workspace does not hold (refused before it runs)."""
+
+
+def _known_task(home: Path, name: str) -> None:
+    """Refuse a task that is neither built in nor taught under ``HOME/tasks``."""
+    try:
+        find_task(home, name)
+    except SpecError as e:
+        raise InvalidJob(str(e)) from None
 
 
 class UnknownJob(KeyError):
@@ -94,6 +107,7 @@ def _spec(home: Path, name: str | None) -> str:
 def _evaluate(request, home: Path, job_dir: Path) -> Command:
     """Names become workspace paths: the residual's run (b2: its classifier), the detectors, the
     calibration of a dataset, the scene file."""
+    _known_task(home, request.task)
     writes = {job_dir / "result.json"}
     named = {"model", "detector", "calibration", "attention_detector", "scene", "spec"}
     argv = ["evaluate", *_flags(request, {"record", *named}), "--progress", "json"]
@@ -117,6 +131,7 @@ def _evaluate(request, home: Path, job_dir: Path) -> Command:
 
 def _collect(request, home: Path, _job_dir: Path) -> Command:
     r = request
+    _known_task(home, r.task)
     name = r.dataset or f"{r.task}_embodied_{r.points}x{r.poses}_s{r.seed}"  # the CLI's default
     writes = {home / "datasets" / name}
     if not request.no_record:

@@ -20,6 +20,14 @@ async function refreshDatasets() {
   document.body.insertAdjacentHTML("beforeend", `<datalist id="dataset-names">${datasets.map(d => `<option>${esc(d.name)}</option>`).join("")}</datalist>`);
 }
 
+/** The tasks a run can name (built-in and taught), offered wherever a job takes a task. */
+async function refreshTasks() {
+  const { tasks } = await api("/api/tasks");
+  $("task-names")?.remove();
+  const usable = tasks.filter(t => !t.error).map(t => `<option value="${esc(t.name)}">${esc(t.builtin ? "built-in" : `part ${t.part}`)}</option>`);
+  document.body.insertAdjacentHTML("beforeend", `<datalist id="task-names">${usable.join("")}</datalist>`);
+}
+
 // ---------------------------------------------------------------------- the job form
 async function loadKinds() {
   const spec = await api("/openapi.json");
@@ -51,7 +59,7 @@ function field(name, p, required) {
     return `<label title="${tip}">${label}<input type="number" name="${name}" step="${step}" value="${s.default ?? ""}"
       ${min !== undefined ? `min="${min}"` : ""} ${s.maximum !== undefined ? `max="${s.maximum}"` : ""} ${required ? "required" : ""}></label>`;
   }
-  const list = name === "dataset" ? 'list="dataset-names"' : "";
+  const list = { dataset: 'list="dataset-names"', task: 'list="task-names"' }[name] ?? "";
   return `<label title="${tip}">${label}<input name="${name}" ${list} value="${esc(s.default ?? "")}"
     ${s.pattern ? `pattern="${esc(s.pattern)}"` : ""} placeholder="${optional ? "default" : ""}" ${required ? "required" : ""}></label>`;
 }
@@ -216,6 +224,6 @@ $("run-files").onclick = e => {
 };
 
 loadKinds().then(refreshJobs);
-refreshDatasets();
+refreshDatasets(); refreshTasks();
 setInterval(refreshJobs, 1000);
-setInterval(refreshDatasets, 5000);
+setInterval(() => { refreshDatasets(); refreshTasks(); }, 5000);

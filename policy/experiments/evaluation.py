@@ -129,7 +129,8 @@ class EvalConfig:
         """Trial ``i``'s MCAP file, if the run records."""
         if not self.record_dir:
             return None
-        return Path(self.record_dir) / f"{self.task}_{self.method}_s{self.seed}_t{i:04d}.mcap"
+        name = Path(self.spec_path).stem if self.spec_path else self.task
+        return Path(self.record_dir) / f"{name}_{self.method}_s{self.seed}_t{i:04d}.mcap"
 
 
 @dataclass(frozen=True)

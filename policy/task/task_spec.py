@@ -273,3 +273,39 @@ def builtin_spec_path(task: TaskKind) -> Path:
 def load_builtin(task: TaskKind) -> TaskSpec:
     """The shipped spec of a built-in task (written by ``cm4rasse teach --builtin``)."""
     return TaskSpec.load(builtin_spec_path(task))
+
+
+def find_task(home: Path, name: str) -> tuple[TaskKind, Path | None]:
+    """A task by name: a built-in one (``peg``, ``gear``: its shipped spec, ``None``) or one
+    taught under ``HOME/tasks`` (``cm4rasse teach --part``): its kind and its spec file."""
+    if name in {str(t) for t in TaskKind}:
+        return TaskKind(name), None
+    path = Path(home) / "tasks" / f"{name}.json"
+    if not name.replace("_", "").replace("-", "").isalnum() or not path.is_file():
+        raise SpecError(
+            f"no task {name!r}: peg, gear, or one taught under {Path(home) / 'tasks'} "
+            "(cm4rasse teach --part FILE)"
+        )
+    return TaskSpec.load(path).task, path
+
+
+def taught_tasks(home: Path) -> list[dict]:
+    """Every task a run can name: the built-ins, then those taught under ``HOME/tasks`` (a
+    spec that does not load is listed with its error)."""
+    out = [{"name": str(t), "kind": str(t), "part": str(t), "builtin": True} for t in TaskKind]
+    for path in sorted((Path(home) / "tasks").glob("*.json")):
+        if path.name.endswith(PART_SUFFIX) or path.stem in {str(t) for t in TaskKind}:
+            continue
+        try:
+            spec = TaskSpec.load(path)
+            out.append(
+                {
+                    "name": path.stem,
+                    "kind": str(spec.task),
+                    "part": spec.part.name,
+                    "builtin": False,
+                }
+            )
+        except SpecError as e:
+            out.append({"name": path.stem, "error": str(e), "builtin": False})
+    return out

@@ -115,9 +115,9 @@ def test_a_new_part_is_taught_and_seated_from_its_file_alone(tmp_path, capsys) -
     home = ["--home", str(tmp_path / "home")]
     assert main([*home, "teach", "--part", str(tmp_path / "pin16.json"), "--json"]) == 0
     written = json.loads(capsys.readouterr().out)
-    assert written["part"] == "pin16.part.json"
+    assert written["part"] == "pin16.part.json" and written["written"].endswith("tasks/pin16.json")
     out = tmp_path / "result.json"
-    argv = [*home, "evaluate", "--task", "peg", "--spec", written["written"], "--trials", "3"]
+    argv = [*home, "evaluate", "--task", "pin16", "--trials", "3"]  # the taught task, by name
     assert main([*argv, "--pose-source", "oracle", "--seed", "7", "--out", str(out)]) == 0
     result = json.loads(out.read_text())
     assert result["summary"]["success_rate"] == 1.0, result["summary"]

@@ -290,6 +290,34 @@ def test_jobs_that_write_the_same_output_are_refused(idle, first, second, refuse
     assert len(idle.get("/api/jobs").json()["jobs"]) == (1 if refused else 2)
 
 
+def test_a_taught_task_is_listed_and_can_be_named_by_a_run(idle, tmp_path) -> None:
+    from dataclasses import replace
+
+    from policy.task.task_spec import load_builtin
+    from workcell.parts import builtin_part
+    from workcell.task_geometry import TaskKind
+
+    shipped = load_builtin(TaskKind.PEG)
+    key = replace(shipped, name="key", part=builtin_part("key"), part_ref="")
+    key.save(tmp_path / "tasks" / "key.json")
+    (tmp_path / "tasks" / "broken.json").write_text("{")
+    tasks = {t["name"]: t for t in idle.get("/api/tasks").json()["tasks"]}
+    assert tasks["peg"]["builtin"] and tasks["gear"]["kind"] == "gear"
+    assert tasks["key"] == {
+        "name": "key",
+        "builtin": False,
+        "kind": "peg",
+        "part": "key",
+        "error": None,
+    }
+    assert "not valid JSON" in tasks["broken"]["error"]
+    assert "key.part" not in tasks  # a part file beside a spec is no task
+    r = idle.post("/api/jobs", json={"kind": "evaluate", "task": "key"})
+    assert r.status_code == 201, r.text
+    r = idle.post("/api/jobs", json={"kind": "collect", "task": "nothing", "points": 2, "poses": 1})
+    assert r.status_code == 422 and "no task 'nothing'" in r.json()["detail"]
+
+
 @pytest.mark.parametrize(
     ("body", "says"),
     [
