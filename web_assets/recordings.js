@@ -96,10 +96,10 @@ export async function openReplay(path, t = null) {
 $("close-replay").onclick = async () => {
   $("replay").hidden = true;
   $("replay-view").src = "about:blank";  // its WebGL scene stops drawing on this page's cores
-  try { await api("/api/replay", { method: "DELETE" }); } catch (err) { $("recordings-message").textContent = err.message; }
   const url = new URL(location.href);
   url.searchParams.delete("replay"); url.searchParams.delete("t");
-  history.replaceState(history.state, "", url);
+  history.replaceState(history.state, "", url);  // the address no longer names it
+  try { await api("/api/replay", { method: "DELETE" }); } catch (err) { $("recordings-message").textContent = err.message; }
 };
 $("recordings").onclick = e => {
   const path = e.target.closest("tr")?.dataset.path;

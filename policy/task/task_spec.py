@@ -289,6 +289,15 @@ def find_task(home: Path, name: str) -> tuple[TaskKind, Path | None]:
     return TaskSpec.load(path).task, path
 
 
+def load_task(tasks_dir: Path | None, name: str) -> TaskSpec:
+    """The spec of task ``name``: a built-in's, or the one taught in ``tasks_dir``
+    (``HOME/tasks``; None: built-ins only)."""
+    if tasks_dir is None:
+        return load_builtin(TaskKind(name))
+    _, path = find_task(Path(tasks_dir).parent, name)
+    return TaskSpec.load(path) if path else load_builtin(TaskKind(name))
+
+
 def taught_tasks(home: Path) -> list[dict]:
     """Every task a run can name: the built-ins, then those taught under ``HOME/tasks`` (a
     spec that does not load is listed with its error)."""

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import viser
 
+from policy.task.task_spec import load_task, taught_tasks
 from server.live.protocol import Frame, LiveStack
 from server.live.sim_process import SimProcess
 from server.live.teach_panel import TeachPanel
@@ -47,6 +48,7 @@ class LiveView:
         stack: LiveStack | None = None,
     ) -> None:
         self.sim = SimProcess(str(task), speed, record_dir, tasks_dir, stack)
+        self.tasks_dir = tasks_dir
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.task, self.cell, self.scene = None, None, None
         self.last: Frame | None = None
@@ -73,8 +75,8 @@ class LiveView:
             gui.add_button("Place board at this pose").on_click(
                 lambda _: send("place", pose=list(self._pose.value))
             )
-            tasks = gui.add_dropdown("Task", [str(t) for t in TaskKind], initial_value=str(task))
-            tasks.on_update(lambda _: send("task", task=tasks.value))
+            self._tasks = gui.add_dropdown("Task", self._task_names(), initial_value=str(task))
+            self._tasks.on_update(lambda _: send("task", task=self._tasks.value))
             s = gui.add_slider("Speed (× real time)", 0.1, 4.0, 0.1, initial_value=speed)
             s.on_update(lambda _: send("speed", value=float(s.value)))
         with gui.add_folder("Teach a task", expand_by_default=False):
@@ -97,12 +99,19 @@ class LiveView:
         self.sim.send("resume" if paused else "pause")
 
     # ------------------------------------------------------------------ drawing
+    def _task_names(self) -> list[str]:
+        """The tasks the dropdown offers: built-in, then taught in the session's folder."""
+        if self.tasks_dir is None:
+            return [str(t) for t in TaskKind]
+        return [t["name"] for t in taught_tasks(Path(self.tasks_dir).parent) if "error" not in t]
+
     def _show_task(self, task: str) -> None:
         """(Re)build the scene for ``task``: its meshes once, then only poses."""
         if self.cell is not None:
             self.cell.close()
             self.server.scene.reset()
-        scene = SceneConfig(task=TaskKind(task), board_mode=BoardMode.FREE)
+        part = load_task(self.tasks_dir, task).part
+        scene = SceneConfig(part=part, board_mode=BoardMode.FREE)
         self.cell = Workcell(WorkcellConfig(scene=scene))
         self.scene = CellScene(self.server, self.cell)
         self.overlays = TrialOverlays(self.server.scene)
@@ -112,6 +121,8 @@ class LiveView:
     def _draw(self, f: Frame) -> None:
         if f.task != self.task:
             self._show_task(f.task)
+        if f.message.startswith("saved ") and (self.last is None or self.last.message != f.message):
+            self._tasks.options = self._task_names()  # a task just taught is offered
         self.scene.show(f.qpos)
         self.overlays.show(f.board, f.board_estimate, f.plan)
         self.wrench_plot.add(f.t, f.wrench)

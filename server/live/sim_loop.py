@@ -35,7 +35,7 @@ from policy.skills.deployment import (
 )
 from policy.skills.event_log import event_logger, log_line, model_versions
 from policy.skills.skill_graph import Event, Outcome
-from policy.task.task_spec import load_builtin
+from policy.task.task_spec import load_task
 from policy.task.teaching import Teacher
 from recordings import McapRecorder
 from server.live.protocol import IMAGE_HZ, STREAM_HZ, Frame, LiveStack
@@ -109,14 +109,16 @@ class SimLoop:
 
     # ------------------------------------------------------------------ set-up
     def _load(self, task: str) -> None:
+        """Load task ``task`` (built-in, or taught under the session's tasks folder): its
+        spec, and a cell of its part; a name that is no task fails first, the cell kept."""
+        spec = load_task(self.tasks_dir, task)
         if getattr(self, "cell", None) is not None:
             self.cell.close()
         if self.recorder is not None:
             self.recorder.close()
-        self.task = task
-        scene = SceneConfig(task=task, board_mode=BoardMode.FREE)
+        self.spec, self.task = spec, task
+        scene = SceneConfig(part=self.spec.part, board_mode=BoardMode.FREE)
         self.cell = Workcell(WorkcellConfig(scene=scene))
-        self.spec = load_builtin(task)
         self.node, self.outcome = "idle", ""
         self.estimate, self.plan = None, None
         self.teacher, self.message = Teacher(self.cell), ""
@@ -252,8 +254,11 @@ class SimLoop:
             self._clear_trial()
             self._reset_cell(tuple(cmd["pose"]) if cmd.get("pose") else self._random_pose())
         elif op == "task":
-            self._load(str(cmd["task"]))
-            self.message = self.perception.error
+            try:
+                self._load(str(cmd["task"]))
+                self.message = self.perception.error
+            except ConfigError as e:
+                self.message = f"error: {e}"
         elif op == "trial":
             self._trial()
         else:

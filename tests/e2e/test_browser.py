@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -393,9 +392,10 @@ def test_runs_start_with_their_options_and_open_with_curve_result_and_recording(
     page.screenshot(path=shots(tmp_path) / "runs_evaluate_replay.png", full_page=True)
     page.locator("#close-replay").click(timeout=CLICK_MS)  # its scene stops drawing
     page.locator("#replay").wait_for(state="hidden")
-    with pytest.raises(urllib.error.HTTPError, match="404"):
-        _replay_state(dashboard[0])
-    assert "replay=" not in page.url
+    page.wait_for_function("() => !location.search.includes('replay=')")  # nor the address
+    page.wait_for_function(
+        "url => fetch(url).then(r => r.status === 404)", arg=f"{dashboard[0]}/api/replay"
+    )  # and the server has closed it
 
 
 def test_recordings_sort_filter_and_delete_after_asking(dashboard, page, home) -> None:

@@ -232,6 +232,32 @@ def test_teaching_jogs_the_tool_records_key_poses_and_saves_a_spec(tmp_path) -> 
         assert dp < 1e-3 and dr < np.radians(0.5), name
 
 
+def test_a_taught_task_is_loaded_by_name_and_a_wrong_name_keeps_the_cell(tmp_path) -> None:
+    """The live cell loads a task taught from a part file (the key) by its name, its part's
+    scene and spec; a name that is no task is answered with an error and changes nothing."""
+    from dataclasses import replace
+
+    from workcell.parts import builtin_part
+
+    key = replace(load_builtin("peg"), name="key", part=builtin_part("key"), part_ref="")
+    key.save(tmp_path / "key.json")
+    commands, frames = queue.Queue(), queue.Queue()
+    loop = SimLoop(commands, frames, "peg", speed=20.0, tasks_dir=tmp_path)
+    thread = threading.Thread(target=loop.run, daemon=True)
+    thread.start()
+    try:
+        next_frame(frames, lambda f: True)
+        commands.put(command("task", task="key"))
+        next_frame(frames, lambda f: f.task == "key")
+        assert loop.spec.part == builtin_part("key") and loop.cell.cfg.scene.part.name == "key"
+        commands.put(command("task", task="nothing"))
+        error = next_frame(frames, lambda f: f.message.startswith("error"))
+        assert "no task 'nothing'" in error.message and error.task == "key"
+    finally:
+        commands.put(command("stop"))
+        thread.join(timeout=30)
+
+
 def test_training_curves_follow_the_newest_run(tmp_path) -> None:
     import viser
 
