@@ -147,7 +147,7 @@ class FitGeometry:
         if self.profile.shape == "rectangle":
             w, h = self.hole_radius, self.profile.height / 2.0 + half_gap
             return [(0.0, w), (math.pi / 2, h), (math.pi, w), (1.5 * math.pi, h)]
-        ring = [(2.0 * math.pi * k / self.facets, self.hole_radius) for k in range(self.facets)]
+        ring = regular_flats(self.hole_radius, self.facets)
         return ring + ([(0.0, self.profile.flat + half_gap)] if self.profile.shape == "d" else [])
 
     def support(self, n: np.ndarray) -> float:
@@ -202,6 +202,12 @@ def _tuple(v: np.ndarray) -> tuple[float, ...]:
     return tuple(float(x) for x in v)
 
 
+def regular_flats(distance: float, facets: int) -> list[tuple[float, float]]:
+    """The flats ``(angle, distance)`` of a regular ``facets``-gon of inscribed radius
+    ``distance``, the first facing +x."""
+    return [(2.0 * math.pi * k / facets, distance) for k in range(facets)]
+
+
 def ring_boxes(
     r_inner: float, r_outer: float, z_low: float, z_high: float, facets: int
 ) -> list[Box]:
@@ -211,7 +217,7 @@ def ring_boxes(
     the structure (axis = z). Each box is as wide as the n-gon's side at ``r_outer``, so the
     boxes overlap and leave no gap at any radius.
     """
-    flats = [(2.0 * math.pi * k / facets, r_inner) for k in range(facets)]
+    flats = regular_flats(r_inner, facets)
     return flat_boxes(flats, r_outer, z_low, z_high, r_outer * math.tan(math.pi / facets))
 
 
@@ -248,7 +254,7 @@ def chamfer_boxes(
     the wide end is below (the entrance of a bore at the bottom of a gear). The boxes lie outside
     the cone, never inside ``r_inner`` and never beyond the face they chamfer.
     """
-    flats = [(2.0 * math.pi * k / facets, r_inner) for k in range(facets)]
+    flats = regular_flats(r_inner, facets)
     half_tangential = (r_inner + 2.0 * chamfer) * math.tan(math.pi / facets)
     return flat_chamfer_boxes(flats, chamfer, z_edge, opens_up, half_tangential)
 
