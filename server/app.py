@@ -156,7 +156,7 @@ def create_app(
     @app.get("/api/tasks", response_model=TaskList)
     def list_tasks() -> TaskList:
         """The tasks a run can name: built-in, and taught under ``HOME/tasks``."""
-        return TaskList(tasks=taught_tasks(runner.home))
+        return TaskList(tasks=taught_tasks(Path(runner.home) / "tasks"))
 
     @app.get("/api/jobs", response_model=JobList)
     def list_jobs() -> JobList:

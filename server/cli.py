@@ -140,7 +140,7 @@ def _task(args: argparse.Namespace) -> tuple[TaskKind, str | None]:
     """``--task``'s kind and the spec it implies: ``--spec`` if given, else a taught task's."""
     from policy.task.task_spec import find_task
 
-    kind, path = find_task(args.home, args.task)
+    kind, path = find_task(args.home / "tasks", args.task)
     return kind, args.spec or (str(path) if path else None)
 
 

@@ -56,7 +56,7 @@ class InvalidJob(ValueError):
 def _known_task(home: Path, name: str) -> None:
     """Refuse a task that is neither built in nor taught under ``HOME/tasks``."""
     try:
-        find_task(home, name)
+        find_task(home / "tasks", name)
     except SpecError as e:
         raise InvalidJob(str(e)) from None
 

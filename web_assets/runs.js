@@ -5,7 +5,7 @@ import { api, esc } from "./common.js";
 import { openReplay } from "./recordings.js";
 
 const $ = id => document.getElementById(id);
-const runs = { kinds: {}, open: null, jobs: [] };
+const runs = { kinds: {}, open: null, jobs: [], tasks: [] };
 const METRICS = ["reward", "loss", "success_rate", "mAP50_95"]; // the first a job's progress lines carry
 
 // ---------------------------------------------------------------------- datasets
@@ -20,13 +20,17 @@ async function refreshDatasets() {
   document.body.insertAdjacentHTML("beforeend", `<datalist id="dataset-names">${datasets.map(d => `<option>${esc(d.name)}</option>`).join("")}</datalist>`);
 }
 
-/** The tasks a run can name (built-in and taught), offered wherever a job takes a task. */
+/** The tasks a run can name (built-in and taught under HOME/tasks), offered by every job
+ *  form that takes a task by name; a select keeps its choice when the list is refreshed. */
 async function refreshTasks() {
-  const { tasks } = await api("/api/tasks");
-  $("task-names")?.remove();
-  const usable = tasks.filter(t => !t.error).map(t => `<option value="${esc(t.name)}">${esc(t.builtin ? "built-in" : `part ${t.part}`)}</option>`);
-  document.body.insertAdjacentHTML("beforeend", `<datalist id="task-names">${usable.join("")}</datalist>`);
+  runs.tasks = (await api("/api/tasks")).tasks.filter(t => !t.error);
+  for (const select of document.querySelectorAll("select[data-tasks]")) {
+    const html = taskOptions(select.value);
+    if (select.dataset.html !== html) select.innerHTML = select.dataset.html = html;  // only when new
+  }
 }
+const taskOptions = chosen => runs.tasks.map(t => `<option value="${esc(t.name)}" ${t.name === chosen ? "selected" : ""}>
+  ${esc(t.builtin ? t.name : `${t.name} (part ${t.part})`)}</option>`).join("");
 
 // ---------------------------------------------------------------------- the job form
 async function loadKinds() {
@@ -49,6 +53,9 @@ function field(name, p, required) {
   const [s, optional] = unwrap(p);
   const label = esc(name.replaceAll("_", " "));
   const tip = esc(s.description ?? "");
+  if (name === "task" && !s.enum) {  // a task by name: the built-in and the taught ones
+    return `<label title="${tip}">${label}<select name="${name}" data-tasks>${taskOptions(s.default ?? "peg")}</select></label>`;
+  }
   if (s.type === "boolean") return `<label class="flag" title="${tip}"><input type="checkbox" name="${name}" ${s.default ? "checked" : ""}> ${label}</label>`;
   if (s.enum) {
     const opts = (optional ? [""] : []).concat(s.enum).map(v => `<option ${v === s.default ? "selected" : ""} value="${esc(v)}">${v === "" ? "—" : esc(v)}</option>`);
@@ -59,7 +66,7 @@ function field(name, p, required) {
     return `<label title="${tip}">${label}<input type="number" name="${name}" step="${step}" value="${s.default ?? ""}"
       ${min !== undefined ? `min="${min}"` : ""} ${s.maximum !== undefined ? `max="${s.maximum}"` : ""} ${required ? "required" : ""}></label>`;
   }
-  const list = { dataset: 'list="dataset-names"', task: 'list="task-names"' }[name] ?? "";
+  const list = name === "dataset" ? 'list="dataset-names"' : "";
   return `<label title="${tip}">${label}<input name="${name}" ${list} value="${esc(s.default ?? "")}"
     ${s.pattern ? `pattern="${esc(s.pattern)}"` : ""} placeholder="${optional ? "default" : ""}" ${required ? "required" : ""}></label>`;
 }
@@ -223,7 +230,7 @@ $("run-files").onclick = e => {
   if (e.target.classList.contains("replay")) openReplay(e.target.closest("tr").dataset.path);
 };
 
-loadKinds().then(refreshJobs);
-refreshDatasets(); refreshTasks();
+refreshTasks().then(loadKinds).then(refreshJobs);
+refreshDatasets();
 setInterval(refreshJobs, 1000);
 setInterval(() => { refreshDatasets(); refreshTasks(); }, 5000);

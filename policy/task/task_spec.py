@@ -275,34 +275,34 @@ def load_builtin(task: TaskKind) -> TaskSpec:
     return TaskSpec.load(builtin_spec_path(task))
 
 
-def find_task(home: Path, name: str) -> tuple[TaskKind, Path | None]:
+def find_task(tasks_dir: Path, name: str) -> tuple[TaskKind, Path | None]:
     """A task by name: a built-in one (``peg``, ``gear``: its shipped spec, ``None``) or one
-    taught under ``HOME/tasks`` (``cm4rasse teach --part``): its kind and its spec file."""
+    taught in ``tasks_dir`` (``HOME/tasks``, ``cm4rasse teach --part``): its kind and spec."""
     if name in {str(t) for t in TaskKind}:
         return TaskKind(name), None
-    path = Path(home) / "tasks" / f"{name}.json"
+    path = Path(tasks_dir) / f"{name}.json"
     if not name.replace("_", "").replace("-", "").isalnum() or not path.is_file():
         raise SpecError(
-            f"no task {name!r}: peg, gear, or one taught under {Path(home) / 'tasks'} "
+            f"no task {name!r}: peg, gear, or one taught in {tasks_dir} "
             "(cm4rasse teach --part FILE)"
         )
     return TaskSpec.load(path).task, path
 
 
 def load_task(tasks_dir: Path | None, name: str) -> TaskSpec:
-    """The spec of task ``name``: a built-in's, or the one taught in ``tasks_dir``
-    (``HOME/tasks``; None: built-ins only)."""
+    """The spec of task ``name``: a built-in's, or the one taught in ``tasks_dir`` (None:
+    built-ins only)."""
     if tasks_dir is None:
         return load_builtin(TaskKind(name))
-    _, path = find_task(Path(tasks_dir).parent, name)
+    _, path = find_task(tasks_dir, name)
     return TaskSpec.load(path) if path else load_builtin(TaskKind(name))
 
 
-def taught_tasks(home: Path) -> list[dict]:
-    """Every task a run can name: the built-ins, then those taught under ``HOME/tasks`` (a
-    spec that does not load is listed with its error)."""
+def taught_tasks(tasks_dir: Path) -> list[dict]:
+    """Every task a run can name: the built-ins, then those taught in ``tasks_dir`` (a spec
+    that does not load is listed with its error)."""
     out = [{"name": str(t), "kind": str(t), "part": str(t), "builtin": True} for t in TaskKind]
-    for path in sorted((Path(home) / "tasks").glob("*.json")):
+    for path in sorted(Path(tasks_dir).glob("*.json")):
         if path.name.endswith(PART_SUFFIX) or path.stem in {str(t) for t in TaskKind}:
             continue
         try:

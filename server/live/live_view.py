@@ -103,7 +103,7 @@ class LiveView:
         """The tasks the dropdown offers: built-in, then taught in the session's folder."""
         if self.tasks_dir is None:
             return [str(t) for t in TaskKind]
-        return [t["name"] for t in taught_tasks(Path(self.tasks_dir).parent) if "error" not in t]
+        return [t["name"] for t in taught_tasks(self.tasks_dir) if "error" not in t]
 
     def _show_task(self, task: str) -> None:
         """(Re)build the scene for ``task``: its meshes once, then only poses."""

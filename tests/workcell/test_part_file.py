@@ -141,6 +141,15 @@ def test_a_bore_on_the_part_is_refused_where_it_cannot_be_held_or_built() -> Non
         parse_part(_with(gear, "board.features", gear["board"]["features"][:1]))
 
 
+def test_a_profile_that_cannot_be_built_is_refused_as_a_part_error() -> None:
+    """A D whose flat lies inside its tip chamfer: the geometry's own bound, as a PartError."""
+    thin = _with(_builtin("dshaft"), "profile", {"shape": "d", "diameter_mm": 4, "flat_mm": 1.8})
+    with pytest.raises(PartError, match="a D profile's flat must lie between"):
+        parse_part(_with(thin, "fit.tip_chamfer_mm", 0.9))
+    with pytest.raises(PartError, match="profile.height_mm must be a number"):
+        parse_part(_with(_builtin("key"), "profile", {"shape": "rectangle", "width_mm": 10}))
+
+
 def test_an_unreadable_file_is_refused_with_its_path(tmp_path) -> None:
     with pytest.raises(PartError, match="no such part file"):
         load_part(tmp_path / "nothing.json")

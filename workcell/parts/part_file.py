@@ -287,8 +287,13 @@ def parse_part(d: object) -> Part:
     if not isinstance(name, str) or not name.replace("_", "").replace("-", "").isalnum():
         raise PartError(f"name must be letters, digits, - and _, got {name!r}")
     kind = {"board": TaskKind.PEG, "part": TaskKind.GEAR}[f.choice("bore_on", ("board", "part"))]
-    fit = _fit(f)
-    slave, board = _slave(kind, f, fit), _board(f)
+    try:
+        fit = _fit(f)
+        slave, board = _slave(kind, f, fit), _board(f)
+    except PartError:
+        raise
+    except ConfigError as e:  # a bound the geometry itself checks (e.g. a D's flat)
+        raise PartError(str(e)) from None
     check_layout(kind, fit, slave, board)
     part = Part(name, kind, fit, slave, board, digest="")
     return replace(part, digest=part_hash(part_json(part)))
