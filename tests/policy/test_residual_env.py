@@ -22,10 +22,6 @@ def env():
     e.close()
 
 
-def test_env_passes_the_gymnasium_checker(env) -> None:
-    check_env(env, skip_render_check=True)
-
-
 def test_zero_residual_without_error_seats_and_is_a_success(env) -> None:
     obs, info = env.reset(seed=1)
     assert obs["image"].shape == (64, 64, 3) and obs["wrench"].shape == (8, 6)

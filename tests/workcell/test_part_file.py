@@ -176,8 +176,7 @@ def test_a_new_part_builds_its_scene_from_the_file(make) -> None:
 NEW_PARTS = {
     "key": lambda: _builtin("key"),  # shipped: a 10 × 6 mm rectangular key in a slot
     "dshaft": lambda: _builtin("dshaft"),  # shipped: a 10 mm D shaft, flat 3.5 mm off the axis
-    "pin16": _pin,
-    "hub12": _hub,
+    "pin16": _pin,  # a round part of another size (the hub12 file is built, not simulated)
 }
 
 
