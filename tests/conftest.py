@@ -114,3 +114,48 @@ def _harness():
 
 harness = _harness()
 free_port = harness.free_port
+
+
+# ---------------------------------------------------------------------- part files (issue 24)
+def part_dict(name: str) -> dict:
+    """A shipped part file's JSON (``workcell/parts/NAME.json``), to edit in a test."""
+    import json
+
+    from workcell.parts import builtin_part_path
+
+    return json.loads(builtin_part_path(name).read_text())
+
+
+def with_field(d: dict, path: str, value) -> dict:
+    """A copy of ``d`` with the dotted ``path`` (list items by index) set to ``value``."""
+    import copy
+
+    d = copy.deepcopy(d)
+    *parents, key = path.split(".")
+    node = d
+    for p in parents:
+        node = node[int(p)] if isinstance(node, list) else node[p]
+    node[int(key) if isinstance(node, list) else key] = value
+    return d
+
+
+def pin16() -> dict:
+    """A part no built-in task has: a 16 mm pin, 0.1 mm diametral clearance, 25 mm deep, in
+    a 35 mm plate, the hole 15 mm off the board's centre line."""
+    d = part_dict("peg")
+    d["name"] = "pin16"
+    d["profile"]["diameter_mm"] = 16.0
+    d["fit"].update(clearance_mm=0.1, depth_mm=25.0, facets=32)
+    d["part"].update(length_mm=70.0, grasp_mm=55.0)
+    d["board"].update(plate_mm=[180, 130, 35], insertion_mm=[15, 55])
+    return d
+
+
+def spec_on_part(part):
+    """The shipped spec of ``part``'s kind (its poses and limits) on ``part``, as teaching
+    would name it."""
+    from dataclasses import replace
+
+    from policy.task.task_spec import load_builtin
+
+    return replace(load_builtin(part.kind), name=part.name, part=part, part_ref="")

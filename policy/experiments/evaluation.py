@@ -299,19 +299,20 @@ def verdict(
     )
 
 
-def _cell(cfg: EvalConfig) -> Workcell:
-    """The cell of the trials, with distractor and texture slots when a scene file asks."""
+def _cell(cfg: EvalConfig, spec: TaskSpec) -> Workcell:
+    """The cell of the trials of ``spec``'s part, with distractor and texture slots when a
+    scene file asks."""
     mode = BoardMode.FIXTURED if cfg.cell == "classroom" else BoardMode.FREE
-    scene = cfg.scene_file()
+    variation = cfg.scene_file()
     slots = (
         {}
-        if scene is None
+        if variation is None
         else {
-            "distractors": scene.variation.distractors,
+            "distractors": variation.variation.distractors,
             "table_textures": len(TABLE_TEXTURES),
         }
     )
-    scene = SceneConfig(part=cfg.spec().part, board_mode=mode, **slots)
+    scene = SceneConfig(part=spec.part, board_mode=mode, **slots)
     return Workcell(WorkcellConfig(scene=scene))
 
 
@@ -380,10 +381,11 @@ _WORKER: dict = {}  # per worker process: its cell, spec, slots and config, buil
 
 def _slots(cfg: EvalConfig) -> dict:
     """What one process builds once for all its trials."""
-    cell = _cell(cfg)
+    spec = cfg.spec()  # read once: the cell is built from its part
+    cell = _cell(cfg, spec)
     return {
         "cell": cell,
-        "spec": cfg.spec(),
+        "spec": spec,
         "cfg": cfg,
         "residual": _residual(cfg),
         "pose_source": _pose_source(cfg),

@@ -43,7 +43,7 @@ def _seated(scale: float, trials: range, seed: int = 3) -> list[bool]:
     spec, classifier = load_builtin(TaskKind.PEG), KnownOffset(scale)
     residual = SpiralSearch(name="b2", classifier=classifier)
     out = []
-    with _cell(cfg) as cell:
+    with _cell(cfg, spec) as cell:
         for i in trials:
             _, direction = trial_setup(cfg, spec, i)
             classifier.offset = 0.005 * np.array([math.cos(direction), math.sin(direction)])

@@ -33,8 +33,9 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module", params=[TaskKind.PEG, TaskKind.GEAR], ids=str)
 def setup(request):
     cfg = EvalConfig(task=request.param, trials=3, seed=7)
-    with _cell(cfg) as cell:
-        yield cell, load_builtin(request.param), cfg
+    spec = load_builtin(request.param)
+    with _cell(cfg, spec) as cell:
+        yield cell, spec, cfg
 
 
 def test_teaching_by_demonstration_reproduces_the_shipped_spec(setup) -> None:
@@ -190,10 +191,9 @@ def test_baseline_1_open_loop_seats_on_a_right_pose_and_jams_on_a_wrong_one() ->
     right = _classroom("b1", 0.5, [0, 1, 2])
     assert sum(r["seated"] for r in right) >= 2, right
     cfg = EvalConfig(task="peg", method="b1", trials=1, seed=3, cell="classroom")
-    with _cell(cfg) as cell:
-        wrong = run_trial(
-            cell, load_builtin(TaskKind.PEG), dataclasses.replace(cfg, error_mm=3.0), 0
-        )
+    spec = load_builtin(TaskKind.PEG)
+    with _cell(cfg, spec) as cell:
+        wrong = run_trial(cell, spec, dataclasses.replace(cfg, error_mm=3.0), 0)
         assert not ground_truth_seated(cell), wrong
     assert not wrong.success and wrong.outcome in {"timeout", "excessive_force"}, wrong
 

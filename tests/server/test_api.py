@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import free_port, true_marks
+from conftest import free_port, spec_on_part, true_marks
 from fastapi.testclient import TestClient
 from pydantic import TypeAdapter
 
@@ -291,14 +291,9 @@ def test_jobs_that_write_the_same_output_are_refused(idle, first, second, refuse
 
 
 def test_a_taught_task_is_listed_and_can_be_named_by_a_run(idle, tmp_path) -> None:
-    from dataclasses import replace
-
-    from policy.task.task_spec import load_builtin
     from workcell.parts import builtin_part
-    from workcell.task_geometry import TaskKind
 
-    shipped = load_builtin(TaskKind.PEG)
-    key = replace(shipped, name="key", part=builtin_part("key"), part_ref="")
+    key = spec_on_part(builtin_part("key"))
     key.save(tmp_path / "tasks" / "key.json")
     (tmp_path / "tasks" / "broken.json").write_text("{")
     tasks = {t["name"]: t for t in idle.get("/api/tasks").json()["tasks"]}

@@ -14,7 +14,7 @@ import urllib.request
 
 import numpy as np
 import pytest
-from conftest import free_port, next_frame
+from conftest import free_port, next_frame, spec_on_part
 
 from policy.task.task_spec import TaskSpec, load_builtin
 from recordings import info, iter_messages
@@ -235,11 +235,9 @@ def test_teaching_jogs_the_tool_records_key_poses_and_saves_a_spec(tmp_path) -> 
 def test_a_taught_task_is_loaded_by_name_and_a_wrong_name_keeps_the_cell(tmp_path) -> None:
     """The live cell loads a task taught from a part file (the key) by its name, its part's
     scene and spec; a name that is no task is answered with an error and changes nothing."""
-    from dataclasses import replace
-
     from workcell.parts import builtin_part
 
-    key = replace(load_builtin("peg"), name="key", part=builtin_part("key"), part_ref="")
+    key = spec_on_part(builtin_part("key"))
     key.save(tmp_path / "key.json")
     commands, frames = queue.Queue(), queue.Queue()
     loop = SimLoop(commands, frames, "peg", speed=20.0, tasks_dir=tmp_path)

@@ -4,19 +4,18 @@ part that is not a built-in one builds a scene whose fit is as real as the built
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 
 import numpy as np
 import pytest
+from conftest import part_dict, pin16, with_field
 
 from workcell.maths.spatial import Pose, rpy_to_matrix
 from workcell.parts import (
     BUILTIN_PARTS,
     PartError,
     builtin_part,
-    builtin_part_path,
     load_part,
     parse_part,
     part_json,
@@ -39,25 +38,9 @@ from workcell.task_geometry import (
 from workcell.workcell import Workcell, WorkcellConfig
 
 
-def _builtin(name: str) -> dict:
-    return json.loads(builtin_part_path(name).read_text())
-
-
-def _pin() -> dict:
-    """A part no built-in task has: a 16 mm pin, 0.1 mm diametral clearance, 25 mm deep, in
-    a 35 mm plate, the hole 15 mm off the board's centre line."""
-    d = _builtin("peg")
-    d["name"] = "pin16"
-    d["profile"]["diameter_mm"] = 16.0
-    d["fit"].update(clearance_mm=0.1, depth_mm=25.0, facets=32)
-    d["part"].update(length_mm=70.0, grasp_mm=55.0)
-    d["board"].update(plate_mm=[180, 130, 35], insertion_mm=[15, 55])
-    return d
-
-
 def _hub() -> dict:
     """A part with a 12 mm bore onto a shaft (0.1 mm clearance), on a larger hub and disk."""
-    d = _builtin("gear")
+    d = part_dict("gear")
     d["name"] = "hub12"
     d["profile"]["diameter_mm"] = 11.9
     d["fit"].update(clearance_mm=0.1)
@@ -78,7 +61,7 @@ def test_builtin_parts_are_the_geometry_the_figures_were_measured_with(kind: Tas
     assert SceneConfig(task=kind).part == part  # the scene's default is the shipped file
 
 
-@pytest.mark.parametrize("make", [*(lambda n=n: _builtin(n) for n in BUILTIN_PARTS), _pin, _hub])
+@pytest.mark.parametrize("make", [*(lambda n=n: part_dict(n) for n in BUILTIN_PARTS), pin16, _hub])
 def test_a_part_file_reads_back_to_the_same_geometry_and_hash(make) -> None:
     part = parse_part(make())
     assert parse_part(part_json(part)) == part
@@ -87,19 +70,6 @@ def test_a_part_file_reads_back_to_the_same_geometry_and_hash(make) -> None:
     moved = make()
     moved["board"]["insertion_mm"][0] += 1.0
     assert parse_part(moved).digest != part.digest
-
-
-def _with(d: dict, path: str, value) -> dict:
-    d = copy.deepcopy(d)
-    *parents, key = path.split(".")
-    node = d
-    for p in parents:
-        node = node[int(p)] if isinstance(node, list) else node[p]
-    if isinstance(node, list):
-        node[int(key)] = value
-    else:
-        node[key] = value
-    return d
 
 
 REFUSED = [
@@ -125,29 +95,31 @@ REFUSED = [
 @pytest.mark.parametrize(("field", "value", "says"), REFUSED, ids=[r[0] for r in REFUSED])
 def test_a_part_that_cannot_be_built_is_refused_naming_the_field(field, value, says) -> None:
     with pytest.raises(PartError, match="^" + says.replace("[", r"\[").replace("(", r"\(")):
-        parse_part(_with(_builtin("peg"), field, value))
+        parse_part(with_field(part_dict("peg"), field, value))
 
 
 def test_a_bore_on_the_part_is_refused_where_it_cannot_be_held_or_built() -> None:
-    gear = _builtin("gear")
-    wide = _with(_with(gear, "part.hub.radius_mm", 42.0), "part.disk.radius_mm", 50.0)
+    gear = part_dict("gear")
+    wide = with_field(with_field(gear, "part.hub.radius_mm", 42.0), "part.disk.radius_mm", 50.0)
     with pytest.raises(PartError, match="does not fit the gripper's 85 mm stroke"):
-        parse_part(_with(wide, "board.insertion_mm", [0, 40]))
+        parse_part(with_field(wide, "board.insertion_mm", [0, 40]))
     with pytest.raises(PartError, match="part.hub.radius_mm must leave a wall"):
-        parse_part(_with(gear, "part.hub.radius_mm", 4.5))
+        parse_part(with_field(gear, "part.hub.radius_mm", 4.5))
     with pytest.raises(PartError, match="part.disk.radius_mm must be larger"):
-        parse_part(_with(gear, "part.disk.radius_mm", 9.0))
+        parse_part(with_field(gear, "part.disk.radius_mm", 9.0))
     with pytest.raises(PartError, match="board.features must list two features"):
-        parse_part(_with(gear, "board.features", gear["board"]["features"][:1]))
+        parse_part(with_field(gear, "board.features", gear["board"]["features"][:1]))
 
 
 def test_a_profile_that_cannot_be_built_is_refused_as_a_part_error() -> None:
     """A D whose flat lies inside its tip chamfer: the geometry's own bound, as a PartError."""
-    thin = _with(_builtin("dshaft"), "profile", {"shape": "d", "diameter_mm": 4, "flat_mm": 1.8})
+    thin = with_field(
+        part_dict("dshaft"), "profile", {"shape": "d", "diameter_mm": 4, "flat_mm": 1.8}
+    )
     with pytest.raises(PartError, match="a D profile's flat must lie between"):
-        parse_part(_with(thin, "fit.tip_chamfer_mm", 0.9))
+        parse_part(with_field(thin, "fit.tip_chamfer_mm", 0.9))
     with pytest.raises(PartError, match="profile.height_mm must be a number"):
-        parse_part(_with(_builtin("key"), "profile", {"shape": "rectangle", "width_mm": 10}))
+        parse_part(with_field(part_dict("key"), "profile", {"shape": "rectangle", "width_mm": 10}))
 
 
 def test_an_unreadable_file_is_refused_with_its_path(tmp_path) -> None:
@@ -157,12 +129,12 @@ def test_an_unreadable_file_is_refused_with_its_path(tmp_path) -> None:
     bad.write_text('{"format": "cm4rasse.part/1",')
     with pytest.raises(PartError, match=f"^{bad}: not valid JSON"):
         load_part(bad)
-    bad.write_text(json.dumps(_with(_builtin("peg"), "fit.clearance_mm", -1)))
+    bad.write_text(json.dumps(with_field(part_dict("peg"), "fit.clearance_mm", -1)))
     with pytest.raises(PartError, match=f"^{bad}: fit.clearance_mm must be positive"):
         load_part(bad)
 
 
-@pytest.mark.parametrize("make", [_pin, _hub], ids=["pin16", "hub12"])
+@pytest.mark.parametrize("make", [pin16, _hub], ids=["pin16", "hub12"])
 def test_a_new_part_builds_its_scene_from_the_file(make) -> None:
     part = parse_part(make())
     cfg = SceneConfig(part=part)
@@ -174,9 +146,9 @@ def test_a_new_part_builds_its_scene_from_the_file(make) -> None:
 
 # ------------------------------------------------------------------ physics of a new part
 NEW_PARTS = {
-    "key": lambda: _builtin("key"),  # shipped: a 10 × 6 mm rectangular key in a slot
-    "dshaft": lambda: _builtin("dshaft"),  # shipped: a 10 mm D shaft, flat 3.5 mm off the axis
-    "pin16": _pin,  # a round part of another size (the hub12 file is built, not simulated)
+    "key": lambda: part_dict("key"),  # shipped: a 10 × 6 mm rectangular key in a slot
+    "dshaft": lambda: part_dict("dshaft"),  # shipped: a 10 mm D shaft, flat 3.5 mm off the axis
+    "pin16": pin16,  # a round part of another size (the hub12 file is built, not simulated)
 }
 
 
