@@ -6,6 +6,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 
 def write_json_atomic(path: Path, obj: object) -> None:
@@ -51,11 +52,12 @@ def expect_numbers(
     v: object, n: int, path: str, error: type[Exception], kind: type = float
 ) -> tuple:
     """``v`` as a tuple of ``n`` numbers (``kind`` int or float), else ``error`` naming ``path``."""
-    ok = isinstance(v, list) and len(v) == n
+    items: list[Any] = v if isinstance(v, list) else []
+    ok = isinstance(v, list) and len(items) == n
     if ok and kind is int:
-        ok = all(isinstance(x, int) and not isinstance(x, bool) for x in v)
+        ok = all(isinstance(x, int) and not isinstance(x, bool) for x in items)
     elif ok:
-        ok = all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
+        ok = all(isinstance(x, int | float) and not isinstance(x, bool) for x in items)
     if not ok:
         raise error(f"{path} must be {n} {'integers' if kind is int else 'numbers'}")
-    return tuple(kind(x) for x in v)
+    return tuple(kind(x) for x in items)

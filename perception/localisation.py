@@ -59,7 +59,8 @@ def global_crop(
     lo, hi = uv.min(axis=0), uv.max(axis=0)
     size = np.minimum(32 * np.ceil((hi - lo) / 32), image_size)
     start = np.clip(np.round((lo + hi - size) / 2), 0, np.subtract(image_size, size))
-    return tuple(int(v) for v in (*start, *(start + size)))
+    (u0, v0), (u1, v1) = start, start + size
+    return (int(u0), int(v0), int(u1), int(v1))
 
 
 def camera_to_pixel(camera: CameraModel, height: float) -> Callable[[np.ndarray], np.ndarray]:
@@ -84,9 +85,9 @@ def pose_from_detections(
         return cal.localise(c["board_origin"], c["feature_1"], c["feature_2"])[0]
     if fit != "joint":
         raise ValueError(f"fit must be 'joint' or 'eq34', got {fit!r}")
-    fit = cal.localise_joint(c)
-    if fit is None or fit[1] <= INCONSISTENT_PX:
-        return None if fit is None else fit[0]
+    joint = cal.localise_joint(c)
+    if joint is None or joint[1] <= INCONSISTENT_PX:
+        return None if joint is None else joint[0]
     if len(c) < 3:  # two boxes that disagree: no way to tell which is wrong
         return None
     pairs = [cal.localise_joint({n: uv for n, uv in c.items() if n != drop}) for drop in c]

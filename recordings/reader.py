@@ -25,7 +25,7 @@ import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, Literal
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
@@ -86,7 +86,7 @@ class Info:
         return 0.0 if self.start is None else self.end - self.start
 
     @property
-    def state(self) -> str:
+    def state(self) -> Literal["complete", "truncated", "open"]:
         """``complete``, ``truncated`` (its writer was killed) or ``open`` (still being written,
         or killed at a chunk boundary)."""
         return "complete" if self.complete else ("truncated" if self.truncated else "open")

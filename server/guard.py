@@ -32,6 +32,7 @@ from urllib.parse import urlsplit
 
 from starlette.requests import HTTPConnection
 from starlette.responses import JSONResponse
+from starlette.types import Scope
 
 from server.auth import cookie_value, token_matches
 
@@ -137,9 +138,10 @@ class Guard:
             and self._allowed(scope, parts.netloc, parts.scheme)
         )
 
-    def _refusal(self, scope, conn: HTTPConnection) -> tuple[int, str] | None:
+    def _refusal(self, scope: Scope, conn: HTTPConnection) -> tuple[int, str] | None:
         """Checks 1-4: the status and message of a refusal, or None."""
-        scheme = {"ws": "http", "wss": "https"}.get(scope["scheme"], scope["scheme"])
+        raw: str = scope["scheme"]
+        scheme = {"ws": "http", "wss": "https"}.get(raw, raw)
         if not self._allowed(scope, conn.headers.get("host", ""), scheme):
             return 403, "this server does not answer to that Host (cm4rasse serve --allow-host)"
         method = scope.get("method")  # none for a websocket

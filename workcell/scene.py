@@ -236,8 +236,20 @@ class SceneConfig:
             raise ConfigError(f"distractors must be in [0, 32], table_textures in [0, {n_tex}]")
 
     @property
+    def resolved_part(self) -> Part:
+        """``part`` as ``__post_init__`` resolved it: the given one or the built-in task's."""
+        assert self.part is not None, "__post_init__ sets the part"
+        return self.part
+
+    @property
+    def resolved_board(self) -> BoardGeometry:
+        """``board`` as ``__post_init__`` resolved it: the given one or the part's."""
+        assert self.board is not None, "__post_init__ sets the board"
+        return self.board
+
+    @property
     def slave(self) -> SlaveGeometry:
-        return replace(self.part.slave, fit=self.fit)
+        return replace(self.resolved_part.slave, fit=self.fit)
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -503,7 +515,7 @@ def _plate_box(body, cfg: SceneConfig, centre, half, rgba=GREY) -> None:
         rgba,
         BOARD,
         cfg.physics,
-        cfg.board.friction,
+        cfg.resolved_board.friction,
     )
 
 
@@ -570,7 +582,7 @@ def fit_bore(cfg: SceneConfig) -> Bore:
     fit = cfg.slave.fit
     if cfg.task is TaskKind.GEAR:
         return bore(fit, cfg.slave.gear_hub_radius, 0.0, cfg.slave.length, entry_up=False)
-    geo = cfg.board
+    geo = cfg.resolved_board
     r_outer = hole_opening(fit) * math.sqrt(2) + 0.0005
     z_top = geo.plate_top - geo.z_con
     return bore(fit, r_outer, z_top, geo.plate_top - HOLE_FLOOR, entry_up=True)
@@ -581,7 +593,7 @@ def _hole_plate(
 ) -> tuple[float, float]:
     """Plate with a blind chamfered hole: a floor slab, four boxes around a square opening, and
     the bore's box ring filling the opening. Returns the entry and seat heights."""
-    geo, phys, fit = cfg.board, cfg.physics, cfg.slave.fit
+    geo, phys, fit = cfg.resolved_board, cfg.physics, cfg.slave.fit
     (px, py), (hx, hy, _), (ix, iy) = geo.plate_centre_xy, geo.plate_half, geo.insertion_xy
     floor, a = HOLE_FLOOR, hole_opening(fit)
     z_top = z_bottom + geo.plate_top
@@ -646,7 +658,7 @@ def _shaft_plate(
 ) -> tuple[float, float]:
     """Solid plate with a shaft whose tip is chamfered (a convex frustum mesh). Returns the
     entry (shaft top) and seat (plate top) heights."""
-    geo, phys, fit = cfg.board, cfg.physics, cfg.slave.fit
+    geo, phys, fit = cfg.resolved_board, cfg.physics, cfg.slave.fit
     (ix, iy), z_top = geo.insertion_xy, z_bottom + geo.plate_top
     _plate_box(body, cfg, (*geo.plate_centre_xy, z_bottom + geo.plate_half[2]), geo.plate_half)
     length = fit.depth + 0.001
@@ -657,7 +669,7 @@ def _shaft_plate(
 
 def _board(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
     """The task board in its frame O (origin at the handle's grasp point)."""
-    geo = cfg.board
+    geo = cfg.resolved_board
     x, y, rz = cfg.board_xyrz
     body = spec.worldbody.add_body(
         name="board", pos=[x, y, geo.z_con], quat=matrix_to_quat(rpy_to_matrix(0, 0, rz))
@@ -811,11 +823,11 @@ def _prism_part(spec: mujoco.MjSpec, body, geo: SlaveGeometry, phys, rgba) -> No
     _surface(g, OBJECT, phys, phys.metal_friction, TIP)
 
 
-def _holder(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
+def _holder(spec: mujoco.MjSpec, cfg: SceneConfig, h: HolderGeometry) -> None:
     """The parking holder (``SceneConfig.holder``), fixed to the table: a pedestal of the
     table's collision class with a sleeve for the peg, or a post of the shaft's class (which
     only the gear's bore touches) for the gear."""
-    h, world, phys = cfg.holder, spec.worldbody, cfg.physics
+    world, phys = spec.worldbody, cfg.physics
     x, y = h.xy
     g = world.add_geom(
         name="holder",
@@ -866,7 +878,7 @@ def build_spec(cfg: SceneConfig) -> mujoco.MjSpec:
     _table_textures(spec, cfg.table_textures)
     _distractors(spec, cfg.distractors)
     if cfg.holder is not None:
-        _holder(spec, cfg)
+        _holder(spec, cfg, cfg.holder)
     return spec
 
 

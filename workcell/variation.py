@@ -151,7 +151,7 @@ class Variator:
         board's plate (rejection sampling in the board frame)."""
         cfg = self.cell.cfg.scene
         board = self.cell.board_pose()
-        (px, py), (hx, hy, _) = cfg.board.plate_centre_xy, cfg.board.plate_half
+        (px, py), (hx, hy, _) = cfg.resolved_board.plate_centre_xy, cfg.resolved_board.plate_half
         reach = float(np.linalg.norm(half[:2])) + BOARD_CLEARANCE
         centre = np.array(cfg.workspace.centre)
         while True:

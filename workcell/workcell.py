@@ -244,7 +244,9 @@ class Workcell:
     def place_board(self, x: float, y: float, rz: float) -> None:
         """Put the board's frame O at ``(x, y, z_con, 0, 0, rz)`` (teleport; the robot's own
         pick-and-place lives in the collection skill)."""
-        pose = Pose(np.array([x, y, self.cfg.scene.board.z_con]), rpy_to_matrix(0.0, 0.0, rz))
+        pose = Pose(
+            np.array([x, y, self.cfg.scene.resolved_board.z_con]), rpy_to_matrix(0.0, 0.0, rz)
+        )
         if self.cfg.scene.board_mode is sc.BoardMode.FREE:
             j = self.model.joint("board_free")
             self.data.qpos[j.qposadr[0] : j.qposadr[0] + 3] = pose.p

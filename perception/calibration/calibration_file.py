@@ -131,7 +131,7 @@ def _true_eye_to_hand(dataset: Dataset):
     """Placements, true pixels (NaN where hidden or outside) and true board (x, y)."""
     placements, pixels, board = [], {n: [] for n in POINTS}, []
     for s in dataset.samples:
-        t = s.truth[EYE_TO_HAND]
+        t = s.true(EYE_TO_HAND)
         placements.append(s.placement)
         board.append(t.board[:2])
         for n, uv in t.pixels().items():
@@ -143,7 +143,7 @@ def _true_eye_to_hand(dataset: Dataset):
 def _true_boxes(dataset: Dataset) -> tuple[np.ndarray, np.ndarray]:
     offsets, boxes = [], []
     for s in dataset.samples:
-        t = s.truth[EYE_IN_HAND]
+        t = s.true(EYE_IN_HAND)
         offsets.append(s.offset)
         size = [t.camera.width, t.camera.height] * 2
         boxes.append(np.clip(t.roi_box(), 0, size))

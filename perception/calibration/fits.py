@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from perception.errors import CalibrationError
 
@@ -256,7 +257,7 @@ def refine_eye_to_hand(
     return fit_eye_to_hand(p, kept), rejected
 
 
-def refine_eye_in_hand(offsets: np.ndarray, boxes: np.ndarray) -> tuple[AffineMap, int]:
+def refine_eye_in_hand(offsets: ArrayLike, boxes: ArrayLike) -> tuple[AffineMap, int]:
     """Eq. 12 refitted on detected ROI boxes ``(N, 4)`` (NaN rows: not found), with the same
     one-step outlier rejection; returns ``J`` and the number of boxes rejected."""
     x, y = np.asarray(offsets, dtype=float), np.asarray(boxes, dtype=float)

@@ -11,7 +11,7 @@ place the board itself.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -82,7 +82,7 @@ def plan_collection(
 def commanded_board(cell: Workcell, placement: np.ndarray) -> Pose:
     """The board pose the robot believes for a placement ``(x, y, rz)`` (eq. 4's ``X_O``)."""
     x, y, rz = placement
-    return Pose(np.array([x, y, cell.cfg.scene.board.z_con]), rpy_to_matrix(0.0, 0.0, rz))
+    return Pose(np.array([x, y, cell.cfg.scene.resolved_board.z_con]), rpy_to_matrix(0.0, 0.0, rz))
 
 
 def offset_pose(board: Pose, bottleneck_in_board: Pose, offset: np.ndarray) -> Pose:
@@ -148,8 +148,10 @@ def sample_id(plan: CollectionPlan, point: int, pose: int) -> str:
     return f"{point * plan.offsets.shape[1] + pose:06d}"
 
 
-def _floats(v) -> tuple[float, ...]:
-    return tuple(float(c) for c in v)
+def _floats(v: Iterable[float]) -> tuple[float, float, float]:
+    """A placement's or an offset's three numbers as Python floats."""
+    a, b, c = (float(x) for x in v)
+    return a, b, c
 
 
 @contextmanager

@@ -46,6 +46,11 @@ class Sample:
     images: dict[str, str]  # camera → image path relative to the dataset directory
     truth: dict[str, ImageTruth] | None = None
 
+    def true(self, camera: str) -> ImageTruth:
+        """The simulator's truth of ``camera``'s image (a simulated dataset's sample)."""
+        assert self.truth is not None, f"sample {self.id} has no ground truth"
+        return self.truth[camera]
+
     def to_json(self) -> dict:
         d = {
             "id": self.id,

@@ -68,7 +68,8 @@ class ImageTruth:
     def from_json(d: dict) -> ImageTruth:
         c = d["camera"]
         pose = Pose(np.array(c["p"]), quat_to_matrix(np.array(c["quat"])))
-        camera = CameraModel(c["name"], *c["size"], c["fovy"], pose)
+        width, height = c["size"]
+        camera = CameraModel(c["name"], width, height, c["fovy"], pose)
         points = {n: np.array(p, dtype=float) for n, p in d["points"].items()}
         return ImageTruth(camera, points, frozenset(d["hidden"]), np.array(d["board"]))
 
@@ -79,7 +80,7 @@ def _hidden(cell: Workcell, camera: CameraModel, point: np.ndarray) -> bool:
     eye = camera.world_from_camera.p
     geom = np.array([-1], dtype=np.int32)
     board = cell.model.body("board").id
-    s = mujoco.mj_ray(cell.model, cell.data, eye, point - eye, groups, 1, board, geom)
+    s = mujoco.mj_ray(cell.model, cell.data, eye, point - eye, groups, True, board, geom)
     return bool(0.0 <= s < 1.0 - 1e-6)
 
 
@@ -93,7 +94,7 @@ def _feature_top(cell: Workcell, name: str) -> np.ndarray:
 def eye_to_hand_truth(cell: Workcell) -> ImageTruth:
     """The true targets of the eye-to-hand image at the cell's current state."""
     camera = cell.camera(EYE_TO_HAND)
-    geo = cell.cfg.scene.board
+    geo = cell.cfg.scene.resolved_board
     above_origin = geo.plate_top + 2.0 * geo.handle_half[2] - geo.z_con
     points = {"board_origin": cell.board_pose().apply(np.array([0.0, 0.0, above_origin]))}
     points |= {n: _feature_top(cell, n) for n in POINTS[1:]}
@@ -105,5 +106,5 @@ def eye_in_hand_truth(cell: Workcell, half: float = ROI_HALF) -> ImageTruth:
     """The true ROI square corners of the eye-in-hand image at the cell's current state."""
     entry, _ = cell.fit_frames()
     square = entry.apply(np.array([[x, y, 0.0] for x in (-half, half) for y in (-half, half)]))
-    points = dict(zip(ROI_CORNERS, square, strict=True))
+    points: dict[str, np.ndarray] = dict(zip(ROI_CORNERS, square, strict=True))
     return ImageTruth(cell.camera(EYE_IN_HAND), points, frozenset(), cell.board_pose().to_xyzrpy())

@@ -89,10 +89,10 @@ class Detector:
     @torch.no_grad()
     def detect_batch(self, images: list[np.ndarray], min_score: float = 0.01):
         M = input_affine(self.cfg)
-        out = self.inference_net(to_tensor([warp(im, self.cfg, M) for im in images]))
+        heat, size, offset = self.inference_net(to_tensor([warp(im, self.cfg, M) for im in images]))
         return [
             [self._in_image(d) for d in dets]
-            for dets in decode(*out, STRIDE, max_objects=20, min_score=min_score)
+            for dets in decode(heat, size, offset, STRIDE, max_objects=20, min_score=min_score)
         ]
 
     def _in_image(self, d: Detection) -> Detection:

@@ -100,6 +100,7 @@ def _conv(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
 
 def _head(c: int, n_out: int, bias: float = 0.0) -> nn.Sequential:
     last = nn.Conv2d(c, n_out, 1)
+    assert last.bias is not None, "a Conv2d has a bias unless bias=False"
     nn.init.constant_(last.bias, bias)
     return nn.Sequential(nn.Conv2d(c, c, 3, 1, 1), nn.ReLU(inplace=True), last)
 

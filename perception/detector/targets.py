@@ -139,8 +139,14 @@ def decode(
         y, x = cell // W, cell % W
         boxes = _window_mean(p[b], cell_boxes[b], cls, y, x, stride)
         kept = batched_nms(boxes, s, cls, NMS_IOU)
-        out.append([Detection(int(cls[j]), float(s[j]), tuple(map(float, boxes[j]))) for j in kept])
+        out.append([Detection(int(cls[j]), float(s[j]), _box(boxes[j])) for j in kept])
     return out
+
+
+def _box(row: torch.Tensor) -> tuple[float, float, float, float]:
+    """A box's four numbers as Python floats."""
+    x0, y0, x1, y1 = (float(v) for v in row)
+    return x0, y0, x1, y1
 
 
 def _cell_boxes(size: torch.Tensor, offset: torch.Tensor, stride: int) -> torch.Tensor:

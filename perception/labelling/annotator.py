@@ -56,7 +56,7 @@ class SimulatedAnnotator:
             if image_id not in index:
                 raise DatasetError(f"{dataset.root}: no image {image_id!r}")
             camera, sample = index[image_id]
-            labels[image_id] = self._label(image_id, camera, sample.truth[camera])
+            labels[image_id] = self._label(image_id, camera, sample.true(camera))
         return LabelSet("simulated", labels)
 
     def _rng(self, image_id: str) -> np.random.Generator:

@@ -196,5 +196,5 @@ def truth_labels(dataset: Dataset) -> dict[str, dict[str, list[Box]]]:
         raise DatasetError(f"{dataset.root}: no ground truth (not a simulated dataset)")
     out: dict[str, dict[str, list[Box]]] = {EYE_TO_HAND: {}, EYE_IN_HAND: {}}
     for camera, image_id, sample in dataset.images():
-        out[camera][image_id] = true_boxes(sample.truth[camera])
+        out[camera][image_id] = true_boxes(sample.true(camera))
     return out

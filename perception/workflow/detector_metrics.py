@@ -127,7 +127,7 @@ def localisation_errors(
         if xyrz is None:
             missed += 1
             continue
-        board = by_image[image_id].truth[EYE_TO_HAND].board
+        board = by_image[image_id].true(EYE_TO_HAND).board
         mm.append(1e3 * float(np.hypot(*(xyrz[:2] - board[:2]))))
         deg.append(abs(float(np.degrees(wrap_angle(xyrz[2] - board[5])))))
     return {"boards": len(detections), "not_found": missed} | _stats("mm", mm) | _stats("deg", deg)

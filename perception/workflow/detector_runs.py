@@ -15,6 +15,7 @@ import json
 import math
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from perception.calibration.calibration_file import CALIBRATION, Calibration
 from perception.dataset.directory import MANIFEST, Dataset
@@ -60,14 +61,16 @@ def task_detector(home: Path, view: str, task: str) -> Path | None:
     return max(found)[1] if found else None
 
 
-def _crop(view: str, dataset: Dataset, s_uncon, cal: Calibration | None) -> tuple[int, ...]:
+def _crop(
+    view: str, dataset: Dataset, s_uncon, cal: Calibration | None
+) -> tuple[int, int, int, int]:
     camera, _ = DETECTORS[view]
     w, h = dataset.image_sizes[camera]
     if view != "global":
         return (0, 0, w, h)
     if cal is not None:
         return global_crop(cal.eye_to_hand.cTr, (w, h), s_uncon)
-    truth = dataset.samples[0].truth[EYE_TO_HAND]
+    truth = dataset.samples[0].true(EYE_TO_HAND)
     top = truth.points["board_origin"][2]
     return global_crop(camera_to_pixel(truth.camera, top), (w, h), s_uncon)
 
@@ -148,7 +151,11 @@ def train_on_dataset(
     default = f"{dataset_name}-{view}" + ("" if init else "-scratch")
     out = Path(home) / "models" / (name or default)
     items = _items(dataset, view, cfg, "train")
-    data = {"dataset": dataset_name, "split": "train", "labels": _digest(dataset, view, "train")}
+    data: dict[str, Any] = {
+        "dataset": dataset_name,
+        "split": "train",
+        "labels": _digest(dataset, view, "train"),
+    }
     if augment_to:
         if augment_to < len(items):
             raise DetectorError(f"augment_to {augment_to} < the {len(items)} training images")

@@ -241,9 +241,13 @@ def collection_cell(part: Part, cfg: CollectionConfig) -> Workcell:
     """The semi-structured cell of ``part`` with the holder, and the variation's slots if it
     has one."""
     v = cfg.variation
-    slots = {"distractors": v.distractors, "table_textures": len(TABLE_TEXTURES)} if v else {}
     scene = SceneConfig(
-        part=part, board_mode=BoardMode.FREE, board_xyrz=cfg.start, holder=cfg.holder, **slots
+        part=part,
+        board_mode=BoardMode.FREE,
+        board_xyrz=cfg.start,
+        holder=cfg.holder,
+        distractors=v.distractors if v else 0,
+        table_textures=len(TABLE_TEXTURES) if v else 0,
     )
     return Workcell(WorkcellConfig(scene=scene))
 
@@ -288,7 +292,7 @@ def collect(
     collection that ran to its end, and a killed one has none."""
     plan = plan_collection(spec.s_uncon.bounds, cfg.points, cfg.poses, cfg.offsets, cfg.seed)
     with new_dataset_dir(root, overwrite) as staging:
-        with collection_cell(spec.part, cfg) as cell, _recording(record, cell, cfg) as rec:
+        with collection_cell(spec.resolved_part, cfg) as cell, _recording(record, cell, cfg) as rec:
             cell.reset(cfg.start)
             ctx = _context(staging, spec, cfg, cell, rec)
             outcome = "interrupted"  # what the recording says if anything else stops it
@@ -356,10 +360,10 @@ def _save(
         "holder": asdict(cfg.holder),
         "sim_time": ctx.cell.time,
         "outcome": outcome,
-        "part": ctx.spec.part.name,
-        "part_sha256": ctx.spec.part.digest,
+        "part": ctx.spec.resolved_part.name,
+        "part_sha256": ctx.spec.resolved_part.digest,
     }
-    Dataset.save_part(ctx.root, ctx.spec.part)
+    Dataset.save_part(ctx.root, ctx.spec.resolved_part)
     meta = collection_metadata("embodied", plan, cfg.seed, cfg.variation, **extra)
     return save_dataset(ctx.root, ctx.cell, ctx.samples, meta)
 
@@ -394,7 +398,7 @@ def placement_errors(dataset: Dataset) -> dict:
     eye-to-hand image saw it): mean and max in mm (x, y) and degrees (rz), and the mean
     error in the commanded board's frame (mm: how the board lands off, if always alike)."""
     cmd = np.array([s.placement for s in dataset.samples])
-    true = np.array([s.truth[EYE_TO_HAND].board for s in dataset.samples])
+    true = np.array([s.true(EYE_TO_HAND).board for s in dataset.samples])
     d = true[:, :2] - cmd[:, :2]
     c, s = np.cos(cmd[:, 2]), np.sin(cmd[:, 2])
     in_board = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)

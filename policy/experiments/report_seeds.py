@@ -129,7 +129,7 @@ def main() -> None:
     import datetime
     from importlib.metadata import version
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--freeze", action="store_true", help="freeze today's thresholds")
     a = ap.parse_args()
     seed = REPORT_SEED

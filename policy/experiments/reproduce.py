@@ -214,7 +214,7 @@ def collect(home: Path, task: TaskKind, b: Budget, n: Names) -> dict:
     root = home / "datasets" / n.dataset
     if (root / "dataset.json").exists():
         dataset = Dataset.load(root)
-        dataset.check_part(load_builtin(task).part)
+        dataset.check_part(load_builtin(task).resolved_part)
         method = dataset.collection.get("method", "unknown")
         return {"written": str(root), "reused": True, "method": method}
     variation = load_scene(SCENE).variation

@@ -10,6 +10,9 @@ Its own module so that the agent (:mod:`policy.residual.agent`) and the learner 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any, cast
+
 import gymnasium as gym
 import torch
 from stable_baselines3.common.policies import ContinuousCritic
@@ -31,11 +34,11 @@ class ResidualFeatures(BaseFeaturesExtractor):
     ) -> None:
         super().__init__(observation_space, features_dim)
         image = observation_space.spaces.get("image")
-        self.cnn = None if image is None else _cnn(image.shape)
+        self.cnn = None if image is None else _cnn(_shape(image))
         cnn_dim = 0 if image is None else 64
-        n_wrench = observation_space["wrench"].shape[-1]
+        n_wrench = _shape(observation_space["wrench"])[-1]
         self.lstm = nn.LSTM(n_wrench, 32, batch_first=True)
-        n_pose = observation_space["relative_pose"].shape[0]
+        n_pose = _shape(observation_space["relative_pose"])[0]
         self.pose = nn.Sequential(nn.Linear(n_pose, 32), nn.ReLU())
         self.merge = nn.Sequential(nn.Linear(cnn_dim + 64, features_dim), nn.ReLU())
 
@@ -45,6 +48,12 @@ class ResidualFeatures(BaseFeaturesExtractor):
         if self.cnn is not None:  # SB3 hands images channel-first in [0, 1]
             parts.insert(0, self.cnn(obs["image"]))
         return self.merge(torch.cat(parts, dim=1))
+
+
+def _shape(space: gym.spaces.Space[Any]) -> tuple[int, ...]:
+    """A box's shape (gymnasium types every space's shape as optional)."""
+    assert space.shape is not None, "the residual's observations are boxes"
+    return space.shape
 
 
 def _cnn(shape: tuple[int, ...]) -> nn.Sequential:
@@ -62,7 +71,7 @@ def _cnn(shape: tuple[int, ...]) -> nn.Sequential:
     with torch.no_grad():
         n = layers(torch.zeros(1, c, h, w)).shape[1]
     cnn = nn.Sequential(layers, nn.Linear(n, 64), nn.ReLU())
-    return cnn.to(memory_format=torch.channels_last)
+    return cnn.to(memory_format=torch.channels_last)  # pyright: ignore[reportCallIssue] - torch's overloads of Module.to omit its memory_format keyword
 
 
 class TdFeatureCritic(ContinuousCritic):
@@ -98,10 +107,10 @@ class ResidualPolicy(MultiInputPolicy):
         if not self.share_features_extractor:
             return
         heads = [p for n, p in self.actor.named_parameters() if not n.startswith("features_")]
-        self.actor.optimizer = self.optimizer_class(
-            heads, lr=lr_schedule(1), **self.optimizer_kwargs
-        )
-        self.critic.optimizer = self.optimizer_class(
+        # SB3 types it type[Optimizer], whose base __init__ has no lr; every subclass has one:
+        make = cast(Callable[..., torch.optim.Optimizer], self.optimizer_class)
+        self.actor.optimizer = make(heads, lr=lr_schedule(1), **self.optimizer_kwargs)
+        self.critic.optimizer = make(
             self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
         )
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 from workcell.errors import ConfigError
 
@@ -58,15 +59,15 @@ class ErrorCurriculum:
         self.recent.append(bool(success))
         if len(self.recent) < self.cfg.window:
             return self.E_r
-        s_r = self.success_rate
+        s_r = sum(self.recent) / len(self.recent)  # success_rate, of a full window
         delta = self.cfg.step * ((s_r > self.cfg.beta) - (s_r < self.cfg.alpha))
         self.E_r = min(self.cfg.maximum, max(self.cfg.minimum, self.E_r + delta))
         return self.E_r
 
-    def state_dict(self) -> dict:
+    def state_dict(self) -> dict[str, Any]:
         return {"E_r": self.E_r, "recent": list(self.recent), "episodes": self.episodes}
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict[str, Any]) -> None:
         self.E_r = float(state["E_r"])
         self.recent = deque((bool(x) for x in state["recent"]), maxlen=self.cfg.window)
         self.episodes = int(state["episodes"])

@@ -178,20 +178,20 @@ class InsertionEnv(gym.Env):
 
     def step(self, action: np.ndarray):
         self._action = full_action(action, self.cfg.axes)
-        self._n4.step(self.ctx)
+        self._n4.step(self.trial)
         self.steps += 1
         aborted = None
         try:
             for monitor in self._monitors:  # as the skill graph does after every step
-                monitor(self.ctx)
+                monitor(self.trial)
         except Abort as a:
             aborted = a.outcome
         if aborted is Outcome.DIVERGED:  # MuJoCo's reset state says nothing of this action
             r, seated = RewardTerms(0.0, 0.0, 0.0, 0.0, True), False
         else:
-            cell, plan, spec = self.cell, self.ctx.plan, self.ctx.spec
+            cell, plan, spec = self.cell, self.trial.coarse_plan, self.trial.spec
             X, F = cell.tcp_pose(), cell.wrench()
-            seated = aborted is None and self._n4.condition(self.ctx).holds
+            seated = aborted is None and self._n4.condition(self.trial).holds
             X_g_true = spec.in_base("goal", OraclePose().estimate(cell, spec))
             r = reward(X, X_g_true, plan.W, F, spec.F_max, seated, self.cfg.weights)
             self._last_obs = self._observation()
@@ -203,19 +203,25 @@ class InsertionEnv(gym.Env):
             "reward_terms": {"guide": r.guide, "force": r.force, "success": r.success},
         }
         if self.recorder is not None:
-            self._record(r)
+            self._record(self.recorder, r)
         return self._last_obs, float(r.total), terminated, truncated, info
+
+    @property
+    def trial(self) -> TrialContext:
+        """The episode's trial context, which ``reset`` makes before any step."""
+        assert self.ctx is not None, "reset() before step()"
+        return self.ctx
 
     @property
     def clock(self) -> float:
         """Sim time since the first episode began: monotonic across resets."""
         return self.session.now()
 
-    def _record(self, r) -> None:
-        t, F_max = self.clock, self.ctx.spec.F_max
-        log_residual(self.recorder, t, "agent", self._action, self._action * F_max)
+    def _record(self, recorder: Recorder, r: RewardTerms) -> None:
+        t, F_max = self.clock, self.trial.spec.F_max
+        log_residual(recorder, t, "agent", self._action, self._action * F_max)
         log_scalars(
-            self.recorder,
+            recorder,
             "/reward",
             t,
             {
@@ -233,7 +239,7 @@ class InsertionEnv(gym.Env):
         self.cell.close()
 
     def _observation(self) -> dict[str, np.ndarray]:
-        return self.observer.observe(self.cell, self.ctx.spec, self.ctx.plan)
+        return self.observer.observe(self.cell, self.trial.spec, self.trial.coarse_plan)
 
 
 class _ActionResidual(NoResidual):

@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Protocol
+from typing import Any, Protocol
 
 import cv2
 import gymnasium as gym
@@ -104,7 +104,7 @@ class Observer:
 
     def space(self) -> gym.spaces.Dict:
         c, n = self.cfg.size, self.cfg.history
-        spaces = {
+        spaces: dict[str, gym.spaces.Space[Any]] = {
             "wrench": gym.spaces.Box(-WRENCH_BOUND, WRENCH_BOUND, (n, 6), np.float32),
             "relative_pose": gym.spaces.Box(-POSE_BOUND, POSE_BOUND, (6,), np.float32),
         }

@@ -15,12 +15,15 @@ import multiprocessing as mp
 import os
 import tempfile
 import traceback
+from multiprocessing.connection import Connection
+from typing import Any, cast
 
 import numpy as np
 import torch
 from stable_baselines3 import SAC
-from stable_baselines3.common.buffers import DictReplayBuffer
+from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.save_util import save_to_pkl
 from stable_baselines3.common.type_aliases import DictReplayBufferSamples
 from stable_baselines3.common.utils import polyak_update
@@ -64,13 +67,21 @@ class ShiftedReplayBuffer(DictReplayBuffer):
         return samples
 
 
+def dict_buffer(model: OffPolicyAlgorithm) -> DictReplayBuffer:
+    """The model's replay buffer: a dict one, the residual's observations being a dict."""
+    buffer = model.replay_buffer
+    assert isinstance(buffer, DictReplayBuffer), "the residual's observations are a dict"
+    return buffer
+
+
 def with_image_shift(buffer: DictReplayBuffer, image_shift: int) -> ShiftedReplayBuffer:
     """A replay buffer loaded from a checkpoint saved before the shift moved out of the feature
     extractor (a plain ``DictReplayBuffer``), made to shift as a new run's does."""
     if not isinstance(buffer, ShiftedReplayBuffer):
         buffer.__class__ = ShiftedReplayBuffer  # the subclass adds one attribute and no state
-    buffer.image_shift = image_shift
-    return buffer
+    shifted = cast(ShiftedReplayBuffer, buffer)  # its class was just replaced, as above
+    shifted.image_shift = image_shift
+    return shifted
 
 
 class _Pending:
@@ -163,9 +174,10 @@ def _learner(conn, model_zip: bytes, image_shift: int, path: str, layout: list, 
         io.BytesIO(model_zip), device="cpu", custom_objects={"policy_class": ResidualPolicy}
     )
     model.set_random_seed(seed)
-    model.replay_buffer = with_image_shift(model.replay_buffer, image_shift)  # as load made it
+    buffer = with_image_shift(dict_buffer(model), image_shift)  # as load made it
+    model.replay_buffer = buffer
     for name, view in _map(path, layout).items():
-        _set_buffer_array(model.replay_buffer, name, view)
+        _set_buffer_array(buffer, name, view)
     model.set_logger(Logger(None, []))  # no output; configure(None) would make a /tmp dir
     conn.send("ready")
     while True:
@@ -240,7 +252,7 @@ class ResidualSAC(SAC):
         self._update_learning_rate(optimizers)
         logged: dict[str, list[float]] = {"ent_coef": [], "actor_loss": [], "critic_loss": []}
         for step in range(gradient_steps):
-            batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            batch = dict_buffer(self).sample(batch_size, env=self._vec_normalize_env)
             discounts = batch.discounts if batch.discounts is not None else self.gamma
             encoder, target = self.critic.features_extractor, self.critic_target.features_extractor
             h = self.critic.extract_features(batch.observations, encoder)
@@ -255,7 +267,8 @@ class ResidualSAC(SAC):
                 soft = next_q.values - ent_coef * next_log_prob.reshape(-1, 1)
                 target_q = batch.rewards + (1 - batch.dones) * discounts * soft
             current = _q(self.critic, h, batch.actions)
-            critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current.split(1, dim=1))
+            losses = sum(F.mse_loss(q, target_q) for q in current.split(1, dim=1))
+            critic_loss = 0.5 * cast(torch.Tensor, losses)  # sum's start 0 types it "| int"
             self._step(self.critic.optimizer, critic_loss, logged["critic_loss"])
             q_pi = _q(self.critic, h.detach(), actions_pi).min(1, keepdim=True).values
             actor_loss = (ent_coef * log_prob.reshape(-1, 1) - q_pi).mean()
@@ -269,19 +282,21 @@ class ResidualSAC(SAC):
             if values:
                 self.logger.record(f"train/{key}", np.mean(values))
 
-    def _step_ent_coef(self, log_prob: torch.Tensor, logged: dict[str, list[float]]):
+    def _step_ent_coef(
+        self, log_prob: torch.Tensor, logged: dict[str, list[float]]
+    ) -> torch.Tensor:
         """α for this update, and SB3's step of its tuning (``ent_coef="auto"``)."""
         if self.ent_coef_optimizer is None or self.log_ent_coef is None:
             ent_coef = self.ent_coef_tensor
         else:
             ent_coef = torch.exp(self.log_ent_coef.detach())
-            loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+            loss = -(self.log_ent_coef * (log_prob + float(self.target_entropy)).detach()).mean()
             self._step(self.ent_coef_optimizer, loss, logged.setdefault("ent_coef_loss", []))
         logged["ent_coef"].append(ent_coef.item())
         return ent_coef
 
     @staticmethod
-    def _step(optimizer, loss: torch.Tensor, losses: list[float]) -> None:
+    def _step(optimizer: torch.optim.Optimizer, loss: torch.Tensor, losses: list[float]) -> None:
         losses.append(loss.item())
         optimizer.zero_grad()
         loss.backward()
@@ -304,27 +319,26 @@ class PipelinedSAC(ResidualSAC):
 
     def _setup_model(self) -> None:
         super()._setup_model()
-        self._conn = None
+        self._conn: Connection | None = None
         self._in_flight = False
         self._pending = _Pending()
 
     def train(self, gradient_steps: int, batch_size: int) -> None:
         """Start a round of ``gradient_steps`` updates and return; the next episode plays."""
         self.finish_round()
-        if self._conn is None:
-            self._start_learner()
-        buf = self.replay_buffer
-        self._conn.send(
-            (buf.pos, buf.full, gradient_steps, batch_size, self._current_progress_remaining)
-        )
+        conn = self._conn if self._conn is not None else self._start_learner()
+        buf = dict_buffer(self)
+        conn.send((buf.pos, buf.full, gradient_steps, batch_size, self._current_progress_remaining))
         self._in_flight = True
 
-    def _start_learner(self) -> None:
-        path, layout = share_buffer(self.replay_buffer)
+    def _start_learner(self) -> Connection:
+        """Start the learner process on the buffer moved to shared memory; its connection."""
+        path, layout = share_buffer(dict_buffer(self))
         zipped = io.BytesIO()
         super().save(zipped)
         ctx = mp.get_context("spawn")
-        self._conn, child = ctx.Pipe()
+        conn, child = ctx.Pipe()
+        self._conn = conn
         seed = (self.seed or 0) + self._n_updates
         shift = getattr(self.replay_buffer, "image_shift", 0)
         args = (child, zipped.getvalue(), shift, path, layout, seed)
@@ -332,28 +346,31 @@ class PipelinedSAC(ResidualSAC):
         self._learner.start()
         child.close()
         try:
-            if self._conn.recv() != "ready":
+            if conn.recv() != "ready":
                 raise RuntimeError("the learner process did not start")
         finally:
             os.unlink(path)  # both sides have it mapped; nothing to leave behind
+        return conn
 
     def finish_round(self) -> None:
         """Wait for the round in flight, if any, and take the learner's networks; then the
         played transitions join the buffer."""
         if self._in_flight:
             self._in_flight = False
+            assert self._conn is not None, "a round in flight has its learner"
             status, result = self._conn.recv()
             if status != "ok":
                 raise RuntimeError(f"a round of SAC updates failed in the learner:\n{result}")
             result = torch.load(io.BytesIO(result), weights_only=False)
             self.set_parameters(result["parameters"], exact_match=True)
             if result["log_ent_coef"] is not None:
+                assert self.log_ent_coef is not None, "the learner tunes the α this side has"
                 with torch.no_grad():
                     self.log_ent_coef.copy_(result["log_ent_coef"])
             self._n_updates = result["n_updates"]
             for key, value in result["logged"].items():
                 self.logger.record(key, value)
-        self._pending.flush(self.replay_buffer)
+        self._pending.flush(dict_buffer(self))
 
     def stop_learner(self) -> None:
         """End the learner process (after the last round; a later round starts a new one)."""
@@ -364,8 +381,9 @@ class PipelinedSAC(ResidualSAC):
             self._conn.close()
             self._conn = None
 
-    def _store_transition(self, replay_buffer, *args) -> None:
-        target = self._pending if self._in_flight else replay_buffer
+    def _store_transition(self, replay_buffer: ReplayBuffer, *args: Any) -> None:
+        # _Pending has the one method SB3 calls on it (add), duck-typed:
+        target = cast(ReplayBuffer, self._pending) if self._in_flight else replay_buffer
         super()._store_transition(target, *args)
 
     def save(self, *args, **kwargs) -> None:

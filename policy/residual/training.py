@@ -19,6 +19,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import cast
 
 import gymnasium as gym
 import numpy as np
@@ -38,6 +39,7 @@ from policy.residual.observation import AttentionSource, ImageInput, Observation
 from policy.residual.sac_updates import (
     PipelinedSAC,
     ResidualSAC,
+    dict_buffer,
     expand,
     save_filled,
     with_image_shift,
@@ -47,7 +49,16 @@ from recordings import McapRecorder, Recorder
 from workcell.errors import ConfigError
 from workcell.task_geometry import TaskKind
 
-CSV_FIELDS = ("episode", "reward", "length", "success", "E_r", "E_r_next", "wall_s", "timesteps")
+CSV_FIELDS: tuple[str, ...] = (
+    "episode",
+    "reward",
+    "length",
+    "success",
+    "E_r",
+    "E_r_next",
+    "wall_s",
+    "timesteps",
+)
 
 
 @dataclass(frozen=True)
@@ -150,7 +161,7 @@ class RunDir:
         path = self.root / folder
         path.mkdir(parents=True, exist_ok=True)
         model.save(path / MODEL_FILE)  # a pipelined model first takes the round in flight
-        save_filled(model.replay_buffer, path / "replay_buffer.pkl")
+        save_filled(dict_buffer(model), path / "replay_buffer.pkl")
         state = {
             "folder": folder,
             "episodes": episodes,
@@ -201,6 +212,7 @@ class EpisodeLog(BaseCallback):
     def _on_rollout_start(self) -> None:
         # After the previous episode's gradient updates: the right moment for a checkpoint.
         if self.episodes % self.cfg.checkpoint_every == 0 and self.episodes != self.saved_at:
+            assert isinstance(self.model, SAC), "the residual's algorithm is SAC"
             self.run.save_checkpoint(self.model, self.curriculum, self.episodes)
             self.saved_at = self.episodes
 
@@ -239,7 +251,9 @@ class EpisodeLog(BaseCallback):
 
     def _record(self, row: dict) -> None:
         """Curriculum state, progress and a log line of the episode, on the env's clock."""
-        t = self.training_env.envs[0].unwrapped.clock
+        # make_env's DummyVecEnv, perhaps in SB3's VecTransposeImage, which forwards .envs:
+        envs = cast(DummyVecEnv, self.training_env).envs
+        t = cast(InsertionEnv, envs[0].unwrapped).clock
         rate = self.curriculum.success_rate
         log_scalars(
             self.recorder,
@@ -335,7 +349,7 @@ def train(
             custom_objects={"policy_class": ResidualPolicy},
         )  # older runs too
         model.load_replay_buffer(folder / "replay_buffer.pkl")
-        model.replay_buffer = with_image_shift(expand(model.replay_buffer), cfg.agent.image_shift)
+        model.replay_buffer = with_image_shift(expand(dict_buffer(model)), cfg.agent.image_shift)
         model.set_random_seed(cfg.seed + state["episodes"])
         curriculum.load_state_dict(state["curriculum"])
         episodes = state["episodes"]
@@ -407,7 +421,7 @@ def _last_wall(run: RunDir) -> float:
 
 def summary(run: RunDir, model: SAC) -> dict:
     rows = list(csv.DictReader(run.csv.open()))
-    buf = model.replay_buffer
+    buf = dict_buffer(model)
     filled = buf.buffer_size if buf.full else buf.pos
     per_step = sum(a[0].nbytes for a in buf.observations.values()) * 2  # obs + next obs
     return {

@@ -38,12 +38,12 @@ class OpenLoopInsertion(ContactRich):
 
     def enter(self, ctx: TrialContext) -> None:
         super().enter(ctx)
-        plan = ctx.plan
+        plan = ctx.coarse_plan
         K_z = float(plan.K_cf[2])
         self.tau = contact_rich_trajectory(plan.X_m, plan.X_g, K_z, ctx.spec.fz_seat, ctx.planner)
 
     def step(self, ctx: TrialContext) -> None:
-        tau, K, t0 = self.tau, ctx.plan.K_cf, ctx.node_t0
+        tau, K, t0 = self.tau, ctx.coarse_plan.K_cf, ctx.node_t0
         ctx.cell.step_policy(lambda t: Setpoint(tau.at(t - t0), K=K))
 
 
@@ -81,7 +81,7 @@ class CorrectedInsertion(ContactRich):
 
     def enter(self, ctx: TrialContext) -> None:
         self.correction = self.classifier.predict(ctx.cell.render(EYE_IN_HAND))[:2]
-        X_O = ctx.X_O
+        X_O = ctx.board_estimate
         shift = X_O.R @ np.array([*self.correction, 0.0])
         ctx.X_O = Pose(X_O.p - shift, X_O.R)
         ctx.plan = plan_from(ctx, ctx.X_O)
@@ -91,7 +91,7 @@ class CorrectedInsertion(ContactRich):
     def step(self, ctx: TrialContext) -> None:
         if not self.moving:
             return super().step(ctx)
-        plan, t0 = ctx.plan, ctx.node_t0
+        plan, t0 = ctx.coarse_plan, ctx.node_t0
         ctx.cell.step_policy(lambda t: Setpoint(plan.tau_cf.at(t - t0), K=plan.K_cf))
         if ctx.cell.time - t0 >= plan.tau_cf.duration:
             self.moving, ctx.node_t0 = False, ctx.cell.time  # eq. 7's motion starts here
@@ -124,24 +124,24 @@ class SpiralSearch:
     def act(self, ctx: TrialContext) -> np.ndarray:
         if self._held is None and _below_entrance(ctx) > self.entered:
             # Found: hold the tool where it is (no lateral spring force against the walls).
-            self._held = (ctx.cell.tcp_pose().p - ctx.plan.X_g.p)[:2]
+            self._held = (ctx.cell.tcp_pose().p - ctx.coarse_plan.X_g.p)[:2]
         delta = self._held if self._held is not None else self._offset(ctx, self._steps)
         touching = ctx.cell.wrench_watch.filtered[2] > self.contact
         self._steps += 1 if self._steps or touching else 0
         F_d = np.zeros(6)
-        F_d[:2] = -ctx.plan.K_cr[:2] * delta
+        F_d[:2] = -ctx.coarse_plan.K_cr[:2] * delta
         return F_d
 
     def _offset(self, ctx: TrialContext, step: int) -> np.ndarray:
         dt = ctx.cell.policy_period
         s = self.speed * dt * step  # arc length so far
         theta = math.sqrt(4.0 * math.pi * s / self.pitch)  # arc of r = pθ/2π is ≈ pθ²/4π
-        r = min(self.pitch * theta / (2.0 * math.pi), float(np.min(ctx.plan.W[:2])))
+        r = min(self.pitch * theta / (2.0 * math.pi), float(np.min(ctx.coarse_plan.W[:2])))
         return r * np.array([math.cos(theta), math.sin(theta)])
 
 
 def _below_entrance(ctx: TrialContext) -> float:
     """How far (m) the tool is below the planned entrance of the fit, along its axis."""
-    axis = ctx.plan.X_g.R[:, 2]
-    height_above_goal = -float(axis @ (ctx.cell.tcp_pose().p - ctx.plan.X_g.p))
+    axis = ctx.coarse_plan.X_g.R[:, 2]
+    height_above_goal = -float(axis @ (ctx.cell.tcp_pose().p - ctx.coarse_plan.X_g.p))
     return ctx.spec.fit.depth - height_above_goal

@@ -87,10 +87,10 @@ def exploration_space(E_r: np.ndarray, X_m: Pose, X_g: Pose) -> np.ndarray:
 
 def contact_rich_stiffness(F_max: np.ndarray, W: np.ndarray) -> np.ndarray:
     """Eq. 7: ``K_cr = F_max · diag(W)⁻¹``: a safe wrench moves the tool at most across W."""
-    W = np.asarray(W, dtype=float)
-    if np.any(W <= 0):
+    w = np.asarray(W, dtype=float)
+    if np.any(w <= 0):
         raise ConfigError("every axis of the exploration space W must be positive")
-    return np.asarray(F_max, dtype=float) / W
+    return np.asarray(F_max, dtype=float) / w
 
 
 @dataclass(frozen=True)

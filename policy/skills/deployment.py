@@ -10,6 +10,7 @@ oracle and no residual here; the detector and the SAC residual plug into the sam
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -26,7 +27,8 @@ from workcell.workcell import Workcell
 class PoseSource(Protocol):
     """Global perception: the board pose in the base frame, or None if not found."""
 
-    name: str
+    @property
+    def name(self) -> str: ...
 
     def estimate(self, cell: Workcell, spec: TaskSpec) -> Pose | None: ...
 
@@ -34,7 +36,8 @@ class PoseSource(Protocol):
 class Residual(Protocol):
     """The residual policy π_θ of eq. 8: desired wrench ``F_d`` from the trial's state."""
 
-    name: str
+    @property
+    def name(self) -> str: ...
 
     def reset(self) -> None: ...
 
@@ -97,6 +100,18 @@ class TrialContext:
     node_t0: float = 0.0
     peak_force: float = 0.0
     last_depth: float | None = None  # c4's depth error at the previous step of n4
+
+    @property
+    def board_estimate(self) -> Pose:
+        """``X_O``, which n1 has estimated (or aborted) before any later node reads it."""
+        assert self.X_O is not None, "n1 has not estimated the board pose"
+        return self.X_O
+
+    @property
+    def coarse_plan(self) -> CoarsePlan:
+        """``plan``, which n2 has made before any later node reads it."""
+        assert self.plan is not None, "n2 has not made the coarse plan"
+        return self.plan
 
 
 # ---------------------------------------------------------------------- node bodies
@@ -164,12 +179,11 @@ class Plan:
         ctx.plan = None
 
     def step(self, ctx: TrialContext) -> None:
-        ctx.plan = plan_from(ctx, ctx.X_O)
+        ctx.plan = plan_from(ctx, ctx.board_estimate)
 
     def condition(self, ctx: TrialContext) -> Check:
-        return Check(
-            ctx.plan is not None, {"W": ctx.plan.W.tolist(), "K_cr": ctx.plan.K_cr.tolist()}
-        )
+        plan = ctx.coarse_plan
+        return Check(True, {"W": plan.W.tolist(), "K_cr": plan.K_cr.tolist()})
 
 
 class ContactFree:
@@ -184,12 +198,12 @@ class ContactFree:
         ctx.node_t0 = ctx.cell.time
 
     def step(self, ctx: TrialContext) -> None:
-        plan, t0 = ctx.plan, ctx.node_t0
+        plan, t0 = ctx.coarse_plan, ctx.node_t0
         ctx.cell.step_policy(lambda t: Setpoint(plan.tau_cf.at(t - t0), K=plan.K_cf))
 
     def condition(self, ctx: TrialContext) -> Check:
-        dp, dr = ctx.cell.tcp_pose().distance(ctx.plan.X_m)
-        done = ctx.cell.time - ctx.node_t0 >= ctx.plan.tau_cf.duration
+        dp, dr = ctx.cell.tcp_pose().distance(ctx.coarse_plan.X_m)
+        done = ctx.cell.time - ctx.node_t0 >= ctx.coarse_plan.tau_cf.duration
         holds = done and dp <= ctx.spec.E_th[0] and dr <= ctx.spec.E_th[1]
         return Check(holds, {"dp": dp, "dr": dr})
 
@@ -212,7 +226,7 @@ class ContactRich:
         ctx.residual.reset()
 
     def step(self, ctx: TrialContext) -> None:
-        plan, t0 = ctx.plan, ctx.node_t0
+        plan, t0 = ctx.coarse_plan, ctx.node_t0
         F_d = np.clip(ctx.residual.act(ctx), -ctx.spec.F_max, ctx.spec.F_max)
 
         def setpoint(t: float) -> Setpoint:
@@ -223,7 +237,11 @@ class ContactRich:
 
     def condition(self, ctx: TrialContext) -> Check:
         check = seated_condition(
-            ctx.cell.tcp_pose(), ctx.cell.wrench_watch.filtered, ctx.plan, ctx.spec, ctx.last_depth
+            ctx.cell.tcp_pose(),
+            ctx.cell.wrench_watch.filtered,
+            ctx.coarse_plan,
+            ctx.spec,
+            ctx.last_depth,
         )
         ctx.last_depth = check.values["depth_error"]
         return check
@@ -302,7 +320,7 @@ def deployment_graph(limits: SafetyLimits, n4: ContactRich | None = None) -> Ski
 
 
 def deploy(
-    ctx: TrialContext, subscribers: list[Subscriber] = (), n4: ContactRich | None = None
+    ctx: TrialContext, subscribers: Sequence[Subscriber] = (), n4: ContactRich | None = None
 ) -> RunResult:
     """Alg. 1: run the deployment graph once from the cell's current state."""
     graph = deployment_graph(ctx.limits, n4)

@@ -10,19 +10,24 @@ import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from policy.skills.deployment import PoseSource, Residual, TrialContext
 from policy.skills.skill_graph import Event, Subscriber
+from policy.task.task_spec import TaskSpec
 from recordings import Recorder, timestamp
 from workcell.maths.spatial import Pose
 from workcell.recording.cell_sample import frame_transform
 from workcell.recording.telemetry import jpeg_image
+from workcell.workcell import Workcell
 
 LOG_INFO = 2  # foxglove.Log level
 
 
-def _jsonable(v):
+def _jsonable(v: Any) -> Any:
+    """``v`` with numpy scalars and arrays' items as Python numbers, tuples as lists."""
     if isinstance(v, dict):
         return {k: _jsonable(x) for k, x in v.items()}
     if isinstance(v, list | tuple):
@@ -160,14 +165,14 @@ class RecordedPoseSource:
     """Wraps a pose source; when it is a detector, the eye-to-hand image it looked at and its
     detections (one box per class) go to ``recorder``."""
 
-    inner: object
+    inner: PoseSource
     recorder: Recorder
 
     @property
     def name(self) -> str:
         return self.inner.name
 
-    def estimate(self, cell, spec):
+    def estimate(self, cell: Workcell, spec: TaskSpec) -> Pose | None:
         pose = self.inner.estimate(cell, spec)
         seen = getattr(self.inner, "last", None)
         if seen is not None:
@@ -193,7 +198,7 @@ class RecordedResidual:
     """Wraps a residual so that every action it takes (and, if it observes an attention crop,
     what it saw) goes to ``recorder``; behaves exactly as the residual it wraps."""
 
-    inner: object
+    inner: Residual
     recorder: Recorder
 
     @property
@@ -207,7 +212,7 @@ class RecordedResidual:
     def reset(self) -> None:
         self.inner.reset()
 
-    def act(self, ctx) -> np.ndarray:
+    def act(self, ctx: TrialContext) -> np.ndarray:
         F_d = self.inner.act(ctx)
         t = ctx.cell.time
         log_residual(self.recorder, t, self.name, F_d / ctx.spec.F_max, F_d)

@@ -14,7 +14,7 @@ recorder, the dashboard) receive as it happens.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol
@@ -88,7 +88,7 @@ class SkillGraph:
     """Nodes in order of the edges ``nodes[i] → nodes[i+1]``; the last one's condition ends
     the run with success. Monitors run after every step of every node, before its condition."""
 
-    def __init__(self, nodes: list[Node], monitors: list[Monitor] = ()) -> None:
+    def __init__(self, nodes: list[Node], monitors: Sequence[Monitor] = ()) -> None:
         if len({n.name for n in nodes}) != len(nodes):
             raise ValueError("node names must be unique")
         self.nodes = list(nodes)

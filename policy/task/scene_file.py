@@ -14,6 +14,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 from policy.task.task_spec import Range, Unconstrained
 from workcell.errors import ConfigError
@@ -66,7 +67,8 @@ class SceneFile:
             raise SceneFileError(f"{source}: variation must be an object")
         _known(v, {f.name for f in fields(SceneVariation)}, f"{source}: variation")
         try:
-            variation = SceneVariation(**{k: _tuple(x) for k, x in v.items()})
+            values: dict[str, Any] = {k: _tuple(x) for k, x in v.items()}
+            variation = SceneVariation(**values)
             rest = {k: x for k, x in d.items() if k not in ("schema", "variation")}
             return SceneFile(variation=variation, **rest)
         except TypeError as e:
@@ -83,7 +85,8 @@ def _known(d: dict, allowed: set[str], source: str) -> None:
         )
 
 
-def _tuple(x):
+def _tuple(x: Any) -> Any:
+    """A JSON list as a tuple (the dataclasses' field type); anything else as it is."""
     return tuple(x) if isinstance(x, list) else x
 
 

@@ -71,9 +71,10 @@ class Unconstrained:
         return self.x.contains(x, m) and self.y.contains(y, m) and self.rz.contains(rz, a)
 
     @property
-    def bounds(self) -> tuple[tuple[float, float], ...]:
+    def bounds(self) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
         """``((x_min, x_max), (y_min, y_max), (rz_min, rz_max))``, as collection plans take it."""
-        return tuple((r.lo, r.hi) for r in (self.x, self.y, self.rz))
+        x, y, rz = self.x, self.y, self.rz
+        return ((x.lo, x.hi), (y.lo, y.hi), (rz.lo, rz.hi))
 
     def sample(self, rng: np.random.Generator) -> tuple[float, float, float]:
         return self.x.sample(rng), self.y.sample(rng), self.rz.sample(rng)
@@ -118,8 +119,14 @@ class TaskSpec:
             raise SpecError("E_th must be positive")
 
     @property
+    def resolved_part(self) -> Part:
+        """``part`` as ``__post_init__`` resolved it: the given one or the built-in task's."""
+        assert self.part is not None, "__post_init__ sets the part"
+        return self.part
+
+    @property
     def fit(self) -> FitGeometry:
-        return self.part.fit
+        return self.resolved_part.fit
 
     def board_pose(self, x: float, y: float, rz: float) -> Pose:
         """Eq. 4: ``X_O = [x, y, z_con, rx_con, ry_con, rz]``."""
@@ -151,14 +158,14 @@ class TaskSpec:
             "E_r": self.E_r.tolist(),
             "fz_seat": self.fz_seat,
             "part": self.part_ref,
-            "part_sha256": self.part.digest,
+            "part_sha256": self.resolved_part.digest,
         }
 
     def save(self, path: Path) -> None:
         """Write the spec to ``path``, and its part file beside it unless the part is built in."""
         path.parent.mkdir(parents=True, exist_ok=True)
         if self.part_ref.endswith(PART_SUFFIX):
-            text = json.dumps(part_json(self.part), indent=2) + "\n"
+            text = json.dumps(part_json(self.resolved_part), indent=2) + "\n"
             (path.parent / self.part_ref).write_text(text)
         path.write_text(json.dumps(self.to_json(), indent=2) + "\n")
 
@@ -311,7 +318,7 @@ def taught_tasks(tasks_dir: Path) -> list[dict]:
                 {
                     "name": path.stem,
                     "kind": str(spec.task),
-                    "part": spec.part.name,
+                    "part": spec.resolved_part.name,
                     "builtin": False,
                 }
             )

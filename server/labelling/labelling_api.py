@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, HTTPException, Query
 from fastapi import Path as PathParam
@@ -47,7 +47,13 @@ ImageId = Annotated[
         examples=["eye_to_hand/000000.png"],
     ),
 ]
-ERRORS = {404: {"model": ErrorMessage}, 409: {"model": ErrorMessage}, **INVALID}
+ERRORS: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorMessage},
+    409: {"model": ErrorMessage},
+    **INVALID,
+}
+#: api_models' UNREADABLE_BODY, typed as FastAPI's ``responses`` takes it.
+_UNREADABLE: dict[int | str, dict[str, Any]] = {**UNREADABLE_BODY}
 
 
 @contextmanager
@@ -89,7 +95,7 @@ def labelling_routes(runner: JobRunner) -> APIRouter:
         """The k eye-to-hand and k eye-in-hand images to label, in the calibration's order."""
         with _refusals():
             images = store.to_label(store.open_dataset(home, name), k)
-        return ToLabel(dataset=name, k=k, images=images)
+        return ToLabel.model_validate({"dataset": name, "k": k, "images": images})
 
     @r.get("/{name}/images/{image_id:path}", response_class=FileResponse)
     def image(name: DatasetName, image_id: ImageId) -> FileResponse:
@@ -101,7 +107,7 @@ def labelling_routes(runner: JobRunner) -> APIRouter:
         with _refusals():
             return LabelsState(**store.read_labels(store.open_dataset(home, name)))
 
-    @r.put("/{name}/labels/{image_id:path}", response_model=SavedLabel, responses=UNREADABLE_BODY)
+    @r.put("/{name}/labels/{image_id:path}", response_model=SavedLabel, responses=_UNREADABLE)
     def put_label(
         name: DatasetName, image_id: ImageId, marks: Annotated[ImageMarks, Body()]
     ) -> SavedLabel:
@@ -147,9 +153,7 @@ def labelling_routes(runner: JobRunner) -> APIRouter:
         with _refusals():
             store.set_rejected(writable(name), image_id, False)
 
-    @r.put(
-        "/{name}/corrections/{image_id:path}", response_model=SavedLabel, responses=UNREADABLE_BODY
-    )
+    @r.put("/{name}/corrections/{image_id:path}", response_model=SavedLabel, responses=_UNREADABLE)
     def correct(
         name: DatasetName, image_id: ImageId, marks: Annotated[ImageMarks, Body()]
     ) -> SavedLabel:

@@ -123,6 +123,7 @@ class LiveView:
             self._show_task(f.task)
         if f.message.startswith("saved ") and (self.last is None or self.last.message != f.message):
             self._tasks.options = self._task_names()  # a task just taught is offered
+        assert self.scene is not None, "__init__ shows the first task"
         self.scene.show(f.qpos)
         self.overlays.show(f.board, f.board_estimate, f.plan)
         self.wrench_plot.add(f.t, f.wrench)
@@ -163,6 +164,7 @@ class LiveView:
         self._thread.join(timeout=5.0)
         self.sim.stop()
         self.server.stop()
+        assert self.cell is not None, "__init__ shows the first task"
         self.cell.close()
 
     def __enter__(self) -> LiveView:

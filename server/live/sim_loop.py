@@ -34,7 +34,7 @@ from policy.skills.deployment import (
     planner_uncertainty,
 )
 from policy.skills.event_log import event_logger, log_line, model_versions
-from policy.skills.skill_graph import Event, Outcome
+from policy.skills.skill_graph import Event, Outcome, Subscriber
 from policy.task.task_spec import load_task
 from policy.task.teaching import Teacher
 from recordings import McapRecorder
@@ -322,7 +322,7 @@ class SimLoop:
             limits,
             pose_uncertainty=planner_uncertainty(0.0, residual),
         )
-        subscribers = [lambda e: self._on_event(e, ctx)]
+        subscribers: list[Subscriber] = [lambda e: self._on_event(e, ctx)]
         if self.recorder is not None:
             subscribers.append(event_logger(self.recorder, lambda: self.clock.offset))
         self.node, self.in_trial = "starting", True
@@ -419,6 +419,9 @@ class LivePerception:
         if stack.attention_detector:
             self.attention = DetectorAttention.load(stack.attention_detector)
         if stack.detector:
+            assert (
+                stack.calibration is not None
+            ), "a live stack's detector comes with its calibration"
             cal = Calibration.load(Path(stack.calibration)).eye_to_hand
             self.pose = DetectorPose(Detector.load(Path(stack.detector)), cal)
         if stack.policy:
@@ -436,7 +439,9 @@ class LivePerception:
 
     def detections(self, image: np.ndarray, size: tuple[int, int]):
         """The panel copy of the eye-to-hand ``image`` and the best box per class in it."""
-        best = self.pose.detector.best_per_class(image, self.pose.min_score)
+        pose = self.pose
+        assert pose is not None, "detections are drawn only under a detector pose"
+        best = pose.detector.best_per_class(image, pose.min_score)
         sx, sy = size[0] / image.shape[1], size[1] / image.shape[0]
         scaled = {
             c: (d.score, (d.box[0] * sx, d.box[1] * sy, d.box[2] * sx, d.box[3] * sy))
@@ -446,7 +451,7 @@ class LivePerception:
 
 
 def _plan_overlay(ctx: TrialContext) -> dict:
-    plan = ctx.plan
+    plan = ctx.coarse_plan
     ts = np.linspace(0.0, plan.tau_cf.duration, PATH_POINTS)
     path = [plan.tau_cf.at(t).p for t in ts]
     ts = np.linspace(0.0, plan.tau_cr.duration, PATH_POINTS // 2)

@@ -68,8 +68,10 @@ class TeachPanel:
 
     def _on_drag(self) -> None:
         if self.use_gizmo.value:
-            R = quat_to_matrix(np.asarray(self.gizmo.wxyz))
-            self._send_target(Pose(np.asarray(self.gizmo.position), R))
+            gizmo = self.gizmo
+            assert gizmo is not None, "the gizmo's own drag callback"
+            R = quat_to_matrix(np.asarray(gizmo.wxyz))
+            self._send_target(Pose(np.asarray(gizmo.position), R))
 
     def _jog(self, axis: tuple[int, int, int]) -> None:
         """Step the last jog target (or the tool, if it went elsewhere since) along ``axis``."""

@@ -83,12 +83,14 @@ class ReplayHost:
             goal = min(max(t, 0.0), state.duration)
             proc.stdin.write(json.dumps({"seek": goal}) + "\n")
             proc.stdin.flush()
+            assert proc.stdin is not None, "opened with stdin=PIPE"
         return self.wait(lambda s: goal - 0.1 <= s.t <= goal + 1e-6, timeout)
 
     def _follow(self, proc: subprocess.Popen) -> None:
         """Read the child's JSON lines into the newest state until it exits."""
         for line in proc.stdout:
             try:
+        assert proc.stdout is not None, "opened with stdout=PIPE"
                 msg = json.loads(line)
             except ValueError:
                 continue
@@ -139,6 +141,7 @@ class ReplayHost:
             return
         proc.stdin.close()
         try:
+        assert proc.stdin is not None, "opened with stdin=PIPE"
             proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
             proc.kill()

@@ -24,13 +24,14 @@ class CellScene:
         server.initial_camera.look_at = (0.4, 0.0, 0.1)
         self._frames = {}
         for i, bm in enumerate(body_meshes(m)):
+            r, g, b = (int(255 * c) for c in bm.rgba[:3])
             if bm.body not in self._frames:
                 self._frames[bm.body] = scene.add_frame(f"/cell/{bm.body_name}", show_axes=False)
             scene.add_mesh_simple(
                 f"/cell/{bm.body_name}/mesh_{i}",
                 bm.vertices,
                 bm.faces,
-                color=tuple(int(255 * c) for c in bm.rgba[:3]),
+                color=(r, g, b),
                 opacity=None if bm.rgba[3] >= 1 else bm.rgba[3],
                 flat_shading=True,
             )

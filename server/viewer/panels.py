@@ -14,6 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import viser
+from viser import uplot
 
 from policy.residual.observation import attention_crop
 from policy.residual.training import trailing_mean
@@ -27,6 +28,15 @@ AXES = ("x", "y", "z")
 COLOURS = ("#d62728", "#2ca02c", "#1f77b4")
 
 
+def _axis_series(name: str) -> tuple[uplot.Series, ...]:
+    """The time axis and one line per axis (x, y, z) of ``name`` (F or τ)."""
+    lines: list[uplot.Series] = [
+        {"label": f"{name}{a}", "stroke": c, "width": 1.5}
+        for a, c in zip(AXES, COLOURS, strict=True)
+    ]
+    return ({"label": "t (s)"}, *lines)
+
+
 class WrenchPlot:
     """Forces (N) and torques (N·m) of the wrist sensor over the last ``PLOT_SECONDS``."""
 
@@ -37,11 +47,7 @@ class WrenchPlot:
         self.plots = [
             gui.add_uplot(
                 empty,
-                ({"label": "t (s)"},)
-                + tuple(
-                    {"label": f"{name}{a}", "stroke": c, "width": 1.5}
-                    for a, c in zip(AXES, COLOURS, strict=True)
-                ),
+                _axis_series(name),
                 title=title,
                 aspect=2.0,
                 scales={"x": {"time": False}},
@@ -121,11 +127,14 @@ def draw_detections(image: np.ndarray, detections: dict) -> np.ndarray:
 class TrainingCurves:
     """Reward (10-episode mean) and curriculum E_r of the most recently active training run."""
 
-    def __init__(self, gui: viser.GuiApi, runs_dir: Path | None) -> None:
+    def __init__(self, gui: viser.GuiApi, runs_dir: Path) -> None:
         self.runs_dir = runs_dir
         self.caption = gui.add_markdown("no training run yet")
         empty = (np.zeros(2), np.zeros(2))
-        series = ({"label": "episode"}, {"label": "value", "stroke": "#d62728", "width": 1.5})
+        series: tuple[uplot.Series, ...] = (
+            {"label": "episode"},
+            {"label": "value", "stroke": "#d62728", "width": 1.5},
+        )
         self.plots = [
             gui.add_uplot(empty, series, title=t, aspect=2.0, scales={"x": {"time": False}})
             for t in ("episode reward (10-episode mean)", "curriculum E_r (mm)")

@@ -12,6 +12,7 @@ import msgspec
 import viser
 import websockets
 import zstandard
+from websockets.typing import Subprotocol
 
 
 def decode(raw: bytes) -> list[dict]:
@@ -28,7 +29,7 @@ async def receive(
     message)`` for every message received in ``seconds`` of wall time, or until it returns
     True (the caller has what it waited for)."""
     protocol = f"viser-v{viser.__version__}"
-    async with websockets.connect(url, subprotocols=[protocol], max_size=None) as ws:
+    async with websockets.connect(url, subprotocols=[Subprotocol(protocol)], max_size=None) as ws:
         end = time.monotonic() + seconds
         while (left := end - time.monotonic()) > 0:
             try:
@@ -36,6 +37,7 @@ async def receive(
             except TimeoutError:
                 return
             now = time.monotonic()
+            assert isinstance(raw, bytes), "viser sends binary frames"
             for m in decode(raw):
                 if on_message(now, m):
                     return
