@@ -81,16 +81,16 @@ class ReplayHost:
             if proc is None or state is None:
                 raise ReplayError("no replay is open")
             goal = min(max(t, 0.0), state.duration)
+            assert proc.stdin is not None, "opened with stdin=PIPE"
             proc.stdin.write(json.dumps({"seek": goal}) + "\n")
             proc.stdin.flush()
-            assert proc.stdin is not None, "opened with stdin=PIPE"
         return self.wait(lambda s: goal - 0.1 <= s.t <= goal + 1e-6, timeout)
 
     def _follow(self, proc: subprocess.Popen) -> None:
         """Read the child's JSON lines into the newest state until it exits."""
+        assert proc.stdout is not None, "opened with stdout=PIPE"
         for line in proc.stdout:
             try:
-        assert proc.stdout is not None, "opened with stdout=PIPE"
                 msg = json.loads(line)
             except ValueError:
                 continue
@@ -139,9 +139,9 @@ class ReplayHost:
             self._cond.notify_all()
         if proc is None:
             return
+        assert proc.stdin is not None, "opened with stdin=PIPE"
         proc.stdin.close()
         try:
-        assert proc.stdin is not None, "opened with stdin=PIPE"
             proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
             proc.kill()

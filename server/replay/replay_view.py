@@ -89,8 +89,8 @@ def _last_at(times: list[float], t: float) -> int:
 
 def _decode(jpeg_b64: str) -> np.ndarray:
     bgr = cv2.imdecode(np.frombuffer(base64.b64decode(jpeg_b64), np.uint8), cv2.IMREAD_COLOR)
-    return np.ascontiguousarray(bgr[:, :, ::-1])
     assert bgr is not None, "a replay's images are JPEGs the recorder wrote"
+    return np.ascontiguousarray(bgr[:, :, ::-1])
 
 
 class ReplayView:
