@@ -7,7 +7,7 @@ distractors; board localisation error (eq. 3–4); training and inference time.
    scene variation (distractors, table, light, camera noise), labelled by the simulated
    annotator on 8 images per camera and calibrated (eq. 10–12). The calibration is then
    self-calibrated: refitted on the pre-trained detectors' boxes over every image, each map
-   kept only if it agrees with the clicks (``cm4rasse calibrate --refine-global
+   kept only if it agrees with the clicks (``cm4rasse dataset calibrate --refine-global
    pretrained-global --refine-attention pretrained-attention``; ``--labels clicks`` skips
    this; ``--labels truth`` labels every image from the simulator instead, the ceiling of
    any labelling). Every image is auto-labelled from it (20 % of the placements held out).
@@ -329,7 +329,7 @@ def augmented_row(
 
 def refined_row(home: Path, name: str, model: str, summary, test: Dataset, figures: dict) -> dict:
     """The fine-tuned global detector again, localising with its dataset's calibration refined
-    on its own boxes over every image (``cm4rasse calibrate --refine-global``); the refined
+    on its own boxes over every image (``cm4rasse dataset calibrate --refine-global``); the refined
     calibration's Table I figures and floor go into the dataset's figures."""
     t0 = time.perf_counter()
     out = home / "datasets" / name / REFINED  # beside the one the labels came from

@@ -47,14 +47,14 @@ def residual_baseline(home: Path, task: str, budget: str, seed: int, method: str
     b, n = BUDGETS[budget], Names(task, budget, seed)
     run = home / "policies" / f"{n.dataset}-{method}"
     attention = n.detector("attention")  # read by the methods that crop (b3), not b4, b5
-    train = ["train-policy", "--task", task, "--method", method, "--seed", str(seed)]
+    train = ["policy", "train", "--task", task, "--method", method, "--seed", str(seed)]
     train += ["--episodes", str(b.episodes), "--max-steps", str(b.max_steps), "--out", str(run)]
     train += ["--gradient-steps", str(b.gradient_steps), "--learning-starts"]
     train += [str(b.learning_starts), "--attention-detector", attention]
     cli(home, *train)
     out = home / "reports" / f"headline-{task}-{budget}-p{seed}-{method}.json"
     if not out.is_file():
-        evaluate = ["evaluate", "--task", task, "--method", method, "--model", str(run)]
+        evaluate = ["policy", "evaluate", "--task", task, "--method", method, "--policy", str(run)]
         evaluate += ["--pose-source", "detector", "--detector", n.detector("global")]
         evaluate += ["--calibration", str(home / "datasets" / n.dataset / "calibration.json")]
         evaluate += ["--scene", "semi_structured", "--trials", str(b.trials), "--seed", "report"]

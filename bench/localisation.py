@@ -1,5 +1,5 @@
 """Board localisation in the semi-structured cell: the paper's eq. 3–4 against the joint fit of
-every box (issue 4), on the very boards and scenes that ``cm4rasse evaluate`` deploys on.
+every box (issue 4), on the very boards and scenes that ``cm4rasse policy evaluate`` deploys on.
 
     python bench/localisation.py --detector HOME/models/D-global \
         --calibration HOME/datasets/D/calibration.json [--task peg] [--trials 100] [--seed 11]

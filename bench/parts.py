@@ -9,7 +9,7 @@ For each part of ``workcell/parts`` (peg, gear, key, dshaft):
   it rests on the face (depth, penetration under 10 N), turned about its axis (2° for the key,
   3° for the D) it jams (depth);
 - **a task from the file**: ``cm4rasse teach --part FILE`` in a scratch workspace, then
-  ``cm4rasse evaluate --spec … --method base --pose-source oracle`` on ``--trials`` trials of
+  ``cm4rasse policy evaluate --spec … --method base --pose-source oracle`` on ``--trials`` trials of
   the development seed and of the release's report seed (the simulator's board pose: this
   measures the part and the skill graph, not perception).
 
@@ -102,7 +102,14 @@ def trial_figures(home: Path, name: str, trials: int, workers: int) -> dict:
     taught = json.loads(cli(home, "teach", "--part", str(builtin_part_path(name)), "--json"))
     out = {}
     for seed in ("dev", "report"):
-        argv = ["evaluate", "--task", str(builtin_part(name).kind), "--spec", taught["written"]]
+        argv = [
+            "policy",
+            "evaluate",
+            "--task",
+            str(builtin_part(name).kind),
+            "--spec",
+            taught["written"],
+        ]
         argv += ["--method", "base", "--pose-source", "oracle", "--trials", str(trials)]
         t0 = time.perf_counter()
         s = json.loads(cli(home, *argv, "--seed", seed, "--workers", str(workers), "--json"))

@@ -10,7 +10,7 @@ skill-graph event. Two stacks:
   eye-in-hand image, rendered at every 5 Hz policy step, on a classroom trial with a 5 mm goal
   error. The network is a 1-episode training run made here (a trained one costs the same).
   Recording also logs the residual's actions and the images it saw (crop and eye-in-hand), as
-  ``cm4rasse evaluate --record`` does; no camera is rendered for the recording alone.
+  ``cm4rasse policy evaluate --record`` does; no camera is rendered for the recording alone.
 
 Each trial runs under every variant back to back, in an order rotated from trial to trial, and
 the overhead is the median of the per-trial ratios: on a loaded machine, load drifts between

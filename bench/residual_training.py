@@ -6,7 +6,7 @@ residual and baselines 3, 4, 5 on the same environment and budget (issue 5).
                                       [--out bench/results] [--plot-only]
                                       [--attention-detector MODEL]
 
-Each (method, seed) is one ``cm4rasse train-policy`` run in HOME/policies/, ``workers`` at a
+Each (method, seed) is one ``cm4rasse policy train`` run in HOME/policies/, ``workers`` at a
 time, each on one torch thread, its SAC updates beside its episodes (in a learner process;
 so one run alone keeps both cores busy). Runs resume from their last checkpoint, so an interrupted
 benchmark continues where it stopped when started again. Writes ``residual_training_TASK.json``
@@ -62,7 +62,7 @@ def train(
     out: Path | None = None,
     extra: tuple[str, ...] = (),
 ) -> int:
-    """One ``cm4rasse train-policy`` run into ``out`` (default :func:`run_dir`), with the
+    """One ``cm4rasse policy train`` run into ``out`` (default :func:`run_dir`), with the
     ``extra`` flags; its exit status."""
     out = out or run_dir(home, task, method, seed)
     cmd = [
@@ -71,7 +71,8 @@ def train(
         "server.cli",
         "--home",
         str(home),
-        "train-policy",
+        "policy",
+        "train",
         "--task",
         task,
         "--method",

@@ -1,7 +1,7 @@
 """Robustness sweeps of issue 6: success vs. distractor count, board rz range and light level.
 
 Each sweep changes one field of the built-in semi-structured scene file and keeps the rest;
-every point is a ``cm4rasse evaluate`` run of each method with the board pose from the global
+every point is a ``cm4rasse policy evaluate`` run of each method with the board pose from the global
 detector (``--detector``, ``--calibration``), on the same trials (same seed). Writes
 ``robustness_TASK.json`` (every summary) and ``robustness_TASK.png`` (success rate with its
 95 % Wilson interval, one panel per sweep).

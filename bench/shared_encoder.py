@@ -8,7 +8,7 @@ actor, run three times per update instead of five).
                                    [--attention-detector MODEL] [--workers 2]
                                    [--out bench/results]
 
-Each (arrangement, seed) is one ``cm4rasse train-policy`` run in
+Each (arrangement, seed) is one ``cm4rasse policy train`` run in
 ``HOME/policies/TASK_ours_ARRANGEMENT_sSEED`` (resumed if there), ``workers`` at a time, each
 pipelined as training is by default. With ``--attention-detector`` the crops are that
 detector's, as deployed; without, the simulator's box. Writes ``shared_encoder_TASK.json``

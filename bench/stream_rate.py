@@ -81,7 +81,7 @@ def rate(ts: list[float]) -> dict:
 
 def start_training(app: str) -> str:
     """A residual training started as a user starts one: a job through the dashboard's API
-    (the runner's child process of ``cm4rasse train-policy``). Its id."""
+    (the runner's child process of ``cm4rasse policy train``). Its id."""
     request = {"kind": "train_policy", "task": "peg", "episodes": EPISODES}
     request["attention_detector"] = "oracle"  # the load of a training; the workspace has none
     body = json.dumps(request).encode()

@@ -122,7 +122,7 @@ class OffsetClassifier:
     def load(path: Path) -> OffsetClassifier:
         path = Path(path)
         file = path / MODEL_FILE if path.is_dir() else path
-        d = load_torch(file, "offset classifier (train one with cm4rasse train-offset-classifier)")
+        d = load_torch(file, "offset classifier (train one with cm4rasse policy train-classifier)")
         if d.get("schema") != SCHEMA:
             raise DetectorError(f"{file}: schema must be '{SCHEMA}', got {d.get('schema')!r}")
         try:

@@ -30,12 +30,12 @@ from server.api_models import (
     JobFiles,
     JobInfo,
     JobList,
-    JobRequest,
     RecordingList,
     ReplayRequest,
     ReplayState,
     TaskList,
 )
+from server.commands import JobRequest
 from server.guard import Guard, allowed_hosts
 from server.jobs import InvalidJob, JobConflict, JobRunner, NotAJobFile, UnknownJob
 from server.labelling.labelling_api import labelling_routes

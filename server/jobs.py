@@ -26,10 +26,21 @@ import time
 import uuid
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
-from perception.calibration.calibration_file import CALIBRATION
 from policy.task.task_spec import SpecError, find_task
-from server.api_models import JobInfo, JobRequest, JobState, View
+from server.api_models import JobInfo, JobState
+from server.cli_options import to_argv
+from server.commands import (
+    CollectJob,
+    EvaluateJob,
+    JobRequest,
+    PretrainDetectorJob,
+    ReproduceJob,
+    TeachJob,
+    View,
+    command_path,
+)
 from server.job_process import (
     JOB_NICE,
     LOG,
@@ -41,6 +52,7 @@ from server.job_process import (
     start_time,
     write_atomic,
 )
+from workcell.parts import PartError, load_part
 
 TERMINAL = {JobState.SUCCEEDED, JobState.FAILED, JobState.CANCELLED}
 
@@ -69,78 +81,33 @@ class NotAJobFile(LookupError):
     pass
 
 
-Command = tuple[list[str], set[Path]]  # subcommand and options; the paths the job writes
+def _taught_name(request: TeachJob, home: Path) -> str:
+    """The task a teach job writes: the built-in's, or the part file's own name."""
+    if request.part is None:
+        return str(request.task)
+    try:
+        return load_part(home / "parts" / f"{request.part}.part.json").name
+    except PartError as e:
+        raise InvalidJob(str(e)) from None
 
 
-def _flags(request: JobRequest, skip: set[str]) -> list[str]:
-    """``--field-name value`` for every field of ``request`` but ``kind`` and ``skip``: a true
-    bool is a bare flag; None and False are left out."""
-    flags = []
-    for field, value in request.model_dump(exclude={"kind", *skip}).items():
-        flag = "--" + field.replace("_", "-")
-        if value is True:
-            flags.append(flag)
-        elif value is not None and value is not False:
-            flags += [flag, str(value)]
-    return flags
+def _teach(request: TeachJob, home: Path, _job_dir: Path) -> set[Path]:
+    """The spec, and a new part's file beside it."""
+    name = _taught_name(request, home)
+    return {home / "tasks" / f"{name}.json", home / "tasks" / f"{name}.part.json"}
 
 
-def _teach(request, home: Path, _job_dir: Path) -> Command:
-    out = home / "tasks" / f"{request.task}.json"
-    return ["teach", "--builtin", "--task", request.task, "--out", str(out)], {out}
-
-
-#: The built-in scenes of ``policy/task/scenes`` (a test keeps the two in step); any other scene
-#: name is a file ``HOME/scenes/NAME.json``.
-BUILTIN_SCENES = ("clean", "semi_structured")
-
-
-def _scene(home: Path, name: str) -> str:
-    return name if name in BUILTIN_SCENES else str(home / "scenes" / f"{name}.json")
-
-
-def _spec(home: Path, name: str | None) -> str:
-    """A taught task spec by name: the file the teaching panel saves (``HOME/tasks``)."""
-    return str(home / "tasks" / f"{name}.json")
-
-
-def _evaluate(request, home: Path, job_dir: Path) -> Command:
-    """Names become workspace paths: the residual's run (b2: its classifier), the detectors, the
-    calibration of a dataset, the scene file."""
+def _evaluate(request: EvaluateJob, home: Path, job_dir: Path) -> set[Path]:
     _known_task(home, request.task)
     writes = {job_dir / "result.json"}
-    named = {"model", "detector", "calibration", "attention_detector", "scene", "spec"}
-    argv = ["evaluate", *_flags(request, {"record", *named}), "--progress", "json"]
-    argv += ["--out", str(job_dir / "result.json")]
-    paths = {
-        "model": home / ("models" if request.method == "b2" else "policies") / str(request.model),
-        "detector": home / "models" / str(request.detector),
-        "calibration": home / "datasets" / str(request.calibration) / CALIBRATION,
-        "attention_detector": home / "models" / str(request.attention_detector),
-        "scene": _scene(home, str(request.scene)),
-        "spec": _spec(home, request.spec),
-    }
-    for field, path in paths.items():
-        if getattr(request, field) is not None:
-            argv += ["--" + field.replace("_", "-"), str(path)]
-    if request.record:
-        writes.add(home / "recordings" / job_dir.name)
-        argv += ["--record", str(home / "recordings" / job_dir.name)]
-    return argv, writes
+    return writes | ({home / "recordings" / job_dir.name} if request.record else set())
 
 
-def _collect(request, home: Path, _job_dir: Path) -> Command:
-    r = request
-    _known_task(home, r.task)
-    name = r.dataset or f"{r.task}_embodied_{r.points}x{r.poses}_s{r.seed}"  # the CLI's default
+def _collect(request: CollectJob, home: Path, _job_dir: Path) -> set[Path]:
+    _known_task(home, request.task)
+    name = request.dataset_name()
     writes = {home / "datasets" / name}
-    if not request.no_record:
-        writes.add(home / "recordings" / f"collect_{name}.mcap")
-    argv = ["collect", *_flags(request, {"dataset", "scene", "spec"}), "--dataset", name]
-    argv += ["--scene", _scene(home, request.scene), "--progress", "json", "--json"]
-    if request.spec is not None:
-        argv += ["--spec", _spec(home, request.spec)]
-    return argv, writes
+    return writes | ({home / "recordings" / f"collect_{name}.mcap"} if request.record else set())
 
 
 #: What ``policy.experiments.reproduce`` pre-trains on, by budget: its rendered-set sizes (samples,
@@ -148,43 +115,23 @@ def _collect(request, home: Path, _job_dir: Path) -> Command:
 REPRODUCE_RENDERED = {"quick": (24, 4), "hour": (240, 4), "full": (2000, 4)}
 
 
-def _reproduce(request, home: Path, _job_dir: Path) -> Command:
+def _reproduce(request: ReproduceJob, home: Path, _job_dir: Path) -> set[Path]:
     """Everything ``policy.experiments.reproduce`` writes (its ``Names``, a test keeps them in
-    step): its
-    dataset and the collection's recording, both views' pre-trained and fine-tuned detectors
-    (the pre-trained ones shared by the tasks), baseline 2's classifier, the rendered set, the
-    residual run and the report."""
+    step): its dataset and the collection's recording, both views' pre-trained and fine-tuned
+    detectors (the pre-trained ones shared by the tasks), baseline 2's classifier, the
+    rendered set, the residual run and the report."""
     prefix = f"repro-{request.budget}"
     dataset = f"{prefix}-{request.task}"
     views = View.__args__
     models = [f"{prefix}-pretrained-{v}" for v in views] + [f"{dataset}-{v}" for v in views]
     models.append(f"{dataset}-offsets")  # baseline 2's classifier
-    writes = {home / "models" / m for m in models} | {
+    return {home / "models" / m for m in models} | {
         home / "datasets" / dataset,
         home / "recordings" / f"collect_{dataset}.mcap",
         home / "datasets" / rendered_set(*REPRODUCE_RENDERED[request.budget], seed=0),
         home / "policies" / f"{dataset}-ours",
         home / "reports" / f"reproduce-{request.task}-{request.budget}",
     }
-    return ["reproduce", *_flags(request, set()), "--progress", "json", "--json"], writes
-
-
-def _train_policy(request, home: Path, _job_dir: Path) -> Command:
-    out = home / "policies" / (request.name or f"{request.task}_{request.method}_s{request.seed}")
-    argv = ["train-policy", *_flags(request, {"name"}), "--out", str(out), "--progress", "json"]
-    return argv, {out}
-
-
-def _dataset_step(request, home: Path, _job_dir: Path) -> Command:
-    """label --simulated, calibrate, autolabel: each writes into its dataset."""
-    sub = ["label", "--simulated"] if request.kind == "label_simulated" else [request.kind]
-    progress = ["--progress", "json"] if request.kind == "calibrate" else []  # a refit's images
-    writes = {home / "datasets" / request.dataset}
-    return [*sub, *_flags(request, set()), *progress, "--json"], writes
-
-
-def _detector_run(command: str, request, name: str) -> list[str]:
-    return [command, *_flags(request, {"name"}), "--name", name, "--progress", "json", "--json"]
 
 
 def rendered_set(samples: int, boards: int, seed: int) -> str:
@@ -194,38 +141,42 @@ def rendered_set(samples: int, boards: int, seed: int) -> str:
     return f"synthetic-{samples}x{boards}-seed{seed}"
 
 
-def _pretrain_detector(request, home: Path, _job_dir: Path) -> Command:
-    name = request.name or f"pretrained-{request.view}"
+def _pretrain_detector(request: PretrainDetectorJob, home: Path, _job_dir: Path) -> set[Path]:
     rendered = rendered_set(request.samples, request.boards, request.seed)
-    writes = {home / "models" / name, home / "datasets" / rendered}
-    return _detector_run("pretrain-detector", request, name), writes
+    return {home / "models" / request.run_name(), home / "datasets" / rendered}
 
 
-def _train_detector(request, home: Path, _job_dir: Path) -> Command:
-    scratch = "" if request.init else "-scratch"
-    name = request.name or f"{request.dataset}-{request.view}{scratch}"
-    return _detector_run("train-detector", request, name), {home / "models" / name}
-
-
-def _eval_detector(request, _home: Path, job_dir: Path) -> Command:
-    return ["eval-detector", *_flags(request, set()), "--json"], {job_dir}
-
-
-#: Job kind → its command line; the runner passes every output path explicitly, so that the
-#: paths it checks for conflicts are the ones the job writes.
-COMMANDS = {
+#: Job kind → what the job writes (the paths the runner checks for conflicts); every job's
+#: command line is the same generated one (``server.cli_options.to_argv``).
+WRITES: dict[str, Callable[[Any, Path, Path], set[Path]]] = {
     "teach": _teach,
     "evaluate": _evaluate,
     "collect": _collect,
     "reproduce": _reproduce,
-    "train_policy": _train_policy,
-    "label_simulated": _dataset_step,
-    "calibrate": _dataset_step,
-    "autolabel": _dataset_step,
+    "train_policy": lambda r, home, _: {home / "policies" / r.run_name()},
+    "label_simulated": lambda r, home, _: {home / "datasets" / r.dataset},
+    "calibrate": lambda r, home, _: {home / "datasets" / r.dataset},
+    "autolabel": lambda r, home, _: {home / "datasets" / r.dataset},
     "pretrain_detector": _pretrain_detector,
-    "train_detector": _train_detector,
-    "eval_detector": _eval_detector,
+    "train_detector": lambda r, home, _: {home / "models" / r.run_name()},
+    "eval_detector": lambda r, home, job_dir: {job_dir},
+    "train_classifier": lambda r, home, _: {home / "models" / r.run_name()},
 }
+
+
+def job_command(request: JobRequest, home: Path, job_dir: Path) -> tuple[list[str], set[Path]]:
+    """The job's command line (its subcommand, its options, JSON progress and result; an
+    evaluation's result file and recordings in the job's folder), and the paths it writes."""
+    writes = WRITES[request.kind](request, home, job_dir)
+    argv = [*command_path(type(request)), *to_argv(request), "--json"]
+    if type(request).run.progress:
+        argv += ["--progress", "json"]
+    if request.kind == "evaluate":
+        argv += ["--out", str(job_dir / "result.json")]
+        argv += ["--record-dir", str(home / "recordings" / job_dir.name)]
+    if request.kind == "teach":
+        argv += ["--out", str(home / "tasks" / f"{_taught_name(request, home)}.json")]
+    return argv, writes
 
 
 CLI = (sys.executable, "-m", "server.cli")
@@ -296,7 +247,7 @@ class JobRunner:
         it outlives this server; its PID and start time go into its ``job.json``."""
         job_id = time.strftime("%Y%m%d-%H%M%S-") + uuid.uuid4().hex[:6]
         job_dir = self.root / job_id
-        command, writes = COMMANDS[request.kind](request, self.home, job_dir)
+        command, writes = job_command(request, self.home, job_dir)
         argv = [*self.program, "--home", str(self.home), *command]
         with self._lock:
             self._check_free(writes)

@@ -13,6 +13,8 @@ from pathlib import Path
 import pytest
 
 from server.cli import build_parser
+from server.cli_options import InvalidOptions, parse_model
+from server.cli_reference import BEGIN, DOC, reference
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -72,10 +74,18 @@ def test_every_documented_command_parses(doc: Path) -> None:
         err = io.StringIO()
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
             try:
-                parser.parse_args(_concrete(command))
+                args = parser.parse_args(_concrete(command))
             except SystemExit as e:
                 if e.code:  # 0: --help
                     wrong.append(f"{command}\n    {err.getvalue().strip()}")
+                continue
+        if args.cm_alias:
+            wrong.append(f"{command}\n    the 0.3 name: cm4rasse {args.cm_name}")
+            continue
+        try:
+            parse_model(args.cm_model, args)  # the command's own checks, as it runs
+        except InvalidOptions as e:
+            wrong.append(f"{command}\n    {e}")
     assert not wrong, "\n".join(wrong)
 
 
@@ -87,3 +97,10 @@ def test_a_wrong_command_is_caught() -> None:
     ]
     with pytest.raises(SystemExit), contextlib.redirect_stderr(io.StringIO()):
         build_parser().parse_args(_concrete("cm4rasse evaluate --no-such-flag"))
+
+
+def test_the_command_reference_is_written_from_the_commands_themselves() -> None:
+    """docs/commands.md's reference is what ``python -m server.cli_reference`` writes now."""
+    written = DOC.read_text().split(BEGIN, 1)
+    assert len(written) == 2, f"{DOC.name} lost its generated part"
+    assert BEGIN + written[1] == reference(), "run python -m server.cli_reference --write"

@@ -38,6 +38,7 @@ LAYERS = {
         ("perception.workflow",),
     ],
     "policy": [
+        ("policy.method_names",),
         ("policy.task",),
         ("policy.skills",),
         ("policy.residual",),
@@ -46,6 +47,8 @@ LAYERS = {
     "server": [
         (
             "server.auth",
+            "server.cli_options",
+            "server.commands",
             "server.api_models",
             "server.job_process",
             "server.jobs",
@@ -56,6 +59,7 @@ LAYERS = {
         ("server.live", "server.replay", "server.labelling"),
         ("server.app", "server.viser_proxy"),
         ("server.cli",),
+        ("server.cli_reference",),
     ],
     "workcell": [
         ("workcell.errors", "workcell.maths"),

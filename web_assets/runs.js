@@ -66,6 +66,11 @@ function field(name, p, required) {
     return `<label title="${tip}">${label}<input type="number" name="${name}" step="${step}" value="${s.default ?? ""}"
       ${min !== undefined ? `min="${min}"` : ""} ${s.maximum !== undefined ? `max="${s.maximum}"` : ""} ${required ? "required" : ""}></label>`;
   }
+  if (s.type === "array") {  // comma-separated items, each checked by the server
+    const items = s.items?.type === "integer" ? "integer" : "string";
+    return `<label title="${tip}">${label}<input name="${name}" data-items="${items}" value="${esc((s.default ?? []).join(","))}"
+      placeholder="${optional ? "default" : "a,b"}" ${required ? "required" : ""}></label>`;
+  }
   const list = name === "dataset" ? 'list="dataset-names"' : "";
   return `<label title="${tip}">${label}<input name="${name}" ${list} value="${esc(s.default ?? "")}"
     ${s.pattern ? `pattern="${esc(s.pattern)}"` : ""} placeholder="${optional ? "default" : ""}" ${required ? "required" : ""}></label>`;
@@ -85,6 +90,7 @@ function formRequest(form) {
   for (const el of $("fields").querySelectorAll("[name]")) {
     if (el.type === "checkbox") body[el.name] = el.checked;
     else if (el.value === "") continue; // left to the server's default
+    else if (el.dataset.items) body[el.name] = el.value.split(",").map(v => (el.dataset.items === "integer" ? +v : v.trim()));
     else body[el.name] = el.type === "number" ? +el.value : el.value;
   }
   return body;
@@ -105,7 +111,8 @@ $("start").onsubmit = async e => {
 /** The request's fields that differ from the kind's defaults. */
 function what(job) {
   const props = runs.kinds[job.kind]?.properties ?? {};
-  return Object.entries(job.request).filter(([k, v]) => k !== "kind" && v !== props[k]?.default && v !== null)
+  const same = (v, d) => JSON.stringify(v) === JSON.stringify(d);
+  return Object.entries(job.request).filter(([k, v]) => k !== "kind" && !same(v, props[k]?.default) && v !== null)
     .map(([k, v]) => `${k}=${v}`).join(" ");
 }
 

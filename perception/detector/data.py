@@ -44,7 +44,9 @@ def read_coco(path: Path, root: Path, classes: tuple[str, ...]) -> list[Labelled
         for a in doc["annotations"]:
             by_image[a["image_id"]].append(a)
     except FileNotFoundError:
-        raise DetectorError(f"{path}: no such COCO file (run cm4rasse autolabel first)") from None
+        raise DetectorError(
+            f"{path}: no such COCO file (run cm4rasse dataset autolabel first)"
+        ) from None
     except (json.JSONDecodeError, KeyError, TypeError) as e:
         raise DetectorError(
             f"{path}: not a COCO detection json ({type(e).__name__}: {e})"

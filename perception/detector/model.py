@@ -118,7 +118,7 @@ class Detector:
         path = Path(path)
         if path.is_dir():
             path = path / MODEL_FILE
-        d = load_torch(path, "detector model (train one with cm4rasse train-detector)")
+        d = load_torch(path, "detector model (train one with cm4rasse detector train)")
         if d.get("schema") != SCHEMA:
             raise DetectorError(f"{path}: schema must be '{SCHEMA}', got {d.get('schema')!r}")
         cfg = DetectorConfig.from_json(d.get("config") or {})

@@ -423,7 +423,7 @@ def run_collection(
     progress: Callable[[int, int], None] | None = None,
     overwrite: bool = False,
 ) -> dict:
-    """``cm4rasse collect``: collect into ``HOME/datasets/NAME`` (``overwrite``: replacing
+    """``cm4rasse dataset collect``: collect into ``HOME/datasets/NAME`` (``overwrite``: replacing
     what is there), record the session to ``HOME/recordings/collect_NAME.mcap``; the figures
     (sim and wall seconds per sample, and the placement error against the simulator's
     truth)."""

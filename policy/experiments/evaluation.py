@@ -23,8 +23,16 @@ from pathlib import Path
 
 import numpy as np
 
+from policy.method_names import (
+    ALL as METHODS,
+    CELLS,
+    CLASSIFIED,
+    LOCALISATIONS,
+    MODEL_FREE,
+    POSE_SOURCES,
+    RESIDUAL as RESIDUAL_METHODS,
+)
 from policy.experiments.report_seeds import protocol
-from policy.residual.methods import METHODS as RESIDUAL_METHODS
 from policy.skills.baselines import CorrectedInsertion, OpenLoopInsertion, SpiralSearch, TaughtPose
 from policy.skills.coarse_planner import PlannerConfig
 from policy.skills.deployment import (
@@ -55,14 +63,6 @@ from workcell.task_geometry import TaskKind
 from workcell.variation import Variator, camera_noise
 from workcell.workcell import Workcell, WorkcellConfig
 
-#: The base policy alone, open-loop (b1), the detector's pose + spiral search (not the paper's).
-MODEL_FREE = ("base", "b1", "spiral")
-#: Baseline 2: the taught pose, the eye-in-hand offset classifier (its ``model``), the spiral.
-CLASSIFIED = ("b2",)
-METHODS = (*MODEL_FREE, *CLASSIFIED, *RESIDUAL_METHODS)
-POSE_SOURCES = ("oracle", "detector", "taught")
-LOCALISATIONS = ("joint", "eq34")
-CELLS = ("semi_structured", "classroom")
 SEATED_TOLERANCE = 0.0005  # m: ground truth, along and across the fit's axis
 
 

@@ -160,7 +160,7 @@ def _collection(collect: dict) -> str:
     )
     return (
         "Collection is embodied: the robot picks the board by its handle and places it "
-        f"(`cm4rasse collect`){reused}{error}."
+        f"(`cm4rasse dataset collect`){reused}{error}."
     )
 
 

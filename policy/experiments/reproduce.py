@@ -2,7 +2,7 @@
 evaluated policy, with a report (issue 6).
 
 Stages, each timed: collect (eq. 9: the robot itself picks the board by its handle and places
-it at m points, ``cm4rasse collect``) → label (the simulated annotator on the k images per
+it at m points, ``cm4rasse dataset collect``) → label (the simulated annotator on the k images per
 camera the calibration asks for) → calibrate (eq. 10–12, Table I) → pre-train both detectors
 on the rendered set → self-calibrate (the calibration refitted on the pre-trained detectors'
 boxes over every image, where they agree with the clicks) → auto-label and export →

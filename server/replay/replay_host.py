@@ -1,4 +1,5 @@
-"""The dashboard's replay: one ``cm4rasse replay FILE --progress json`` child process at a time.
+"""The dashboard's replay: one ``cm4rasse recordings replay FILE --progress json`` child
+process at a time.
 
 The replay's viser server runs in a process of its own, so reading a file and drawing it never
 competes for the GIL with the dashboard's API and live view (a CPU-bound loop in viser's
@@ -47,6 +48,7 @@ class ReplayHost:
                 sys.executable,
                 "-m",
                 "server.cli",
+                "recordings",
                 "replay",
                 str(path),
                 "--host",

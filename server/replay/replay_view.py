@@ -8,8 +8,9 @@ with the attention box of the drawn state (the oracle's, as in the live view).
 
 One thread draws: viser's callbacks only post a scrub or a play/pause and wake it, so a drag
 that sends many slider updates is drawn once, and no CPU-bound work runs on viser's threads.
-``cm4rasse replay FILE --progress json`` runs this view in its own process (the dashboard starts
-one per replay, see :mod:`server.replay.replay_host`), printing its state as JSON lines.
+``cm4rasse recordings replay FILE --progress json`` runs this view in its own process (the
+dashboard starts one per replay, see :mod:`server.replay.replay_host`), printing its state as
+JSON lines.
 """
 
 from __future__ import annotations
@@ -292,7 +293,11 @@ def follow_commands(view: ReplayView, lines) -> None:
             command = json.loads(line)
             view.scrub_to(float(command["seek"]))
         except (ValueError, KeyError, TypeError) as e:
-            print(f"cm4rasse replay: ignored {line.strip()!r} ({e})", file=sys.stderr, flush=True)
+            print(
+                f"cm4rasse recordings replay: ignored {line.strip()!r} ({e})",
+                file=sys.stderr,
+                flush=True,
+            )
 
 
 def replay(path: Path, host: str, port: int, progress: str = "bar") -> None:

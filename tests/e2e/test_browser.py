@@ -38,7 +38,9 @@ def dashboard(home):
     if not Path(harness.CHROMIUM).exists():
         pytest.fail("Debian's chromium is missing: `make test` installs it (apt-get)")
     runner = JobRunner(home)
-    with LiveView(port=free_port(), record_dir=None) as view:
+    # The live cell at a quarter of real time: its physics would take a core's share from
+    # the page's software WebGL and the jobs for the whole module (no test runs a live trial).
+    with LiveView(port=free_port(), record_dir=None, speed=0.25) as view:
         with serving(create_app(runner, viser_port=view.server.get_port())) as url:
             yield url, view
     runner.shutdown()
@@ -138,21 +140,39 @@ def _slider(frame, label: str):
     return frame.locator(f"[id='{frame.locator('label', has_text=label).get_attribute('for')}']")
 
 
+@pytest.fixture
+def small_replay_page(page):
+    """A page of the same browser whose replay view is 480 × 360 px on every load: software
+    WebGL draws the arm's meshes at a frame or two per second at the page's full size, and a
+    click waits for a frame (the test is of the replay, not of the picture)."""
+    small = page.context.browser.new_page(viewport={"width": 1280, "height": 800})
+    small.add_init_script(
+        "document.addEventListener('DOMContentLoaded', () => { const s ="
+        " document.createElement('style'); s.textContent ="
+        " '#replay-view { width: 480px; height: 360px; }'; document.head.append(s); });"
+    )
+    yield small
+    small.close()
+
+
 def test_replay_a_recorded_trial_from_the_page_and_scrub_to_the_middle(
-    dashboard, page, home, tmp_path
+    dashboard, small_replay_page, home, tmp_path
 ) -> None:
+    page = small_replay_page
     from server.cli import main
 
     out = home / "recordings" / "eval"
     argv = [
         "--home",
         str(home),
+        "policy",
         "evaluate",
         "--task",
         "peg",
         "--trials",
         "1",
         "--record",
+        "--record-dir",
         str(out),
         "--record-images",
     ]
@@ -190,7 +210,8 @@ def test_replay_a_recorded_trial_from_the_page_and_scrub_to_the_middle(
     # The scene moved: the arm is elsewhere than at the start, exactly where the file says.
     assert np.linalg.norm(np.subtract(middle["tcp"], start["tcp"])) > 0.02
     t0 = next(iter_messages(path, {"/state"})).time
-    tf = [e for e in iter_messages(path, {"/tf"}) if e.time <= t0 + middle["t"] + 1e-9][-1]
+    # The state's t is rounded to 1 µs: the /tf of the drawn instant is the last within 1 µs of it.
+    tf = [e for e in iter_messages(path, {"/tf"}) if e.time <= t0 + middle["t"] + 1e-6][-1]
     (tcp,) = [x["translation"] for x in tf.message["transforms"] if x["child_frame_id"] == "tcp"]
     np.testing.assert_allclose(middle["tcp"], [tcp["x"], tcp["y"], tcp["z"]], atol=2e-5)
     page.locator("#replay").scroll_into_view_if_needed()
@@ -348,8 +369,9 @@ def _start_from_the_form(page, kind: str, fields: dict, checks=()) -> None:
 
 
 def test_runs_start_with_their_options_and_open_with_curve_result_and_recording(
-    dashboard, page, tmp_path
+    dashboard, small_replay_page, tmp_path
 ) -> None:
+    page = small_replay_page
     page.goto(dashboard[0])
     options = {
         "task": "gear",

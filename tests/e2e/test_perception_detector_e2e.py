@@ -169,6 +169,7 @@ def test_refined_calibration_localises_from_the_detectors_boxes(home, capsys) ->
     argv = [
         "--home",
         str(home),
+        "dataset",
         "calibrate",
         "--dataset",
         "refined",

@@ -28,7 +28,8 @@ STAGES = [
 
 @pytest.mark.slow
 def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, capsys) -> None:
-    argv = ["--home", str(tmp_path), "reproduce", "--task", "peg", "--quick", "--progress", "json"]
+    argv = ["--home", str(tmp_path), "reproduce", "--task", "peg", "--budget", "quick"]
+    argv += ["--progress", "json"]
     assert main([*argv, "--json"]) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line[:1] == "{"]
     report = rows[-1]["report"]
@@ -85,7 +86,7 @@ ALL = ("base", "b1", "spiral", "b2", "ours")
     "flags, budget, methods",
     [
         ([], "full", ALL),
-        (["--quick"], "quick", ALL),
+        (["--budget", "quick"], "quick", ALL),
         (["--budget", "hour", "--methods", "ours,b1"], "hour", ("ours", "b1")),
     ],
 )
@@ -106,10 +107,13 @@ def test_the_cli_hands_reproduce_its_budget_and_methods(
     assert seen == {"b": b, "m": methods, "s": 0, "e": policy.experiments.reproduce.REPORT_SEED}
 
 
-def test_the_cli_refuses_quick_with_another_budget(tmp_path, capsys) -> None:
-    with pytest.raises(SystemExit, match="2"):
-        main(["--home", str(tmp_path), "reproduce", "--task", "peg", "--quick", "--budget=hour"])
-    assert "argument --budget: not allowed with argument --quick" in capsys.readouterr().err
+def test_the_cli_refuses_methods_it_cannot_run_in_one_line(tmp_path, capsys) -> None:
+    argv = ["--home", str(tmp_path), "reproduce", "--task", "peg", "--methods", "ours,b4"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert (
+        err.startswith("cm4rasse reproduce: --methods: Input should be 'base'") and "\n" not in err
+    )
 
 
 def _busy(seconds: float) -> None:

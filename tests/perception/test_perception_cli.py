@@ -1,5 +1,5 @@
-"""``cm4rasse label --simulated``, ``calibrate`` and ``autolabel`` on a workspace dataset, and
-their refusals when inputs are missing or malformed."""
+"""``cm4rasse dataset label``, ``dataset calibrate`` and ``dataset autolabel`` on a workspace
+dataset, and their refusals when inputs are missing or malformed."""
 
 from __future__ import annotations
 
@@ -35,23 +35,25 @@ def run(home, capsys, *argv: str) -> tuple[int, str, str]:
 
 
 def test_steps_refuse_missing_inputs(home, capsys) -> None:
-    rc, _, err = run(home, capsys, "calibrate", "--dataset", "none")
+    rc, _, err = run(home, capsys, "dataset", "calibrate", "--dataset", "none")
     assert rc == 1 and "no such dataset manifest (collect one first)" in err
-    rc, _, err = run(home, capsys, "calibrate", "--dataset", "d")
+    rc, _, err = run(home, capsys, "dataset", "calibrate", "--dataset", "d")
     assert rc == 1 and "labels/manual.json: no such label file" in err
-    rc, _, err = run(home, capsys, "autolabel", "--dataset", "d")
-    assert rc == 1 and "run cm4rasse calibrate first" in err
-    rc, _, err = run(home, capsys, "label", "--dataset", "d")
-    assert rc == 2 and "browser labelling page" in err
+    rc, _, err = run(home, capsys, "dataset", "autolabel", "--dataset", "d")
+    assert rc == 1 and "run cm4rasse dataset calibrate first" in err
+    rc, _, err = run(home, capsys, "dataset", "label", "--dataset", "d", "--no-simulated")
+    assert rc == 2 and "manual labels come from the dashboard's Labelling page" in err
 
 
 def test_label_calibrate_autolabel(home, capsys) -> None:
-    rc, out, _ = run(home, capsys, "label", "--dataset", "d", "--simulated", "--k", "6", "--json")
+    rc, out, _ = run(
+        home, capsys, "dataset", "label", "--dataset", "d", "--simulated", "--k", "6", "--json"
+    )
     assert rc == 0 and len(json.loads(out)["images"]["eye_to_hand"]) == 6
-    rc, out, _ = run(home, capsys, "calibrate", "--dataset", "d", "--json")
+    rc, out, _ = run(home, capsys, "dataset", "calibrate", "--dataset", "d", "--json")
     std = json.loads(out)["std"]
     assert rc == 0 and std["all"]["cTr_px"] < 3.0 and std["all"]["J_px"] < 3.0
-    rc, out, _ = run(home, capsys, "autolabel", "--dataset", "d", "--json")
+    rc, out, _ = run(home, capsys, "dataset", "autolabel", "--dataset", "d", "--json")
     assert rc == 0 and json.loads(out)["images"] == {"train": 10, "val": 2}
     assert (home / "datasets/d/export/global/coco/val.json").exists()
     labels = home / "datasets/d/labels/manual.json"
@@ -59,7 +61,7 @@ def test_label_calibrate_autolabel(home, capsys) -> None:
     first = next(iter(d["images"]))
     d["images"][first]["size"] = "640x480"
     labels.write_text(json.dumps(d))
-    rc, _, err = run(home, capsys, "calibrate", "--dataset", "d")
+    rc, _, err = run(home, capsys, "dataset", "calibrate", "--dataset", "d")
     assert rc == 1 and f"images['{first}'].size must be 2 integers" in err
 
 

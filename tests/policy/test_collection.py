@@ -106,6 +106,7 @@ def test_embodied_collection_places_the_board_and_calibrates(tmp_path, capsys) -
     main(
         [
             *home,
+            "dataset",
             "collect",
             "--task",
             "peg",
@@ -130,8 +131,8 @@ def test_embodied_collection_places_the_board_and_calibrates(tmp_path, capsys) -
     assert counts["/camera/eye_to_hand"] == counts["/camera/eye_in_hand"] == 6
     assert counts["/skill"] > 100 and counts["/tf/board_estimate"] == 3
     _assert_object_back_in_hand(result["recording"])
-    main([*home, "label", "--dataset", "e", "--simulated", "--k", "6", "--json"])
-    main([*home, "calibrate", "--dataset", "e", "--json"])
+    main([*home, "dataset", "label", "--dataset", "e", "--k", "6", "--json"])
+    main([*home, "dataset", "calibrate", "--dataset", "e", "--json"])
     std = json.loads(capsys.readouterr().out.splitlines()[-1])["std"]
     assert std["all"]["rTc_mm"] < 3.0 and std["all"]["J_px"] < 10.0, std
 

@@ -54,8 +54,9 @@ def test_base_policy_seats_the_object_on_a_free_board(setup) -> None:
     assert 20 <= r.steps <= 120 and r.peak_force < 20.0
 
 
-def test_trials_are_reproducible_across_workers(setup) -> None:
-    _, _, cfg = setup
+def test_trials_are_reproducible_across_workers() -> None:
+    """A property of the harness, not of the task: the peg's trials alone."""
+    cfg = EvalConfig(task=TaskKind.PEG, trials=3, seed=7)
     serial = list(run_trials(cfg, workers=1))
     parallel = list(run_trials(cfg, workers=2))
     assert [(t.success, t.steps, t.board_xyrz) for t in serial] == [
@@ -132,23 +133,24 @@ def test_a_diverged_simulation_ends_the_trial_instead_of_going_on_from_a_reset(s
 
 def test_evaluate_command_writes_trials_and_summary(tmp_path, capsys) -> None:
     out = tmp_path / "eval.json"
-    argv = ["evaluate", "--task", "peg", "--trials", "2", "--seed", "3", "--out", str(out)]
+    argv = ["policy", "evaluate", "--task", "peg", "--trials", "2", "--seed", "3"]
+    argv += ["--out", str(out)]
     assert main(argv) == 0
     d = json.loads(out.read_text())
     assert d["summary"]["trials"] == 2 and len(d["trials"]) == 2
     assert set(d["trials"][0]) >= {"success", "steps", "sim_time", "peak_force", "outcome"}
     capsys.readouterr()
-    one = ["evaluate", "--task", "peg", "--trials", "1", "--seed", "3"]
+    one = ["policy", "evaluate", "--task", "peg", "--trials", "1", "--seed", "3"]
     assert main([*one, "--json"]) == 0  # one JSON document on stdout
     assert json.loads(capsys.readouterr().out)["trials"] == 1
-    assert main([*one, "--json", str(tmp_path / "old.json")]) == 0  # the old spelling of --out
-    assert "--json OUT is now --out OUT" in capsys.readouterr().err
-    assert json.loads((tmp_path / "old.json").read_text())["summary"]["trials"] == 1
+    assert main(["evaluate", *one[2:], "--json"]) == 0  # the 0.3 name, for one release
+    out, err = capsys.readouterr()
+    assert json.loads(out)["trials"] == 1 and "is now `cm4rasse policy evaluate`" in err
     with pytest.raises(SystemExit) as bad:  # argparse names the choices
-        main(["evaluate", "--task", "peg", "--method", "magic"])
+        main(["policy", "evaluate", "--task", "peg", "--method", "magic"])
     assert bad.value.code == 2
-    assert main(["evaluate", "--task", "peg", "--pose-source", "detector"]) == 1
-    assert "needs --detector" in capsys.readouterr().err
+    assert main(["policy", "evaluate", "--task", "peg", "--pose-source", "detector"]) == 2
+    assert "'detector' needs detector and calibration" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="localisation must be one of joint, eq34"):
         EvalConfig(task="peg", localisation="centroid")
 

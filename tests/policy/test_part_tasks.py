@@ -106,7 +106,15 @@ def test_a_new_part_is_taught_and_seated_from_its_file_alone(tmp_path, capsys) -
     written = json.loads(capsys.readouterr().out)
     assert written["part"] == "pin16.part.json" and written["written"].endswith("tasks/pin16.json")
     out = tmp_path / "result.json"
-    argv = [*home, "evaluate", "--task", "pin16", "--trials", "3"]  # the taught task, by name
+    argv = [
+        *home,
+        "policy",
+        "evaluate",
+        "--task",
+        "pin16",
+        "--trials",
+        "3",
+    ]  # the taught task, by name
     assert main([*argv, "--pose-source", "oracle", "--seed", "7", "--out", str(out)]) == 0
     result = json.loads(out.read_text())
     assert result["summary"]["success_rate"] >= 2 / 3, result["summary"]  # a rate, with margin

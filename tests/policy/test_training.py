@@ -111,7 +111,7 @@ def test_killed_run_resumes_from_its_last_checkpoint(tmp_path: Path) -> None:
         "--attention-detector",
         "oracle",
     ]
-    cmd = [sys.executable, "-m", "server.cli", "train-policy", *args, "--progress", "json"]
+    cmd = [sys.executable, "-m", "server.cli", "policy", "train", *args, "--progress", "json"]
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
     for line in proc.stdout:  # the checkpoint at 2 is written before episode 3 starts
@@ -172,7 +172,7 @@ def test_missing_model_is_a_clear_error(tmp_path: Path) -> None:
 def test_ours_trains_on_a_detectors_crops_or_says_there_is_none(tmp_path: Path, capsys) -> None:
     from server.cli import main
 
-    argv = ["--home", str(tmp_path), "train-policy", "--task", "peg", "--episodes", "1"]
+    argv = ["--home", str(tmp_path), "policy", "train", "--task", "peg", "--episodes", "1"]
     assert main(argv) != 0
     err = capsys.readouterr().err
     assert "no attention detector for the peg" in err and "--attention-detector oracle" in err

@@ -252,12 +252,14 @@ def test_evaluate_records_each_trial_and_info_reads_it(tmp_path, capsys) -> None
     from server.cli import main
 
     argv = [
+        "policy",
         "evaluate",
         "--task",
         "gear",
         "--trials",
         "1",
         "--record",
+        "--record-dir",
         str(tmp_path),
         "--progress",
         "json",

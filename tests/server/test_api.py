@@ -6,6 +6,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import get_args
 
 import pytest
 from conftest import free_port, spec_on_part, true_marks
@@ -13,12 +14,14 @@ from fastapi.testclient import TestClient
 from pydantic import TypeAdapter
 
 from perception.dataset.label_set import LabelSet
+from policy.method_names import Residual
 from policy.residual.methods import METHODS
 from recordings import McapRecorder, being_written, timestamp
-from server.api_models import JobRequest, ResidualMethod
 from server.app import create_app
-from server.cli import build_parser
-from server.jobs import BUILTIN_SCENES, COMMANDS, REPRODUCE_RENDERED, JobRunner, rendered_set
+from server.cli import Run, build_parser
+from server.cli_options import parse_model
+from server.commands import BUILTIN_SCENES, JobRequest
+from server.jobs import REPRODUCE_RENDERED, WRITES, JobRunner, job_command, rendered_set
 
 pytestmark = pytest.mark.slow
 #: What the page sends with every request that changes state (the server refuses others).
@@ -90,7 +93,7 @@ MINIMAL = {
     "evaluate": {
         "task": "peg",
         "method": "ours",
-        "model": "run",
+        "policy": "run",
         "cell": "classroom",
         "record": True,
         "record_images": True,
@@ -106,7 +109,7 @@ MINIMAL = {
         "points": 3,
         "poses": 2,
         "scene": "clean",
-        "no_record": True,
+        "record": False,
         "spec": "taught",
     },
     "reproduce": {"task": "gear", "budget": "quick"},
@@ -118,6 +121,7 @@ MINIMAL = {
     "pretrain_detector": {"view": "global", "samples": 20, "boards": 2},
     "train_detector": {"dataset": "d", "view": "attention", "init": "pretrained-attention"},
     "eval_detector": {"dataset": "d", "model": "d-attention"},
+    "train_classifier": {"dataset": "d", "epochs": 2},
 }
 
 
@@ -127,7 +131,7 @@ def test_the_api_knows_every_residual_method_scene_and_rendered_set() -> None:
     from policy.experiments.reproduce import BUDGETS
     from policy.task.scene_file import BUILTIN_DIR
 
-    assert set(ResidualMethod.__args__) == set(METHODS)
+    assert get_args(Residual) == tuple(METHODS)
     assert set(BUILTIN_SCENES) == {p.stem for p in BUILTIN_DIR.glob("*.json")}
     assert rendered_set(9, 3, 0) == synthetic_name(SyntheticConfig(9, 3, seed=0))
     assert set(REPRODUCE_RENDERED) == set(BUDGETS)
@@ -143,7 +147,7 @@ def test_the_reproduce_job_reserves_what_reproduce_names(budget, tmp_path) -> No
     request = TypeAdapter(JobRequest).validate_python(
         {"kind": "reproduce", "task": "gear", "budget": budget}
     )
-    _, writes = COMMANDS["reproduce"](request, tmp_path, tmp_path / "jobs" / "j")
+    _, writes = job_command(request, tmp_path, tmp_path / "jobs" / "j")
     named = {
         tmp_path / "datasets" / n.dataset,
         tmp_path / "policies" / n.policy,
@@ -155,29 +159,34 @@ def test_the_reproduce_job_reserves_what_reproduce_names(budget, tmp_path) -> No
     assert named <= writes and len(writes - named) == 1  # and the rendered set
 
 
-@pytest.mark.parametrize("kind", sorted(COMMANDS))
+@pytest.mark.parametrize("kind", sorted(WRITES))
 def test_every_job_kind_is_a_command_line_the_cli_takes(kind, tmp_path) -> None:
+    """The job's command line parses back into the same request, and its names into the
+    workspace paths the command will use."""
     request = TypeAdapter(JobRequest).validate_python({"kind": kind, **MINIMAL[kind]})
-    command, writes = COMMANDS[kind](request, tmp_path, tmp_path / "jobs" / "j")
+    command, writes = job_command(request, tmp_path, tmp_path / "jobs" / "j")
     args = build_parser().parse_args(["--home", str(tmp_path), *command])
-    named = {"name", "record", "model", "detector", "calibration", "attention_detector", "scene"}
-    named |= {"spec"}
-    named |= {"dataset"} if kind == "collect" else set()  # its default name, made explicit
-    for field, value in request.model_dump(exclude={"kind", *named}).items():
-        assert getattr(args, field) == value, field
+    assert args.cm_model is type(request) and not args.cm_alias and args.json
+    parsed = parse_model(args.cm_model, args)
+    assert parsed.model_dump() == request.model_dump()
+    run = Run(tmp_path)
     if kind == "evaluate":  # names in the workspace become its paths
-        assert (args.model, args.record) == (
-            str(tmp_path / "policies/run"),
+        assert (args.out, args.record_dir) == (
+            tmp_path / "jobs/j/result.json",
             tmp_path / "recordings/j",
         )
-        models = str(tmp_path / "models/d-global"), str(tmp_path / "models/d-attention")
-        assert (args.detector, args.attention_detector) == models
-        assert args.calibration == tmp_path / "datasets/d/calibration.json"
-        assert args.scene == str(tmp_path / "scenes/mine.json")
+        paths = {f: run.path(parsed, f) for f in ("policy", "detector", "attention_detector")}
+        assert paths == {
+            "policy": str(tmp_path / "policies/run"),
+            "detector": str(tmp_path / "models/d-global"),
+            "attention_detector": str(tmp_path / "models/d-attention"),
+        }
+        assert run.path(parsed, "calibration") == str(tmp_path / "datasets/d/calibration.json")
+        assert run.path(parsed, "scene") == str(tmp_path / "scenes/mine.json")
     if kind in ("evaluate", "collect"):  # a spec the teaching panel saved, by its name
-        assert args.spec == str(tmp_path / "tasks/taught.json")
+        assert run.path(parsed, "spec") == str(tmp_path / "tasks/taught.json")
     if kind == "collect":  # a built-in scene by name
-        assert (args.dataset, args.scene) == ("peg_embodied_3x2_s0", "clean")
+        assert run.path(parsed, "scene") == "clean"
         assert writes == {tmp_path / "datasets/peg_embodied_3x2_s0"}  # not recorded
     assert writes and all(tmp_path in w.parents for w in writes)
 
@@ -343,9 +352,11 @@ def test_a_taught_task_is_listed_and_can_be_named_by_a_run(idle, tmp_path) -> No
             "calibration",
         ),
         ({"kind": "evaluate", "task": "peg", "detector": "m", "calibration": "d"}, "'oracle'"),
-        ({"kind": "evaluate", "task": "peg", "method": "ours"}, "ours needs a model"),
-        ({"kind": "evaluate", "task": "peg", "model": "m"}, "base, b1 and spiral take none"),
-        ({"kind": "evaluate", "task": "peg", "method": "b2", "model": "c"}, "taught pose"),
+        ({"kind": "evaluate", "task": "peg", "method": "ours"}, "need a policy"),
+        ({"kind": "evaluate", "task": "peg", "policy": "m"}, "need a policy, the others none"),
+        ({"kind": "evaluate", "task": "peg", "method": "b2"}, "b2 needs its classifier"),
+        ({"kind": "evaluate", "task": "peg", "method": "b2", "classifier": "c"}, "taught pose"),
+        ({"kind": "evaluate", "task": "peg", "record_dir": "/tmp/x"}, "record_dir"),
         ({"kind": "evaluate", "task": "peg", "pose_source": "camera"}, "pose_source"),
         ({"kind": "evaluate", "task": "peg", "detector": "../m"}, "detector"),
         ({"kind": "evaluate", "task": "peg", "attention_detector": "/abs"}, "attention_detector"),
@@ -356,9 +367,12 @@ def test_a_taught_task_is_listed_and_can_be_named_by_a_run(idle, tmp_path) -> No
         ({"kind": "collect", "task": "peg", "points": 3, "poses": 2, "scene": ".."}, "scene"),
         ({"kind": "reproduce", "task": "screw"}, "task"),
         ({"kind": "reproduce", "task": "peg", "budget": "maybe"}, "budget"),
-        ({"kind": "reproduce", "task": "peg", "methods": "ours,b4"}, "methods"),
-        ({"kind": "reproduce", "task": "peg", "methods": ""}, "methods"),
-        ({"kind": "reproduce", "task": "peg", "methods": "ours,ours"}, "named twice"),
+        ({"kind": "reproduce", "task": "peg", "methods": ["ours", "b4"]}, "methods"),
+        ({"kind": "reproduce", "task": "peg", "methods": []}, "methods"),
+        ({"kind": "reproduce", "task": "peg", "methods": "ours"}, "methods"),
+        ({"kind": "reproduce", "task": "peg", "methods": ["ours", "ours"]}, "named twice"),
+        ({"kind": "teach", "task": "peg", "part": "p"}, "one of them"),
+        ({"kind": "teach", "part": "../p"}, "part"),
     ],
 )
 def test_bad_job_requests_are_refused(api, tmp_path, body, says) -> None:
@@ -748,8 +762,8 @@ OUTSIDE = {"points": {"board_origin": {"uv": [700.0, 10.0]}}}
         ("get", "images/eye_to_hand%2F..%2Fdataset.json", None, 404, "no image"),
         ("get", "to-label?k=1", None, 422, "k"),
         ("post", "calibrate", None, 422, "0 labels cannot fix 3 unknowns"),
-        ("get", "autolabels", None, 422, "run cm4rasse calibrate first"),
-        ("get", "calibration", None, 422, "run cm4rasse calibrate first"),
+        ("get", "autolabels", None, 422, "run cm4rasse dataset calibrate first"),
+        ("get", "calibration", None, 422, "run cm4rasse dataset calibrate first"),
         ("put", "rejected/nope.png", None, 404, "no image"),
     ],
 )

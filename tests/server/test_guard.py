@@ -14,6 +14,7 @@ from starlette.websockets import WebSocketDisconnect
 from perception.workflow.labelling_steps import label_simulated
 from server.app import create_app, serving
 from server.cli import _dashboard_url, _token, build_parser, main
+from server.cli_options import parse_model
 from server.guard import allowed_hosts, host_and_port
 from server.jobs import JobRunner
 
@@ -127,7 +128,9 @@ def test_a_real_server_answers_its_own_names_on_its_own_port(tmp_path) -> None:
 
 # ---------------------------------------------------------------------- serve's token
 def _serve_args(*argv: str):
-    return build_parser().parse_args(["serve", *argv])
+    """``cm4rasse serve``'s options, as its body gets them."""
+    args = build_parser().parse_args(["serve", *argv])
+    return parse_model(args.cm_model, args)
 
 
 def test_loopback_serving_gets_a_random_token_per_run(monkeypatch) -> None:

@@ -50,6 +50,7 @@ class Dashboard:
         ports = ["--port", self.url.rsplit(":", 1)[1]]
         ports += ["--viser-port", str(free_port()), "--replay-port", str(free_port())]
         argv = [sys.executable, "-m", "server.cli", "--home", str(home), "serve", "--no-token"]
+        argv += ["--speed", "0.25"]  # the live cell's physics leaves the jobs the cores
         env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
         self.proc = subprocess.Popen(
             [*argv, *ports], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env

@@ -132,7 +132,22 @@ def test_replay_scrubs_to_the_recorded_state(tmp_path) -> None:
     from server.cli import main
     from server.replay.replay_view import ReplayView, follow_commands
 
-    assert main(["evaluate", "--task", "peg", "--trials", "1", "--record", str(tmp_path)]) == 0
+    assert (
+        main(
+            [
+                "policy",
+                "evaluate",
+                "--task",
+                "peg",
+                "--trials",
+                "1",
+                "--record",
+                "--record-dir",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     (path,) = tmp_path.glob("*.mcap")
     port = free_port()
     with ReplayView(path, port=port) as view:

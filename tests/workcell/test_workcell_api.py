@@ -102,7 +102,7 @@ def test_serve_refuses_public_bind_without_token(capsys) -> None:
 
 
 def test_replay_refuses_any_address_but_loopback(capsys, tmp_path) -> None:
-    assert main(["replay", str(tmp_path / "x.mcap"), "--host", "0.0.0.0"]) == 2
+    assert main(["recordings", "replay", str(tmp_path / "x.mcap"), "--host", "0.0.0.0"]) == 2
     assert "loopback only" in capsys.readouterr().err
 
 
