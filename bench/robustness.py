@@ -8,7 +8,7 @@ detector (``--detector``, ``--calibration``), on the same trials (same seed). Wr
 
     python bench/robustness.py --task peg --detector HOME/models/D-global \
         --calibration HOME/datasets/D/calibration.json [--methods base,b1,spiral]
-        [--model RUN --attention-detector M]   # adds ours
+        [--policy RUN --attention-detector M]   # adds ours
         [--trials 30] [--workers 2] [--quick] [--out bench/results]
 """
 
@@ -28,6 +28,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from policy.experiments.evaluation import EvalConfig, evaluate  # noqa: E402
 from policy.experiments.report_seeds import REPORT_SEED, parse_seed
 from policy.task.scene_file import SceneFile, load_scene  # noqa: E402
+from server.cli import add_stack_options, stack_config  # noqa: E402
 
 #: sweep → (values, axis label). The rz range stays inside the task spec's ±30°: beyond it,
 #: c1 refuses the board whatever perception does.
@@ -53,14 +54,15 @@ def scene_at(base: SceneFile, sweep: str, value: float) -> SceneFile:
 
 def run(a: argparse.Namespace, tmp: Path) -> dict:
     base = load_scene("semi_structured")
-    methods = a.methods.split(",") + (["ours"] if a.model else [])
+    stack = stack_config(a)
+    methods = a.methods.split(",") + (["ours"] if stack["model"] else [])
     common = {
         "task": a.task,
         "pose_source": "detector",
         "trials": a.trials,
         "seed": a.seed,
-        "detector": a.detector,
-        "calibration": a.calibration,
+        "detector": stack["detector"],
+        "calibration": stack["calibration"],
     }
     out: dict = {"task": a.task, "trials": a.trials, "seed": a.seed, "sweeps": {}}
     for sweep, (values, _) in SWEEPS.items():
@@ -71,7 +73,7 @@ def run(a: argparse.Namespace, tmp: Path) -> dict:
             row = {"value": value}
             for method in methods:
                 extra = (
-                    {"model": a.model, "attention_detector": a.attention_detector}
+                    {"model": stack["model"], "attention_detector": stack["attention_detector"]}
                     if method == "ours"
                     else {}
                 )
@@ -113,10 +115,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="peg")
     ap.add_argument("--methods", default="base,b1,spiral")
-    ap.add_argument("--detector", required=True)
-    ap.add_argument("--calibration", required=True)
-    ap.add_argument("--model", default=None, help="trained residual run (adds ours)")
-    ap.add_argument("--attention-detector", default=None)
+    add_stack_options(ap)  # --policy adds ours
     ap.add_argument("--trials", type=int, default=30)
     ap.add_argument("--seed", type=parse_seed, default=REPORT_SEED, help="report, dev or N")
     ap.add_argument("--workers", type=int, default=2)

@@ -32,18 +32,21 @@ from policy.experiments.evaluation import EvalConfig, evaluate
 from policy.experiments.report import table3
 from policy.experiments.report_seeds import DEVELOPMENT_SEED, REPORT_SEED, parse_seed
 from policy.experiments.reproduce import PAPER
+from server.cli import add_stack_options, stack_config
 
 RESIDUAL = ("b4", "b5", "ours")
 
 
 def method_config(a: argparse.Namespace, method: str) -> EvalConfig:
     """One method's trials: the detector's pose, but b2's taught pose and classifier."""
-    pose = {"pose_source": "detector", "detector": a.detector, "calibration": a.calibration}
+    stack = stack_config(a)
+    pose = {"pose_source": "detector", "detector": stack["detector"]}
+    pose["calibration"] = stack["calibration"]
     extra = {}
     if method in RESIDUAL:
         extra["model"] = str(a.policies / f"{a.task}_{method}_s{a.run_seed}")
     if method == "ours":
-        extra["attention_detector"] = a.attention_detector
+        extra["attention_detector"] = stack["attention_detector"]
     if method == "b2":
         pose = {"pose_source": "taught"}
         extra["model"] = a.classifier
@@ -64,9 +67,7 @@ def main() -> None:
     ap.add_argument("--task", default="peg")
     ap.add_argument("--methods", default="base,b1,spiral,b2,b4,b5,ours")
     ap.add_argument("--classifier", default=None, help="b2's offset classifier (its model dir)")
-    ap.add_argument("--detector", required=True)
-    ap.add_argument("--calibration", required=True)
-    ap.add_argument("--attention-detector", default=None, help="needed for ours")
+    add_stack_options(ap)  # the residuals by method: --policies and --run-seed
     ap.add_argument("--policies", type=Path, default=Path("cm4rasse-home/policies"))
     ap.add_argument("--run-seed", type=int, default=0, help="training seed of the residual runs")
     ap.add_argument("--trials", type=int, default=100)

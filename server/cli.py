@@ -20,7 +20,15 @@ from pathlib import Path
 from typing import Any
 
 from recordings import RecordingError
-from server.cli_options import InvalidOptions, Under, add_command, marker, parse_model, resolve
+from server.cli_options import (
+    InvalidOptions,
+    Under,
+    add_command,
+    add_fields,
+    marker,
+    parse_model,
+    resolve,
+)
 from server.commands import (
     ALIASES,
     GROUPS,
@@ -485,6 +493,24 @@ def live_stack(home: Path, stack: DeployedStack):
     )
     live.check()
     return live
+
+
+def add_stack_options(parser: argparse.ArgumentParser) -> None:
+    """The deployed stack's options (``--detector --calibration --attention-detector
+    --policy``), as every command that runs a cell takes them, on a script's own parser."""
+    group = parser.add_argument_group("the deployed stack (names under HOME, or paths)")
+    add_fields(group, DeployedStack)  # type: ignore[arg-type]  # a group adds arguments alike
+    if not any(a.dest == "home" for a in parser._actions):
+        group.add_argument("--home", type=Path, default=default_home(), help="workspace")
+
+
+def stack_config(args: argparse.Namespace) -> dict[str, str | None]:
+    """The stack that :func:`add_stack_options` parsed, as ``EvalConfig``'s fields (paths; the
+    residual's run is its ``model``)."""
+    stack = parse_model(DeployedStack, args)
+    run = Run(args.home)
+    paths = {f: run.path(stack, f) for f in ("detector", "calibration", "attention_detector")}
+    return {**paths, "model": run.path(stack, "policy")}
 
 
 class TokenRefused(ValueError):

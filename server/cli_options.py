@@ -166,13 +166,18 @@ def cli_model(model: type[BaseModel]) -> type[BaseModel]:
     return create_model(model.__name__, __base__=model, **widened)  # type: ignore[call-overload]  # pydantic's overloads take no dict of fields
 
 
+def add_fields(parser: argparse.ArgumentParser, model: type[BaseModel]) -> None:
+    """The model's fields as ``parser``'s arguments (``kind`` is the job's, not an option)."""
+    for name, info in model.model_fields.items():
+        if name != "kind":
+            _add_field(parser, name, info)
+
+
 def add_command(
     parser: argparse.ArgumentParser, model: type[BaseModel], run: RunOptions
 ) -> argparse.ArgumentParser:
     """The model's fields and the run options as ``parser``'s arguments."""
-    for name, info in model.model_fields.items():
-        if name != "kind":
-            _add_field(parser, name, info)
+    add_fields(parser, model)
     if run.json:
         parser.add_argument("--json", action="store_true", help="the result as one JSON document")
     if run.out:
