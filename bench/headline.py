@@ -29,8 +29,9 @@ from pathlib import Path
 
 from policy.experiments.report_seeds import REPORT_SEED, protocol
 from policy.experiments.reproduce import BUDGETS, PAPER, Names
+from policy.method_names import REPRODUCIBLE
 
-PIPELINE_METHODS = "base,b1,spiral,b2,ours"
+PIPELINE_METHODS = ",".join(REPRODUCIBLE)
 ROOT = Path(__file__).resolve().parent.parent
 
 

@@ -13,6 +13,7 @@ from typing import Annotated, ClassVar, Literal
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from policy.method_names import (
+    REPRODUCIBLE,
     RESIDUAL,
     Cell,
     Localisation,
@@ -189,7 +190,7 @@ class ReproduceJob(Command):
         "two cores; full: the paper's scale",
     )
     methods: list[Reproducible] = Field(
-        ["base", "b1", "spiral", "b2", "ours"],
+        list(REPRODUCIBLE),
         min_length=1,
         description="the methods Table III evaluates, like base,ours; the residual and b2's "
         "classifier are trained whichever are named",

@@ -44,6 +44,7 @@ from perception.workflow.pretraining_set import SyntheticConfig
 from policy.experiments.embodied_collection import CollectionConfig, run_collection
 from policy.experiments.evaluation import EvalConfig, evaluate
 from policy.experiments.report_seeds import REPORT_SEED
+from policy.method_names import REPRODUCIBLE
 from policy.residual.agent import AgentConfig
 from policy.residual.training import TrainConfig, train
 from policy.task.scene_file import load_scene
@@ -89,7 +90,7 @@ FULL = Budget(24, 16, 8, 2000, 20, 60, 300, 120, 200, 600, 100, name="full")
 BUDGETS = {b.name: b for b in (QUICK, HOUR, FULL)}
 #: The methods reproduce can evaluate: those that need no model but the run's own (b2's
 #: classifier and ours' residual are trained by the run).
-METHODS = ("base", "b1", "spiral", "b2", "ours")
+METHODS = REPRODUCIBLE
 
 #: The paper's figures, for the report (Tables I–III of the paper; Table I in its units).
 PAPER = {
