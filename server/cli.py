@@ -479,9 +479,9 @@ def _replay(c: ReplayCommand, r: Run) -> int:
 
 
 # ---------------------------------------------------------------------- the dashboard
-def live_stack(home: Path, stack: DeployedStack):
+def _live_stack(home: Path, stack: DeployedStack):
     """The live cell's detectors and policy from the deployed-stack options, checked before
-    starting (``bench/`` builds its stacks with this too)."""
+    starting."""
     from server.live.protocol import LiveStack
 
     run = Run(home)
@@ -559,7 +559,7 @@ def _serve(c: ServeCommand, r: Run) -> int:
         token, made = _token(c)
         allowed_hosts(c.allow_host)
         budget = Budget.sharing(c.job_nice, c.job_cores)
-        stack = live_stack(r.home, c)
+        stack = _live_stack(r.home, c)
     except (ValueError, Cm4rasseError) as e:  # TokenRefused too
         print(f"cm4rasse serve: {e}", file=sys.stderr)
         return 2

@@ -23,16 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from policy.method_names import (
-    ALL as METHODS,
-    CELLS,
-    CLASSIFIED,
-    LOCALISATIONS,
-    MODEL_FREE,
-    POSE_SOURCES,
-    RESIDUAL as RESIDUAL_METHODS,
-)
 from policy.experiments.report_seeds import protocol
+from policy.method_names import ALL, CELLS, CLASSIFIED, LOCALISATIONS, MODEL_FREE, POSE_SOURCES
+from policy.method_names import RESIDUAL as RESIDUAL_METHODS
 from policy.skills.baselines import CorrectedInsertion, OpenLoopInsertion, SpiralSearch, TaughtPose
 from policy.skills.coarse_planner import PlannerConfig
 from policy.skills.deployment import (
@@ -95,14 +88,14 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "task", TaskKind(self.task))
-        if self.method not in METHODS:
-            raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.method not in ALL:
+            raise ConfigError(f"method must be one of {', '.join(ALL)}, got {self.method!r}")
         if self.cell not in CELLS:
             raise ConfigError(f"cell must be one of {', '.join(CELLS)}, got {self.cell!r}")
         if (self.method in MODEL_FREE) != (self.model is None):
             raise ConfigError(
-                f"methods {', '.join((*CLASSIFIED, *RESIDUAL_METHODS))} need --model DIR; "
-                f"{', '.join(MODEL_FREE)} take none"
+                f"methods {', '.join((*CLASSIFIED, *RESIDUAL_METHODS))} need their model (b2 its "
+                f"--classifier, the residuals their --policy); {', '.join(MODEL_FREE)} take none"
             )
         if self.pose_source not in POSE_SOURCES:
             raise ConfigError(f"pose source must be one of {', '.join(POSE_SOURCES)}")

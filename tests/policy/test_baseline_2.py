@@ -62,7 +62,7 @@ def test_the_classifiers_offset_corrects_the_taught_pose():
 def test_b2_is_the_taught_pose_with_a_classifier():
     with pytest.raises(ConfigError, match="taught pose"):
         EvalConfig(task="peg", method="b2", model="m", pose_source="oracle")
-    with pytest.raises(ConfigError, match="need --model"):
+    with pytest.raises(ConfigError, match="need their model"):
         EvalConfig(task="peg", method="b2", pose_source="taught")
     with pytest.raises(ConfigError, match="taught pose"):
         EvalConfig(task="peg", method="spiral", pose_source="taught")
