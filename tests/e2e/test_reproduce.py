@@ -1,5 +1,5 @@
-"""`cm4rasse reproduce --quick`: the whole pipeline from an empty workspace on a tiny budget
-(plumbing, not quality) — every stage runs, the report holds Tables I–III and Fig. 7."""
+"""`cm4rasse reproduce --budget quick`: the whole pipeline from an empty workspace on a tiny
+budget (plumbing, not quality) — every stage runs, the report holds Tables I–III and Fig. 7."""
 
 from __future__ import annotations
 
