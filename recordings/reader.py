@@ -25,7 +25,7 @@ import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO, Literal
+from typing import Any, BinaryIO, Literal
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
@@ -44,7 +44,7 @@ INDEX_HEADER = struct.Struct("<HI")  # a message index's channel id and entries'
 INDEX_ENTRY = 16  # bytes: log time and offset of one message
 #: The records a reading takes in besides chunks, their indexes and messages; the others
 #: (the summary's indexes and statistics, attachments) are seeked over, unread.
-PARSED = {
+PARSED: dict[int, type[Schema | Channel | Metadata | Footer]] = {
     Opcode.SCHEMA: Schema,
     Opcode.CHANNEL: Channel,
     Opcode.METADATA: Metadata,
@@ -67,7 +67,7 @@ class Entry:
     topic: str
     schema: str
     time: float  # seconds (log time)
-    message: dict
+    message: dict[str, Any]
 
 
 @dataclass
@@ -83,7 +83,10 @@ class Info:
 
     @property
     def duration(self) -> float:
-        return 0.0 if self.start is None else self.end - self.start
+        if self.start is None:
+            return 0.0
+        assert self.end is not None, "a reading counts start and end together"
+        return self.end - self.start
 
     @property
     def state(self) -> Literal["complete", "truncated", "open"]:
@@ -224,6 +227,7 @@ class Reading:
     def scan(self, stream: BinaryIO) -> None:
         """Count the last chunk's messages from its records (those its indexes have not)."""
         chunk = self.chunk
+        assert chunk is not None, "scanned after a chunk was met"
         chunk.scanned = True
         counts: dict[int, int] = {}
         for opcode, body in _chunk_records(chunk.records(stream)):
@@ -246,7 +250,7 @@ def _chunk_records(data: bytes) -> Iterator[tuple[int, memoryview]]:
         yield opcode, view[at - length : at]
 
 
-def _open(path: Path) -> BinaryIO:
+def _open(path: Path) -> io.FileIO:
     """``path`` unbuffered: a reading seeks over most of what it does not need, and reads
     exactly the rest."""
     try:
@@ -267,6 +271,7 @@ def _parsed(opcode: int, length: int, stream: BinaryIO) -> list[McapRecord]:
         return [Message.read(body, length)]
     if opcode == Opcode.CHUNK:
         return breakup_chunk(Chunk.read(body))
+    assert kind is not None, "a message or a chunk otherwise, both returned above"
     return [kind.read(body)]
 
 
@@ -339,7 +344,7 @@ def iter_messages(path: Path, topics: set[str] | None = None) -> Iterator[Entry]
                     yield Entry(topic, schema, record.log_time / 1e9, json.loads(record.data))
 
 
-def _summary_info(path: Path, stream: BinaryIO) -> Info | None:
+def _summary_info(path: Path, stream: io.FileIO) -> Info | None:
     """What a finished file's summary section says; ``None`` if it has none (unfinished)."""
     stream.seek(0)
     buffered = io.BufferedReader(stream)  # detached below: closing it would close ``stream``

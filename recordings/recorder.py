@@ -72,7 +72,7 @@ class Recorder(Protocol):
 class MemoryRecorder:
     """Keeps every message in a list: for tests and for in-process consumers."""
 
-    messages: list[tuple[str, str, float, dict]] = field(default_factory=list)
+    messages: list[tuple[str, str, float, dict[str, Any]]] = field(default_factory=list)
     meta: dict[str, dict[str, str]] = field(default_factory=dict)
 
     def log(self, topic: str, schema: str, t: float, message: dict[str, Any]) -> None:
@@ -105,7 +105,7 @@ class WriterProcess:
             return w
 
     @classmethod
-    def _forget(cls) -> None:
+    def forget(cls) -> None:
         """In a forked child: the parent's writer process is not this process's."""
         cls._current, cls._starting = None, threading.Lock()
 
@@ -177,14 +177,16 @@ class WriterProcess:
         with self._writing:
             with self._lock:
                 batch, self._pending = self._pending, bytearray()
-            if self.error is not None or self.proc.stdin.closed:
+            stdin = self.proc.stdin
+            assert stdin is not None, "opened with stdin=PIPE"
+            if self.error is not None or stdin.closed:
                 return
             try:
                 if batch:
-                    self.proc.stdin.write(batch)
-                    self.proc.stdin.flush()
+                    stdin.write(batch)
+                    stdin.flush()
                 if end:
-                    self.proc.stdin.close()
+                    stdin.close()
             except (OSError, ValueError):  # its end closed: it died; _receive says why
                 pass
 
@@ -196,6 +198,7 @@ class WriterProcess:
     def _receive(self) -> None:
         """Answers until the writer process's output ends; then, unless it was shut down
         cleanly, why it ended. Always wakes whoever waits for an answer."""
+        assert self.proc.stdout is not None, "opened with stdout=PIPE"
         try:
             for line in self.proc.stdout:
                 reply = json.loads(line)
@@ -212,7 +215,7 @@ class WriterProcess:
                 self._answered.notify_all()
 
 
-os.register_at_fork(after_in_child=WriterProcess._forget)
+os.register_at_fork(after_in_child=WriterProcess.forget)
 
 
 class McapRecorder:
@@ -228,8 +231,8 @@ class McapRecorder:
         self._topics: dict[str, str] = {}  # topic → schema, checked in the caller's thread
         self._closed = False
         self._closing = threading.Lock()
-        path = str(self.path.absolute())  # the writer process's working directory may differ
-        self._put(open_record(self._id, path, compress, flush_interval))
+        absolute = str(self.path.absolute())  # the writer process's working directory may differ
+        self._put(open_record(self._id, absolute, compress, flush_interval))
         atexit.register(self.close)
 
     def log(self, topic: str, schema: str, t: float, message: dict[str, Any]) -> None:
@@ -282,5 +285,5 @@ class McapRecorder:
     def __enter__(self) -> McapRecorder:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()

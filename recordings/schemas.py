@@ -31,7 +31,9 @@ _QUAT = {
 }
 
 
-def _obj(title: str, properties: dict[str, Any], required: list[str] | None = None) -> dict:
+def _obj(
+    title: str, properties: dict[str, Any], required: list[str] | None = None
+) -> dict[str, Any]:
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": title,
@@ -42,7 +44,7 @@ def _obj(title: str, properties: dict[str, Any], required: list[str] | None = No
 
 
 _NUMBERS = {"type": "array", "items": {"type": "number"}}
-_FRAME_TRANSFORM = {
+_FRAME_TRANSFORM: dict[str, Any] = {
     "type": "object",
     "properties": {
         "timestamp": _TIME,
@@ -80,7 +82,7 @@ _POINTS_ANNOTATION = {  # foxglove.PointsAnnotation; type 2 = LINE_LOOP
     "required": ["timestamp", "type", "points", "outline_color", "thickness"],
 }
 
-SCHEMAS: dict[str, dict] = {
+SCHEMAS: dict[str, dict[str, Any]] = {
     "foxglove.FrameTransform": _obj(
         "foxglove.FrameTransform", _FRAME_TRANSFORM["properties"], _FRAME_TRANSFORM["required"]
     ),

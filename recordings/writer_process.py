@@ -33,6 +33,7 @@ import struct
 import sys
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -47,7 +48,7 @@ MESSAGE = struct.Struct("<QHH")  # log time (ns), topic length, schema length
 PACKED = struct.Struct("<QdH")  # log time (ns), the same in s (exact), unpacker name length
 
 #: An unpacker: (time in s, packed values) → [(topic, schema, message)].
-Unpacker = Callable[[float, np.ndarray], list[tuple[str, str, dict]]]
+Unpacker = Callable[[float, np.ndarray], list[tuple[str, str, dict[str, Any]]]]
 
 
 def frame(kind: bytes, file_id: int, payload: bytes = b"") -> bytes:
@@ -164,7 +165,7 @@ class FileWriter:
 class Files:
     """The open files by id; an error in one is kept for its close, the others go on."""
 
-    def __init__(self, answer: Callable[[dict], None]) -> None:
+    def __init__(self, answer: Callable[[dict[str, Any]], None]) -> None:
         self.open: dict[int, FileWriter] = {}
         self.failed: dict[int, str] = {}
         self.answer = answer
@@ -260,7 +261,7 @@ def main() -> int:
     answers = os.fdopen(os.dup(1), "w")
     os.dup2(2, 1)
 
-    def answer(reply: dict) -> None:
+    def answer(reply: dict[str, Any]) -> None:
         try:
             answers.write(json.dumps(reply) + "\n")
             answers.flush()

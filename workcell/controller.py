@@ -21,6 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from workcell.errors import ConfigError
 from workcell.maths.spatial import Pose
@@ -28,7 +29,7 @@ from workcell.maths.spatial import Pose
 Vec6 = tuple[float, float, float, float, float, float]
 
 
-def _vec6(v, name: str) -> np.ndarray:
+def _vec6(v: ArrayLike, name: str) -> np.ndarray:
     a = np.asarray(v, dtype=float).reshape(-1)
     if a.shape != (6,):
         raise ConfigError(f"{name} must have 6 components (x, y, z, rx, ry, rz), got {a.shape}")

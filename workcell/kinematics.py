@@ -47,6 +47,7 @@ def solve_ik(
     data = mujoco.MjData(model)
     q = np.array(q0, dtype=float)
     lo, hi = model.jnt_range[model.dof_jntid[dofs]].T
+    err = np.full(6, np.inf)  # the residual if no iteration runs (max_iters < 1)
     for _ in range(max_iters):
         data.qpos[qpos_idx] = q
         mujoco.mj_kinematics(model, data)

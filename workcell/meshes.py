@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from workcell.maths.spatial import quat_to_matrix
+from workcell.task_geometry import Box
 
 VISIBLE_GROUPS = (0, 1, 2, 4)
+
+
+RGBA = tuple[float, float, float, float]
 
 
 @dataclass(frozen=True)
@@ -19,7 +24,7 @@ class BodyMesh:
 
     body: int
     body_name: str
-    rgba: tuple[float, float, float, float]
+    rgba: RGBA
     vertices: np.ndarray  # (N, 3) float32
     faces: np.ndarray  # (M, 3) uint32
 
@@ -43,9 +48,10 @@ def box_triangles(half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return v, np.array(f)
 
 
-def merged_boxes(boxes) -> tuple[np.ndarray, np.ndarray]:
+def merged_boxes(boxes: Sequence[Box]) -> tuple[np.ndarray, np.ndarray]:
     """One triangle soup for many boxes (``task_geometry.Box``): a single draw call to render."""
-    verts, faces = [], []
+    verts: list[np.ndarray] = []
+    faces: list[np.ndarray] = []
     for b in boxes:
         v, f = box_triangles(np.array(b.half))
         faces.append(f + sum(len(x) for x in verts))
@@ -63,7 +69,7 @@ def _cylinder(radius: float, half_len: float, n: int = 24) -> tuple[np.ndarray, 
             [[0, 0, -half_len], [0, 0, half_len]],
         ]
     )
-    faces = []
+    faces: list[list[int]] = []
     for i in range(n):
         j = (i + 1) % n
         faces += [[i, j, n + j], [i, n + j, n + i], [2 * n, j, i], [2 * n + 1, n + i, n + j]]
@@ -101,17 +107,18 @@ def geom_triangles(model: mujoco.MjModel, g: int) -> tuple[np.ndarray, np.ndarra
     return None
 
 
-def _rgba(model: mujoco.MjModel, g: int) -> tuple[float, ...]:
+def _rgba(model: mujoco.MjModel, g: int) -> tuple[float, float, float, float]:
     mat = model.geom_matid[g]
     rgba = model.geom_rgba[g]
     if mat >= 0 and np.allclose(rgba, [0.5, 0.5, 0.5, 1.0]):
         rgba = model.mat_rgba[mat]
-    return tuple(round(float(c), 3) for c in rgba)
+    r, g_, b, a = (round(float(c), 3) for c in rgba)
+    return r, g_, b, a
 
 
 def body_meshes(model: mujoco.MjModel) -> list[BodyMesh]:
     """Merge every visible geom into one mesh per (body, colour), expressed in the body frame."""
-    groups: dict[tuple[int, tuple], tuple[list, list, int]] = {}
+    groups: dict[tuple[int, RGBA], tuple[list[np.ndarray], list[np.ndarray], int]] = {}
     for g in range(model.ngeom):
         if model.geom_group[g] not in VISIBLE_GROUPS or model.geom_rgba[g][3] == 0:
             continue

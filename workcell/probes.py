@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -13,18 +14,21 @@ import numpy as np
 from workcell.controller import Setpoint
 from workcell.errors import ConfigError
 from workcell.maths.spatial import Pose, rotvec_to_matrix
-from workcell.scene import ROBOT, BoardMode, SceneConfig, build_spec, fit_bore
+from workcell.scene import ROBOT, BoardMode, SceneConfig, build_spec, fit_bore, spec_geoms
 from workcell.task_geometry import AxisPolygon, TaskKind
 from workcell.workcell import Workcell
 
 #: Height of the held object above the fit's entry at the bottleneck pose (taught and nominal).
 BOTTLENECK_CLEARANCE = 0.005
 
+XY = tuple[float, float]
 K_STIFF = np.array([3000.0, 3000.0, 3000.0, 80.0, 80.0, 80.0])
 B_CONTACT = np.array([1000.0, 1000.0, 1000.0, 5.0, 5.0, 5.0])
 
 
-def smoothstep_to(w: Workcell, goal: Pose, duration: float, K=K_STIFF, settle: float = 0.5) -> None:
+def smoothstep_to(
+    w: Workcell, goal: Pose, duration: float, K: np.ndarray = K_STIFF, settle: float = 0.5
+) -> None:
     """Move the TCP to ``goal`` along a straight smoothstep path, then hold for ``settle`` s."""
     start, t0 = w.tcp_pose(), w.time
 
@@ -42,13 +46,13 @@ def plate_face(w: Workcell) -> Pose:
     return entry if w.cfg.scene.task is TaskKind.PEG else seat
 
 
-def object_above(frame: Pose, height: float, lateral=(0.0, 0.0)) -> Pose:
+def object_above(frame: Pose, height: float, lateral: XY = (0.0, 0.0)) -> Pose:
     """Object frame ``height`` above ``frame``, shifted laterally in the board frame."""
     return frame @ Pose(np.array([lateral[0], lateral[1], height]), np.eye(3))
 
 
 def go_above_entry(
-    w: Workcell, height: float = 0.005, lateral=(0.0, 0.0), frame: Pose | None = None
+    w: Workcell, height: float = 0.005, lateral: XY = (0.0, 0.0), frame: Pose | None = None
 ) -> None:
     """Teleport near the entry (or ``frame``), then servo precisely onto the aligned pose."""
     frame = frame or w.fit_frames()[0]
@@ -97,14 +101,16 @@ def step_response(w: Workcell, step: float, K: float, ticks: int = 360) -> np.nd
     w.reset()
     X0 = w.tcp_pose()
     sp = Setpoint(Pose(X0.p + np.array([step, 0.0, 0.0]), X0.R), K=np.array([K] * 3 + [80.0] * 3))
-    xs = []
+    xs: list[float] = []
     for _ in range(ticks):
         w.step(sp)
         xs.append(w.tcp_pose().p[0] - X0.p[0])
     return np.array(xs)
 
 
-def free_motion_peak_force(w: Workcell, turn=(0.0, 0.0, 0.0)) -> tuple[float, float]:
+def free_motion_peak_force(
+    w: Workcell, turn: tuple[float, float, float] = (0.0, 0.0, 0.0)
+) -> tuple[float, float]:
     """From reset, a 150 mm smoothstep move in 3 s (then 0.5 s held) while the tool turns by
     the rotation vector ``turn``: the zeroed sensor's peak |force| (N), and how far (rad) the
     tool ends from the turned goal orientation."""
@@ -146,7 +152,7 @@ class PlayProfile:
         half = len(self.travel) // 2
         return self.travel[:half] + self.travel[half:]
 
-    def to_json(self) -> dict:
+    def to_json(self) -> dict[str, Any]:
         """The profile in mm and degrees, with its largest and smallest play."""
         return {
             "angles_deg": np.degrees(self.angles).round(3).tolist(),
@@ -183,8 +189,8 @@ def _probe_model(cfg: SceneConfig, depth: float) -> mujoco.MjModel:
     spec = build_spec(replace(cfg, board_mode=BoardMode.FIXTURED))
     spec.delete(spec.joint("object_free"))
     spec.body("object").add_joint(name=PROBE_JOINT, type=mujoco.mjtJoint.mjJNT_SLIDE)
-    spec.option.gravity = [0.0, 0.0, 0.0]
-    for g in spec.geoms:
+    spec.option.gravity = np.zeros(3)
+    for g in spec_geoms(spec):
         if g.contype == ROBOT:
             g.contype = g.conaffinity = 0
     model = spec.compile()

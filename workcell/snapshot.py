@@ -24,12 +24,15 @@ def nominal_bottleneck(w: Workcell, clearance: float = BOTTLENECK_CLEARANCE) -> 
 
 
 def write_snapshots(
-    out: Path, task: TaskKind, board_xyrz=(0.5, 0.0, 0.3), eih_size: int = 256
+    out: Path,
+    task: TaskKind,
+    board_xyrz: tuple[float, float, float] = (0.5, 0.0, 0.3),
+    eih_size: int = 256,
 ) -> list[Path]:
     """Render both cameras at home and at the bottleneck pose; returns the PNG paths."""
     out.mkdir(parents=True, exist_ok=True)
     cfg = WorkcellConfig(scene=SceneConfig(task=task, board_mode=BoardMode.FREE))
-    paths = []
+    paths: list[Path] = []
     with Workcell(cfg) as w:
         w.reset(board_xyrz)
         for pose_name in ("home", "bottleneck"):

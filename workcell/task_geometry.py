@@ -18,7 +18,7 @@ primitives into MjSpec geoms.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -198,8 +198,16 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
-def _tuple(v: np.ndarray) -> tuple[float, ...]:
-    return tuple(float(x) for x in v)
+def _xyz(v: Iterable[float]) -> tuple[float, float, float]:
+    """A position's three numbers as Python floats."""
+    x, y, z = (float(c) for c in v)
+    return x, y, z
+
+
+def _wxyz(q: Iterable[float]) -> tuple[float, float, float, float]:
+    """A quaternion's four numbers as Python floats."""
+    w, x, y, z = (float(c) for c in q)
+    return w, x, y, z
 
 
 def regular_flats(distance: float, facets: int) -> list[tuple[float, float]]:
@@ -234,14 +242,12 @@ def flat_boxes(
     if not z_low < z_high or any(not 0.0 < d < r_outer for _, d in flats):
         raise ConfigError("a ring needs 0 < r_inner < r_outer and z_low < z_high")
     half_height = (z_high - z_low) / 2.0
-    boxes = []
+    boxes: list[Box] = []
     for a, d in flats:
         half_radial = (r_outer - d) / 2.0
         r_mid = d + half_radial
         pos = (r_mid * math.cos(a), r_mid * math.sin(a), z_low + half_height)
-        boxes.append(
-            Box(_tuple(pos), _tuple(_quat_z(a)), (half_radial, half_tangential, half_height))
-        )
+        boxes.append(Box(_xyz(pos), _wxyz(_quat_z(a)), (half_radial, half_tangential, half_height)))
     return boxes
 
 
@@ -279,13 +285,13 @@ def flat_chamfer_boxes(
     normal = np.array([1.0, -s]) / math.sqrt(2.0)
     tilt = s * math.pi / 4.0  # about the tangential (local y) axis: local x → normal
     q_tilt = np.array([math.cos(tilt / 2), 0.0, math.sin(tilt / 2), 0.0])
-    boxes = []
+    boxes: list[Box] = []
     for a, d in flats:
         face_mid = np.array([d + chamfer / 2.0, z_edge + s * chamfer / 2.0])
         centre_rz = face_mid + normal * thick_half
         pos = (centre_rz[0] * math.cos(a), centre_rz[0] * math.sin(a), centre_rz[1])
         quat = _quat_mul(_quat_z(a), q_tilt)
-        boxes.append(Box(_tuple(pos), _tuple(quat), (thick_half, half_tangential, face_half)))
+        boxes.append(Box(_xyz(pos), _wxyz(quat), (thick_half, half_tangential, face_half)))
     return boxes
 
 
@@ -301,12 +307,12 @@ class Bore:
     def boxes(self) -> list[Box]:
         return self.walls + self.mouth
 
-    def shifted(self, xy) -> Bore:
+    def shifted(self, xy: tuple[float, float]) -> Bore:
         """The same bore moved by ``xy`` in the plane."""
         return Bore(_shifted(self.walls, xy), _shifted(self.mouth, xy))
 
 
-def _shifted(boxes: list[Box], xy) -> list[Box]:
+def _shifted(boxes: list[Box], xy: tuple[float, float]) -> list[Box]:
     return [Box((b.pos[0] + xy[0], b.pos[1] + xy[1], b.pos[2]), b.quat, b.half) for b in boxes]
 
 
@@ -363,7 +369,9 @@ class AxisPolygon:
         radial axis, as :func:`flat_boxes` builds them; ``h_i = n_i·pos − half_x``);
         ``support``: the part's radius, or its extent along a wall's normal
         (:meth:`FitGeometry.support`)."""
-        extent = support if callable(support) else (lambda _n: support)
+        extent: Callable[[np.ndarray], float] = (
+            support if callable(support) else (lambda _n: support)
+        )
         axes = np.array([quat_to_matrix(np.array(b.quat))[:, 0] for b in walls])
         if np.abs(axes[:, 2]).max() > 1e-9:
             raise ConfigError("a bore's wall boxes must be upright")
@@ -386,7 +394,7 @@ class AxisPolygon:
         """The polygon's corners: where two walls' lines cross within every other wall (a wall
         that never bounds the polygon, as the ring's flats behind a D's flat, makes none)."""
         n, h = self.normals, self.offsets
-        corners = []
+        corners: list[np.ndarray] = []
         for i in range(len(n)):
             for j in range(i):
                 pair = np.stack([n[i], n[j]])

@@ -12,6 +12,7 @@ visual-only mocap bodies, placed clear of the board.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -57,7 +58,7 @@ class SceneVariation:
         if not ok:
             raise ConfigError(f"scene variation out of range: {self}")
 
-    def to_json(self) -> dict:
+    def to_json(self) -> dict[str, Any]:
         return asdict(self)
 
 
@@ -105,12 +106,14 @@ class Variator:
         self._place_distractors(v, rng)
         mujoco.mj_forward(m, self.cell.data)
 
-    def _tint(self, geoms: list[int], amount: float, rng, per_geom: bool) -> None:
+    def _tint(
+        self, geoms: list[int], amount: float, rng: np.random.Generator, per_geom: bool
+    ) -> None:
         rgba = self.cell.model.geom_rgba
         shift = rng.uniform(-amount, amount, (len(geoms) if per_geom else 1, 3))
         rgba[geoms, :3] = np.clip(self._rgba[geoms, :3] + shift, 0.0, 1.0)
 
-    def _lights(self, v: SceneVariation, rng) -> None:
+    def _lights(self, v: SceneVariation, rng: np.random.Generator) -> None:
         m = self.cell.model
         diffuse, direction = self._light
         gain = rng.uniform(*v.light)
@@ -124,14 +127,14 @@ class Variator:
         m.vis.headlight.ambient[:] = np.clip(ambient * rng.uniform(*v.light), 0, 1)
         m.vis.headlight.diffuse[:] = np.clip(head * gain, 0, 1)
 
-    def _place_distractors(self, v: SceneVariation, rng) -> None:
+    def _place_distractors(self, v: SceneVariation, rng: np.random.Generator) -> None:
         m, d = self.cell.model, self.cell.data
         shown = rng.integers(0, min(v.distractors, len(self._distractors)) + 1)
         for k, (mocap, geom) in enumerate(self._distractors):
             if k >= shown:
                 d.mocap_pos[mocap] = [0.0, 0.0, -0.5]
                 continue
-            kind = rng.choice([_BOX, _CYLINDER, _SPHERE])
+            kind = rng.choice(np.array([_BOX, _CYLINDER, _SPHERE]))  # choice makes it an array
             half = rng.uniform(*v.distractor_size, 3)
             if kind == _SPHERE:
                 half[:] = half[0]
@@ -146,7 +149,7 @@ class Variator:
             rz = rng.uniform(-np.pi, np.pi)
             d.mocap_quat[mocap] = [np.cos(rz / 2), 0.0, 0.0, np.sin(rz / 2)]
 
-    def _clear_spot(self, half: np.ndarray, rng) -> np.ndarray:
+    def _clear_spot(self, half: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """A point on the visible table where a distractor of ``half`` extents clears the
         board's plate (rejection sampling in the board frame)."""
         cfg = self.cell.cfg.scene

@@ -165,9 +165,9 @@ class Workcell:
         """The same arm pose with each joint wrapped by 2π towards the middle of its range, so
         that any later rotation of up to π stays inside the limits (the UR5e joints turn ±2π)."""
         lo, hi = self.model.jnt_range[self.model.dof_jntid[self._arm_dofs]].T
-        mid = (lo + hi) / 2
-        q = q - 2 * np.pi * np.round((q - mid) / (2 * np.pi))
-        return np.clip(q, lo, hi)
+        mid: np.ndarray = (lo + hi) / 2
+        wrapped = q - 2 * np.pi * np.round((q - mid) / (2 * np.pi))
+        return np.clip(wrapped, lo, hi)
 
     def _subtree(self, root: int) -> set[int]:
         ids = {root}
@@ -371,6 +371,7 @@ class Workcell:
     def wrench(self) -> np.ndarray:
         """``F``: external wrench on the tool, base frame, moment about the TCP (zeroed)."""
         R = self.data.site_xmat[self._ft].reshape(3, 3)
+        assert self._zero is not None, "reset() tares the sensor"
         return self._zero.external_at(
             self._raw_wrench, R, self.data.site_xpos[self._ft], self.data.site_xpos[self._tcp]
         )
@@ -400,7 +401,8 @@ class Workcell:
         body = self.model.geom_bodyid
         total = np.zeros(3)
         f6 = np.zeros(6)
-        for i, c in enumerate(self.data.contact[: self.data.ncon]):
+        for i in range(self.data.ncon):
+            c = self.data.contact[i]
             in1, in2 = body[c.geom1] in tool, body[c.geom2] in tool
             if in1 == in2:
                 continue
@@ -441,5 +443,5 @@ class Workcell:
     def __enter__(self) -> Workcell:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()

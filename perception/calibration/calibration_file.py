@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, TypeVar, cast
 
 import numpy as np
 
@@ -18,8 +19,8 @@ from perception.calibration.fits import (
     fit_eye_to_hand,
     rms,
 )
-from perception.dataset.directory import Dataset
-from perception.dataset.label_set import POINTS, LabelSet
+from perception.dataset.directory import Dataset, Sample
+from perception.dataset.label_set import POINTS, UV, EyeInHandLabel, EyeToHandLabel, LabelSet
 from perception.errors import CalibrationError, DatasetError
 from perception.json_files import read_json, write_json_atomic
 from workcell.scene import EYE_IN_HAND, EYE_TO_HAND
@@ -52,9 +53,9 @@ class Calibration:
     #: detectors, how many images they were run on, how many points were rejected, how each
     #: refit agreed with the clicks, where each map comes from (``maps``) and the earlier
     #: record (``previous``).
-    refined_with: dict | None = None
+    refined_with: dict[str, Any] | None = None
 
-    def to_json(self) -> dict:
+    def to_json(self) -> dict[str, Any]:
         e = self.eye_to_hand
         return {
             "schema": SCHEMA,
@@ -73,44 +74,55 @@ class Calibration:
     @staticmethod
     def load(path: Path) -> Calibration:
         d = read_json(path, CalibrationError, "calibration (run cm4rasse calibrate first)")
-        if not isinstance(d, dict) or d.get("schema") != SCHEMA:
+        if not isinstance(d, dict):
+            raise CalibrationError(f"{path}: schema must be '{SCHEMA}'")
+        doc = cast(dict[str, Any], d)  # a JSON object: its values are whatever JSON holds
+        if doc.get("schema") != SCHEMA:
             raise CalibrationError(f"{path}: schema must be '{SCHEMA}'")
         try:
             e = EyeToHandCalibration(
-                AffineMap(d["cTr"]),
-                AffineMap(d["rTc"]),
-                {n: AffineMap(m) for n, m in d["features"].items()},
-                float(d["baseline"]),
+                AffineMap(doc["cTr"]),
+                AffineMap(doc["rTc"]),
+                {n: AffineMap(m) for n, m in doc["features"].items()},
+                float(doc["baseline"]),
             )
-            return Calibration(e, AffineMap(d["J"]), d["labelled"], d.get("refined_with"))
+            return Calibration(e, AffineMap(doc["J"]), doc["labelled"], doc.get("refined_with"))
         except (KeyError, TypeError, ValueError) as err:
             raise CalibrationError(f"{path}: malformed ({type(err).__name__}: {err})") from None
 
 
-def _labelled(dataset: Dataset, labels: LabelSet, camera: str) -> tuple[list, list]:
+Label = TypeVar("Label", EyeToHandLabel, EyeInHandLabel)
+
+
+def _labelled(
+    dataset: Dataset, found: dict[str, Label], camera: str
+) -> tuple[list[Sample], list[Label]]:
+    """The samples of ``camera``'s labelled images and their labels (``found``), by image id."""
     by_image = dataset.samples_by_image(camera)
-    ids = sorted(labels.of_camera(camera))
+    ids = sorted(found)
     unknown = [i for i in ids if i not in by_image]
     if unknown:
         raise DatasetError(f"labels name images not in {dataset.root}: {', '.join(unknown[:3])}")
-    return [by_image[i] for i in ids], [labels.images[i] for i in ids]
+    return [by_image[i] for i in ids], [found[i] for i in ids]
 
 
-def _nan(uv) -> list[float]:
+def _nan(uv: UV | None) -> list[float]:
     return [np.nan, np.nan] if uv is None else list(uv)
 
 
-def eye_to_hand_observations(dataset: Dataset, labels: LabelSet):
+def eye_to_hand_observations(
+    dataset: Dataset, labels: LabelSet
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Commanded placements ``(N, 3)`` and labelled pixels per point (NaN: occluded)."""
-    samples, marks = _labelled(dataset, labels, EYE_TO_HAND)
+    samples, marks = _labelled(dataset, labels.eye_to_hand(), EYE_TO_HAND)
     placements = np.array([s.placement for s in samples]).reshape(-1, 3)
     pixels = {n: np.array([_nan(m.points[n]) for m in marks]).reshape(-1, 2) for n in POINTS}
     return placements, pixels
 
 
-def eye_in_hand_observations(dataset: Dataset, labels: LabelSet):
+def eye_in_hand_observations(dataset: Dataset, labels: LabelSet) -> tuple[np.ndarray, np.ndarray]:
     """Offsets ``(N, 3)`` and labelled ROI boxes ``(N, 4)`` of the images where it is in view."""
-    samples, marks = _labelled(dataset, labels, EYE_IN_HAND)
+    samples, marks = _labelled(dataset, labels.eye_in_hand(), EYE_IN_HAND)
     seen = [(s, m) for s, m in zip(samples, marks, strict=True) if m.roi is not None]
     offsets = np.array([s.offset for s, _ in seen]).reshape(-1, 3)
     return offsets, np.array([m.roi for _, m in seen]).reshape(-1, 4)
@@ -127,9 +139,11 @@ def calibrate(dataset: Dataset, labels: LabelSet) -> Calibration:
 
 
 # ---------------------------------------------------------------------- Table I
-def _true_eye_to_hand(dataset: Dataset):
+def _true_eye_to_hand(dataset: Dataset) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
     """Placements, true pixels (NaN where hidden or outside) and true board (x, y)."""
-    placements, pixels, board = [], {n: [] for n in POINTS}, []
+    placements: list[tuple[float, float, float]] = []
+    pixels: dict[str, list[np.ndarray | list[float]]] = {n: [] for n in POINTS}
+    board: list[np.ndarray] = []
     for s in dataset.samples:
         t = s.true(EYE_TO_HAND)
         placements.append(s.placement)
@@ -141,7 +155,8 @@ def _true_eye_to_hand(dataset: Dataset):
 
 
 def _true_boxes(dataset: Dataset) -> tuple[np.ndarray, np.ndarray]:
-    offsets, boxes = [], []
+    offsets: list[tuple[float, float, float]] = []
+    boxes: list[np.ndarray] = []
     for s in dataset.samples:
         t = s.true(EYE_IN_HAND)
         offsets.append(s.offset)
@@ -156,7 +171,9 @@ def _residual(predicted: np.ndarray, actual: np.ndarray) -> np.ndarray:
     return predicted[ok] - actual[ok]
 
 
-def calibration_std(cal: Calibration, dataset: Dataset, labels: LabelSet) -> dict:
+def calibration_std(
+    cal: Calibration, dataset: Dataset, labels: LabelSet
+) -> dict[str, dict[str, float]]:
     """Table I: the fit's standard deviation (RMS residual) on the manual labels and, against
     the simulator's ground truth, on all images of the dataset.
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -92,6 +93,10 @@ def rms(residuals: np.ndarray) -> float:
     return float(np.sqrt(np.mean(r * r))) if r.size else math.nan
 
 
+@overload
+def wrap_angle(a: float) -> float: ...
+@overload
+def wrap_angle(a: np.ndarray) -> np.ndarray: ...
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Angle(s) in ``(−π, π]``."""
     return np.pi - np.mod(np.pi - np.asarray(a), 2 * np.pi)
@@ -173,7 +178,7 @@ class EyeToHandCalibration:
             J = np.column_stack([M[:, 0], M[:, 1], M[:, 3] * c - M[:, 2] * sn])
             x = x - np.linalg.lstsq(J, r, rcond=None)[0]
         r = M[:, :4] @ [x[0], x[1], math.cos(x[2]), math.sin(x[2])] + M[:, 4] - uv
-        return np.array([x[0], x[1], float(wrap_angle(x[2]))]), rms(r)
+        return np.array([x[0], x[1], float(wrap_angle(float(x[2])))]), rms(r)
 
 
 def fit_feature(A: np.ndarray, placements: np.ndarray, uv: np.ndarray, what: str) -> AffineMap:
@@ -248,7 +253,8 @@ def refine_eye_to_hand(
     p = np.atleast_2d(np.asarray(placements, dtype=float))
     first = fit_eye_to_hand(p, pixels)
     predicted = first.pixels(p)
-    kept, rejected = {}, {}
+    kept: dict[str, np.ndarray] = {}
+    rejected: dict[str, int] = {}
     for n, uv in pixels.items():
         finite = np.all(np.isfinite(uv), axis=1)
         ok = _inliers(np.asarray(uv, dtype=float) - predicted[n], finite)

@@ -79,6 +79,14 @@ class LabelSet:
         kind = EyeToHandLabel if camera == EYE_TO_HAND else EyeInHandLabel
         return {k: v for k, v in self.images.items() if isinstance(v, kind)}
 
+    def eye_to_hand(self) -> dict[str, EyeToHandLabel]:
+        """``of_camera(EYE_TO_HAND)``, typed as its labels are."""
+        return {k: v for k, v in self.images.items() if isinstance(v, EyeToHandLabel)}
+
+    def eye_in_hand(self) -> dict[str, EyeInHandLabel]:
+        """``of_camera(EYE_IN_HAND)``, typed as its labels are."""
+        return {k: v for k, v in self.images.items() if isinstance(v, EyeInHandLabel)}
+
     # ------------------------------------------------------------------ file format
     def to_json(self) -> dict:
         return {

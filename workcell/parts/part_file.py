@@ -30,9 +30,11 @@ import functools
 import hashlib
 import json
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
+from typing import Any, cast
 
 from workcell.errors import ConfigError
 from workcell.task_geometry import (
@@ -68,11 +70,16 @@ class Part:
     digest: str  # :func:`part_hash` of :func:`part_json`: the geometry's, not the file's layout
 
 
-def part_hash(d: dict) -> str:
+def part_hash(d: dict[str, Any]) -> str:
     """The sha256 of ``d`` as canonical JSON (sorted keys, no spaces); of :func:`part_json`,
     the same geometry has the same hash however its file spells it (``60`` or ``60.0``)."""
     canonical = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(canonical.encode()).hexdigest()
+
+
+def _json_list(v: object) -> list[object] | None:
+    """``v`` if it is a list (a JSON array: its items are anything JSON holds), else None."""
+    return cast(list[object], v) if isinstance(v, list) else None
 
 
 class _Fields:
@@ -81,7 +88,8 @@ class _Fields:
     def __init__(self, d: object, path: str) -> None:
         if not isinstance(d, dict):
             raise PartError(f"{path or 'the file'} must be a JSON object")
-        self.d, self.path = d, path
+        self.d: dict[str, Any] = d
+        self.path = path
 
     def name(self, key: str) -> str:
         return f"{self.path}.{key}" if self.path else key
@@ -100,10 +108,12 @@ class _Fields:
 
     def numbers(self, key: str, n: int, lo: float, hi: float) -> tuple[float, ...]:
         v = self.d.get(key)
-        if not isinstance(v, list) or len(v) != n:
+        items = _json_list(v)
+        if items is None or len(items) != n:
             raise PartError(f"{self.name(key)} must be a list of {n} numbers, got {v!r}")
         return tuple(
-            _Fields({"v": x}, f"{self.name(key)}[{i}]").number("v", lo, hi) for i, x in enumerate(v)
+            _Fields({"v": x}, f"{self.name(key)}[{i}]").number("v", lo, hi)
+            for i, x in enumerate(items)
         )
 
     def choice(self, key: str, options: tuple[str, ...]) -> str:
@@ -123,12 +133,16 @@ class _Fields:
 
 def _colour(v: object, field: str) -> tuple[float, float, float, float]:
     """``[r, g, b]`` in [0, 1], or ``#rrggbb`` (a colour picker's), as an opaque RGBA tuple."""
-    if isinstance(v, list) and len(v) == 3:
-        rgb = [_Fields({"c": c}, f"{field}[{i}]").number("c", 0.0, 1.0) for i, c in enumerate(v)]
-        return (*rgb, 1.0)
+    items = _json_list(v)
+    if items is not None and len(items) == 3:
+        r, g, b = (
+            _Fields({"c": c}, f"{field}[{i}]").number("c", 0.0, 1.0) for i, c in enumerate(items)
+        )
+        return (r, g, b, 1.0)
     try:
         if isinstance(v, str) and len(v) == 7 and v[0] == "#":
-            return (*(int(v[i : i + 2], 16) / 255 for i in (1, 3, 5)), 1.0)
+            r, g, b = (int(v[i : i + 2], 16) / 255 for i in (1, 3, 5))
+            return (r, g, b, 1.0)
     except ValueError:
         pass
     raise PartError(f"{field} must be [r, g, b] in [0, 1] or #rrggbb, got {v!r}")
@@ -138,7 +152,7 @@ def _feature(f: _Fields) -> Feature:
     return Feature(
         shape=f.choice("shape", ("disc", "square")),
         half=_m(f.number("size_mm", 5.0, 60.0) / 2),
-        xy=_mm(f.numbers("at_mm", 2, -500.0, 500.0)),
+        xy=_mm2(f.numbers("at_mm", 2, -500.0, 500.0)),
         rgba=_colour(f.d.get("colour"), f.name("colour")),
     )
 
@@ -148,8 +162,16 @@ def _m(mm: float) -> float:
     return round(mm / 1000.0, 12)
 
 
-def _mm(values: tuple[float, ...], scale: float = 1.0) -> tuple[float, ...]:
-    return tuple(_m(x * scale) for x in values)
+def _mm2(values: tuple[float, ...], scale: float = 1.0) -> tuple[float, float]:
+    """Two millimetre values (``numbers(key, 2, …)``'s) in metres, times ``scale``."""
+    x, y = values
+    return _m(x * scale), _m(y * scale)
+
+
+def _mm3(values: tuple[float, ...], scale: float = 1.0) -> tuple[float, float, float]:
+    """Three millimetre values (``numbers(key, 3, …)``'s) in metres, times ``scale``."""
+    x, y, z = values
+    return _m(x * scale), _m(y * scale), _m(z * scale)
 
 
 def _profile(profile: _Fields) -> tuple[float, Profile]:
@@ -223,34 +245,36 @@ def _slave(kind: TaskKind, d: _Fields, fit: FitGeometry) -> SlaveGeometry:
 def _board(d: _Fields) -> BoardGeometry:
     b = d.sub("board")
     features = b.d.get("features")
-    if not isinstance(features, list) or len(features) != 2:
+    items = _json_list(features)
+    if items is None or len(items) != 2:
         raise PartError("board.features must list two features (eq. 4 needs two)")
+    first, second = (_feature(_Fields(f, f"board.features[{i}]")) for i, f in enumerate(items))
     return BoardGeometry(
-        plate_half=_mm(b.numbers("plate_mm", 3, 20.0, 400.0), 0.5),
-        plate_centre_xy=_mm(b.numbers("plate_centre_mm", 2, -200.0, 200.0)),
-        handle_half=_mm(b.numbers("handle_mm", 3, 5.0, 100.0), 0.5),
+        plate_half=_mm3(b.numbers("plate_mm", 3, 20.0, 400.0), 0.5),
+        plate_centre_xy=_mm2(b.numbers("plate_centre_mm", 2, -200.0, 200.0)),
+        handle_half=_mm3(b.numbers("handle_mm", 3, 5.0, 100.0), 0.5),
         grasp_height=_m(b.number("grasp_height_mm", 5.0, 100.0)),
-        insertion_xy=_mm(b.numbers("insertion_mm", 2, -200.0, 200.0)),
-        features=tuple(
-            _feature(_Fields(f, f"board.features[{i}]")) for i, f in enumerate(features)
-        ),
+        insertion_xy=_mm2(b.numbers("insertion_mm", 2, -200.0, 200.0)),
+        features=(first, second),
         mass=b.number("mass_kg", 0.1, 20.0),
         friction=b.number("friction", 0.1, 1.5),
     )
 
 
-def _inside(xy, r: float, centre, half) -> bool:
+def _inside(xy: Sequence[float], r: float, centre: Sequence[float], half: Sequence[float]) -> bool:
     """Whether the disc of radius ``r`` at ``xy`` lies within the rectangle ``centre ± half``."""
     return all(abs(p - c) + r <= h for p, c, h in zip(xy, centre, half, strict=False))
 
 
-def _apart(xy, r: float, half) -> bool:
+def _apart(xy: Sequence[float], r: float, half: Sequence[float]) -> bool:
     """Whether the disc of radius ``r`` at ``xy`` stays clear of the handle (``0 ± half``)."""
     dx, dy = (max(abs(p) - h, 0.0) for p, h in zip(xy, half, strict=False))
     return math.hypot(dx, dy) > r
 
 
-def check_layout(kind: TaskKind, fit: FitGeometry, slave: SlaveGeometry, board: BoardGeometry):
+def check_layout(
+    kind: TaskKind, fit: FitGeometry, slave: SlaveGeometry, board: BoardGeometry
+) -> None:
     """Refuse a part and board that cannot be built or grasped, naming the field: the grasped
     width within the gripper's stroke, the insertion structure (and, seated, the part's
     outline) on the plate and clear of the handle, the features on the plate, and a plate
@@ -329,10 +353,11 @@ def builtin_part(name: str) -> Part:
     return load_part(builtin_part_path(str(name)))
 
 
-def part_json(part: Part) -> dict:
+def part_json(part: Part) -> dict[str, Any]:
     """The file of ``part`` (what :func:`parse_part` reads back to the same geometry)."""
     fit, slave, board = part.fit, part.slave, part.board
-    mm = lambda v: round(v * 1000.0, 6)  # noqa: E731 - one conversion, used throughout
+    mm: Callable[[float], float] = lambda v: round(v * 1000.0, 6)  # noqa: E731 - one conversion, used throughout
+    body: dict[str, Any]
     if part.kind is TaskKind.PEG:
         body = {"length_mm": mm(slave.peg_length), "grasp_mm": mm(slave.grasp_depth)}
         body["mass_kg"] = slave.mass
@@ -381,7 +406,7 @@ def part_json(part: Part) -> dict:
     }
 
 
-def _profile_json(fit: FitGeometry, mm) -> dict:
+def _profile_json(fit: FitGeometry, mm: Callable[[float], float]) -> dict[str, Any]:
     shape = fit.profile.shape
     if shape == "rectangle":
         return {

@@ -11,33 +11,42 @@ Light on purpose (numpy and MuJoCo's math only): the writer process imports it.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from recordings.schemas import timestamp
 from workcell.maths.spatial import Pose, matrix_to_quat
 
+if TYPE_CHECKING:  # not imported at run time: the writer process imports this module
+    from workcell.controller import Setpoint
+    from workcell.workcell import Workcell
+
 UNPACKER = "workcell.recording.cell_sample:messages"
 FRAMES = ("tcp", "object", "board")  # the order of ``Workcell.frame_sites``
 
 
-def _xyz(v) -> dict[str, float]:
+def _xyz(v: Iterable[float]) -> dict[str, float]:
     x, y, z = (float(c) for c in v)
     return {"x": x, "y": y, "z": z}
 
 
-def _xyzw(wxyz) -> dict[str, float]:
+def _xyzw(wxyz: Iterable[float]) -> dict[str, float]:
     w, x, y, z = (float(c) for c in wxyz)
     return {"x": x, "y": y, "z": z, "w": w}
 
 
 def frame_transform(
     t: float, parent: str, child: str, pose: Pose, stamp: dict[str, int] | None = None
-) -> dict:
+) -> dict[str, Any]:
     """A ``foxglove.FrameTransform``; ``stamp`` is ``timestamp(t)`` if the caller has it."""
     return _transform(stamp or timestamp(t), parent, child, pose.p, pose.quat)
 
 
-def _transform(stamp: dict[str, int], parent: str, child: str, p, wxyz) -> dict:
+def _transform(
+    stamp: dict[str, int], parent: str, child: str, p: Iterable[float], wxyz: Iterable[float]
+) -> dict[str, Any]:
     return {
         "timestamp": stamp,
         "parent_frame_id": parent,
@@ -47,7 +56,7 @@ def _transform(stamp: dict[str, int], parent: str, child: str, p, wxyz) -> dict:
     }
 
 
-def pack(cell, sp) -> np.ndarray:
+def pack(cell: Workcell, sp: Setpoint) -> np.ndarray:
     """The sample of ``cell`` (a :class:`~workcell.workcell.Workcell`) tracking setpoint
     ``sp``: sizes (nq, nv, na), qpos, qvel, act, the frames' positions and rotation matrices,
     the wrench, then X_d (position, matrix), F_d, K and B (NaN when the controller picks it)."""
@@ -72,7 +81,7 @@ def pack(cell, sp) -> np.ndarray:
     )
 
 
-def messages(t: float, v: np.ndarray) -> list[tuple[str, str, dict]]:
+def messages(t: float, v: np.ndarray) -> list[tuple[str, str, dict[str, Any]]]:
     """The ``/state``, ``/tf``, ``/wrench`` and ``/setpoint`` messages of a :func:`pack`ed
     sample taken at time ``t``."""
     nq, nv, na = (int(n) for n in v[:3])

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import base64
 from collections.abc import Callable
+from typing import Any
 
 import cv2
 import numpy as np
@@ -26,7 +27,7 @@ from workcell.scene import EYE_IN_HAND, EYE_TO_HAND
 from workcell.workcell import Workcell
 
 
-def jpeg_image(t: float, frame: str, rgb: np.ndarray, quality: int = 85) -> dict:
+def jpeg_image(t: float, frame: str, rgb: np.ndarray, quality: int = 85) -> dict[str, Any]:
     ok, buf = cv2.imencode(".jpg", rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:
         raise ValueError("JPEG encoding failed")
@@ -76,7 +77,8 @@ class CellTelemetry:
         clock: Callable[[Workcell], float] | None = None,
     ) -> None:
         self.recorder, self.every, self.images = recorder, every, images
-        self.clock = clock or (lambda cell: cell.time)  # a session's clock may run on over resets
+        # a session's clock may run on over resets
+        self.clock: Callable[[Workcell], float] = clock or (lambda cell: cell.time)
         self._tick = 0
 
     def __call__(self, cell: Workcell, sp: Setpoint) -> None:
