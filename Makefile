@@ -30,6 +30,7 @@ run: system-deps $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/basedpyright
 
 format: $(STAMP)
 	$(VENV)/bin/ruff check --fix .
