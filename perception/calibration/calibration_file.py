@@ -73,7 +73,7 @@ class Calibration:
 
     @staticmethod
     def load(path: Path) -> Calibration:
-        d = read_json(path, CalibrationError, "calibration (run cm4rasse calibrate first)")
+        d = read_json(path, CalibrationError, "calibration (run cm4rasse dataset calibrate first)")
         if not isinstance(d, dict):
             raise CalibrationError(f"{path}: schema must be '{SCHEMA}'")
         doc = cast(dict[str, Any], d)  # a JSON object: its values are whatever JSON holds
