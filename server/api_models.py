@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from enum import StrEnum
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -70,8 +70,12 @@ class InvalidRequest(BaseModel):
 
 
 #: How refusals are documented: 400 is FastAPI's answer to a body it cannot decode (not UTF-8).
-UNREADABLE_BODY = {400: {"model": ErrorMessage, "description": "a body that cannot be decoded"}}
-INVALID = {422: {"model": InvalidRequest}}
+#: FastAPI's ``responses=`` of a route: status → what the OpenAPI document says of it.
+Responses = dict[int | str, dict[str, Any]]
+UNREADABLE_BODY: Responses = {
+    400: {"model": ErrorMessage, "description": "a body that cannot be decoded"}
+}
+INVALID: Responses = {422: {"model": InvalidRequest}}
 
 
 class RecordingSummary(BaseModel):

@@ -15,6 +15,7 @@ import threading
 from collections.abc import Iterable, Iterator
 from contextlib import asynccontextmanager
 from importlib import resources
+from importlib.metadata import version
 from pathlib import Path
 from typing import Annotated
 
@@ -33,7 +34,9 @@ from server.api_models import (
     RecordingList,
     ReplayRequest,
     ReplayState,
+    Responses,
     TaskList,
+    TaskSummary,
 )
 from server.commands import JobRequest
 from server.guard import Guard, allowed_hosts
@@ -55,7 +58,7 @@ from server.viser_proxy import viser_routes
 WEB_ASSETS = Path(str(resources.files("web_assets")))
 MAX_BODY = 64 * 1024  # bytes: no job request is anywhere near this
 #: The refusals of :mod:`server.guard`, which any route may answer.
-GUARD_RESPONSES = {
+GUARD_RESPONSES: Responses = {
     code: {"model": ErrorMessage, "description": what}
     for code, what in (
         (401, "the token is due and missing or wrong"),
@@ -118,8 +121,8 @@ def create_app(
 
     app = FastAPI(
         title="cm4rasse",
-        version="0.2.0",
-        description=__doc__.splitlines()[0],
+        version=version("cm4rasse"),
+        description=(__doc__ or "").splitlines()[0],
         lifespan=lifespan,
         responses=GUARD_RESPONSES,
     )
@@ -128,7 +131,7 @@ def create_app(
     app.add_middleware(BodyLimit, limit=MAX_BODY)
     app.add_middleware(Guard, token=token, hosts=hosts)
 
-    missing = {404: {"model": ErrorMessage}}
+    missing: Responses = {404: {"model": ErrorMessage}}
 
     def replay_port() -> int | None:
         state = replays.state()
@@ -156,7 +159,8 @@ def create_app(
     @app.get("/api/tasks", response_model=TaskList)
     def list_tasks() -> TaskList:
         """The tasks a run can name: built-in, and taught under ``HOME/tasks``."""
-        return TaskList(tasks=taught_tasks(Path(runner.home) / "tasks"))
+        tasks = taught_tasks(Path(runner.home) / "tasks")
+        return TaskList(tasks=[TaskSummary.model_validate(t) for t in tasks])
 
     @app.get("/api/jobs", response_model=JobList)
     def list_jobs() -> JobList:

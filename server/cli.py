@@ -132,7 +132,7 @@ def _teach(c: TeachJob, r: Run) -> int:
     from workcell.parts import builtin_part, load_part
 
     part_file = r.path(c, "part")
-    part = load_part(part_file) if part_file else builtin_part(TaskKind(c.task))
+    part = load_part(Path(part_file)) if part_file else builtin_part(TaskKind(c.task))
     spec = teach_scripted(part)
     out = r.out or r.home / "tasks" / f"{part.name}.json"
     spec.save(out)
@@ -144,7 +144,7 @@ def _part_check(c: PartCheckCommand, r: Run) -> int:
     """Read and validate a part file; what it builds, or the one line that says why not."""
     from workcell.parts import load_part
 
-    part = load_part(c.file)
+    part = load_part(Path(c.file))
     fit = part.fit
     summary = {
         "name": part.name,
@@ -172,7 +172,7 @@ def _collect(c: CollectJob, r: Run) -> int:
     from policy.experiments.embodied_collection import CollectionConfig, run_collection
     from policy.task.scene_file import load_scene
 
-    variation = load_scene(r.path(c, "scene")).variation
+    variation = load_scene(r.path(c, "scene") or c.scene).variation
     cfg = CollectionConfig(c.points, c.poses, c.seed, variation=variation)
     task, spec = _task(c, r)
     result = run_collection(
@@ -237,8 +237,10 @@ def _detector_training(c: PretrainDetectorJob | TrainDetectorJob, r: Run) -> tup
     from policy.task.task_spec import load_builtin
 
     torch.set_num_threads(c.threads)
-    task = c.task if isinstance(c, PretrainDetectorJob) else None
-    task = task or Dataset.load(r.home / "datasets" / c.dataset).task
+    if isinstance(c, PretrainDetectorJob):
+        task = c.task  # whose S_uncon the rendered boards are placed in
+    else:
+        task = Dataset.load(r.home / "datasets" / c.dataset).task
     s = load_builtin(TaskKind(task)).s_uncon
     s_uncon = ((s.x.lo, s.x.hi), (s.y.lo, s.y.hi), (s.rz.lo, s.rz.hi))
     train = TrainConfig(epochs=c.epochs, batch_size=c.batch_size, lr=c.lr, seed=c.seed)
@@ -393,7 +395,7 @@ def _train_policy(c: TrainPolicyJob, r: Run) -> int:
         shared_encoder=c.shared_encoder,
     )
     cfg = TrainConfig(
-        task=c.task,
+        task=TaskKind(c.task),
         method=c.method,
         episodes=c.episodes,
         seed=c.seed,
@@ -423,7 +425,7 @@ def _reproduce(c: ReproduceJob, r: Run) -> int:
     report = _rows(r.progress, lambda row: f"stage {row['stage']}: {row['wall_s']:.0f} s")
     methods = tuple(c.methods)
     paths = [
-        reproduce(c.task, r.home, BUDGETS[c.budget], report, methods, seed, c.seed)
+        reproduce(TaskKind(c.task), r.home, BUDGETS[c.budget], report, methods, seed, c.seed)
         for seed in c.seeds
     ]
     out: dict[str, Any] = {"report": str(paths[0])}

@@ -24,11 +24,13 @@ import types
 import typing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal, get_args, get_origin
+from typing import Annotated, Any, Literal, TypeVar, cast, get_args, get_origin
 
 from pydantic import BaseModel, ValidationError, create_model
 from pydantic.fields import FieldInfo
 from pydantic_core import PydanticUndefined
+
+M = TypeVar("M", bound=BaseModel)
 
 
 @dataclass(frozen=True)
@@ -202,12 +204,12 @@ class InvalidOptions(ValueError):
     """Options the command's model refuses, said by flag name in one line each."""
 
 
-def parse_model(model: type[BaseModel], args: argparse.Namespace) -> BaseModel:
+def parse_model(model: type[M], args: argparse.Namespace) -> M:
     """The command's model from the parsed options (only those given: the rest take the
     model's defaults)."""
     given = {k: v for k, v in vars(args).items() if k in model.model_fields}
     try:
-        return cli_model(model).model_validate(given)
+        return cast(M, cli_model(model).model_validate(given))  # a subclass of ``model``
     except ValidationError as e:
         lines = []
         for err in e.errors():

@@ -66,7 +66,7 @@ def _example(model, action: argparse.Action) -> str:
     field = model.model_fields.get(action.dest)
     if field is not None and field.examples:
         return str(field.examples[0])
-    return str(action.choices[0]) if action.choices else action.dest.upper()
+    return str(next(iter(action.choices))) if action.choices else action.dest.upper()
 
 
 def reference() -> str:

@@ -60,10 +60,17 @@ Calibration = Annotated[
 
 
 def _seed(value: object) -> object:
-    """``report`` and ``dev``: the release's report seed and the development seed."""
+    """``report`` and ``dev``: the release's report seed and the development seed (imported
+    when asked for: its module loads the simulator)."""
     from policy.experiments.report_seeds import DEVELOPMENT_SEED, REPORT_SEED
 
     return {"report": REPORT_SEED, "dev": DEVELOPMENT_SEED}.get(str(value), value)
+
+
+def _report_seed() -> int:
+    from policy.experiments.report_seeds import REPORT_SEED
+
+    return REPORT_SEED
 
 
 #: An evaluation's seed: trial i draws from (seed, i). A table's figures use ``report``.
@@ -203,7 +210,7 @@ class ReproduceJob(Command):
         "0,1,2: one run each, and their mean and range",
     )
     seed: TrialSeed = Field(
-        default_factory=lambda: _seed("report"),
+        default_factory=_report_seed,
         description="the evaluation's trials: 'report' (the default), 'dev' or an integer "
         "(development: below 100000)",
     )

@@ -222,8 +222,9 @@ class JobRunner:
                 self._done[job.id].set()
                 continue
             self._writes[job.id] = {self.home / o for o in job.outputs}
-            gone = job.pid is None  # from a server that did not record it: it died with it
-            alive = (lambda: False) if gone else ProcessId(job.pid, job.process_start).alive
+            # A job of a server that did not record its PID died with it.
+            pid, start = job.pid, job.process_start
+            alive = (lambda: False) if pid is None else ProcessId(pid, start).alive
             self._start_follower(job.id, alive, None)
 
     def _save(self, job: JobInfo) -> None:

@@ -209,8 +209,9 @@ def run_trial(
         offset,
         pose_uncertainty=told,
     )
-    if cfg.record_dir:
-        with McapRecorder(cfg.recording(i)) as rec:
+    recording = cfg.recording(i)
+    if recording is not None:
+        with McapRecorder(recording) as rec:
             telemetry = CellTelemetry(rec, every=cfg.record_every, images=cfg.record_images)
             cell.observers.append(telemetry)
             ctx.residual = RecordedResidual(residual, rec)
@@ -265,7 +266,7 @@ def run_trial(
         peak_force=float(ctx.peak_force),
         board_displacement_mm=1000
         * float(np.linalg.norm(cell.board_pose().p[:2] - start_board.p[:2])),
-        board_xyrz=tuple(round(v, 6) for v in board),
+        board_xyrz=(round(board[0], 6), round(board[1], 6), round(board[2], 6)),
         error_direction=direction,
     )
 
@@ -297,15 +298,12 @@ def _cell(cfg: EvalConfig, spec: TaskSpec) -> Workcell:
     scene file asks."""
     mode = BoardMode.FIXTURED if cfg.cell == "classroom" else BoardMode.FREE
     variation = cfg.scene_file()
-    slots = (
-        {}
-        if variation is None
-        else {
-            "distractors": variation.variation.distractors,
-            "table_textures": len(TABLE_TEXTURES),
-        }
+    distractors, textures = (0, 0)
+    if variation is not None:
+        distractors, textures = variation.variation.distractors, len(TABLE_TEXTURES)
+    scene = SceneConfig(
+        part=spec.part, board_mode=mode, distractors=distractors, table_textures=textures
     )
-    scene = SceneConfig(part=spec.part, board_mode=mode, **slots)
     return Workcell(WorkcellConfig(scene=scene))
 
 
@@ -315,6 +313,7 @@ def contact_rich_node(method: str, limits: SafetyLimits, residual: Residual) -> 
     if method == "b1":
         return OpenLoopInsertion(limits.cr_steps)
     if method in CLASSIFIED:
+        assert isinstance(residual, SpiralSearch) and residual.classifier is not None
         return CorrectedInsertion(limits.cr_steps, residual.classifier)
     return ContactRich(limits.cr_steps, base=getattr(residual, "base", True))
 
@@ -333,7 +332,7 @@ def _residual(cfg: EvalConfig) -> Residual:
         from perception.localisation import DetectorAttention
 
         attention = DetectorAttention.load(cfg.attention_detector)
-    residual = SacResidual(Path(cfg.model), attention)
+    residual = SacResidual(Path(cfg.model), attention)  # a model: checked just above
     if residual.card.task != str(cfg.task) or residual.card.method != cfg.method:
         raise ConfigError(
             f"{cfg.model} was trained for {residual.card.task}/{residual.card.method}, "
@@ -346,6 +345,7 @@ def _classifier(cfg: EvalConfig):
     """b2's offset classifier, checked to be the task's."""
     from perception.offset_classifier import OffsetClassifier  # torch only when it is used
 
+    assert cfg.model is not None  # EvalConfig refuses b2 without its classifier
     classifier = OffsetClassifier.load(Path(cfg.model))
     if classifier.meta.get("task") != str(cfg.task):
         raise ConfigError(
@@ -365,6 +365,7 @@ def _pose_source(cfg: EvalConfig) -> PoseSource:
     from perception.detector.model import Detector
     from perception.localisation import DetectorPose
 
+    assert cfg.calibration is not None and cfg.detector is not None  # EvalConfig checks
     calibration = Calibration.load(Path(cfg.calibration)).eye_to_hand
     return DetectorPose(Detector.load(Path(cfg.detector)), calibration, fit=cfg.localisation)
 
