@@ -80,7 +80,7 @@ class Budget:
             raise ConfigError("budget values must be ≥ 1 and the dataset hold ≥ 2k images")
 
 
-QUICK = Budget(6, 3, 4, 24, 1, 1, 2, 12, 3, 8, 1, workers=1, name="quick")
+QUICK = Budget(4, 2, 4, 24, 1, 1, 2, 12, 3, 8, 1, workers=1, name="quick")
 #: Sized to deploy a policy within an hour on a 2-core CPU: the small detector stack of
 #: ``bench/detectors.py --small`` (240 rendered samples, 10 + 30 epochs), an embodied 12 × 3
 #: dataset, and 150 residual episodes (in BENCHMARKS' hour run on the peg, the curriculum

@@ -54,7 +54,7 @@ def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, cap
     assert (tmp_path / "models" / "repro-quick-peg-global" / "model.pt").is_file()
     # The robot collected the dataset itself (embodied), and the session is recorded.
     collect = results["results"]["collect"]
-    assert collect["samples"] == 18 and collect["placement_error"]["max_mm"] < 3.0
+    assert collect["samples"] == 8 and collect["placement_error"]["max_mm"] < 3.0
     assert (tmp_path / "recordings" / "collect_repro-quick-peg.mcap").is_file()
     assert "embodied" in text
     # A one-epoch detector may find too little to refit from: then the report says why.
@@ -63,7 +63,7 @@ def test_quick_reproduction_runs_every_stage_and_writes_the_report(tmp_path, cap
         if "skipped" in refit:
             assert f"No refit on the {whose} detectors' boxes" in text
         else:
-            assert refit["refined_with"]["images"] == 18
+            assert refit["refined_with"]["images"] == 8
             assert f"on the {whose} detectors' boxes over every image; kept where" in text
 
 
