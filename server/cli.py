@@ -229,7 +229,8 @@ def _epoch(row: dict) -> str:
 
 
 def _detector_training(c: PretrainDetectorJob | TrainDetectorJob, r: Run) -> tuple[Any, ...]:
-    """What both trainings take: the training config, the task's S_uncon, the epoch report."""
+    """What both trainings take: the training config, the task's S_uncon, and the run's name,
+    width, freshness and epoch report (keywords)."""
     import torch
 
     from perception.dataset.directory import Dataset
@@ -249,7 +250,8 @@ def _detector_training(c: PretrainDetectorJob | TrainDetectorJob, r: Run) -> tup
         json_row = row | {"progress": row["epoch"] / row["epochs"]}
         _rows(r.progress, _epoch)(json_row if r.progress == "json" else row)
 
-    return train, s_uncon, report
+    run = {"name": c.run_name(), "width": c.width, "fresh": c.fresh, "progress": report}
+    return train, s_uncon, run
 
 
 def _pretrain(c: PretrainDetectorJob, r: Run) -> int:
@@ -257,7 +259,7 @@ def _pretrain(c: PretrainDetectorJob, r: Run) -> int:
     from perception.workflow.pretraining_set import SyntheticConfig
     from policy.task.task_spec import load_builtin
 
-    train, s_uncon, report = _detector_training(c, r)
+    train, s_uncon, run = _detector_training(c, r)
     synthetic = SyntheticConfig(samples=c.samples, boards=c.boards, seed=c.seed)
     bottlenecks = {t: load_builtin(t).key_poses["bottleneck"] for t in TaskKind}
     result = pretrain(
@@ -268,10 +270,7 @@ def _pretrain(c: PretrainDetectorJob, r: Run) -> int:
         s_uncon,
         bottlenecks,
         render_progress=_progress(r.progress),
-        name=c.run_name(),
-        width=c.width,
-        fresh=c.fresh,
-        progress=report,
+        **run,
     )
     r.print(result)
     return 0
@@ -280,7 +279,7 @@ def _pretrain(c: PretrainDetectorJob, r: Run) -> int:
 def _train_detector(c: TrainDetectorJob, r: Run) -> int:
     from perception.workflow.detector_runs import train_on_dataset
 
-    train, s_uncon, report = _detector_training(c, r)
+    train, s_uncon, run = _detector_training(c, r)
     result = train_on_dataset(
         r.home,
         c.dataset,
@@ -289,10 +288,7 @@ def _train_detector(c: TrainDetectorJob, r: Run) -> int:
         s_uncon,
         r.path(c, "init"),
         augment_to=c.augment_to,
-        name=c.run_name(),
-        width=c.width,
-        fresh=c.fresh,
-        progress=report,
+        **run,
     )
     r.print(result)
     return 0

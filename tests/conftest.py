@@ -159,3 +159,15 @@ def spec_on_part(part):
     from policy.task.task_spec import load_builtin
 
     return replace(load_builtin(part.kind), name=part.name, part=part, part_ref="")
+
+
+def record_one_trial(out: Path, images: bool = False) -> Path:
+    """One base-policy trial of the peg through ``cm4rasse policy evaluate --record``: its
+    MCAP file in ``out``."""
+    from server.cli import main
+
+    argv = ["policy", "evaluate", "--task", "peg", "--trials", "1", "--record"]
+    argv += ["--record-dir", str(out), *(["--record-images"] if images else [])]
+    assert main(argv) == 0
+    (path,) = out.glob("*.mcap")
+    return path

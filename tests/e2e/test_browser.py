@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import viser
-from conftest import free_port, harness
+from conftest import free_port, harness, record_one_trial
 
 from recordings import iter_messages
 from server.app import create_app, serving
@@ -159,25 +159,7 @@ def test_replay_a_recorded_trial_from_the_page_and_scrub_to_the_middle(
     dashboard, small_replay_page, home, tmp_path
 ) -> None:
     page = small_replay_page
-    from server.cli import main
-
-    out = home / "recordings" / "eval"
-    argv = [
-        "--home",
-        str(home),
-        "policy",
-        "evaluate",
-        "--task",
-        "peg",
-        "--trials",
-        "1",
-        "--record",
-        "--record-dir",
-        str(out),
-        "--record-images",
-    ]
-    assert main(argv) == 0
-    (path,) = out.glob("*.mcap")
+    path = record_one_trial(home / "recordings" / "eval", images=True)
     url = dashboard[0]
     page.goto(url)
     row = page.locator("#recordings tr", has_text=path.relative_to(home).as_posix())

@@ -14,7 +14,7 @@ import urllib.request
 
 import numpy as np
 import pytest
-from conftest import free_port, next_frame, spec_on_part
+from conftest import free_port, next_frame, record_one_trial, spec_on_part
 
 from policy.task.task_spec import TaskSpec, load_builtin
 from recordings import info, iter_messages
@@ -129,26 +129,9 @@ def test_a_viewer_gets_the_meshes_once_then_poses_frusta_and_trial_overlays(tmp_
 
 def test_replay_scrubs_to_the_recorded_state(tmp_path) -> None:
     from recordings import iter_messages
-    from server.cli import main
     from server.replay.replay_view import ReplayView, follow_commands
 
-    assert (
-        main(
-            [
-                "policy",
-                "evaluate",
-                "--task",
-                "peg",
-                "--trials",
-                "1",
-                "--record",
-                "--record-dir",
-                str(tmp_path),
-            ]
-        )
-        == 0
-    )
-    (path,) = tmp_path.glob("*.mcap")
+    path = record_one_trial(tmp_path)
     port = free_port()
     with ReplayView(path, port=port) as view:
         middle = view.times[0] + view.duration / 2
