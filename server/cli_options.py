@@ -62,7 +62,7 @@ class Output:
 
 @dataclass(frozen=True)
 class RunOptions:
-    """The run options a command takes besides its fields (``--json`` always)."""
+    """The run options a command takes besides its fields: what it writes, how it reports."""
 
     out: Output | None = None
     progress: str | None = None  # the help of --progress; None: the command has none
