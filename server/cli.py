@@ -497,7 +497,7 @@ def add_stack_options(parser: argparse.ArgumentParser) -> None:
     """The deployed stack's options (``--detector --calibration --attention-detector
     --policy``), as every command that runs a cell takes them, on a script's own parser."""
     group = parser.add_argument_group("the deployed stack (names under HOME, or paths)")
-    add_fields(group, DeployedStack)  # type: ignore[arg-type]  # a group adds arguments alike
+    add_fields(group, DeployedStack)
     if not any(a.dest == "home" for a in parser._actions):
         group.add_argument("--home", type=Path, default=default_home(), help="workspace")
 

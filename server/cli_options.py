@@ -24,7 +24,7 @@ import types
 import typing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal, TypeVar, cast, get_args, get_origin
+from typing import Annotated, Any, Literal, Protocol, TypeVar, cast, get_args, get_origin
 
 from pydantic import BaseModel, ValidationError, create_model
 from pydantic.fields import FieldInfo
@@ -132,7 +132,13 @@ def _items(text: str) -> list[str]:
     return [t.strip() for t in text.split(",")]
 
 
-def _add_field(parser: argparse.ArgumentParser, name: str, info: FieldInfo) -> None:
+class Adds(Protocol):
+    """What arguments are added to: a parser, or a group of one."""
+
+    def add_argument(self, *names: str, **options: Any) -> argparse.Action: ...
+
+
+def _add_field(parser: Adds, name: str, info: FieldInfo) -> None:
     cli = marker(info, Cli) or Cli()
     kind = _bare(info.annotation)
     options: dict[str, Any] = {"help": _help(info), "default": argparse.SUPPRESS}
@@ -158,17 +164,17 @@ def cli_model(model: type[BaseModel]) -> type[BaseModel]:
     """``model`` with its workspace names widened to any string, so that the command line may
     give a path where the API takes a name; every other check (ranges, choices, the model's
     own validators) is the model's."""
-    widened = {
+    widened: dict[str, Any] = {  # name → (annotation, default), as create_model takes them
         name: (Annotated[str | None if not info.is_required() else str, under], info.default)
         for name, info in model.model_fields.items()
         if (under := marker(info, Under))
     }
     if not widened:
         return model
-    return create_model(model.__name__, __base__=model, **widened)  # type: ignore[call-overload]  # pydantic's overloads take no dict of fields
+    return create_model(model.__name__, __base__=model, **widened)
 
 
-def add_fields(parser: argparse.ArgumentParser, model: type[BaseModel]) -> None:
+def add_fields(parser: Adds, model: type[BaseModel]) -> None:
     """The model's fields as ``parser``'s arguments (``kind`` is the job's, not an option)."""
     for name, info in model.model_fields.items():
         if name != "kind":
