@@ -23,6 +23,7 @@ from policy.method_names import (
     Residual,
 )
 from server.cli_options import Cli, Output, RunOptions, Under
+from server.job_process import JOB_NICE
 
 Task = Literal["peg", "gear"]
 #: A task a run can name: a built-in one, or one taught under ``HOME/tasks`` (``GET /api/tasks``).
@@ -509,7 +510,10 @@ class ServeCommand(DeployedStack):
     speed: float = Field(1.0, gt=0.0, le=20.0, description="simulation speed (× real time)")
     record: bool = Field(True, description="record the live session to MCAP")
     job_nice: int = Field(
-        10, ge=0, le=19, description="niceness added to the jobs, so the live view keeps its rate"
+        JOB_NICE,
+        ge=0,
+        le=19,
+        description="niceness added to the jobs, so the live view keeps its rate",
     )
     job_cores: Annotated[int, Cli(metavar="N")] | None = Field(
         None, ge=1, description="CPUs the dashboard's jobs are held to (default: all but one)"

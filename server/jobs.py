@@ -174,8 +174,6 @@ def job_command(request: JobRequest, home: Path, job_dir: Path) -> tuple[list[st
     if request.kind == "evaluate":
         argv += ["--out", str(job_dir / "result.json")]
         argv += ["--record-dir", str(home / "recordings" / job_dir.name)]
-    if request.kind == "teach":
-        argv += ["--out", str(home / "tasks" / f"{_taught_name(request, home)}.json")]
     return argv, writes
 
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from policy.method_names import RESIDUAL
 from policy.residual.observation import ImageInput
 from workcell.errors import ConfigError
 
@@ -33,10 +32,6 @@ METHODS = {
         Method("b5", ImageInput.RAW, True, "residual on the raw, uncropped eye-in-hand image"),
     )
 }
-
-
-if tuple(METHODS) != RESIDUAL:
-    raise ImportError(f"the residual methods {tuple(METHODS)} are not those named, {RESIDUAL}")
 
 
 def method(name: str) -> Method:
