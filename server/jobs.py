@@ -30,7 +30,7 @@ from typing import Any
 
 from policy.task.task_spec import SpecError, find_task
 from server.api_models import JobInfo, JobState
-from server.cli_options import to_argv
+from server.cli_options import Under, marker, resolve, to_argv
 from server.commands import (
     CollectJob,
     EvaluateJob,
@@ -85,8 +85,9 @@ def _taught_name(request: TeachJob, home: Path) -> str:
     """The task a teach job writes: the built-in's, or the part file's own name."""
     if request.part is None:
         return str(request.task)
+    under = marker(TeachJob.model_fields["part"], Under)  # where a part's name places it
     try:
-        return load_part(home / "parts" / f"{request.part}.part.json").name
+        return load_part(Path(str(resolve(home, request.part, under)))).name
     except PartError as e:
         raise InvalidJob(str(e)) from None
 

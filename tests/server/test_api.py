@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import get_args
 
 import pytest
-from conftest import free_port, spec_on_part, true_marks
+from conftest import free_port, pin16, spec_on_part, true_marks
 from fastapi.testclient import TestClient
 from pydantic import TypeAdapter
 
@@ -77,6 +77,19 @@ def test_a_restarted_server_lists_finished_jobs(api, tmp_path) -> None:
     runner.wait(job_id, timeout=120)
     again = JobRunner(tmp_path)
     assert again.get(job_id).state == "succeeded" and again.get(job_id).result["trials"] == 1
+
+
+def test_a_teach_job_teaches_a_part_file_of_the_workspace_by_its_name(api, tmp_path) -> None:
+    client, runner = api
+    (tmp_path / "parts").mkdir()
+    (tmp_path / "parts" / "my-pin.part.json").write_text(json.dumps(pin16()))
+    r = client.post("/api/jobs", json={"kind": "teach", "part": "my-pin"})
+    assert r.status_code == 201, r.text
+    job = runner.wait(r.json()["id"], timeout=120)
+    assert job.state == "succeeded", job.error
+    assert {"tasks/pin16.json", "tasks/pin16.part.json"} <= set(runner.files(job.id))
+    missing = client.post("/api/jobs", json={"kind": "teach", "part": "no-such"})
+    assert missing.status_code == 422 and "no-such.part.json" in missing.json()["detail"]
 
 
 def test_two_jobs_writing_the_same_spec_are_refused(api) -> None:
